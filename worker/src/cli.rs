@@ -1,0 +1,220 @@
+//! The `ata-worker` command line: suite inspection, demonstrations, benchmarks.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use anyhow::{Context, bail};
+use clap::{Parser, Subcommand};
+use indicatif::{ProgressBar, ProgressStyle};
+
+use crate::demos::{DatasetParams, episode_seed, run_expert, write_dataset};
+use crate::sim::{Env, ExpertConfig, OBJECTS, SuiteConfig, SuiteModel, Task};
+
+/// The ata worker: runs the simulated suite, its scripted expert, and (in
+/// later versions) the training, evaluation and affinity jobs of a run.
+#[derive(Debug, Parser)]
+#[command(name = "ata-worker", version)]
+pub struct Args {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Inspect the task suite.
+    Suite {
+        #[command(subcommand)]
+        command: SuiteCommand,
+    },
+    /// Write N successful expert demonstrations of one task to an MCAP file.
+    Demos(DemosArgs),
+    /// Benchmarks.
+    Bench {
+        #[command(subcommand)]
+        command: BenchCommand,
+    },
+}
+
+#[derive(Debug, Subcommand)]
+pub enum SuiteCommand {
+    /// Print every task and its instruction.
+    List,
+    /// Run the scripted expert on seeded episodes and print its success rate
+    /// and mean demonstration length per task.
+    Check(CheckArgs),
+}
+
+#[derive(Debug, clap::Args)]
+pub struct CheckArgs {
+    /// Episodes per task.
+    #[arg(long, default_value_t = 100)]
+    pub episodes: u64,
+    /// Only this task (default: all ten).
+    #[arg(long)]
+    pub task: Option<String>,
+    /// Seed of the episode sequence (the same as a dataset's seed).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Fail (exit non-zero) if any task's success rate is below this.
+    #[arg(long, default_value_t = 0.0)]
+    pub min_success: f64,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct DemosArgs {
+    /// Task name (see `ata-worker suite list`).
+    #[arg(long)]
+    pub task: String,
+    /// Number of successful demonstrations to keep.
+    #[arg(long, default_value_t = 50)]
+    pub count: u32,
+    /// Dataset seed: (task, count, seed) fixes every byte of the file.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Output MCAP file.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Also record the first N demonstrations as a `foxglove.SceneUpdate`
+    /// scene on `/scene`, to watch in Foxglove.
+    #[arg(long, default_value_t = 0)]
+    pub scene: u32,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum BenchCommand {
+    /// Physics steps per second of the environment against a raw MuJoCo
+    /// loop on the same compiled model, and demonstrations per second.
+    Sim(crate::bench::SimBenchArgs),
+}
+
+/// Installs the `RUST_LOG`-filtered tracing subscriber on stderr.
+pub fn init_tracing() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .init();
+}
+
+pub fn run(args: Args) -> anyhow::Result<()> {
+    match args.command {
+        Command::Suite {
+            command: SuiteCommand::List,
+        } => {
+            for task in Task::all() {
+                println!("{:<18} {}", task.object().name, task.instruction());
+            }
+            Ok(())
+        }
+        Command::Suite {
+            command: SuiteCommand::Check(args),
+        } => check(&args),
+        Command::Demos(args) => demos(&args),
+        Command::Bench {
+            command: BenchCommand::Sim(args),
+        } => crate::bench::sim(&args),
+    }
+}
+
+fn tasks(name: Option<&str>) -> anyhow::Result<Vec<Task>> {
+    Ok(match name {
+        Some(name) => vec![Task::from_name(name)?],
+        None => Task::all().collect(),
+    })
+}
+
+fn check(args: &CheckArgs) -> anyhow::Result<()> {
+    let tasks = tasks(args.task.as_deref())?;
+    let suite = SuiteModel::new().context("while building the suite")?;
+    let mut env = Env::new(suite, SuiteConfig::default());
+    let expert = ExpertConfig::default();
+    let bar = ProgressBar::new(tasks.len() as u64 * args.episodes).with_style(
+        ProgressStyle::with_template("{bar:30} {pos}/{len} episodes  {msg}  eta {eta}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    let start = Instant::now();
+    let mut rows = Vec::new();
+    for task in &tasks {
+        bar.set_message(task.object().name);
+        let (mut ok, mut len, mut retries) = (0u64, 0u64, 0u64);
+        for attempt in 0..args.episodes {
+            let seed = episode_seed(*task, args.seed, attempt);
+            let ep = run_expert(&mut env, *task, seed, &expert, |_| {})?;
+            if ep.success {
+                ok += 1;
+                len += ep.actions.len() as u64;
+            }
+            retries += u64::from(ep.retries);
+            bar.inc(1);
+        }
+        rows.push((task.object().name, ok, len, retries));
+    }
+    bar.finish_and_clear();
+    println!(
+        "{:<18} {:>8} {:>10} {:>8}",
+        "task", "success", "mean len", "retries"
+    );
+    let mut worst = 1.0f64;
+    for (name, ok, len, retries) in &rows {
+        let rate = *ok as f64 / args.episodes as f64;
+        worst = worst.min(rate);
+        let mean = if *ok > 0 {
+            *len as f64 / *ok as f64
+        } else {
+            0.0
+        };
+        println!("{name:<18} {rate:>8.2} {mean:>10.1} {retries:>8}");
+    }
+    println!(
+        "{} episodes in {:.1} s",
+        tasks.len() as u64 * args.episodes,
+        start.elapsed().as_secs_f64()
+    );
+    if worst < args.min_success {
+        bail!(
+            "a task's expert success rate {worst:.2} is below --min-success {}",
+            args.min_success
+        );
+    }
+    Ok(())
+}
+
+fn demos(args: &DemosArgs) -> anyhow::Result<()> {
+    let task = Task::from_name(&args.task)?;
+    if args.count == 0 {
+        bail!("--count must be at least 1");
+    }
+    let suite = SuiteModel::new().context("while building the suite")?;
+    let mut env = Env::new(suite, SuiteConfig::default());
+    let params = DatasetParams {
+        task,
+        count: args.count,
+        seed: args.seed,
+        expert: ExpertConfig::default(),
+        scene_episodes: args.scene,
+        max_failures_in_a_row: 50,
+    };
+    let bar = ProgressBar::new(u64::from(args.count)).with_style(
+        ProgressStyle::with_template("{bar:30} {pos}/{len} demos of {msg}  eta {eta}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    bar.set_message(task.object().name);
+    let start = Instant::now();
+    let stats = write_dataset(&mut env, &params, &args.out, |kept| {
+        bar.set_position(u64::from(kept))
+    })
+    .with_context(|| format!("while writing {}", args.out.display()))?;
+    bar.finish_and_clear();
+    println!(
+        "wrote {} demos of {} ({} steps, {} attempts) to {} in {:.1} s",
+        stats.kept,
+        task.object().name,
+        stats.steps,
+        stats.attempts,
+        args.out.display(),
+        start.elapsed().as_secs_f64()
+    );
+    let _ = OBJECTS;
+    Ok(())
+}

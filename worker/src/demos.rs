@@ -1,0 +1,187 @@
+//! Demonstrations: expert episodes, and datasets of the successful ones.
+
+use std::path::Path;
+
+use ata_common::dataset::{
+    DatasetError, DatasetManifest, DatasetWriter, DemoStep, DemoSummary, FORMAT_VERSION,
+    ObservationRecord,
+};
+use ata_common::foxglove::SCENE;
+use ata_common::seed::{derive_index, derive_seed};
+
+use crate::sim::{Env, Expert, ExpertConfig, OBJECTS, SimError, Task};
+use crate::viz::SceneRecorder;
+
+/// One expert episode, successful or not.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Episode {
+    pub seed: u64,
+    pub observations: Vec<ObservationRecord>,
+    pub actions: Vec<[f32; 7]>,
+    pub success: bool,
+    /// Times the expert lost its grasp and started over.
+    pub retries: u32,
+}
+
+/// Seed of attempt `attempt` of the dataset (task, seed): demonstrations are
+/// drawn from this sequence, skipping failures, so (task, count, seed) fixes
+/// the whole dataset.
+pub fn episode_seed(task: Task, dataset_seed: u64, attempt: u64) -> u64 {
+    derive_index(
+        derive_seed(dataset_seed, &["demos", task.object().name]),
+        attempt,
+    )
+}
+
+/// Runs the expert for one episode. Every step's observation is the one the
+/// action was chosen from; `on_step` sees the environment after each step
+/// (the Foxglove recorder uses it).
+pub fn run_expert(
+    env: &mut Env,
+    task: Task,
+    seed: u64,
+    expert: &ExpertConfig,
+    mut on_step: impl FnMut(&Env),
+) -> Result<Episode, SimError> {
+    let mut obs = env.reset(task, seed);
+    on_step(env);
+    // The expert's noise stream is separate from the scene's randomisation.
+    let mut policy = Expert::new(expert.clone(), derive_seed(seed, &["expert"]));
+    let mut observations = Vec::new();
+    let mut actions = Vec::new();
+    let success = loop {
+        let action = policy.act(env, &obs);
+        observations.push(obs.record());
+        actions.push(action.map(|a| a as f32));
+        let outcome = env.step(&action)?;
+        on_step(env);
+        obs = outcome.obs;
+        if outcome.done {
+            break outcome.success;
+        }
+    };
+    Ok(Episode {
+        seed,
+        observations,
+        actions,
+        success,
+        retries: policy.retries(),
+    })
+}
+
+/// Parameters of one dataset.
+#[derive(Debug, Clone)]
+pub struct DatasetParams {
+    pub task: Task,
+    pub count: u32,
+    pub seed: u64,
+    pub expert: ExpertConfig,
+    /// Record the first this many demonstrations as a Foxglove scene too.
+    pub scene_episodes: u32,
+    /// Give up after this many failed attempts in a row (a broken config
+    /// must not loop forever).
+    pub max_failures_in_a_row: u32,
+}
+
+/// What making a dataset took.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DatasetStats {
+    pub attempts: u64,
+    pub kept: u32,
+    pub steps: u64,
+}
+
+/// Failures of dataset generation.
+#[derive(Debug, thiserror::Error)]
+pub enum DemosError {
+    #[error(transparent)]
+    Sim(#[from] SimError),
+    #[error(transparent)]
+    Dataset(#[from] DatasetError),
+    #[error("the expert failed {failures} episodes in a row on {task}; kept {kept} demos")]
+    ExpertStuck {
+        task: String,
+        failures: u32,
+        kept: u32,
+    },
+}
+
+/// Writes `params.count` successful demonstrations to `out`.
+pub fn write_dataset(
+    env: &mut Env,
+    params: &DatasetParams,
+    out: &Path,
+    mut progress: impl FnMut(u32),
+) -> Result<DatasetStats, DemosError> {
+    let task = params.task;
+    let manifest = DatasetManifest {
+        format_version: FORMAT_VERSION,
+        task: task.id(),
+        instruction: task.instruction(),
+        count: params.count,
+        seed: params.seed,
+        control_hz: 1.0 / crate::sim::scene::CONTROL_DT,
+        object_slots: OBJECTS.iter().map(|o| o.name.to_owned()).collect(),
+        suite: serde_json::to_value(env.config()).unwrap_or_default(),
+        expert: serde_json::to_value(&params.expert).unwrap_or_default(),
+    };
+    let mut writer = DatasetWriter::create(out, &manifest)?;
+    let mut stats = DatasetStats {
+        attempts: 0,
+        kept: 0,
+        steps: 0,
+    };
+    let mut failures = 0;
+    while stats.kept < params.count {
+        let seed = episode_seed(task, params.seed, stats.attempts);
+        stats.attempts += 1;
+        let record_scene = stats.kept < params.scene_episodes;
+        let mut scene = SceneRecorder::new(record_scene);
+        let start_ns = writer.clock_ns();
+        let episode = run_expert(env, task, seed, &params.expert, |env| scene.capture(env))?;
+        if !episode.success {
+            failures += 1;
+            if failures >= params.max_failures_in_a_row {
+                return Err(DemosError::ExpertStuck {
+                    task: task.object().name.to_owned(),
+                    failures,
+                    kept: stats.kept,
+                });
+            }
+            continue;
+        }
+        failures = 0;
+        let demo = stats.kept;
+        for (step, (obs, action)) in episode
+            .observations
+            .into_iter()
+            .zip(&episode.actions)
+            .enumerate()
+        {
+            writer.step(&DemoStep {
+                demo,
+                step: step as u32,
+                obs,
+                action: *action,
+            })?;
+        }
+        writer.end_demo(&DemoSummary {
+            demo,
+            episode_seed: seed,
+            length: episode.actions.len() as u32,
+            success: true,
+        })?;
+        for (k, update) in scene.into_updates(start_ns).iter().enumerate() {
+            writer.write_other(&SCENE, start_ns + k as u64 * step_ns(), update)?;
+        }
+        stats.kept += 1;
+        stats.steps += episode.actions.len() as u64;
+        progress(stats.kept);
+    }
+    writer.finish()?;
+    Ok(stats)
+}
+
+fn step_ns() -> u64 {
+    (crate::sim::scene::CONTROL_DT * 1e9).round() as u64
+}

@@ -1,0 +1,444 @@
+//! One simulated episode at a time: reset to a task and seed, step with
+//! 7-D delta end-effector actions, observe, detect success.
+
+use std::sync::Arc;
+
+use ata_common::dataset::{ObjectStateRecord, ObservationRecord};
+use ata_common::rng::Rng;
+use mujoco_rs::prelude::*;
+
+use super::math::{Quat, Vec3, quat_from_rotvec, quat_from_yaw, quat_mul, quat_normalize};
+use super::objects::OBJECTS;
+use super::scene::{self, BASKET_FLOOR, BASKET_INNER, CONTROL_DT, FINGER_OPEN, TIMESTEP};
+use super::suite::{BASKET_XY, SuiteConfig, Task};
+
+/// Metres moved by a translation action of 1.0 in one control step.
+pub const POS_SCALE: f64 = 0.05;
+/// Radians turned by a rotation action of 1.0 in one control step.
+pub const ROT_SCALE: f64 = 0.5;
+/// Physics steps per control step.
+pub const SUBSTEPS: usize = (CONTROL_DT / TIMESTEP + 0.5) as usize;
+/// Where the end effector starts, above the middle of the table.
+pub const HOME: Vec3 = [0.0, -0.05, 0.28];
+/// Workspace the end-effector target is clamped to.
+const WORKSPACE: [[f64; 2]; 3] = [[-0.35, 0.35], [-0.4, 0.45], [-0.005, 0.4]];
+/// Containment region above the basket floor, metres: an object's origin
+/// below this height and inside the walls is in the basket.
+pub const CONTAINMENT_HEIGHT: f64 = 0.10;
+/// Physics steps run at reset so that objects settle onto the table.
+const SETTLE_STEPS: usize = 50;
+
+/// Why the simulator could not be built or stepped.
+#[derive(Debug, thiserror::Error)]
+pub enum SimError {
+    #[error("the suite's MJCF does not compile")]
+    Model(#[from] MjModelError),
+    #[error("the suite's model lacks {kind} {name:?}")]
+    MissingElement { kind: &'static str, name: String },
+    #[error("action {action:?} is not finite")]
+    NonFiniteAction { action: [f64; 7] },
+}
+
+/// Indices into the compiled model, looked up once by name.
+#[derive(Debug, Clone)]
+struct ModelIds {
+    gripper_body: usize,
+    gripper_qpos: usize,
+    gripper_dof: usize,
+    gripper_mocap: usize,
+    basket_mocap: usize,
+    finger_qpos: [usize; 2],
+    finger_dof: [usize; 2],
+    /// Per object slot: body id, free-joint qpos address, dof address.
+    object_body: Vec<usize>,
+    object_qpos: Vec<usize>,
+    object_dof: Vec<usize>,
+    /// Geoms of the gripper (palm and fingers): contact with them means held.
+    gripper_geoms: Vec<usize>,
+}
+
+/// The compiled suite: one per process, shared by every environment.
+#[derive(Debug)]
+pub struct SuiteModel {
+    model: Arc<MjModel>,
+    ids: ModelIds,
+}
+
+fn lookup(model: &MjModel, kind: MjtObjBase, name: &str) -> Result<usize, SimError> {
+    model
+        .name_to_id(kind, name)
+        .ok_or_else(|| SimError::MissingElement {
+            kind: match kind {
+                MjtObjBase::mjOBJ_BODY => "body",
+                MjtObjBase::mjOBJ_JOINT => "joint",
+                _ => "element",
+            },
+            name: name.to_owned(),
+        })
+}
+
+impl SuiteModel {
+    pub fn new() -> Result<Arc<Self>, SimError> {
+        let model = MjModel::from_xml_string(&scene::mjcf())?;
+        let body = |name: &str| lookup(&model, MjtObjBase::mjOBJ_BODY, name);
+        let joint = |name: &str| lookup(&model, MjtObjBase::mjOBJ_JOINT, name);
+        let qpos = |j: usize| model.jnt_qposadr()[j] as usize;
+        let dof = |j: usize| model.jnt_dofadr()[j] as usize;
+        let mocap = |b: usize| model.body_mocapid()[b] as usize;
+
+        let gripper_body = body("gripper")?;
+        let gripper_joint = joint("gripper_joint")?;
+        let fingers = [joint("finger_left")?, joint("finger_right")?];
+        let finger_bodies = [body("finger_left")?, body("finger_right")?];
+        let mut object_body = Vec::new();
+        let mut object_qpos = Vec::new();
+        let mut object_dof = Vec::new();
+        for o in &OBJECTS {
+            let name = scene::body_name(o);
+            object_body.push(body(&name)?);
+            let j = joint(&format!("{name}_joint"))?;
+            object_qpos.push(qpos(j));
+            object_dof.push(dof(j));
+        }
+        let gripper_geoms = model
+            .geom_bodyid()
+            .iter()
+            .enumerate()
+            .filter(|(_, b)| {
+                let b = **b as usize;
+                b == gripper_body || finger_bodies.contains(&b)
+            })
+            .map(|(g, _)| g)
+            .collect();
+        let ids = ModelIds {
+            gripper_body,
+            gripper_qpos: qpos(gripper_joint),
+            gripper_dof: dof(gripper_joint),
+            gripper_mocap: mocap(body("gripper_target")?),
+            basket_mocap: mocap(body("basket")?),
+            finger_qpos: fingers.map(qpos),
+            finger_dof: fingers.map(dof),
+            object_body,
+            object_qpos,
+            object_dof,
+            gripper_geoms,
+        };
+        Ok(Arc::new(Self {
+            model: Arc::new(model),
+            ids,
+        }))
+    }
+
+    pub fn model(&self) -> &Arc<MjModel> {
+        &self.model
+    }
+}
+
+/// Full-precision observation; [`Observation::record`] gives the stored form.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Observation {
+    pub ee_pos: Vec3,
+    pub ee_quat: Quat,
+    pub fingers: [f64; 2],
+    pub objects: Vec<ObjectState>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ObjectState {
+    pub pos: Vec3,
+    pub quat: Quat,
+    pub present: bool,
+}
+
+impl Observation {
+    pub fn record(&self) -> ObservationRecord {
+        let f3 = |v: Vec3| v.map(|x| x as f32);
+        let f4 = |v: Quat| v.map(|x| x as f32);
+        ObservationRecord {
+            ee_pos: f3(self.ee_pos),
+            ee_quat: f4(self.ee_quat),
+            fingers: self.fingers.map(|x| x as f32),
+            objects: self
+                .objects
+                .iter()
+                .map(|o| ObjectStateRecord {
+                    pos: f3(o.pos),
+                    quat: f4(o.quat),
+                    present: o.present,
+                })
+                .collect(),
+        }
+    }
+}
+
+/// What one control step produced.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StepOutcome {
+    pub obs: Observation,
+    /// The target is in the basket and no longer held.
+    pub success: bool,
+    /// Success, or the horizon reached.
+    pub done: bool,
+}
+
+/// The low-level command an action becomes: what the physics is driven with.
+/// The benchmark replays these on a bare MuJoCo loop.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Command {
+    pub mocap_pos: Vec3,
+    pub mocap_quat: Quat,
+    pub finger_ctrl: f64,
+}
+
+/// One environment: owns its `MjData`, shares the model.
+pub struct Env {
+    suite: Arc<SuiteModel>,
+    data: MjData<Arc<MjModel>>,
+    config: SuiteConfig,
+    task: Task,
+    /// Slots on the table this episode.
+    present: [bool; OBJECTS.len()],
+    basket_xy: [f64; 2],
+    step: u32,
+}
+
+impl std::fmt::Debug for Env {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Env")
+            .field("task", &self.task)
+            .field("step", &self.step)
+            .finish_non_exhaustive()
+    }
+}
+
+impl Env {
+    pub fn new(suite: Arc<SuiteModel>, config: SuiteConfig) -> Self {
+        let data = MjData::new(suite.model.clone());
+        Self {
+            suite,
+            data,
+            config,
+            task: Task { target: 0 },
+            present: [false; OBJECTS.len()],
+            basket_xy: BASKET_XY,
+            step: 0,
+        }
+    }
+
+    pub fn config(&self) -> &SuiteConfig {
+        &self.config
+    }
+
+    pub fn task(&self) -> Task {
+        self.task
+    }
+
+    pub fn basket_xy(&self) -> [f64; 2] {
+        self.basket_xy
+    }
+
+    pub fn step_index(&self) -> u32 {
+        self.step
+    }
+
+    /// Read access for the Foxglove recorder and the benchmark.
+    pub fn data(&self) -> &MjData<Arc<MjModel>> {
+        &self.data
+    }
+
+    /// Write access for the benchmark's bare MuJoCo loop.
+    pub(crate) fn data_mut(&mut self) -> &mut MjData<Arc<MjModel>> {
+        &mut self.data
+    }
+
+    /// Mocap index of the gripper target, for the benchmark's bare loop.
+    pub(crate) fn gripper_mocap(&self) -> usize {
+        self.suite.ids.gripper_mocap
+    }
+
+    pub fn suite(&self) -> &Arc<SuiteModel> {
+        &self.suite
+    }
+
+    /// Starts an episode of `task`; everything random comes from `seed`.
+    pub fn reset(&mut self, task: Task, seed: u64) -> Observation {
+        let ids = self.suite.ids.clone();
+        let cfg = self.config.clone();
+        let mut rng = Rng::new(seed);
+        self.data.reset();
+        self.task = task;
+        self.step = 0;
+        self.present = [false; OBJECTS.len()];
+
+        self.basket_xy = [
+            BASKET_XY[0] + rng.symmetric(cfg.basket_jitter),
+            BASKET_XY[1] + rng.symmetric(cfg.basket_jitter),
+        ];
+        self.data.mocap_pos_mut()[ids.basket_mocap] = [self.basket_xy[0], self.basket_xy[1], 0.0];
+
+        let mut placements = vec![(task.target, task.target_spot(), cfg.target_jitter)];
+        placements.extend(
+            task.distractors()
+                .iter()
+                .map(|&(slot, spot)| (slot, spot, cfg.distractor_jitter)),
+        );
+        for slot in 0..OBJECTS.len() {
+            let pose = match placements.iter().find(|p| p.0 == slot) {
+                Some(&(_, [x, y], jitter)) => {
+                    self.present[slot] = true;
+                    let p = [
+                        x + rng.symmetric(jitter),
+                        y + rng.symmetric(jitter),
+                        OBJECTS[slot].rest_height(),
+                    ];
+                    (p, quat_from_yaw(rng.symmetric(cfg.yaw_jitter)))
+                }
+                None => (scene::parking_spot(slot), [1.0, 0.0, 0.0, 0.0]),
+            };
+            self.set_free_pose(ids.object_qpos[slot], pose.0, pose.1);
+        }
+
+        self.set_free_pose(ids.gripper_qpos, HOME, [1.0, 0.0, 0.0, 0.0]);
+        self.data.mocap_pos_mut()[ids.gripper_mocap] = HOME;
+        self.data.mocap_quat_mut()[ids.gripper_mocap] = [1.0, 0.0, 0.0, 0.0];
+        for f in ids.finger_qpos {
+            self.data.qpos_mut()[f] = FINGER_OPEN;
+        }
+        self.data.ctrl_mut().fill(FINGER_OPEN);
+        self.data.forward();
+        for _ in 0..SETTLE_STEPS {
+            self.data.step();
+        }
+        self.observe()
+    }
+
+    fn set_free_pose(&mut self, qpos: usize, pos: Vec3, quat: Quat) {
+        let q = self.data.qpos_mut();
+        q[qpos..qpos + 3].copy_from_slice(&pos);
+        q[qpos + 3..qpos + 7].copy_from_slice(&quat);
+    }
+
+    /// Moves an object by hand (tests, scripted setups): zero velocity.
+    pub fn place_object(&mut self, slot: usize, pos: Vec3, quat: Quat) {
+        let ids = &self.suite.ids;
+        let (qpos, dof) = (ids.object_qpos[slot], ids.object_dof[slot]);
+        self.set_free_pose(qpos, pos, quat);
+        self.data.qvel_mut()[dof..dof + 6].fill(0.0);
+        self.data.forward();
+    }
+
+    /// The command an action becomes in the current state (LIBERO's OSC_POSE
+    /// semantics: a delta from the current end-effector pose).
+    pub fn command(&self, action: &[f64; 7]) -> Result<Command, SimError> {
+        if action.iter().any(|a| !a.is_finite()) {
+            return Err(SimError::NonFiniteAction { action: *action });
+        }
+        let a = action.map(|x| x.clamp(-1.0, 1.0));
+        let ids = &self.suite.ids;
+        let ee = self.data.xpos()[ids.gripper_body];
+        let q = self.data.xquat()[ids.gripper_body];
+        let mut target = [0.0; 3];
+        for i in 0..3 {
+            target[i] = (ee[i] + POS_SCALE * a[i]).clamp(WORKSPACE[i][0], WORKSPACE[i][1]);
+        }
+        let turn = quat_from_rotvec([ROT_SCALE * a[3], ROT_SCALE * a[4], ROT_SCALE * a[5]]);
+        Ok(Command {
+            mocap_pos: target,
+            mocap_quat: quat_normalize(quat_mul(turn, q)),
+            finger_ctrl: FINGER_OPEN * (1.0 - a[6]) / 2.0,
+        })
+    }
+
+    /// Drives the physics for one control step with `command`.
+    pub fn apply(&mut self, command: &Command) {
+        let ids = &self.suite.ids;
+        let m = ids.gripper_mocap;
+        self.data.mocap_pos_mut()[m] = command.mocap_pos;
+        self.data.mocap_quat_mut()[m] = command.mocap_quat;
+        self.data.ctrl_mut().fill(command.finger_ctrl);
+        for _ in 0..SUBSTEPS {
+            self.data.step();
+        }
+    }
+
+    /// One 20 Hz control step.
+    pub fn step(&mut self, action: &[f64; 7]) -> Result<StepOutcome, SimError> {
+        let command = self.command(action)?;
+        self.apply(&command);
+        self.step += 1;
+        let success = self.success();
+        Ok(StepOutcome {
+            obs: self.observe(),
+            success,
+            done: success || self.step >= self.config.horizon,
+        })
+    }
+
+    /// Position of an object's origin relative to the basket's, and whether
+    /// that is inside the containment region.
+    pub fn in_basket(&self, slot: usize) -> bool {
+        let p = self.data.xpos()[self.suite.ids.object_body[slot]];
+        let dx = p[0] - self.basket_xy[0];
+        let dy = p[1] - self.basket_xy[1];
+        dx.abs() < BASKET_INNER[0]
+            && dy.abs() < BASKET_INNER[1]
+            && p[2] > BASKET_FLOOR
+            && p[2] < BASKET_FLOOR + CONTAINMENT_HEIGHT
+    }
+
+    /// Whether any gripper geom touches an object slot.
+    pub fn touching_gripper(&self, slot: usize) -> bool {
+        let ids = &self.suite.ids;
+        let body = ids.object_body[slot] as i32;
+        let bodies = self.suite.model.geom_bodyid();
+        self.data.contact().iter().any(|c| {
+            let (g1, g2) = (c.geom[0] as usize, c.geom[1] as usize);
+            (bodies[g1] == body && ids.gripper_geoms.contains(&g2))
+                || (bodies[g2] == body && ids.gripper_geoms.contains(&g1))
+        })
+    }
+
+    /// The task's success: target in the basket and released.
+    pub fn success(&self) -> bool {
+        self.in_basket(self.task.target) && !self.touching_gripper(self.task.target)
+    }
+
+    pub fn observe(&self) -> Observation {
+        let ids = &self.suite.ids;
+        let xpos = self.data.xpos();
+        let xquat = self.data.xquat();
+        let qpos = self.data.qpos();
+        Observation {
+            ee_pos: xpos[ids.gripper_body],
+            ee_quat: xquat[ids.gripper_body],
+            fingers: ids.finger_qpos.map(|a| qpos[a]),
+            objects: (0..OBJECTS.len())
+                .map(|slot| {
+                    if self.present[slot] {
+                        ObjectState {
+                            pos: xpos[ids.object_body[slot]],
+                            quat: xquat[ids.object_body[slot]],
+                            present: true,
+                        }
+                    } else {
+                        ObjectState {
+                            pos: [0.0; 3],
+                            quat: [1.0, 0.0, 0.0, 0.0],
+                            present: false,
+                        }
+                    }
+                })
+                .collect(),
+        }
+    }
+
+    /// Linear speed of the gripper plus the speeds of its fingers: near zero
+    /// once a grasp has closed.
+    pub fn gripper_speed(&self) -> f64 {
+        let ids = &self.suite.ids;
+        let v = self.data.qvel();
+        let g = ids.gripper_dof;
+        let lin = (v[g] * v[g] + v[g + 1] * v[g + 1] + v[g + 2] * v[g + 2]).sqrt();
+        lin + ids.finger_dof.iter().map(|&d| v[d].abs()).sum::<f64>()
+    }
+}

@@ -1,0 +1,225 @@
+//! The scripted expert that makes the demonstrations: a closed-loop state
+//! machine on privileged state (object and basket poses), with Gaussian
+//! action noise so demonstrations vary as human ones do.
+
+use ata_common::rng::Rng;
+use serde::{Deserialize, Serialize};
+
+use super::env::{Env, Observation, POS_SCALE, ROT_SCALE};
+use super::math::{wrap, yaw_of};
+use super::scene::{BASKET_FLOOR, FINGER_OPEN};
+
+/// How the expert moves.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ExpertConfig {
+    /// Standard deviation of the Gaussian noise added to translation actions.
+    pub noise: f64,
+    /// Standard deviation of the noise added to the yaw action.
+    pub rot_noise: f64,
+    /// Height of the end effector while carrying, metres above the table.
+    pub carry_height: f64,
+    /// Height above the grasp point from which the gripper descends.
+    pub approach_height: f64,
+    /// Largest translation action magnitude per axis (1.0 = 5 cm per step).
+    pub max_speed: f64,
+}
+
+impl Default for ExpertConfig {
+    fn default() -> Self {
+        Self {
+            noise: 0.1,
+            rot_noise: 0.05,
+            carry_height: 0.25,
+            approach_height: 0.08,
+            max_speed: 0.6,
+        }
+    }
+}
+
+/// The phases of one pick and place, each with only its own state.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum Phase {
+    /// Above the object, open, aligned in yaw.
+    Approach,
+    /// Straight down to the grasp height; counts control steps, since a
+    /// blocked descent closes where it is.
+    Descend { steps: u32 },
+    /// Fingers closing at a fixed point; counts control steps.
+    Close { steps: u32, at: [f64; 3] },
+    /// Straight up to carry height.
+    Lift,
+    /// Over the basket at carry height.
+    Transport,
+    /// Down into the basket.
+    Lower,
+    /// Fingers opening at a fixed point, then up.
+    Release { steps: u32, at: [f64; 3] },
+}
+
+/// The expert for one episode.
+#[derive(Debug, Clone)]
+pub struct Expert {
+    config: ExpertConfig,
+    rng: Rng,
+    phase: Phase,
+    retries: u32,
+}
+
+/// Steps the fingers get to close (0.4 s) or open.
+const GRIP_STEPS: u32 = 8;
+/// Steps of descent after which the expert closes wherever it is (1 s).
+const DESCEND_STEPS: u32 = 20;
+
+impl Expert {
+    pub fn new(config: ExpertConfig, seed: u64) -> Self {
+        Self {
+            config,
+            rng: Rng::new(seed),
+            phase: Phase::Approach,
+            retries: 0,
+        }
+    }
+
+    /// Times the expert lost its grasp and started over.
+    pub fn retries(&self) -> u32 {
+        self.retries
+    }
+
+    /// The next action, from the observation and the environment's
+    /// privileged state (which object, where the basket is).
+    pub fn act(&mut self, env: &Env, obs: &Observation) -> [f64; 7] {
+        let task = env.task();
+        let spec = task.object();
+        let object = obs.objects[task.target];
+        let (grasp_z, symmetry) = spec.grasp();
+        // Grasp height relative to the object's origin, so a tilted or
+        // sunk object is still grasped where it is.
+        let grasp_dz = grasp_z - spec.rest_height();
+        let ee = obs.ee_pos;
+        let ee_yaw = yaw_of(obs.ee_quat);
+        let object_yaw = yaw_of(object.quat);
+        let yaw_err = match symmetry {
+            Some(period) => wrap(object_yaw - ee_yaw, period),
+            None => 0.0,
+        };
+        let [bx, by] = env.basket_xy();
+        let c = self.config.clone();
+
+        let phase_before = self.phase;
+        let (goal, grip, goal_yaw_err) = match self.phase {
+            Phase::Approach => {
+                let goal = [
+                    object.pos[0],
+                    object.pos[1],
+                    object.pos[2] + grasp_dz + c.approach_height,
+                ];
+                if dist(ee, goal) < 0.01 && yaw_err.abs() < 0.05 {
+                    self.phase = Phase::Descend { steps: 0 };
+                }
+                (goal, -1.0, yaw_err)
+            }
+            Phase::Descend { steps } => {
+                let goal = [
+                    object.pos[0],
+                    object.pos[1],
+                    (object.pos[2] + grasp_dz).max(0.012),
+                ];
+                self.phase = if dist(ee, goal) < 0.006 || steps >= DESCEND_STEPS {
+                    Phase::Close { steps: 0, at: goal }
+                } else {
+                    Phase::Descend { steps: steps + 1 }
+                };
+                (goal, -1.0, yaw_err)
+            }
+            Phase::Close { steps, at } => {
+                self.phase = if steps + 1 >= GRIP_STEPS {
+                    Phase::Lift
+                } else {
+                    Phase::Close {
+                        steps: steps + 1,
+                        at,
+                    }
+                };
+                (at, 1.0, 0.0)
+            }
+            Phase::Lift => {
+                let goal = [ee[0], ee[1], c.carry_height];
+                if !holding(obs, task.target) {
+                    self.retry();
+                } else if ee[2] > c.carry_height - 0.02 {
+                    self.phase = Phase::Transport;
+                }
+                (goal, 1.0, 0.0)
+            }
+            Phase::Transport => {
+                let goal = [bx, by, c.carry_height];
+                if !holding(obs, task.target) {
+                    self.retry();
+                } else if dist(ee, goal) < 0.015 {
+                    self.phase = Phase::Lower;
+                }
+                (goal, 1.0, 0.0)
+            }
+            Phase::Lower => {
+                // Let go with the object's bottom 2 cm above the basket floor.
+                let bottom_below_ee = grasp_z;
+                let goal = [bx, by, BASKET_FLOOR + bottom_below_ee + 0.02];
+                if dist(ee, goal) < 0.01 {
+                    self.phase = Phase::Release { steps: 0, at: goal };
+                }
+                (goal, 1.0, 0.0)
+            }
+            Phase::Release { steps, at } => {
+                self.phase = Phase::Release {
+                    steps: steps + 1,
+                    at,
+                };
+                let goal = if steps < GRIP_STEPS {
+                    at
+                } else {
+                    [bx, by, c.carry_height]
+                };
+                (goal, -1.0, 0.0)
+            }
+        };
+
+        if self.phase != phase_before {
+            tracing::debug!(
+                from = ?phase_before, to = ?self.phase, ee = ?ee, object = ?object.pos,
+                fingers = ?obs.fingers, step = env.step_index(), "expert phase"
+            );
+        }
+        // Noise in free motion only: near the object and the basket a
+        // demonstrator is careful.
+        let noise = match phase_before {
+            Phase::Approach | Phase::Lift | Phase::Transport => c.noise,
+            _ => 0.0,
+        };
+        let mut action = [0.0; 7];
+        for i in 0..3 {
+            let a = (goal[i] - ee[i]) / POS_SCALE + noise * self.rng.normal();
+            action[i] = a.clamp(-c.max_speed, c.max_speed);
+        }
+        action[5] = (goal_yaw_err / ROT_SCALE + c.rot_noise * self.rng.normal()).clamp(-1.0, 1.0);
+        action[6] = grip;
+        action
+    }
+
+    fn retry(&mut self) {
+        self.retries += 1;
+        self.phase = Phase::Approach;
+    }
+}
+
+/// Whether the object is between the (closed) fingers.
+fn holding(obs: &Observation, slot: usize) -> bool {
+    let o = obs.objects[slot].pos;
+    let closed = obs.fingers.iter().all(|&f| f < FINGER_OPEN - 0.005);
+    let near = ((o[0] - obs.ee_pos[0]).powi(2) + (o[1] - obs.ee_pos[1]).powi(2)).sqrt() < 0.04;
+    closed && near
+}
+
+fn dist(a: [f64; 3], b: [f64; 3]) -> f64 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt()
+}

@@ -1,0 +1,13 @@
+//! The simulated LIBERO-Object-like suite, on MuJoCo 3.17.0 via mujoco-rs.
+
+pub mod env;
+pub mod expert;
+pub mod math;
+pub mod objects;
+pub mod scene;
+pub mod suite;
+
+pub use env::{Env, Observation, SimError, StepOutcome, SuiteModel};
+pub use expert::{Expert, ExpertConfig};
+pub use objects::{OBJECTS, ObjectSpec};
+pub use suite::{SuiteConfig, SuiteError, Task};

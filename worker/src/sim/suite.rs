@@ -1,0 +1,157 @@
+//! The task suite: ten pick-and-place tasks, their layout and randomisation.
+
+use ata_common::ids::TaskId;
+use serde::{Deserialize, Serialize};
+
+use super::objects::{OBJECTS, ObjectSpec, Spot};
+
+/// Basket centre on the table (LIBERO-Object's layout).
+pub const BASKET_XY: [f64; 2] = [0.0, 0.26];
+/// The two target spots.
+pub const SPOT_A: [f64; 2] = [-0.12, -0.24];
+pub const SPOT_B: [f64; 2] = [0.05, -0.10];
+/// Distractor spots besides the unused target spot.
+pub const DISTRACTOR_SPOTS: [[f64; 2]; 4] =
+    [[-0.15, 0.06], [0.10, -0.20], [0.15, 0.03], [-0.20, -0.08]];
+/// Distractors per task: five, as LIBERO-Object's scenes have.
+pub const DISTRACTORS: usize = 5;
+
+/// Randomisation and episode settings of the suite.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SuiteConfig {
+    /// Episode length limit in 20 Hz control steps.
+    pub horizon: u32,
+    /// Half-width of the uniform jitter of the basket position, metres.
+    pub basket_jitter: f64,
+    /// Half-width of the uniform jitter of the target object position, metres.
+    pub target_jitter: f64,
+    /// Half-width of the uniform jitter of each distractor position, metres.
+    pub distractor_jitter: f64,
+    /// Half-width of the uniform jitter of every object's yaw, radians.
+    pub yaw_jitter: f64,
+}
+
+impl Default for SuiteConfig {
+    fn default() -> Self {
+        Self {
+            horizon: 300,
+            basket_jitter: 0.015,
+            target_jitter: 0.01,
+            distractor_jitter: 0.01,
+            yaw_jitter: 0.15,
+        }
+    }
+}
+
+/// Input errors about tasks.
+#[derive(Debug, thiserror::Error)]
+pub enum SuiteError {
+    #[error("unknown task {name:?}; known tasks: {}", known.join(", "))]
+    UnknownTask {
+        name: String,
+        known: Vec<&'static str>,
+    },
+}
+
+/// One task: pick up the object in slot `target` and place it in the basket.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Task {
+    /// Index of the target object in [`OBJECTS`].
+    pub target: usize,
+}
+
+impl Task {
+    pub fn all() -> impl Iterator<Item = Task> {
+        (0..OBJECTS.len()).map(|target| Task { target })
+    }
+
+    pub fn from_name(name: &str) -> Result<Self, SuiteError> {
+        OBJECTS
+            .iter()
+            .position(|o| o.name == name)
+            .map(|target| Task { target })
+            .ok_or_else(|| SuiteError::UnknownTask {
+                name: name.to_owned(),
+                known: OBJECTS.iter().map(|o| o.name).collect(),
+            })
+    }
+
+    pub fn id(&self) -> TaskId {
+        TaskId::new(self.object().name)
+    }
+
+    pub fn object(&self) -> &'static ObjectSpec {
+        &OBJECTS[self.target]
+    }
+
+    /// The instruction, exactly LIBERO-Object's form.
+    pub fn instruction(&self) -> String {
+        format!(
+            "pick up the {} and place it in the basket",
+            self.object().label
+        )
+    }
+
+    /// Spot of the target object.
+    pub fn target_spot(&self) -> [f64; 2] {
+        match self.object().spot {
+            Spot::A => SPOT_A,
+            Spot::B => SPOT_B,
+        }
+    }
+
+    /// The scene's distractors and their spots: every other object after the
+    /// target in catalogue order, so each scene mixes shape families, fixed
+    /// per task as LIBERO's scenes are.
+    pub fn distractors(&self) -> [(usize, [f64; 2]); DISTRACTORS] {
+        let other_target_spot = match self.object().spot {
+            Spot::A => SPOT_B,
+            Spot::B => SPOT_A,
+        };
+        let spots = [
+            other_target_spot,
+            DISTRACTOR_SPOTS[0],
+            DISTRACTOR_SPOTS[1],
+            DISTRACTOR_SPOTS[2],
+            DISTRACTOR_SPOTS[3],
+        ];
+        std::array::from_fn(|k| ((self.target + 1 + 2 * k) % OBJECTS.len(), spots[k]))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn instructions_and_lookup() {
+        let t = Task::from_name("alphabet_soup").unwrap();
+        assert_eq!(
+            t.instruction(),
+            "pick up the alphabet soup and place it in the basket"
+        );
+        assert_eq!(t.target_spot(), SPOT_A);
+        assert_eq!(
+            Task::from_name("tomato_sauce").unwrap().target_spot(),
+            SPOT_B
+        );
+        let err = Task::from_name("banana").unwrap_err().to_string();
+        assert!(
+            err.contains("banana") && err.contains("salad_dressing"),
+            "{err}"
+        );
+    }
+
+    #[test]
+    fn distractors_are_distinct_and_never_the_target() {
+        for task in Task::all() {
+            let d = task.distractors();
+            let mut ids: Vec<usize> = d.iter().map(|(i, _)| *i).collect();
+            assert!(!ids.contains(&task.target));
+            ids.sort_unstable();
+            ids.dedup();
+            assert_eq!(ids.len(), DISTRACTORS);
+        }
+    }
+}
