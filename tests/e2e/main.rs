@@ -1,1 +1,8 @@
+//! End-to-end tests: they spawn the real binaries, as a user would.
+//! One test binary with many modules keeps link time down.
 
+// A test binary: a failed unwrap is a failed test, with its message.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+mod demos_cli;
+mod harness;

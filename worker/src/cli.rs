@@ -8,7 +8,9 @@ use clap::{Parser, Subcommand};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::demos::{DatasetParams, episode_seed, run_expert, write_dataset};
-use crate::sim::{Env, ExpertConfig, OBJECTS, SuiteConfig, SuiteModel, Task};
+use ata_common::dataset::DemoDataset;
+
+use crate::sim::{Env, ExpertConfig, SuiteConfig, SuiteModel, Task};
 
 /// The ata worker: runs the simulated suite, its scripted expert, and (in
 /// later versions) the training, evaluation and affinity jobs of a run.
@@ -28,6 +30,12 @@ pub enum Command {
     },
     /// Write N successful expert demonstrations of one task to an MCAP file.
     Demos(DemosArgs),
+    /// Read a demonstration dataset back, check its structure, and print a
+    /// summary.
+    Inspect {
+        /// Dataset MCAP file written by `ata-worker demos`.
+        file: PathBuf,
+    },
     /// Benchmarks.
     Bench {
         #[command(subcommand)]
@@ -111,6 +119,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             command: SuiteCommand::Check(args),
         } => check(&args),
         Command::Demos(args) => demos(&args),
+        Command::Inspect { file } => inspect(&file),
         Command::Bench {
             command: BenchCommand::Sim(args),
         } => crate::bench::sim(&args),
@@ -215,6 +224,34 @@ fn demos(args: &DemosArgs) -> anyhow::Result<()> {
         args.out.display(),
         start.elapsed().as_secs_f64()
     );
-    let _ = OBJECTS;
+    Ok(())
+}
+
+fn inspect(file: &std::path::Path) -> anyhow::Result<()> {
+    let ds =
+        DemoDataset::read(file).with_context(|| format!("while reading {}", file.display()))?;
+    let m = &ds.manifest;
+    let lengths: Vec<usize> = ds.demos.iter().map(|d| d.actions.len()).collect();
+    let steps: usize = lengths.iter().sum();
+    let successes = ds.demos.iter().filter(|d| d.summary.success).count();
+    println!("file         {}", file.display());
+    println!("task         {}", m.task);
+    println!("instruction  {}", m.instruction);
+    println!("seed         {}", m.seed);
+    println!("demos        {} ({} successful)", ds.demos.len(), successes);
+    println!(
+        "steps        {steps} (length min {}, mean {:.1}, max {})",
+        lengths.iter().min().unwrap_or(&0),
+        steps as f64 / lengths.len().max(1) as f64,
+        lengths.iter().max().unwrap_or(&0)
+    );
+    println!("object slots {}", m.object_slots.join(", "));
+    if successes != ds.demos.len() {
+        bail!(
+            "{}: {} demos are not successful",
+            file.display(),
+            ds.demos.len() - successes
+        );
+    }
     Ok(())
 }

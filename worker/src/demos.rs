@@ -98,6 +98,13 @@ pub enum DemosError {
     Sim(#[from] SimError),
     #[error(transparent)]
     Dataset(#[from] DatasetError),
+    #[error("cannot move the finished dataset {from} to {to}")]
+    Rename {
+        from: std::path::PathBuf,
+        to: std::path::PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
     #[error("the expert failed {failures} episodes in a row on {task}; kept {kept} demos")]
     ExpertStuck {
         task: String,
@@ -106,8 +113,37 @@ pub enum DemosError {
     },
 }
 
-/// Writes `params.count` successful demonstrations to `out`.
+/// Writes `params.count` successful demonstrations to `out`. The file is
+/// written beside `out` and renamed into place once complete, so `out` is
+/// either a whole dataset or untouched.
 pub fn write_dataset(
+    env: &mut Env,
+    params: &DatasetParams,
+    out: &Path,
+    progress: impl FnMut(u32),
+) -> Result<DatasetStats, DemosError> {
+    let mut partial = out.as_os_str().to_owned();
+    partial.push(".partial");
+    let partial = std::path::PathBuf::from(partial);
+    let result = write_dataset_to(env, params, &partial, progress);
+    match result {
+        Ok(stats) => {
+            std::fs::rename(&partial, out).map_err(|source| DemosError::Rename {
+                from: partial.clone(),
+                to: out.to_owned(),
+                source,
+            })?;
+            Ok(stats)
+        }
+        Err(err) => {
+            // Best effort: the error being returned is the one that matters.
+            let _ = std::fs::remove_file(&partial);
+            Err(err)
+        }
+    }
+}
+
+fn write_dataset_to(
     env: &mut Env,
     params: &DatasetParams,
     out: &Path,
@@ -184,4 +220,113 @@ pub fn write_dataset(
 
 fn step_ns() -> u64 {
     (crate::sim::scene::CONTROL_DT * 1e9).round() as u64
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sim::{SuiteConfig, SuiteModel};
+    use ata_common::dataset::DemoDataset;
+
+    #[test]
+    fn expert_solves_every_task_at_a_few_seeds() {
+        let mut env = Env::new(SuiteModel::new().unwrap(), SuiteConfig::default());
+        let expert = ExpertConfig::default();
+        for task in Task::all() {
+            for attempt in 0..3 {
+                let seed = episode_seed(task, 0, attempt);
+                let ep = run_expert(&mut env, task, seed, &expert, |_| {}).unwrap();
+                assert!(ep.success, "{task:?} seed {seed}");
+                assert_eq!(ep.observations.len(), ep.actions.len());
+                assert!(
+                    ep.actions
+                        .iter()
+                        .flatten()
+                        .all(|a| (-1.0..=1.0).contains(a))
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn dataset_round_trips_through_mcap() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("butter.mcap");
+        let mut env = Env::new(SuiteModel::new().unwrap(), SuiteConfig::default());
+        let task = Task::from_name("butter").unwrap();
+        let params = DatasetParams {
+            task,
+            count: 3,
+            seed: 9,
+            expert: ExpertConfig::default(),
+            scene_episodes: 1,
+            max_failures_in_a_row: 10,
+        };
+        let mut seen = Vec::new();
+        let stats = write_dataset(&mut env, &params, &path, |k| seen.push(k)).unwrap();
+        assert_eq!(stats.kept, 3);
+        assert_eq!(seen, vec![1, 2, 3]);
+
+        let ds = DemoDataset::read(&path).unwrap();
+        assert_eq!(ds.manifest.task.as_str(), "butter");
+        assert_eq!(
+            ds.manifest.instruction,
+            "pick up the butter and place it in the basket"
+        );
+        assert_eq!(ds.manifest.count, 3);
+        assert_eq!(ds.manifest.object_slots.len(), OBJECTS.len());
+        assert_eq!(ds.demos.len(), 3);
+        // Every demo replays from its recorded seed to the same records.
+        for demo in &ds.demos {
+            let ep = run_expert(
+                &mut env,
+                task,
+                demo.summary.episode_seed,
+                &params.expert,
+                |_| {},
+            )
+            .unwrap();
+            assert!(ep.success && demo.summary.success);
+            assert_eq!(ep.observations, demo.observations);
+            assert_eq!(ep.actions, demo.actions);
+            assert_eq!(demo.summary.length as usize, demo.actions.len());
+        }
+        // The scene of the first demo is in the file too, one update per
+        // observation plus the final state.
+        let messages = ata_common::mcap_io::read_all(&path).unwrap();
+        let scenes = messages.iter().filter(|m| m.topic == SCENE.name).count();
+        assert_eq!(scenes, ds.demos[0].actions.len() + 1);
+    }
+
+    #[test]
+    fn a_stuck_expert_is_an_error_not_a_hang() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut env = Env::new(
+            SuiteModel::new().unwrap(),
+            SuiteConfig {
+                horizon: 5,
+                ..SuiteConfig::default()
+            },
+        );
+        let params = DatasetParams {
+            task: Task::from_name("milk").unwrap(),
+            count: 1,
+            seed: 0,
+            expert: ExpertConfig::default(),
+            scene_episodes: 0,
+            max_failures_in_a_row: 3,
+        };
+        let err = write_dataset(&mut env, &params, &dir.path().join("x.mcap"), |_| {}).unwrap_err();
+        assert!(
+            matches!(
+                err,
+                DemosError::ExpertStuck {
+                    failures: 3,
+                    kept: 0,
+                    ..
+                }
+            ),
+            "{err}"
+        );
+    }
 }

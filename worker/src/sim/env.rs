@@ -282,14 +282,14 @@ impl Env {
                 .iter()
                 .map(|&(slot, spot)| (slot, spot, cfg.distractor_jitter)),
         );
-        for slot in 0..OBJECTS.len() {
+        for (slot, object) in OBJECTS.iter().enumerate() {
             let pose = match placements.iter().find(|p| p.0 == slot) {
                 Some(&(_, [x, y], jitter)) => {
                     self.present[slot] = true;
                     let p = [
                         x + rng.symmetric(jitter),
                         y + rng.symmetric(jitter),
-                        OBJECTS[slot].rest_height(),
+                        object.rest_height(),
                     ];
                     (p, quat_from_yaw(rng.symmetric(cfg.yaw_jitter)))
                 }
@@ -440,5 +440,134 @@ impl Env {
         let g = ids.gripper_dof;
         let lin = (v[g] * v[g] + v[g + 1] * v[g + 1] + v[g + 2] * v[g + 2]).sqrt();
         lin + ids.finger_dof.iter().map(|&d| v[d].abs()).sum::<f64>()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sim::objects::Family;
+
+    fn env() -> Env {
+        Env::new(SuiteModel::new().unwrap(), SuiteConfig::default())
+    }
+
+    #[test]
+    fn reset_is_deterministic_and_seed_dependent() {
+        let mut a = env();
+        let mut b = env();
+        let task = Task::from_name("butter").unwrap();
+        let oa = a.reset(task, 11);
+        let ob = b.reset(task, 11);
+        assert_eq!(oa, ob);
+        // A reset in between another episode changes nothing.
+        a.reset(Task::from_name("milk").unwrap(), 3);
+        a.step(&[0.3, 0.0, -0.5, 0.0, 0.0, 0.2, 1.0]).unwrap();
+        assert_eq!(a.reset(task, 11), oa);
+        assert_ne!(b.reset(task, 12), oa);
+    }
+
+    #[test]
+    fn scene_layout_follows_the_task() {
+        let mut e = env();
+        for task in Task::all() {
+            let obs = e.reset(task, 5);
+            let present: Vec<usize> = (0..OBJECTS.len())
+                .filter(|&s| obs.objects[s].present)
+                .collect();
+            assert_eq!(present.len(), 1 + super::super::suite::DISTRACTORS);
+            let target = obs.objects[task.target];
+            let spot = task.target_spot();
+            assert!(target.present);
+            assert!(
+                (target.pos[0] - spot[0]).abs() < 0.02 && (target.pos[1] - spot[1]).abs() < 0.02
+            );
+            // Settled on the table, not fallen over.
+            assert!(
+                (target.pos[2] - task.object().rest_height()).abs() < 0.005,
+                "{task:?} {target:?}"
+            );
+            assert!(!e.success());
+        }
+    }
+
+    #[test]
+    fn success_needs_the_target_inside_the_basket() {
+        let mut e = env();
+        let task = Task::from_name("milk").unwrap();
+        e.reset(task, 0);
+        let [bx, by] = e.basket_xy();
+        let h = task.object().rest_height();
+        // On the table beside the basket: no.
+        e.place_object(task.target, [bx + 0.15, by, h], [1.0, 0.0, 0.0, 0.0]);
+        assert!(!e.in_basket(task.target) && !e.success());
+        // High above the basket: no.
+        e.place_object(task.target, [bx, by, 0.3], [1.0, 0.0, 0.0, 0.0]);
+        assert!(!e.in_basket(task.target));
+        // Resting inside: yes, and it stays a success after a step.
+        e.place_object(
+            task.target,
+            [bx + 0.02, by - 0.01, BASKET_FLOOR + h],
+            [1.0, 0.0, 0.0, 0.0],
+        );
+        assert!(e.success());
+        let out = e.step(&[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0]).unwrap();
+        assert!(out.success && out.done);
+        // A distractor in the basket is not the task's success.
+        e.reset(task, 0);
+        let other = task.distractors()[0].0;
+        e.place_object(
+            other,
+            [bx, by, BASKET_FLOOR + OBJECTS[other].rest_height()],
+            [1.0, 0.0, 0.0, 0.0],
+        );
+        assert!(e.in_basket(other) && !e.success());
+    }
+
+    #[test]
+    fn actions_move_the_end_effector_by_their_scale() {
+        let mut e = env();
+        let start = e.reset(Task::from_name("ketchup").unwrap(), 1);
+        let mut obs = start.clone();
+        for _ in 0..4 {
+            obs = e.step(&[0.5, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0]).unwrap().obs;
+        }
+        let dx = obs.ee_pos[0] - start.ee_pos[0];
+        // Four steps of 2.5 cm, less the tracking lag of the weld.
+        assert!(dx > 0.08 && dx < 0.105, "moved {dx}");
+        assert!((obs.ee_pos[2] - start.ee_pos[2]).abs() < 0.01);
+        // Closing the gripper with nothing in it closes the fingers.
+        for _ in 0..10 {
+            obs = e.step(&[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]).unwrap().obs;
+        }
+        assert!(obs.fingers.iter().all(|&f| f < 0.003), "{:?}", obs.fingers);
+        assert!(e.gripper_speed() < 0.05);
+    }
+
+    #[test]
+    fn non_finite_actions_are_refused() {
+        let mut e = env();
+        e.reset(Task::from_name("milk").unwrap(), 0);
+        let err = e
+            .step(&[f64::NAN, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
+            .unwrap_err();
+        assert!(matches!(err, SimError::NonFiniteAction { .. }));
+    }
+
+    #[test]
+    fn object_sizes_follow_libero_families() {
+        for o in &OBJECTS {
+            let [x, y, z] = o.extents;
+            match o.family {
+                Family::Can => assert!((x - 0.06).abs() < 0.005 && (z - 0.075).abs() < 0.005),
+                Family::Carton => assert!((x - 0.053).abs() < 0.003 && (z - 0.12).abs() < 0.005),
+                Family::FlatBox => assert!(
+                    (z - 0.02).abs() < 0.003
+                        && (y - 0.045).abs() < 0.003
+                        && (x - 0.08).abs() < 0.005
+                ),
+                Family::Bottle => assert!((0.11..=0.14).contains(&z)),
+            }
+        }
     }
 }
