@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Tools the end-to-end tests use to check our files with other people's
 # readers: the `mcap` and `jsonschema` Python packages in .deps/venv, and
-# Foxglove's official SceneUpdate JSON schema from npm's @foxglove/schemas.
+# Foxglove's official SceneUpdate and CompressedImage JSON schemas from npm's
+# @foxglove/schemas; and Mesa's EGL for rendering image observations.
 # Idempotent.
 set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
@@ -14,15 +15,29 @@ if [ ! -f "$stamp" ]; then
   "$venv/bin/pip" install --quiet --disable-pip-version-check mcap==1.6.0 jsonschema==4.26.0
   touch "$stamp"
 fi
-schema="$deps/foxglove-schemas/SceneUpdate.json"
-if [ ! -f "$schema" ]; then
+# Offscreen rendering of image observations needs an EGL driver: Mesa's
+# software renderer where there is no GPU.
+if ! ldconfig -p | grep -q 'libEGL_mesa.so.0'; then
+  if command -v apt-get >/dev/null; then
+    echo "installing Mesa's EGL (libegl1 libegl-mesa0 libgl1-mesa-dri) for offscreen rendering" >&2
+    sudo_=""; [ "$(id -u)" = 0 ] || sudo_="sudo"
+    $sudo_ apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive $sudo_ apt-get install -y -qq libegl1 libegl-mesa0 libgl1-mesa-dri >/dev/null
+  else
+    echo "warning: no Mesa EGL found and no apt-get: image tests will fail; install libEGL and a Mesa EGL driver" >&2
+  fi
+fi
+schemas="$deps/foxglove-schemas"
+if [ ! -f "$schemas/CompressedImage.json" ]; then
   echo "fetching @foxglove/schemas@2.1.0 (Foxglove's official JSON schemas)" >&2
   tmp=$(mktemp -d)
   trap 'rm -rf "$tmp"' EXIT
   (cd "$tmp" && npm pack --silent @foxglove/schemas@2.1.0 >/dev/null && tar xzf foxglove-schemas-2.1.0.tgz)
-  mkdir -p "$deps/foxglove-schemas"
+  mkdir -p "$schemas"
   node -e '
     const s = require(process.argv[1] + "/package/dist/jsonschema/index.js");
-    require("fs").writeFileSync(process.argv[2], JSON.stringify(s.SceneUpdate, null, 1));
-  ' "$tmp" "$schema"
+    for (const name of ["SceneUpdate", "CompressedImage"]) {
+      require("fs").writeFileSync(process.argv[2] + "/" + name + ".json", JSON.stringify(s[name], null, 1));
+    }
+  ' "$tmp" "$schemas"
 fi

@@ -4,6 +4,8 @@
 //! - [`MANIFEST`] `/dataset/manifest`: once, first: what the file holds.
 //! - [`STEP`] `/demo/step`: one per control step: observation and action.
 //! - [`SUMMARY`] `/demo/summary`: one per demonstration, after its steps.
+//! - `/camera/agentview`, `/camera/eye_in_hand` (`foxglove.CompressedImage`,
+//!   PNG): with image observations, one per step, at the step's log time.
 //!
 //! Log times are simulated time laid end to end (demo after demo), not wall
 //! time, so the same dataset is the same bytes wherever it is made.
@@ -12,6 +14,10 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
+use base64::Engine as _;
+use base64::prelude::BASE64_STANDARD;
+
+use crate::foxglove::{CAMERAS, CompressedImage};
 use crate::ids::TaskId;
 use crate::mcap_io::{self, JsonWriter, McapIoError, Topic, WriterParams};
 
@@ -108,6 +114,9 @@ pub struct Demo {
     pub summary: DemoSummary,
     pub observations: Vec<ObservationRecord>,
     pub actions: Vec<[f32; 7]>,
+    /// Per step, the PNG bytes of each camera in `foxglove::CAMERA_NAMES`
+    /// order; empty when the dataset has no images.
+    pub images: Vec<[Vec<u8>; 2]>,
 }
 
 /// A whole dataset read back.
@@ -213,6 +222,8 @@ impl DemoDataset {
         let messages = mcap_io::read_all(path)?;
         let mut manifest: Option<DatasetManifest> = None;
         let mut open: Vec<(Vec<ObservationRecord>, Vec<[f32; 7]>)> = Vec::new();
+        // Camera images of the open demo, per camera, in step order.
+        let mut cameras: [Vec<Vec<u8>>; 2] = [Vec::new(), Vec::new()];
         let mut demos = Vec::new();
         let inconsistent = |demo: u32, problem: String| DatasetError::Inconsistent {
             path: path.to_owned(),
@@ -253,9 +264,41 @@ impl DemoDataset {
                     obs.push(s.obs);
                     actions.push(s.action);
                 }
+                t if CAMERAS.iter().any(|c| c.name == t) => {
+                    let k = CAMERAS.iter().position(|c| c.name == t).unwrap_or(0);
+                    let image: CompressedImage = message.decode(&CAMERAS[k])?;
+                    let png = BASE64_STANDARD.decode(image.data.as_bytes()).map_err(|e| {
+                        inconsistent(
+                            demos.len() as u32,
+                            format!("camera image is not base64: {e}"),
+                        )
+                    })?;
+                    cameras[k].push(png);
+                }
                 t if t == SUMMARY.name => {
                     let summary: DemoSummary = message.decode(&SUMMARY)?;
                     let (observations, actions) = open.pop().unwrap_or_default();
+                    let [agentview, eye_in_hand] = std::mem::take(&mut cameras);
+                    let with_images = !agentview.is_empty() || !eye_in_hand.is_empty();
+                    if with_images
+                        && (agentview.len() != observations.len()
+                            || eye_in_hand.len() != observations.len())
+                    {
+                        return Err(inconsistent(
+                            summary.demo,
+                            format!(
+                                "{} steps but {} and {} camera images",
+                                observations.len(),
+                                agentview.len(),
+                                eye_in_hand.len()
+                            ),
+                        ));
+                    }
+                    let images = agentview
+                        .into_iter()
+                        .zip(eye_in_hand)
+                        .map(|(a, e)| [a, e])
+                        .collect();
                     if summary.demo as usize != demos.len()
                         || summary.length as usize != observations.len()
                     {
@@ -272,6 +315,7 @@ impl DemoDataset {
                         summary,
                         observations,
                         actions,
+                        images,
                     });
                 }
                 // Other topics (a Foxglove scene) are for viewers, not for training.

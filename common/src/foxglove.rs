@@ -15,7 +15,35 @@ pub const SCENE: Topic = Topic {
     schema: include_str!("schemas/SceneUpdate.json"),
 };
 
-#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+/// The two camera topics of an image observation, in `CAMERA_NAMES` order.
+pub const CAMERAS: [Topic; 2] = [
+    Topic {
+        name: "/camera/agentview",
+        schema_name: "foxglove.CompressedImage",
+        schema: include_str!("schemas/CompressedImage.json"),
+    },
+    Topic {
+        name: "/camera/eye_in_hand",
+        schema_name: "foxglove.CompressedImage",
+        schema: include_str!("schemas/CompressedImage.json"),
+    },
+];
+
+/// Camera names (`frame_id` of the images), in `CAMERAS` order.
+pub const CAMERA_NAMES: [&str; 2] = ["agentview", "eye_in_hand"];
+
+/// `foxglove.CompressedImage`; in JSON the bytes are base64.
+#[derive(Debug, Clone, PartialEq, Serialize, serde::Deserialize)]
+pub struct CompressedImage {
+    pub timestamp: Time,
+    pub frame_id: String,
+    /// Base64 of the encoded image.
+    pub data: String,
+    /// `png`.
+    pub format: String,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, serde::Deserialize)]
 pub struct Time {
     pub sec: u32,
     pub nsec: u32,

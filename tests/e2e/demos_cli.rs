@@ -85,8 +85,8 @@ fn datasets_read_back_with_the_mcap_python_package_and_foxglove_schema() {
         Command::new(test_tool("venv/bin/python"))
             .arg(workspace_root().join("tests/python/check_mcap.py"))
             .arg(&path)
-            .arg("--scene-schema")
-            .arg(test_tool("foxglove-schemas/SceneUpdate.json"))
+            .arg("--foxglove-schemas")
+            .arg(test_tool("foxglove-schemas"))
             .args(["--expect-demos", "2"]),
         LIMIT,
     );
@@ -101,6 +101,37 @@ fn datasets_read_back_with_the_mcap_python_package_and_foxglove_schema() {
         stdout.starts_with("ok") && stdout.contains("\"/scene\""),
         "{stdout}"
     );
+}
+
+#[test]
+fn image_datasets_carry_png_frames_foxglove_accepts() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("ketchup.mcap");
+    let out = run(
+        worker()
+            .args([
+                "demos", "--task", "ketchup", "--count", "1", "--images", "rgb", "--out",
+            ])
+            .arg(&path),
+        LIMIT,
+    );
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let check = run(
+        Command::new(test_tool("venv/bin/python"))
+            .arg(workspace_root().join("tests/python/check_mcap.py"))
+            .arg(&path)
+            .arg("--foxglove-schemas")
+            .arg(test_tool("foxglove-schemas"))
+            .args(["--expect-demos", "1", "--expect-images"]),
+        LIMIT,
+    );
+    assert!(
+        check.status.success(),
+        "python check failed:\n{}{}",
+        text(&check.stdout),
+        text(&check.stderr)
+    );
+    assert!(text(&check.stdout).contains("\"/camera/eye_in_hand\""));
 }
 
 #[test]

@@ -1,19 +1,23 @@
 """Reads an ata MCAP file with the `mcap` Python package, with no ata code,
 and checks what a consumer relies on.
 
-Usage: check_mcap.py FILE [--scene-schema SCENEUPDATE_JSON] [--expect-demos N]
+Usage: check_mcap.py FILE [--foxglove-schemas DIR] [--expect-demos N] [--expect-images]
 
 - every channel is JSON-encoded with a jsonschema schema, and every message
   validates against its channel's schema;
-- with --scene-schema, every foxglove.SceneUpdate message also validates
-  against Foxglove's official JSON schema (from @foxglove/schemas);
+- with --foxglove-schemas DIR, every foxglove.X message also validates
+  against Foxglove's official JSON schema DIR/X.json (from @foxglove/schemas),
+  and every foxglove.CompressedImage decodes as a 128x128 PNG;
 - a demonstration dataset has a manifest, steps numbered 0.. per demo, and a
   summary per demo; with --expect-demos, exactly N of them.
 Prints a one-line summary; exits non-zero with the reason on any failure.
 """
 
 import argparse
+import base64
 import json
+import os
+import struct
 import sys
 from collections import Counter, defaultdict
 
@@ -24,14 +28,16 @@ from mcap.reader import make_reader
 def main() -> int:
     ap = argparse.ArgumentParser()
     ap.add_argument("file")
-    ap.add_argument("--scene-schema")
+    ap.add_argument("--foxglove-schemas")
     ap.add_argument("--expect-demos", type=int)
+    ap.add_argument("--expect-images", action="store_true")
     args = ap.parse_args()
 
-    official = None
-    if args.scene_schema:
-        with open(args.scene_schema) as f:
-            official = jsonschema.Draft7Validator(json.load(f))
+    official = {}
+    if args.foxglove_schemas:
+        for name in ("SceneUpdate", "CompressedImage"):
+            with open(os.path.join(args.foxglove_schemas, name + ".json")) as f:
+                official["foxglove." + name] = jsonschema.Draft7Validator(json.load(f))
 
     validators = {}
     topics = Counter()
@@ -48,8 +54,13 @@ def main() -> int:
             doc = json.loads(message.data)
             validators[schema.id].validate(doc)
             topics[channel.topic] += 1
-            if schema.name == "foxglove.SceneUpdate" and official is not None:
-                official.validate(doc)
+            if schema.name in official:
+                official[schema.name].validate(doc)
+            if schema.name == "foxglove.CompressedImage" and official:
+                png = base64.b64decode(doc["data"])
+                # PNG signature, then the IHDR chunk: width and height.
+                if png[:8] != b"\x89PNG\r\n\x1a\n" or struct.unpack(">II", png[16:24]) != (128, 128):
+                    raise SystemExit(f"{channel.topic}: not a 128x128 PNG")
             if channel.topic == "/dataset/manifest":
                 manifest = doc
             elif channel.topic == "/demo/step":
@@ -67,6 +78,10 @@ def main() -> int:
                 raise SystemExit(f"demo {demo}: steps out of order")
             if summaries[demo]["length"] != len(numbers):
                 raise SystemExit(f"demo {demo}: summary length {summaries[demo]['length']}, {len(numbers)} steps")
+        if args.expect_images:
+            for cam in ("/camera/agentview", "/camera/eye_in_hand"):
+                if topics[cam] != topics["/demo/step"]:
+                    raise SystemExit(f"{topics[cam]} images on {cam} for {topics['/demo/step']} steps")
         if args.expect_demos is not None and manifest["count"] != args.expect_demos:
             raise SystemExit(f"{manifest['count']} demos, expected {args.expect_demos}")
     print("ok", json.dumps(dict(sorted(topics.items()))))

@@ -35,7 +35,7 @@ struct Recorded {
 
 pub fn sim(args: &SimBenchArgs) -> anyhow::Result<()> {
     let suite = SuiteModel::new().context("while building the suite")?;
-    let mut env = Env::new(suite.clone(), SuiteConfig::default());
+    let mut env = Env::new(suite.clone(), SuiteConfig::default())?;
     let expert = ExpertConfig::default();
     let tasks: Vec<Task> = Task::all().collect();
 
@@ -59,7 +59,7 @@ pub fn sim(args: &SimBenchArgs) -> anyhow::Result<()> {
 
     // The commands each action becomes, for the raw loop to replay.
     for ep in &mut episodes {
-        env.reset(ep.task, ep.seed);
+        env.reset(ep.task, ep.seed)?;
         for a in &ep.actions {
             let c = env.command(a)?;
             env.apply(&c);
@@ -73,7 +73,7 @@ pub fn sim(args: &SimBenchArgs) -> anyhow::Result<()> {
     for _ in 0..args.rounds {
         let mut t_env = 0.0;
         for ep in &episodes {
-            env.reset(ep.task, ep.seed);
+            env.reset(ep.task, ep.seed)?;
             let t = Instant::now();
             for a in &ep.actions {
                 std::hint::black_box(env.step(a)?);
@@ -84,7 +84,7 @@ pub fn sim(args: &SimBenchArgs) -> anyhow::Result<()> {
 
         let mut t_raw = 0.0;
         for ep in &episodes {
-            env.reset(ep.task, ep.seed);
+            env.reset(ep.task, ep.seed)?;
             let t = Instant::now();
             raw_replay(&mut env, &ep.commands);
             t_raw += t.elapsed().as_secs_f64();

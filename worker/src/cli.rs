@@ -10,7 +10,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use crate::demos::{DatasetParams, episode_seed, run_expert, write_dataset};
 use ata_common::dataset::DemoDataset;
 
-use crate::sim::{Env, ExpertConfig, SuiteConfig, SuiteModel, Task};
+use crate::sim::{Env, ExpertConfig, ImageObs, SuiteConfig, SuiteModel, Task};
 
 /// The ata worker: runs the simulated suite, its scripted expert, and (in
 /// later versions) the training, evaluation and affinity jobs of a run.
@@ -86,6 +86,10 @@ pub struct DemosArgs {
     /// scene on `/scene`, to watch in Foxglove.
     #[arg(long, default_value_t = 0)]
     pub scene: u32,
+    /// Image observations: `rgb` adds 128x128 agentview and eye-in-hand
+    /// images (PNG on `/camera/...`), rendered offscreen through EGL.
+    #[arg(long, value_enum, default_value = "off")]
+    pub images: ImageObs,
 }
 
 #[derive(Debug, Subcommand)]
@@ -136,7 +140,7 @@ fn tasks(name: Option<&str>) -> anyhow::Result<Vec<Task>> {
 fn check(args: &CheckArgs) -> anyhow::Result<()> {
     let tasks = tasks(args.task.as_deref())?;
     let suite = SuiteModel::new().context("while building the suite")?;
-    let mut env = Env::new(suite, SuiteConfig::default());
+    let mut env = Env::new(suite, SuiteConfig::default())?;
     let expert = ExpertConfig::default();
     let bar = ProgressBar::new(tasks.len() as u64 * args.episodes).with_style(
         ProgressStyle::with_template("{bar:30} {pos}/{len} episodes  {msg}  eta {eta}")
@@ -195,7 +199,11 @@ fn demos(args: &DemosArgs) -> anyhow::Result<()> {
         bail!("--count must be at least 1");
     }
     let suite = SuiteModel::new().context("while building the suite")?;
-    let mut env = Env::new(suite, SuiteConfig::default());
+    let config = SuiteConfig {
+        images: args.images,
+        ..SuiteConfig::default()
+    };
+    let mut env = Env::new(suite, config)?;
     let params = DatasetParams {
         task,
         count: args.count,

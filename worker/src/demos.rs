@@ -6,11 +6,14 @@ use ata_common::dataset::{
     DatasetError, DatasetManifest, DatasetWriter, DemoStep, DemoSummary, FORMAT_VERSION,
     ObservationRecord,
 };
-use ata_common::foxglove::SCENE;
+use ata_common::foxglove::{CAMERA_NAMES, CAMERAS, CompressedImage, SCENE, Time};
 use ata_common::seed::{derive_index, derive_seed};
+use base64::Engine as _;
+use base64::prelude::BASE64_STANDARD;
 
-use crate::sim::{Env, Expert, ExpertConfig, OBJECTS, SimError, Task};
-use crate::viz::SceneRecorder;
+use crate::sim::scene::IMAGE_SIZE;
+use crate::sim::{Env, Expert, ExpertConfig, Images, OBJECTS, SimError, Task};
+use crate::viz::{SceneRecorder, encode_png};
 
 /// One expert episode, successful or not.
 #[derive(Debug, Clone, PartialEq)]
@@ -18,6 +21,8 @@ pub struct Episode {
     pub seed: u64,
     pub observations: Vec<ObservationRecord>,
     pub actions: Vec<[f32; 7]>,
+    /// Camera images of each step's observation (empty without images).
+    pub images: Vec<Images>,
     pub success: bool,
     /// Times the expert lost its grasp and started over.
     pub retries: u32,
@@ -43,15 +48,17 @@ pub fn run_expert(
     expert: &ExpertConfig,
     mut on_step: impl FnMut(&Env),
 ) -> Result<Episode, SimError> {
-    let mut obs = env.reset(task, seed);
+    let mut obs = env.reset(task, seed)?;
     on_step(env);
     // The expert's noise stream is separate from the scene's randomisation.
     let mut policy = Expert::new(expert.clone(), derive_seed(seed, &["expert"]));
     let mut observations = Vec::new();
     let mut actions = Vec::new();
+    let mut images = Vec::new();
     let success = loop {
         let action = policy.act(env, &obs);
         observations.push(obs.record());
+        images.extend(obs.images.take());
         actions.push(action.map(|a| a as f32));
         let outcome = env.step(&action)?;
         on_step(env);
@@ -64,6 +71,7 @@ pub fn run_expert(
         seed,
         observations,
         actions,
+        images,
         success,
         retries: policy.retries(),
     })
@@ -98,6 +106,8 @@ pub enum DemosError {
     Sim(#[from] SimError),
     #[error(transparent)]
     Dataset(#[from] DatasetError),
+    #[error("cannot encode a camera image as PNG")]
+    Png(#[from] png::EncodingError),
     #[error("cannot move the finished dataset {from} to {to}")]
     Rename {
         from: std::path::PathBuf,
@@ -194,6 +204,9 @@ fn write_dataset_to(
             .zip(&episode.actions)
             .enumerate()
         {
+            if let Some(images) = episode.images.get(step) {
+                write_images(&mut writer, images)?;
+            }
             writer.step(&DemoStep {
                 demo,
                 step: step as u32,
@@ -218,6 +231,25 @@ fn write_dataset_to(
     Ok(stats)
 }
 
+/// Both cameras of one step, as PNG `foxglove.CompressedImage`s at the
+/// step's log time.
+fn write_images(writer: &mut DatasetWriter, images: &Images) -> Result<(), DemosError> {
+    let now = writer.clock_ns();
+    for (k, rgb) in [&images.agentview, &images.eye_in_hand]
+        .into_iter()
+        .enumerate()
+    {
+        let message = CompressedImage {
+            timestamp: Time::from_ns(now),
+            frame_id: CAMERA_NAMES[k].to_owned(),
+            data: BASE64_STANDARD.encode(encode_png(rgb, IMAGE_SIZE)?),
+            format: "png".to_owned(),
+        };
+        writer.write_other(&CAMERAS[k], now, &message)?;
+    }
+    Ok(())
+}
+
 fn step_ns() -> u64 {
     (crate::sim::scene::CONTROL_DT * 1e9).round() as u64
 }
@@ -230,7 +262,7 @@ mod tests {
 
     #[test]
     fn expert_solves_every_task_at_a_few_seeds() {
-        let mut env = Env::new(SuiteModel::new().unwrap(), SuiteConfig::default());
+        let mut env = Env::new(SuiteModel::new().unwrap(), SuiteConfig::default()).unwrap();
         let expert = ExpertConfig::default();
         for task in Task::all() {
             for attempt in 0..3 {
@@ -252,7 +284,7 @@ mod tests {
     fn dataset_round_trips_through_mcap() {
         let dir = tempfile::tempdir().unwrap();
         let path = dir.path().join("butter.mcap");
-        let mut env = Env::new(SuiteModel::new().unwrap(), SuiteConfig::default());
+        let mut env = Env::new(SuiteModel::new().unwrap(), SuiteConfig::default()).unwrap();
         let task = Task::from_name("butter").unwrap();
         let params = DatasetParams {
             task,
@@ -307,7 +339,8 @@ mod tests {
                 horizon: 5,
                 ..SuiteConfig::default()
             },
-        );
+        )
+        .unwrap();
         let params = DatasetParams {
             task: Task::from_name("milk").unwrap(),
             count: 1,

@@ -10,6 +10,18 @@ use crate::sim::Env;
 use crate::sim::math::quat_from_mat;
 use crate::sim::scene::FLOOR_Z;
 
+/// PNG bytes of a square RGB image (deterministic: same pixels, same bytes).
+pub fn encode_png(rgb: &[u8], size: usize) -> Result<Vec<u8>, png::EncodingError> {
+    let mut out = Vec::new();
+    let mut encoder = png::Encoder::new(&mut out, size as u32, size as u32);
+    encoder.set_color(png::ColorType::Rgb);
+    encoder.set_depth(png::BitDepth::Eight);
+    let mut writer = encoder.write_header()?;
+    writer.write_image_data(rgb)?;
+    writer.finish()?;
+    Ok(out)
+}
+
 /// Collects the scene of one episode, or nothing when disabled.
 #[derive(Debug)]
 pub struct SceneRecorder {

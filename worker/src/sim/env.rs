@@ -9,8 +9,9 @@ use mujoco_rs::prelude::*;
 
 use super::math::{Quat, Vec3, quat_from_rotvec, quat_from_yaw, quat_mul, quat_normalize};
 use super::objects::OBJECTS;
+use super::render::{Cameras, Images, RenderError};
 use super::scene::{self, BASKET_FLOOR, BASKET_INNER, CONTROL_DT, FINGER_OPEN, TIMESTEP};
-use super::suite::{BASKET_XY, SuiteConfig, Task};
+use super::suite::{BASKET_XY, ImageObs, SuiteConfig, Task};
 
 /// Metres moved by a translation action of 1.0 in one control step.
 pub const POS_SCALE: f64 = 0.05;
@@ -37,6 +38,8 @@ pub enum SimError {
     MissingElement { kind: &'static str, name: String },
     #[error("action {action:?} is not finite")]
     NonFiniteAction { action: [f64; 7] },
+    #[error(transparent)]
+    Render(#[from] RenderError),
 }
 
 /// Indices into the compiled model, looked up once by name.
@@ -141,6 +144,8 @@ pub struct Observation {
     pub ee_quat: Quat,
     pub fingers: [f64; 2],
     pub objects: Vec<ObjectState>,
+    /// Camera images, when the suite is configured for them.
+    pub images: Option<Images>,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -200,6 +205,7 @@ pub struct Env {
     present: [bool; OBJECTS.len()],
     basket_xy: [f64; 2],
     step: u32,
+    cameras: Option<Cameras>,
 }
 
 impl std::fmt::Debug for Env {
@@ -212,9 +218,15 @@ impl std::fmt::Debug for Env {
 }
 
 impl Env {
-    pub fn new(suite: Arc<SuiteModel>, config: SuiteConfig) -> Self {
+    /// An environment; with image observations configured, this opens its
+    /// offscreen renderer and fails if no OpenGL context can be had.
+    pub fn new(suite: Arc<SuiteModel>, config: SuiteConfig) -> Result<Self, SimError> {
         let data = MjData::new(suite.model.clone());
-        Self {
+        let cameras = match config.images {
+            ImageObs::Off => None,
+            ImageObs::Rgb => Some(Cameras::new(&suite.model)?),
+        };
+        Ok(Self {
             suite,
             data,
             config,
@@ -222,7 +234,8 @@ impl Env {
             present: [false; OBJECTS.len()],
             basket_xy: BASKET_XY,
             step: 0,
-        }
+            cameras,
+        })
     }
 
     pub fn config(&self) -> &SuiteConfig {
@@ -261,7 +274,7 @@ impl Env {
     }
 
     /// Starts an episode of `task`; everything random comes from `seed`.
-    pub fn reset(&mut self, task: Task, seed: u64) -> Observation {
+    pub fn reset(&mut self, task: Task, seed: u64) -> Result<Observation, SimError> {
         let ids = self.suite.ids.clone();
         let cfg = self.config.clone();
         let mut rng = Rng::new(seed);
@@ -368,7 +381,7 @@ impl Env {
         self.step += 1;
         let success = self.success();
         Ok(StepOutcome {
-            obs: self.observe(),
+            obs: self.observe()?,
             success,
             done: success || self.step >= self.config.horizon,
         })
@@ -403,7 +416,19 @@ impl Env {
         self.in_basket(self.task.target) && !self.touching_gripper(self.task.target)
     }
 
-    pub fn observe(&self) -> Observation {
+    /// The observation of the current state (rendering images if configured).
+    pub fn observe(&mut self) -> Result<Observation, SimError> {
+        let images = match &mut self.cameras {
+            Some(cameras) => Some(cameras.render(&mut self.data)?),
+            None => None,
+        };
+        Ok(Observation {
+            images,
+            ..self.observe_state()
+        })
+    }
+
+    fn observe_state(&self) -> Observation {
         let ids = &self.suite.ids;
         let xpos = self.data.xpos();
         let xquat = self.data.xquat();
@@ -429,6 +454,7 @@ impl Env {
                     }
                 })
                 .collect(),
+            images: None,
         }
     }
 
@@ -449,7 +475,7 @@ mod tests {
     use crate::sim::objects::Family;
 
     fn env() -> Env {
-        Env::new(SuiteModel::new().unwrap(), SuiteConfig::default())
+        Env::new(SuiteModel::new().unwrap(), SuiteConfig::default()).unwrap()
     }
 
     #[test]
@@ -457,21 +483,21 @@ mod tests {
         let mut a = env();
         let mut b = env();
         let task = Task::from_name("butter").unwrap();
-        let oa = a.reset(task, 11);
-        let ob = b.reset(task, 11);
+        let oa = a.reset(task, 11).unwrap();
+        let ob = b.reset(task, 11).unwrap();
         assert_eq!(oa, ob);
         // A reset in between another episode changes nothing.
-        a.reset(Task::from_name("milk").unwrap(), 3);
+        a.reset(Task::from_name("milk").unwrap(), 3).unwrap();
         a.step(&[0.3, 0.0, -0.5, 0.0, 0.0, 0.2, 1.0]).unwrap();
-        assert_eq!(a.reset(task, 11), oa);
-        assert_ne!(b.reset(task, 12), oa);
+        assert_eq!(a.reset(task, 11).unwrap(), oa);
+        assert_ne!(b.reset(task, 12).unwrap(), oa);
     }
 
     #[test]
     fn scene_layout_follows_the_task() {
         let mut e = env();
         for task in Task::all() {
-            let obs = e.reset(task, 5);
+            let obs = e.reset(task, 5).unwrap();
             let present: Vec<usize> = (0..OBJECTS.len())
                 .filter(|&s| obs.objects[s].present)
                 .collect();
@@ -495,7 +521,7 @@ mod tests {
     fn success_needs_the_target_inside_the_basket() {
         let mut e = env();
         let task = Task::from_name("milk").unwrap();
-        e.reset(task, 0);
+        e.reset(task, 0).unwrap();
         let [bx, by] = e.basket_xy();
         let h = task.object().rest_height();
         // On the table beside the basket: no.
@@ -514,7 +540,7 @@ mod tests {
         let out = e.step(&[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0]).unwrap();
         assert!(out.success && out.done);
         // A distractor in the basket is not the task's success.
-        e.reset(task, 0);
+        e.reset(task, 0).unwrap();
         let other = task.distractors()[0].0;
         e.place_object(
             other,
@@ -527,7 +553,7 @@ mod tests {
     #[test]
     fn actions_move_the_end_effector_by_their_scale() {
         let mut e = env();
-        let start = e.reset(Task::from_name("ketchup").unwrap(), 1);
+        let start = e.reset(Task::from_name("ketchup").unwrap(), 1).unwrap();
         let mut obs = start.clone();
         for _ in 0..4 {
             obs = e.step(&[0.5, 0.0, 0.0, 0.0, 0.0, 0.0, -1.0]).unwrap().obs;
@@ -547,7 +573,7 @@ mod tests {
     #[test]
     fn non_finite_actions_are_refused() {
         let mut e = env();
-        e.reset(Task::from_name("milk").unwrap(), 0);
+        e.reset(Task::from_name("milk").unwrap(), 0).unwrap();
         let err = e
             .step(&[f64::NAN, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])
             .unwrap_err();

@@ -4,10 +4,12 @@ pub mod env;
 pub mod expert;
 pub mod math;
 pub mod objects;
+pub mod render;
 pub mod scene;
 pub mod suite;
 
 pub use env::{Env, Observation, SimError, StepOutcome, SuiteModel};
 pub use expert::{Expert, ExpertConfig};
 pub use objects::{OBJECTS, ObjectSpec};
-pub use suite::{SuiteConfig, SuiteError, Task};
+pub use render::{Images, RenderError};
+pub use suite::{ImageObs, SuiteConfig, SuiteError, Task};

@@ -124,6 +124,7 @@ pub fn mjcf() -> String {
     <!-- Shadows and multisampling off: 50x faster under Mesa's software renderer. -->
     <quality shadowsize="0" offsamples="0"/>
     <global offwidth="{IMAGE_SIZE}" offheight="{IMAGE_SIZE}"/>
+    <headlight ambient="0.35 0.35 0.35" diffuse="0.5 0.5 0.5"/>
   </visual>
   <default>
     <geom friction="1 0.005 0.0001" solref="0.005 1"/>
@@ -153,8 +154,10 @@ pub fn mjcf() -> String {
       <freejoint name="gripper_joint"/>
       <inertial pos="0 0 0.09" mass="0.5" diaginertia="0.002 0.002 0.002"/>
       <geom name="palm" type="box" size="0.015 0.06 0.012" pos="0 0 0.102" rgba="0.2 0.2 0.22 1"/>
-      <camera name="eye_in_hand" pos="0.06 0 0.13" xyaxes="0 -1 0 0.7 0 0.7" fovy="75"/>
-      <site name="ee" size="0.004" rgba="1 0 0 1"/>
+      <!-- Behind the palm, looking down at the point between the fingertips. -->
+      <camera name="eye_in_hand" pos="-0.05 0 0.12" xyaxes="0 -1 0 0.923 0 0.385" fovy="75"/>
+      <!-- Group 4: not drawn in camera images by default. -->
+      <site name="ee" size="0.004" rgba="1 0 0 1" group="4"/>
       <body name="finger_left" gravcomp="1">
         <joint name="finger_left" type="slide" axis="0 1 0" range="0 {FINGER_OPEN}" damping="8"/>
         <inertial pos="0 0.005 0.04" mass="0.05" diaginertia="2e-5 2e-5 2e-5"/>

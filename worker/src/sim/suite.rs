@@ -30,6 +30,17 @@ pub struct SuiteConfig {
     pub distractor_jitter: f64,
     /// Half-width of the uniform jitter of every object's yaw, radians.
     pub yaw_jitter: f64,
+    /// Whether observations carry camera images.
+    pub images: ImageObs,
+}
+
+/// Image observations: off, or RGB from the agentview and eye-in-hand
+/// cameras (128 x 128).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum ImageObs {
+    Off,
+    Rgb,
 }
 
 impl Default for SuiteConfig {
@@ -40,6 +51,7 @@ impl Default for SuiteConfig {
             target_jitter: 0.01,
             distractor_jitter: 0.01,
             yaw_jitter: 0.15,
+            images: ImageObs::Off,
         }
     }
 }
