@@ -18,3 +18,4 @@ pub mod ids;
 pub mod mcap_io;
 pub mod rng;
 pub mod seed;
+pub mod stats;

@@ -125,3 +125,187 @@ fn raw_replay(env: &mut Env, commands: &[Command]) {
         }
     }
 }
+
+#[derive(Debug, clap::Args)]
+pub struct TrainBenchArgs {
+    /// Model size: small or paper.
+    #[arg(long, default_value = "small")]
+    pub size: String,
+    #[arg(long, default_value_t = 32)]
+    pub batch_size: usize,
+    /// Timed training steps (after 10 warm-up steps) on each side.
+    #[arg(long, default_value_t = 200)]
+    pub steps: usize,
+    /// Python with PyTorch installed (the reference side).
+    #[arg(long, default_value = "python3")]
+    pub python: std::path::PathBuf,
+}
+
+/// Training samples per second of the burn model and of the same
+/// architecture in PyTorch (`bench/torch_bc.py`), same batch and sizes,
+/// same thread count, in one run.
+pub fn train(args: &TrainBenchArgs) -> anyhow::Result<()> {
+    use crate::policy::ModelConfig;
+    use crate::policy::features::{ACTION_DIM, PROPRIO_DIM};
+    use crate::policy::model::PolicyInput;
+    use crate::policy::training::init_model;
+    use burn::optim::{AdamWConfig, GradientsParams};
+    use burn::prelude::*;
+
+    let Some(cfg) = ModelConfig::named(&args.size) else {
+        anyhow::bail!(
+            "unknown model size {:?}; known sizes: small, paper",
+            args.size
+        );
+    };
+    let threads = rayon::current_num_threads();
+    let device = Device::flex().autodiff();
+    let mut model = init_model(&cfg, 0, &device);
+    let mut optim = AdamWConfig::new().with_weight_decay(1e-4).init();
+    let (b, t) = (args.batch_size, cfg.window);
+    let mut rng = ata_common::rng::Rng::new(0);
+    let mut random = |n: usize| -> Vec<f32> { (0..n).map(|_| rng.normal() as f32).collect() };
+    let ins = random(b * t * cfg.instruction_dim);
+    let pro = random(b * t * PROPRIO_DIM);
+    let obj = random(b * t * cfg.object_dim);
+    let act: Vec<f32> = random(b * t * ACTION_DIM)
+        .into_iter()
+        .map(|x| x.tanh())
+        .collect();
+    let mut step = |model: BcModel| -> BcModel {
+        let input = PolicyInput {
+            instruction: Tensor::from_data(
+                TensorData::new(ins.clone(), [b, t, cfg.instruction_dim]),
+                &device,
+            ),
+            proprio: Tensor::from_data(TensorData::new(pro.clone(), [b, t, PROPRIO_DIM]), &device),
+            objects: Tensor::from_data(
+                TensorData::new(obj.clone(), [b, t, cfg.object_dim]),
+                &device,
+            ),
+        };
+        let actions = Tensor::from_data(TensorData::new(act.clone(), [b, t, ACTION_DIM]), &device);
+        let loss = model.forward(input).nll(actions);
+        let grads = GradientsParams::from_grads(loss.backward(), &model);
+        optim.step(1e-4, model, grads)
+    };
+    for _ in 0..10 {
+        model = step(model);
+    }
+    let start = Instant::now();
+    for _ in 0..args.steps {
+        model = step(model);
+    }
+    // Reading one weight back waits for every queued operation.
+    let _ = crate::policy::Checkpoint::from_model(&model, &cfg)?;
+    let burn_rate = (args.steps * b) as f64 / start.elapsed().as_secs_f64();
+
+    let script = concat!(env!("CARGO_MANIFEST_DIR"), "/../bench/torch_bc.py");
+    let out = std::process::Command::new(&args.python)
+        .arg(script)
+        .arg("--config")
+        .arg(serde_json::to_string(&cfg)?)
+        .args([
+            "--batch",
+            &b.to_string(),
+            "--steps",
+            &args.steps.to_string(),
+            "--threads",
+            &threads.to_string(),
+        ])
+        .env("OMP_WAIT_POLICY", "PASSIVE")
+        .output()
+        .with_context(|| format!("while running {} {script}", args.python.display()))?;
+    if !out.status.success() {
+        anyhow::bail!(
+            "the PyTorch side failed: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    let reply: serde_json::Value = serde_json::from_slice(&out.stdout).with_context(|| {
+        format!(
+            "while reading the PyTorch side's output {:?}",
+            String::from_utf8_lossy(&out.stdout)
+        )
+    })?;
+    let torch_rate = reply["samples_per_second"].as_f64().unwrap_or(f64::NAN);
+    println!(
+        "model {} ({} parameters), batch {b}, window {t}, {} timed steps, {threads} thread(s)",
+        args.size,
+        crate::policy::Checkpoint::from_model(&model, &cfg)?.num_params(),
+        args.steps
+    );
+    println!("burn flex:        {burn_rate:>10.0} samples/s");
+    println!(
+        "PyTorch {:<8} {torch_rate:>10.0} samples/s",
+        reply["torch"].as_str().unwrap_or("?")
+    );
+    println!("ratio burn/torch: {:>10.3}", burn_rate / torch_rate);
+    Ok(())
+}
+
+type BcModel = crate::policy::model::BcTransformer;
+
+#[derive(Debug, clap::Args)]
+pub struct EvalBenchArgs {
+    /// Checkpoint to roll out (default: an untrained small model, whose
+    /// episodes all run to the horizon).
+    #[arg(long)]
+    pub checkpoint: Option<std::path::PathBuf>,
+    #[arg(long, default_value = "milk")]
+    pub task: String,
+    /// Episodes on each side.
+    #[arg(long, default_value_t = 20)]
+    pub trials: u32,
+    /// Episode horizon in control steps.
+    #[arg(long, default_value_t = 100)]
+    pub horizon: u32,
+}
+
+/// The same episodes evaluated with all environments batched into one
+/// forward per step, and one environment at a time.
+pub fn eval(args: &EvalBenchArgs) -> anyhow::Result<()> {
+    use crate::policy::rollout::{EvalSpec, evaluate};
+    use crate::policy::{Checkpoint, ModelConfig};
+
+    let task = Task::from_name(&args.task)?;
+    let device = burn::prelude::Device::flex();
+    let (model, cfg) = match &args.checkpoint {
+        Some(path) => {
+            let bytes =
+                std::fs::read(path).with_context(|| format!("while reading {}", path.display()))?;
+            let ckpt = Checkpoint::from_bytes(&bytes)?;
+            (ckpt.build(&device)?, ckpt.model)
+        }
+        None => {
+            let cfg = ModelConfig::small();
+            (crate::policy::training::init_model(&cfg, 0, &device), cfg)
+        }
+    };
+    let suite = SuiteModel::new()?;
+    let suite_config = SuiteConfig {
+        horizon: args.horizon,
+        ..SuiteConfig::default()
+    };
+    let mut rates = Vec::new();
+    for batch in [args.trials, 1] {
+        let spec = EvalSpec {
+            trials: args.trials,
+            batch,
+            ..EvalSpec::default()
+        };
+        let start = Instant::now();
+        let report = evaluate(&model, &cfg, &device, &suite, &suite_config, task, &spec)?;
+        let secs = start.elapsed().as_secs_f64();
+        let steps: u32 = report.lengths.iter().sum();
+        println!(
+            "batch {batch:>3}: {} episodes, {steps} steps, {} successes, {secs:.2} s, {:.2} episodes/s",
+            args.trials,
+            report.successes,
+            f64::from(args.trials) / secs
+        );
+        rates.push(f64::from(args.trials) / secs);
+    }
+    println!("ratio batched/one-at-a-time: {:.2}", rates[0] / rates[1]);
+    Ok(())
+}

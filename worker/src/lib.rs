@@ -4,5 +4,6 @@
 pub mod bench;
 pub mod cli;
 pub mod demos;
+pub mod policy;
 pub mod sim;
 pub mod viz;

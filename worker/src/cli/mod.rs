@@ -1,4 +1,7 @@
-//! The `ata-worker` command line: suite inspection, demonstrations, benchmarks.
+//! The `ata-worker` command line: suite inspection, demonstrations, the
+//! policy's train and eval jobs, benchmarks.
+
+pub mod policy;
 
 use std::path::PathBuf;
 use std::time::Instant;
@@ -17,6 +20,9 @@ use crate::sim::{Env, ExpertConfig, ImageObs, SuiteConfig, SuiteModel, Task};
 #[derive(Debug, Parser)]
 #[command(name = "ata-worker", version)]
 pub struct Args {
+    /// Threads for the CPU backend's pool (default: all cores).
+    #[arg(long, global = true)]
+    pub threads: Option<usize>,
     #[command(subcommand)]
     pub command: Command,
 }
@@ -30,6 +36,11 @@ pub enum Command {
     },
     /// Write N successful expert demonstrations of one task to an MCAP file.
     Demos(DemosArgs),
+    /// Train the BC-Transformer on demonstration files (from scratch or
+    /// from a checkpoint); write a checkpoint.
+    Train(policy::TrainArgs),
+    /// Roll a checkpoint out in the suite and report its success rate.
+    Eval(policy::EvalArgs),
     /// Read a demonstration dataset back, check its structure, and print a
     /// summary.
     Inspect {
@@ -97,6 +108,11 @@ pub enum BenchCommand {
     /// Physics steps per second of the environment against a raw MuJoCo
     /// loop on the same compiled model, and demonstrations per second.
     Sim(crate::bench::SimBenchArgs),
+    /// Training samples per second: burn against the same model in PyTorch
+    /// (bench/torch_bc.py), same batch, sizes and threads.
+    Train(crate::bench::TrainBenchArgs),
+    /// Closed-loop evaluation: batched environments against one at a time.
+    Eval(crate::bench::EvalBenchArgs),
 }
 
 /// Installs the `RUST_LOG`-filtered tracing subscriber on stderr.
@@ -110,7 +126,15 @@ pub fn init_tracing() {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
+    if let Some(n) = args.threads {
+        rayon::ThreadPoolBuilder::new()
+            .num_threads(n)
+            .build_global()
+            .context("while sizing the thread pool")?;
+    }
     match args.command {
+        Command::Train(args) => policy::run_train(&args),
+        Command::Eval(args) => policy::run_eval(&args),
         Command::Suite {
             command: SuiteCommand::List,
         } => {
@@ -127,6 +151,12 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         Command::Bench {
             command: BenchCommand::Sim(args),
         } => crate::bench::sim(&args),
+        Command::Bench {
+            command: BenchCommand::Train(args),
+        } => crate::bench::train(&args),
+        Command::Bench {
+            command: BenchCommand::Eval(args),
+        } => crate::bench::eval(&args),
     }
 }
 

@@ -1,0 +1,271 @@
+//! `ata-worker train` and `ata-worker eval`: the policy's jobs, run locally
+//! on demonstration files and checkpoints.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, bail};
+use ata_common::dataset::DemoDataset;
+use indicatif::{ProgressBar, ProgressStyle};
+
+use crate::policy::device::{self, Backend};
+use crate::policy::features::TrainingSet;
+use crate::policy::gmm::Sampling;
+use crate::policy::language::HashedWords;
+use crate::policy::rollout::{EvalSpec, evaluate};
+use crate::policy::training::{EpochReport, train};
+use crate::policy::{Checkpoint, ModelConfig, TrainConfig};
+use crate::sim::{SuiteConfig, SuiteModel, Task};
+
+#[derive(Debug, clap::Args)]
+pub struct TrainArgs {
+    /// Demonstration datasets, each `FILE.mcap` or `FILE.mcap:N` to use only
+    /// its first N demos. Repeat for multi-task training.
+    #[arg(long = "demos", required = true, num_args = 1..)]
+    pub demos: Vec<String>,
+    /// Where to write the checkpoint.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Start from this checkpoint (fine-tuning) instead of from scratch.
+    #[arg(long)]
+    pub init: Option<PathBuf>,
+    /// Model size: `small` (default) or `paper` (LIBERO's BC-Transformer).
+    #[arg(long, default_value = "small")]
+    pub size: String,
+    #[arg(long, default_value_t = 50)]
+    pub epochs: usize,
+    #[arg(long, default_value_t = 32)]
+    pub batch_size: usize,
+    /// Peak learning rate (cosine down to lr/10).
+    #[arg(long, default_value_t = 1e-4)]
+    pub lr: f64,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    #[arg(long, value_enum, default_value = "cpu")]
+    pub backend: Backend,
+    /// Evaluate on this task after every epoch and keep the best epoch.
+    #[arg(long)]
+    pub eval_task: Option<String>,
+    /// Rollouts of each per-epoch evaluation.
+    #[arg(long, default_value_t = 20)]
+    pub eval_trials: u32,
+    /// Also write the loss curve (and per-epoch evaluations) as JSON here.
+    #[arg(long)]
+    pub curve: Option<PathBuf>,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct EvalArgs {
+    /// Checkpoint written by `ata-worker train`.
+    #[arg(long)]
+    pub checkpoint: PathBuf,
+    /// Task to roll out (see `ata-worker suite list`).
+    #[arg(long)]
+    pub task: String,
+    #[arg(long, default_value_t = 50)]
+    pub trials: u32,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Environments stepped side by side, one batched forward for all.
+    #[arg(long, default_value_t = 50)]
+    pub batch: u32,
+    #[arg(long, value_enum, default_value = "low-noise")]
+    pub sampling: Sampling,
+    #[arg(long, value_enum, default_value = "cpu")]
+    pub backend: Backend,
+    /// Also write the report as JSON here.
+    #[arg(long)]
+    pub json: Option<PathBuf>,
+}
+
+/// `FILE.mcap[:N]` into the path and the optional count.
+pub fn parse_demos_arg(arg: &str) -> anyhow::Result<(PathBuf, Option<usize>)> {
+    match arg.rsplit_once(':') {
+        Some((path, n)) if !n.is_empty() && n.chars().all(|c| c.is_ascii_digit()) => {
+            let n: usize = n
+                .parse()
+                .with_context(|| format!("while reading the count in {arg:?}"))?;
+            if n == 0 {
+                bail!("{arg:?}: a count of 0 demos trains on nothing");
+            }
+            Ok((PathBuf::from(path), Some(n)))
+        }
+        _ => Ok((PathBuf::from(arg), None)),
+    }
+}
+
+fn write_file(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
+    std::fs::write(path, bytes).with_context(|| format!("while writing {}", path.display()))
+}
+
+pub fn run_train(args: &TrainArgs) -> anyhow::Result<()> {
+    let Some(model_config) = ModelConfig::named(&args.size) else {
+        bail!(
+            "unknown model size {:?}; known sizes: small, paper",
+            args.size
+        );
+    };
+    let eval_task = args.eval_task.as_deref().map(Task::from_name).transpose()?;
+    let mut datasets = Vec::new();
+    for arg in &args.demos {
+        let (path, count) = parse_demos_arg(arg)?;
+        let ds = DemoDataset::read(&path)
+            .with_context(|| format!("while reading {}", path.display()))?;
+        datasets.push((ds, count));
+    }
+    let refs: Vec<(&DemoDataset, Option<usize>)> = datasets.iter().map(|(d, c)| (d, *c)).collect();
+    let set = TrainingSet::from_datasets(
+        &refs,
+        &HashedWords {
+            dim: model_config.instruction_dim,
+        },
+    )?;
+    let init = match &args.init {
+        Some(path) => {
+            let bytes =
+                std::fs::read(path).with_context(|| format!("while reading {}", path.display()))?;
+            Some(
+                Checkpoint::from_bytes(&bytes)
+                    .with_context(|| format!("while loading {}", path.display()))?,
+            )
+        }
+        None => None,
+    };
+    let train_config = TrainConfig {
+        epochs: args.epochs,
+        batch_size: args.batch_size,
+        lr: args.lr,
+        lr_min: args.lr / 10.0,
+        seed: args.seed,
+        ..TrainConfig::default()
+    };
+    let device = device::device(args.backend)?;
+    tracing::info!(device = %device::describe(&device), demos = set.demos.len(), windows = set.windows().len(), "training");
+
+    let suite = SuiteModel::new()?;
+    let suite_config = SuiteConfig::default();
+    let spec = EvalSpec {
+        trials: args.eval_trials,
+        seed: args.seed,
+        ..EvalSpec::default()
+    };
+    let plain = device.clone();
+    let mut eval_fn = |model: &crate::policy::model::BcTransformer, _epoch: usize| {
+        // `eval_task` is Some whenever this closure is used.
+        let task = eval_task.unwrap_or(Task { target: 0 });
+        evaluate(
+            model,
+            &model_config,
+            &plain,
+            &suite,
+            &suite_config,
+            task,
+            &spec,
+        )
+    };
+    let bar = ProgressBar::new((args.epochs) as u64).with_style(
+        ProgressStyle::with_template("epoch {pos}/{len} {bar:25} loss {msg}  eta {eta}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    );
+    let start = Instant::now();
+    let outcome = train(
+        &set,
+        &model_config,
+        &train_config,
+        init.as_ref(),
+        &device,
+        if eval_task.is_some() {
+            Some(&mut eval_fn)
+        } else {
+            None
+        },
+        |p| {
+            bar.set_position((p.epoch - 1) as u64);
+            bar.set_message(format!("{:.3}", p.loss));
+        },
+    )?;
+    bar.finish_and_clear();
+    for e in &outcome.curve {
+        print_epoch(e);
+    }
+    write_file(&args.out, &outcome.checkpoint.to_bytes())?;
+    if let Some(path) = &args.curve {
+        write_file(path, &serde_json::to_vec_pretty(&outcome.curve)?)?;
+    }
+    println!(
+        "wrote {} ({} parameters{}) in {:.1} s, {:.0} samples/s",
+        args.out.display(),
+        outcome.checkpoint.num_params(),
+        outcome
+            .best_epoch
+            .map(|e| format!(", best epoch {e}"))
+            .unwrap_or_default(),
+        start.elapsed().as_secs_f64(),
+        outcome.samples_per_second
+    );
+    Ok(())
+}
+
+fn print_epoch(e: &EpochReport) {
+    let eval = e
+        .eval
+        .as_ref()
+        .map(|r| {
+            format!(
+                "  success {}/{} [{:.2}, {:.2}]",
+                r.successes, r.trials, r.interval.0, r.interval.1
+            )
+        })
+        .unwrap_or_default();
+    println!(
+        "epoch {:>3}  loss {:>8.4}  lr {:.2e}  {:>5.1} s{eval}",
+        e.epoch, e.loss, e.lr, e.seconds
+    );
+}
+
+pub fn run_eval(args: &EvalArgs) -> anyhow::Result<()> {
+    let task = Task::from_name(&args.task)?;
+    let bytes = std::fs::read(&args.checkpoint)
+        .with_context(|| format!("while reading {}", args.checkpoint.display()))?;
+    let ckpt = Checkpoint::from_bytes(&bytes)
+        .with_context(|| format!("while loading {}", args.checkpoint.display()))?;
+    let device = device::device(args.backend)?;
+    tracing::info!(device = %device::describe(&device), "evaluating");
+    let model = ckpt.build(&device)?;
+    let suite = SuiteModel::new()?;
+    let spec = EvalSpec {
+        trials: args.trials,
+        seed: args.seed,
+        sampling: args.sampling,
+        batch: args.batch,
+    };
+    let start = Instant::now();
+    let report = evaluate(
+        &model,
+        &ckpt.model,
+        &device,
+        &suite,
+        &SuiteConfig::default(),
+        task,
+        &spec,
+    )?;
+    let secs = start.elapsed().as_secs_f64();
+    let mean_len = report.lengths.iter().map(|&l| f64::from(l)).sum::<f64>()
+        / report.lengths.len().max(1) as f64;
+    println!(
+        "{}: success {}/{} = {:.2} (Wilson 95% [{:.2}, {:.2}]), mean episode length {:.1}, {:.1} s ({:.2} episodes/s)",
+        report.task,
+        report.successes,
+        report.trials,
+        report.success_rate,
+        report.interval.0,
+        report.interval.1,
+        mean_len,
+        secs,
+        f64::from(report.trials) / secs
+    );
+    if let Some(path) = &args.json {
+        write_file(path, &serde_json::to_vec_pretty(&report)?)?;
+    }
+    Ok(())
+}

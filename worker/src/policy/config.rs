@@ -1,0 +1,112 @@
+//! Policy and training configuration (serde; burn's optimizer config embeds).
+
+use burn::optim::AdamWConfig;
+use serde::{Deserialize, Serialize};
+
+use super::features::{ACTION_DIM, OBJECT_DIM, PROPRIO_DIM};
+
+/// Shape of the BC-Transformer. Two named sizes: [`ModelConfig::small`]
+/// (the default, trains in minutes on two cores) and [`ModelConfig::paper`]
+/// (LIBERO's BC-Transformer defaults).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelConfig {
+    /// Token width (LIBERO's `embed_size`).
+    pub embed: usize,
+    pub layers: usize,
+    pub heads: usize,
+    /// Width of each attention head (LIBERO sets it apart from `embed`).
+    pub head_dim: usize,
+    /// Hidden width of each block's MLP.
+    pub mlp: usize,
+    pub dropout: f64,
+    /// Time steps the transformer sees (the window).
+    pub window: usize,
+    /// Mixture components of the action head.
+    pub gmm_modes: usize,
+    /// Hidden width of the action head's two-layer trunk.
+    pub gmm_trunk: usize,
+    /// Size of the instruction embedding.
+    pub instruction_dim: usize,
+    /// Object-state features per step: `OBJECT_DIM` per slot.
+    pub object_dim: usize,
+}
+
+impl ModelConfig {
+    /// The default: small enough to train in minutes on two CPU cores.
+    pub fn small() -> Self {
+        Self {
+            embed: 64,
+            layers: 2,
+            heads: 4,
+            head_dim: 16,
+            mlp: 128,
+            dropout: 0.1,
+            window: 10,
+            gmm_modes: 5,
+            gmm_trunk: 256,
+            instruction_dim: 32,
+            object_dim: 10 * OBJECT_DIM,
+        }
+    }
+
+    /// LIBERO's BC-Transformer defaults: embed 64, 4 layers, 6 heads of 64,
+    /// MLP 256, dropout 0.1, GMM trunk 1024.
+    pub fn paper() -> Self {
+        Self {
+            layers: 4,
+            heads: 6,
+            head_dim: 64,
+            mlp: 256,
+            gmm_trunk: 1024,
+            ..Self::small()
+        }
+    }
+
+    pub fn named(name: &str) -> Option<Self> {
+        match name {
+            "small" => Some(Self::small()),
+            "paper" => Some(Self::paper()),
+            _ => None,
+        }
+    }
+
+    pub fn proprio_dim(&self) -> usize {
+        PROPRIO_DIM
+    }
+
+    pub fn action_dim(&self) -> usize {
+        ACTION_DIM
+    }
+}
+
+/// How training runs. `optimizer` is burn's own AdamW configuration (its
+/// default epsilon is 1e-5, not PyTorch's 1e-8); the learning rate follows a
+/// cosine from `lr` to `lr_min` over all steps.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainConfig {
+    pub epochs: usize,
+    pub batch_size: usize,
+    pub lr: f64,
+    pub lr_min: f64,
+    pub optimizer: AdamWConfig,
+    /// Clip the global gradient norm to this (as PyTorch's
+    /// `clip_grad_norm_`; burn's own clipping is per tensor).
+    pub grad_clip_norm: f64,
+    pub seed: u64,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self {
+            epochs: 50,
+            batch_size: 32,
+            lr: 1e-4,
+            lr_min: 1e-5,
+            optimizer: AdamWConfig::new().with_weight_decay(1e-4),
+            grad_clip_norm: 100.0,
+            seed: 0,
+        }
+    }
+}

@@ -1,0 +1,146 @@
+//! The Gaussian-mixture action head (LIBERO / robomimic style): K modes,
+//! tanh means, softplus scales + 1e-4, mixture logits; trained by negative
+//! log-likelihood.
+
+use ata_common::rng::Rng;
+use burn::nn::{Linear, LinearConfig};
+use burn::prelude::*;
+use burn::tensor::activation;
+
+use super::config::ModelConfig;
+
+/// Smallest standard deviation of a mode.
+pub const MIN_STD: f64 = 1e-4;
+
+#[derive(Module, Debug)]
+pub struct GmmHead {
+    trunk1: Linear,
+    trunk2: Linear,
+    means: Linear,
+    scales: Linear,
+    logits: Linear,
+    modes: usize,
+    action_dim: usize,
+}
+
+/// Mixture parameters: means and stds [batch, window, modes, action],
+/// logits [batch, window, modes].
+#[derive(Debug, Clone)]
+pub struct GmmOutput {
+    pub means: Tensor<4>,
+    pub stds: Tensor<4>,
+    pub logits: Tensor<3>,
+}
+
+impl GmmHead {
+    pub fn new(cfg: &ModelConfig, device: &Device) -> Self {
+        let k = cfg.gmm_modes;
+        let a = cfg.action_dim();
+        Self {
+            trunk1: LinearConfig::new(cfg.embed, cfg.gmm_trunk).init(device),
+            trunk2: LinearConfig::new(cfg.gmm_trunk, cfg.gmm_trunk).init(device),
+            means: LinearConfig::new(cfg.gmm_trunk, k * a).init(device),
+            scales: LinearConfig::new(cfg.gmm_trunk, k * a).init(device),
+            logits: LinearConfig::new(cfg.gmm_trunk, k).init(device),
+            modes: k,
+            action_dim: a,
+        }
+    }
+
+    /// x: [batch, window, embed]
+    pub fn forward(&self, x: Tensor<3>) -> GmmOutput {
+        let [b, t, _] = x.dims();
+        let h = activation::relu(self.trunk1.forward(x));
+        let h = activation::relu(self.trunk2.forward(h));
+        let shape = [b, t, self.modes, self.action_dim];
+        GmmOutput {
+            means: self.means.forward(h.clone()).tanh().reshape(shape),
+            stds: activation::softplus(self.scales.forward(h.clone()), 1.0).reshape(shape)
+                + MIN_STD,
+            logits: self.logits.forward(h),
+        }
+    }
+}
+
+impl GmmOutput {
+    /// Log-likelihood of `actions` [batch, window, action]: [batch, window].
+    pub fn log_prob(&self, actions: Tensor<3>) -> Tensor<2> {
+        let [b, t, k, a] = self.means.dims();
+        let x = actions.unsqueeze_dim::<4>(2).expand([b, t, k, a]);
+        let z = (x - self.means.clone()) / self.stds.clone();
+        let half_log_tau = 0.5 * (std::f64::consts::TAU).ln();
+        // Per mode, summed over action dims: [batch, window, modes]
+        let log_normal = (z.square() * -0.5 - self.stds.clone().log() - half_log_tau)
+            .sum_dim(3)
+            .reshape([b, t, k]);
+        let log_weights = activation::log_softmax(self.logits.clone(), 2);
+        log_sum_exp(log_normal + log_weights)
+    }
+
+    /// Mean negative log-likelihood over every step of every window.
+    pub fn nll(&self, actions: Tensor<3>) -> Tensor<1> {
+        -self.log_prob(actions).mean()
+    }
+}
+
+/// log(sum(exp(x))) over the last dim of [batch, window, modes].
+fn log_sum_exp(x: Tensor<3>) -> Tensor<2> {
+    let [b, t, _] = x.dims();
+    let max = x.clone().max_dim(2).detach();
+    let sum = (x - max.clone()).exp().sum_dim(2);
+    (sum.log() + max).reshape([b, t])
+}
+
+/// How actions are drawn from the mixture at evaluation.
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum,
+)]
+#[serde(rename_all = "snake_case")]
+pub enum Sampling {
+    /// Pick a mode by its weight, act its mean (LIBERO's low-noise eval).
+    LowNoise,
+    /// Pick a mode, then sample its Gaussian.
+    Full,
+}
+
+/// Host-side mixture of one action, for sampling.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ActionMixture {
+    pub means: Vec<[f32; 7]>,
+    pub stds: Vec<[f32; 7]>,
+    pub logits: Vec<f32>,
+}
+
+impl ActionMixture {
+    /// An action in [-1, 1]^7.
+    pub fn sample(&self, rng: &mut Rng, sampling: Sampling) -> [f64; 7] {
+        let max = self
+            .logits
+            .iter()
+            .copied()
+            .fold(f32::NEG_INFINITY, f32::max);
+        let weights: Vec<f64> = self
+            .logits
+            .iter()
+            .map(|l| f64::from(l - max).exp())
+            .collect();
+        let total: f64 = weights.iter().sum();
+        let mut u = rng.unit() * total;
+        let mut k = weights.len() - 1;
+        for (i, w) in weights.iter().enumerate() {
+            if u < *w {
+                k = i;
+                break;
+            }
+            u -= w;
+        }
+        std::array::from_fn(|d| {
+            let mean = f64::from(self.means[k][d]);
+            let a = match sampling {
+                Sampling::LowNoise => mean,
+                Sampling::Full => mean + f64::from(self.stds[k][d]) * rng.normal(),
+            };
+            a.clamp(-1.0, 1.0)
+        })
+    }
+}

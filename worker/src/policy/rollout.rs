@@ -1,0 +1,179 @@
+//! Closed-loop evaluation: many environments stepped side by side, one
+//! batched policy forward per control step.
+
+use std::sync::Arc;
+
+use ata_common::rng::Rng;
+use ata_common::seed::{derive_index, derive_seed};
+use ata_common::stats::wilson95;
+use burn::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use super::config::ModelConfig;
+use super::features::{StepFeatures, step_features};
+use super::gmm::{ActionMixture, Sampling};
+use super::language::{HashedWords, InstructionEncoder};
+use super::model::{BcTransformer, PolicyInput};
+use super::{PolicyError, to_vec};
+use crate::sim::{Env, SuiteConfig, SuiteModel, Task};
+
+/// What to evaluate and how.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct EvalSpec {
+    pub trials: u32,
+    pub seed: u64,
+    pub sampling: Sampling,
+    /// Environments stepped side by side (one batched forward for all).
+    pub batch: u32,
+}
+
+impl Default for EvalSpec {
+    fn default() -> Self {
+        Self {
+            trials: 50,
+            seed: 0,
+            sampling: Sampling::LowNoise,
+            batch: 50,
+        }
+    }
+}
+
+/// Result of one evaluation.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EvalReport {
+    pub task: String,
+    pub trials: u32,
+    pub successes: u32,
+    /// Steps of each episode, in trial order (the horizon when it failed).
+    pub lengths: Vec<u32>,
+    pub success_rate: f64,
+    /// Wilson 95% interval of the success rate.
+    pub interval: (f64, f64),
+}
+
+/// Seed of evaluation episode `trial`: disjoint from demonstration seeds by
+/// its label.
+pub fn eval_episode_seed(task: Task, seed: u64, trial: u64) -> u64 {
+    derive_index(derive_seed(seed, &["eval", task.object().name]), trial)
+}
+
+struct Running {
+    trial: usize,
+    env: Env,
+    history: Vec<StepFeatures>,
+    rng: Rng,
+    steps: u32,
+}
+
+/// Evaluates `model` (an eval-mode model on a non-autodiff device) on `task`.
+pub fn evaluate(
+    model: &BcTransformer,
+    config: &ModelConfig,
+    device: &Device,
+    suite: &Arc<SuiteModel>,
+    suite_config: &SuiteConfig,
+    task: Task,
+    spec: &EvalSpec,
+) -> Result<EvalReport, PolicyError> {
+    let instruction = HashedWords {
+        dim: config.instruction_dim,
+    }
+    .encode(&task.instruction());
+    let mut lengths = vec![0u32; spec.trials as usize];
+    let mut successes = 0;
+    let batch = spec.batch.max(1) as usize;
+    let mut next_trial = 0usize;
+    while next_trial < spec.trials as usize {
+        let end = (next_trial + batch).min(spec.trials as usize);
+        let mut running = Vec::with_capacity(end - next_trial);
+        for trial in next_trial..end {
+            let seed = eval_episode_seed(task, spec.seed, trial as u64);
+            let mut env = Env::new(suite.clone(), suite_config.clone())?;
+            let obs = env.reset(task, seed)?;
+            running.push(Running {
+                trial,
+                env,
+                history: vec![step_features(&obs.record())],
+                rng: Rng::new(derive_seed(seed, &["policy"])),
+                steps: 0,
+            });
+        }
+        next_trial = end;
+        while !running.is_empty() {
+            let mixtures = act(model, config, device, &instruction, &running)?;
+            let mut still = Vec::with_capacity(running.len());
+            for (mut r, mixture) in running.into_iter().zip(mixtures) {
+                let action = mixture.sample(&mut r.rng, spec.sampling);
+                let outcome = r.env.step(&action)?;
+                r.steps += 1;
+                if outcome.done {
+                    lengths[r.trial] = r.steps;
+                    successes += u32::from(outcome.success);
+                } else {
+                    r.history.push(step_features(&outcome.obs.record()));
+                    if r.history.len() > config.window {
+                        r.history.remove(0);
+                    }
+                    still.push(r);
+                }
+            }
+            running = still;
+        }
+    }
+    Ok(EvalReport {
+        task: task.object().name.to_owned(),
+        trials: spec.trials,
+        successes,
+        lengths,
+        success_rate: f64::from(successes) / f64::from(spec.trials.max(1)),
+        interval: wilson95(successes, spec.trials),
+    })
+}
+
+/// One batched forward: the action mixture at the last step of each
+/// environment's history. Every history in a batch has the same length
+/// (all episodes started together), so the window is uniform.
+fn act(
+    model: &BcTransformer,
+    config: &ModelConfig,
+    device: &Device,
+    instruction: &[f32],
+    running: &[Running],
+) -> Result<Vec<ActionMixture>, PolicyError> {
+    let n = running.len();
+    let t = running[0].history.len();
+    let obj = config.object_dim;
+    let mut ins = Vec::with_capacity(n * t * instruction.len());
+    let mut pro = Vec::with_capacity(n * t * 9);
+    let mut objs = Vec::with_capacity(n * t * obj);
+    for r in running {
+        for f in &r.history {
+            ins.extend_from_slice(instruction);
+            pro.extend_from_slice(&f.proprio);
+            objs.extend_from_slice(&f.objects);
+        }
+    }
+    let input = PolicyInput {
+        instruction: Tensor::from_data(TensorData::new(ins, [n, t, instruction.len()]), device),
+        proprio: Tensor::from_data(TensorData::new(pro, [n, t, 9]), device),
+        objects: Tensor::from_data(TensorData::new(objs, [n, t, obj]), device),
+    };
+    let out = model.forward(input);
+    let [_, _, k, a] = out.means.dims();
+    let last = |x: Tensor<4>| to_vec(x.slice([0..n, t - 1..t, 0..k, 0..a]));
+    let means = last(out.means)?;
+    let stds = last(out.stds)?;
+    let logits = to_vec(out.logits.slice([0..n, t - 1..t, 0..k]))?;
+    Ok((0..n)
+        .map(|i| ActionMixture {
+            means: (0..k)
+                .map(|m| std::array::from_fn(|d| means[(i * k + m) * a + d]))
+                .collect(),
+            stds: (0..k)
+                .map(|m| std::array::from_fn(|d| stds[(i * k + m) * a + d]))
+                .collect(),
+            logits: logits[i * k..(i + 1) * k].to_vec(),
+        })
+        .collect())
+}

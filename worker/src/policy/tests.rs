@@ -1,0 +1,242 @@
+//! Tests of the policy: shapes, the mixture likelihood, the mask, training,
+//! checkpoints, determinism.
+
+use burn::prelude::*;
+
+use super::checkpoint::{Checkpoint, CheckpointError};
+use super::config::{ModelConfig, TrainConfig};
+use super::features::{ACTION_DIM, DemoFeatures, PROPRIO_DIM, StepFeatures, TrainingSet};
+use super::gmm::GmmOutput;
+use super::model::{PolicyInput, block_causal_mask};
+use super::to_vec;
+use super::training::{batch_input, init_model, train};
+
+fn tiny() -> ModelConfig {
+    ModelConfig {
+        embed: 16,
+        layers: 1,
+        heads: 2,
+        head_dim: 8,
+        mlp: 32,
+        dropout: 0.0,
+        window: 4,
+        gmm_modes: 2,
+        gmm_trunk: 16,
+        instruction_dim: 8,
+        object_dim: 16,
+    }
+}
+
+/// A small synthetic set: the action is a function of the proprioception.
+fn synthetic_set(demos: usize, len: usize) -> TrainingSet {
+    let mut out = Vec::new();
+    for d in 0..demos {
+        let steps: Vec<StepFeatures> = (0..len)
+            .map(|t| {
+                let x = (t as f32 / len as f32) - 0.5 + 0.1 * d as f32;
+                StepFeatures {
+                    proprio: [x, -x, 0.5 * x, 1.0, 0.0, 0.0, 0.0, 0.5, 0.5],
+                    objects: vec![x; 16],
+                }
+            })
+            .collect();
+        let actions = steps
+            .iter()
+            .map(|s| {
+                std::array::from_fn(|i| (0.8 * s.proprio[0] + 0.1 * i as f32).clamp(-1.0, 1.0))
+            })
+            .collect();
+        out.push(DemoFeatures {
+            task: 0,
+            steps,
+            actions,
+        });
+    }
+    TrainingSet {
+        instructions: vec![vec![0.25; 8]],
+        tasks: vec!["synthetic".to_owned()],
+        demos: out,
+        object_dim: 16,
+    }
+}
+
+#[test]
+fn forward_shapes() {
+    let cfg = tiny();
+    let device = Device::flex();
+    let model = init_model(&cfg, 0, &device);
+    let set = synthetic_set(2, 6);
+    let (input, actions) = batch_input(&set, &[(0, 0), (1, 3), (0, 5)], cfg.window, &device);
+    assert_eq!(actions.dims(), [3, 4, ACTION_DIM]);
+    assert_eq!(input.proprio.dims(), [3, 4, PROPRIO_DIM]);
+    let out = model.forward(input);
+    assert_eq!(out.means.dims(), [3, 4, 2, ACTION_DIM]);
+    assert_eq!(out.stds.dims(), [3, 4, 2, ACTION_DIM]);
+    assert_eq!(out.logits.dims(), [3, 4, 2]);
+    let means = to_vec(out.means).unwrap();
+    assert!(means.iter().all(|m| m.abs() <= 1.0), "tanh means");
+    assert!(to_vec(out.stds).unwrap().iter().all(|&s| s >= 1e-4 as f32));
+}
+
+#[test]
+fn mixture_log_likelihood_matches_a_hand_computation() {
+    let device = Device::flex();
+    // Two modes, weights softmax([0, ln 3]) = (0.25, 0.75).
+    let means: Vec<f32> = (0..14).map(|i| if i < 7 { 0.0 } else { 0.5 }).collect();
+    let stds: Vec<f32> = (0..14).map(|i| if i < 7 { 1.0 } else { 0.5 }).collect();
+    let out = GmmOutput {
+        means: Tensor::from_data(TensorData::new(means, [1, 1, 2, 7]), &device),
+        stds: Tensor::from_data(TensorData::new(stds, [1, 1, 2, 7]), &device),
+        logits: Tensor::from_data(TensorData::new(vec![0.0f32, 3f32.ln()], [1, 1, 2]), &device),
+    };
+    let a = 0.2f64;
+    let actions = Tensor::from_data(TensorData::new(vec![a as f32; 7], [1, 1, 7]), &device);
+    let got = f64::from(to_vec(out.log_prob(actions)).unwrap()[0]);
+    let log_n = |x: f64, m: f64, s: f64| {
+        -0.5 * ((x - m) / s).powi(2) - s.ln() - 0.5 * std::f64::consts::TAU.ln()
+    };
+    let l1 = 7.0 * log_n(a, 0.0, 1.0) + 0.25f64.ln();
+    let l2 = 7.0 * log_n(a, 0.5, 0.5) + 0.75f64.ln();
+    let max = l1.max(l2);
+    let want = max + ((l1 - max).exp() + (l2 - max).exp()).ln();
+    assert!((got - want).abs() < 1e-4, "got {got}, want {want}");
+}
+
+#[test]
+fn the_mask_blocks_the_future_and_only_the_future() {
+    let device = Device::flex();
+    let mask = to_bool(block_causal_mask(3, 2, &device));
+    // Token 0 (step 0) sees tokens 0-1, not 2-5; token 3 (step 1) sees 0-3.
+    assert_eq!(&mask[0..6], &[false, false, true, true, true, true]);
+    assert_eq!(
+        &mask[3 * 6..4 * 6],
+        &[false, false, false, false, true, true]
+    );
+
+    // Changing a later step never changes an earlier step's output.
+    let cfg = tiny();
+    let model = init_model(&cfg, 1, &device);
+    let set = synthetic_set(1, 8);
+    let (input, _) = batch_input(&set, &[(0, 0)], cfg.window, &device);
+    let before = model.forward(input.clone()).means;
+    let mut proprio = to_vec(input.proprio.clone()).unwrap();
+    for v in &mut proprio[2 * PROPRIO_DIM..3 * PROPRIO_DIM] {
+        *v += 1.0; // step 2 of 4
+    }
+    let changed = PolicyInput {
+        proprio: Tensor::from_data(TensorData::new(proprio, [1, 4, PROPRIO_DIM]), &device),
+        ..input
+    };
+    let after = model.forward(changed).means;
+    let per_step = 2 * ACTION_DIM;
+    let (b, a) = (to_vec(before).unwrap(), to_vec(after).unwrap());
+    assert_eq!(
+        &b[..2 * per_step],
+        &a[..2 * per_step],
+        "steps 0 and 1 must not see step 2"
+    );
+    assert_ne!(
+        &b[2 * per_step..],
+        &a[2 * per_step..],
+        "steps 2 and 3 must see step 2"
+    );
+}
+
+fn to_bool(t: Tensor<2, Bool>) -> Vec<bool> {
+    t.into_data()
+        .convert::<bool>()
+        .try_into_vec::<bool>()
+        .unwrap()
+}
+
+fn quick_train(seed: u64, epochs: usize) -> super::training::TrainOutcome {
+    let config = TrainConfig {
+        epochs,
+        batch_size: 8,
+        lr: 3e-3,
+        lr_min: 3e-4,
+        seed,
+        ..TrainConfig::default()
+    };
+    train(
+        &synthetic_set(4, 12),
+        &tiny(),
+        &config,
+        None,
+        &Device::flex(),
+        None,
+        |_| {},
+    )
+    .unwrap()
+}
+
+#[test]
+fn loss_decreases_on_a_tiny_dataset() {
+    let out = quick_train(0, 30);
+    let first = out.curve[0].loss;
+    let last = out.curve.last().unwrap().loss;
+    assert!(last < first - 1.0, "loss went from {first} to {last}");
+}
+
+#[test]
+fn same_seed_same_curve_and_bytes_other_seed_other_bytes() {
+    let a = quick_train(5, 3);
+    let b = quick_train(5, 3);
+    let losses =
+        |o: &super::training::TrainOutcome| o.curve.iter().map(|e| e.loss).collect::<Vec<_>>();
+    assert_eq!(losses(&a), losses(&b));
+    assert_eq!(a.checkpoint.to_bytes(), b.checkpoint.to_bytes());
+    let c = quick_train(6, 3);
+    assert_ne!(a.checkpoint.to_bytes(), c.checkpoint.to_bytes());
+}
+
+#[test]
+fn checkpoints_round_trip_and_refuse_what_does_not_fit() {
+    let device = Device::flex();
+    let cfg = tiny();
+    let model = init_model(&cfg, 2, &device);
+    let ckpt = Checkpoint::from_model(&model, &cfg).unwrap();
+    let bytes = ckpt.to_bytes();
+    let back = Checkpoint::from_bytes(&bytes).unwrap();
+    assert_eq!(back, ckpt);
+    // The rebuilt model computes exactly what the original did.
+    let rebuilt = back.build(&device).unwrap();
+    let set = synthetic_set(1, 5);
+    let (input, _) = batch_input(&set, &[(0, 1)], cfg.window, &device);
+    assert_eq!(
+        to_vec(model.forward(input.clone()).means).unwrap(),
+        to_vec(rebuilt.forward(input).means).unwrap()
+    );
+    assert_eq!(
+        Checkpoint::from_model(&rebuilt, &cfg).unwrap().to_bytes(),
+        bytes
+    );
+
+    // Into another config: a clear error naming both.
+    let other = ModelConfig {
+        embed: 32,
+        ..cfg.clone()
+    };
+    let err = back
+        .load_into(init_model(&other, 0, &device), &other)
+        .unwrap_err();
+    assert!(
+        matches!(err, CheckpointError::ConfigMismatch { .. }),
+        "{err}"
+    );
+    // Damaged bytes.
+    assert!(matches!(
+        Checkpoint::from_bytes(b"garbage"),
+        Err(CheckpointError::Magic)
+    ));
+    assert!(matches!(
+        Checkpoint::from_bytes(&bytes[..bytes.len() - 3]),
+        Err(CheckpointError::Truncated(_))
+    ));
+    let mut wrong_version = bytes.clone();
+    wrong_version[8] = 99;
+    assert!(matches!(
+        Checkpoint::from_bytes(&wrong_version),
+        Err(CheckpointError::Version { found: 99, .. })
+    ));
+}

@@ -1,0 +1,270 @@
+//! Training: AdamW with a cosine schedule and global-norm clipping, batches
+//! of windows over every time step of every demonstration, optional
+//! per-epoch closed-loop evaluation with keep-the-best.
+
+use std::time::Instant;
+
+use ata_common::rng::Rng;
+use ata_common::seed::derive_seed;
+use burn::module::{ModuleVisitor, Param};
+use burn::optim::GradientsParams;
+use burn::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use super::checkpoint::Checkpoint;
+use super::config::{ModelConfig, TrainConfig};
+use super::features::{ACTION_DIM, PROPRIO_DIM, TrainingSet};
+use super::model::{BcTransformer, PolicyInput};
+use super::{EvalReport, PolicyError};
+
+/// One epoch of the loss curve.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EpochReport {
+    pub epoch: usize,
+    /// Mean training NLL over the epoch's batches.
+    pub loss: f64,
+    /// Learning rate at the epoch's last step.
+    pub lr: f64,
+    pub seconds: f64,
+    /// Per-epoch closed-loop evaluation, when asked for.
+    pub eval: Option<EvalReport>,
+}
+
+/// What a training run produced.
+#[derive(Debug, Clone)]
+pub struct TrainOutcome {
+    /// The final model, or with per-epoch evaluation the best epoch's.
+    pub checkpoint: Checkpoint,
+    pub curve: Vec<EpochReport>,
+    /// The epoch kept (1-based), when per-epoch evaluation chose it.
+    pub best_epoch: Option<usize>,
+    /// Training samples (windows) per second, over all epochs.
+    pub samples_per_second: f64,
+}
+
+/// Progress of a run, for a bar or a log.
+#[derive(Debug, Clone, Copy)]
+pub struct Progress {
+    pub epoch: usize,
+    pub epochs: usize,
+    pub batch: usize,
+    pub batches: usize,
+    pub loss: f64,
+}
+
+/// Builds a batch of windows `(demo, start)`: [batch, window, features].
+pub fn batch_input(
+    set: &TrainingSet,
+    windows: &[(u32, u32)],
+    window: usize,
+    device: &Device,
+) -> (PolicyInput, Tensor<3>) {
+    let b = windows.len();
+    let ins_dim = set.instructions[0].len();
+    let obj = set.object_dim;
+    let mut ins = Vec::with_capacity(b * window * ins_dim);
+    let mut pro = Vec::with_capacity(b * window * PROPRIO_DIM);
+    let mut objs = Vec::with_capacity(b * window * obj);
+    let mut acts = Vec::with_capacity(b * window * ACTION_DIM);
+    for &(d, start) in windows {
+        let demo = &set.demos[d as usize];
+        let last = demo.steps.len() - 1;
+        for p in 0..window {
+            // Past the end, the last step repeats (robomimic's padding).
+            let s = (start as usize + p).min(last);
+            ins.extend_from_slice(&set.instructions[demo.task]);
+            pro.extend_from_slice(&demo.steps[s].proprio);
+            objs.extend_from_slice(&demo.steps[s].objects);
+            acts.extend_from_slice(&demo.actions[s]);
+        }
+    }
+    let input = PolicyInput {
+        instruction: Tensor::from_data(TensorData::new(ins, [b, window, ins_dim]), device),
+        proprio: Tensor::from_data(TensorData::new(pro, [b, window, PROPRIO_DIM]), device),
+        objects: Tensor::from_data(TensorData::new(objs, [b, window, obj]), device),
+    };
+    let actions = Tensor::from_data(TensorData::new(acts, [b, window, ACTION_DIM]), device);
+    (input, actions)
+}
+
+/// The learning rate at `step` of `total`: cosine from `lr` to `lr_min`.
+pub fn cosine_lr(cfg: &TrainConfig, step: usize, total: usize) -> f64 {
+    let frac = step as f64 / total.max(1) as f64;
+    cfg.lr_min + 0.5 * (cfg.lr - cfg.lr_min) * (1.0 + (std::f64::consts::PI * frac).cos())
+}
+
+/// Squared L2 norm of all gradients, for global-norm clipping.
+struct GradNorm<'a> {
+    grads: &'a GradientsParams,
+    total: Option<Tensor<1>>,
+}
+
+impl ModuleVisitor for GradNorm<'_> {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        if let Some(g) = self.grads.get::<D>(param.id) {
+            let s = g.square().sum();
+            self.total = Some(match self.total.take() {
+                Some(t) => t + s,
+                None => s,
+            });
+        }
+    }
+}
+
+struct ScaleGrads<'a> {
+    grads: &'a mut GradientsParams,
+    factor: f64,
+}
+
+impl ModuleVisitor for ScaleGrads<'_> {
+    fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+        if let Some(g) = self.grads.remove::<D>(param.id) {
+            self.grads.register::<D>(param.id, g * self.factor);
+        }
+    }
+}
+
+/// Scales `grads` so that their global norm is at most `max_norm`.
+fn clip_global_norm(
+    model: &BcTransformer,
+    grads: &mut GradientsParams,
+    max_norm: f64,
+) -> Result<(), PolicyError> {
+    let mut norm = GradNorm { grads, total: None };
+    model.visit(&mut norm);
+    let Some(total) = norm.total else {
+        return Ok(());
+    };
+    let n = f64::from(super::to_vec(total)?[0]).sqrt();
+    if n > max_norm {
+        model.visit(&mut ScaleGrads {
+            grads,
+            factor: max_norm / (n + 1e-6),
+        });
+    }
+    Ok(())
+}
+
+/// A fresh model on `device` (autodiff for training), seeded so the same
+/// config and seed give the same initial weights.
+pub fn init_model(config: &ModelConfig, seed: u64, device: &Device) -> BcTransformer {
+    device.seed(derive_seed(seed, &["init"]));
+    let model = BcTransformer::new(config, device);
+    // Parameters initialise lazily, on first access: touch them all now so
+    // their random draws happen here, in traversal order.
+    struct Touch;
+    impl ModuleVisitor for Touch {
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            let _ = param.val();
+        }
+    }
+    model.visit(&mut Touch);
+    model
+}
+
+/// Trains on `set` from `init` (or from scratch). `device` is the plain
+/// device; training runs on its autodiff wrapper. `evaluate` (when given)
+/// runs after each epoch on an eval-mode copy and decides the kept epoch.
+pub fn train(
+    set: &TrainingSet,
+    model_config: &ModelConfig,
+    config: &TrainConfig,
+    init: Option<&Checkpoint>,
+    device: &Device,
+    mut evaluate: Option<&mut dyn FnMut(&BcTransformer, usize) -> Result<EvalReport, PolicyError>>,
+    mut progress: impl FnMut(Progress),
+) -> Result<TrainOutcome, PolicyError> {
+    if config.batch_size == 0 || config.epochs == 0 {
+        return Err(PolicyError::Config(
+            "epochs and batch_size must be at least 1".to_owned(),
+        ));
+    }
+    if set.object_dim != model_config.object_dim
+        || set.instructions[0].len() != model_config.instruction_dim
+    {
+        return Err(PolicyError::Config(format!(
+            "data has {} object and {} instruction features, the model expects {} and {}",
+            set.object_dim,
+            set.instructions[0].len(),
+            model_config.object_dim,
+            model_config.instruction_dim
+        )));
+    }
+    let ad = device.clone().autodiff();
+    let mut model = init_model(model_config, config.seed, &ad);
+    if let Some(ckpt) = init {
+        model = ckpt.load_into(model, model_config)?;
+    }
+    // Dropout masks draw from the device's generator: reseed after init so
+    // training from a checkpoint is as deterministic as from scratch.
+    ad.seed(derive_seed(config.seed, &["dropout"]));
+    let mut optim = config.optimizer.init();
+    let mut windows = set.windows();
+    let batches = windows.len().div_ceil(config.batch_size);
+    let total_steps = batches * config.epochs;
+    let mut step = 0;
+    let mut curve = Vec::new();
+    let mut best: Option<(f64, usize, Checkpoint)> = None;
+    let start = Instant::now();
+    let mut samples = 0usize;
+    for epoch in 1..=config.epochs {
+        let epoch_start = Instant::now();
+        Rng::new(derive_seed(config.seed, &["shuffle", &epoch.to_string()])).shuffle(&mut windows);
+        let mut loss_sum = 0.0;
+        let mut lr = config.lr;
+        for (i, chunk) in windows.chunks(config.batch_size).enumerate() {
+            let (input, actions) = batch_input(set, chunk, model_config.window, &ad);
+            let loss = model.forward(input).nll(actions);
+            let loss_value = f64::from(super::to_vec(loss.clone())?[0]);
+            let mut grads = GradientsParams::from_grads(loss.backward(), &model);
+            clip_global_norm(&model, &mut grads, config.grad_clip_norm)?;
+            lr = cosine_lr(config, step, total_steps);
+            model = optim.step(lr, model, grads);
+            step += 1;
+            samples += chunk.len();
+            loss_sum += loss_value;
+            progress(Progress {
+                epoch,
+                epochs: config.epochs,
+                batch: i + 1,
+                batches,
+                loss: loss_value,
+            });
+        }
+        let eval = match evaluate.as_mut() {
+            Some(f) => Some(f(&model.valid(), epoch)?),
+            None => None,
+        };
+        if let Some(report) = &eval {
+            // Keep the best; on a tie the later epoch, which trained longer.
+            if best
+                .as_ref()
+                .is_none_or(|(rate, _, _)| report.success_rate >= *rate)
+            {
+                best = Some((
+                    report.success_rate,
+                    epoch,
+                    Checkpoint::from_model(&model, model_config)?,
+                ));
+            }
+        }
+        curve.push(EpochReport {
+            epoch,
+            loss: loss_sum / batches as f64,
+            lr,
+            seconds: epoch_start.elapsed().as_secs_f64(),
+            eval,
+        });
+    }
+    let samples_per_second = samples as f64 / start.elapsed().as_secs_f64();
+    let (checkpoint, best_epoch) = match best {
+        Some((_, epoch, ckpt)) => (ckpt, Some(epoch)),
+        None => (Checkpoint::from_model(&model, model_config)?, None),
+    };
+    Ok(TrainOutcome {
+        checkpoint,
+        curve,
+        best_epoch,
+        samples_per_second,
+    })
+}
