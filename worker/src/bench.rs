@@ -148,8 +148,8 @@ pub fn train(args: &TrainBenchArgs) -> anyhow::Result<()> {
     use crate::policy::ModelConfig;
     use crate::policy::features::{ACTION_DIM, PROPRIO_DIM};
     use crate::policy::model::PolicyInput;
-    use crate::policy::training::init_model;
-    use burn::optim::{AdamWConfig, GradientsParams};
+    use crate::policy::training::{init_model, train_step};
+    use burn::optim::AdamWConfig;
     use burn::prelude::*;
 
     let Some(cfg) = ModelConfig::named(&args.size) else {
@@ -172,32 +172,26 @@ pub fn train(args: &TrainBenchArgs) -> anyhow::Result<()> {
         .into_iter()
         .map(|x| x.tanh())
         .collect();
-    let mut step = |model: BcModel| -> BcModel {
+    let train_config = crate::policy::TrainConfig::default();
+    let mut step = |model: BcModel| -> anyhow::Result<BcModel> {
         let input = PolicyInput {
-            instruction: Tensor::from_data(
-                TensorData::new(ins.clone(), [b, t, cfg.instruction_dim]),
-                &device,
-            ),
+            instruction: Tensor::from_data(TensorData::new(ins.clone(), [b, t, cfg.instruction_dim]), &device),
             proprio: Tensor::from_data(TensorData::new(pro.clone(), [b, t, PROPRIO_DIM]), &device),
-            objects: Tensor::from_data(
-                TensorData::new(obj.clone(), [b, t, cfg.object_dim]),
-                &device,
-            ),
+            objects: Tensor::from_data(TensorData::new(obj.clone(), [b, t, cfg.object_dim]), &device),
         };
         let actions = Tensor::from_data(TensorData::new(act.clone(), [b, t, ACTION_DIM]), &device);
-        let loss = model.forward(input).nll(actions);
-        let grads = GradientsParams::from_grads(loss.backward(), &model);
-        optim.step(1e-4, model, grads)
+        // The trainer's own step: forward, NLL, backward, clipping, AdamW.
+        let (model, _loss) =
+            train_step(model, &mut optim, input, actions, train_config.lr, train_config.grad_clip_norm)?;
+        Ok(model)
     };
     for _ in 0..10 {
-        model = step(model);
+        model = step(model)?;
     }
     let start = Instant::now();
     for _ in 0..args.steps {
-        model = step(model);
+        model = step(model)?;
     }
-    // Reading one weight back waits for every queued operation.
-    let _ = crate::policy::Checkpoint::from_model(&model, &cfg)?;
     let burn_rate = (args.steps * b) as f64 / start.elapsed().as_secs_f64();
 
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/../bench/torch_bc.py");

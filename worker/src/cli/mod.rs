@@ -126,13 +126,19 @@ pub fn init_tracing() {
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
+    let mut pool = rayon::ThreadPoolBuilder::new();
     if let Some(n) = args.threads {
-        rayon::ThreadPoolBuilder::new()
-            .num_threads(n)
-            .build_global()
-            .context("while sizing the thread pool")?;
+        pool = pool.num_threads(n);
     }
-    match args.command {
+    let pool = pool.build().context("while building the thread pool")?;
+    // The whole command runs on a pool thread: burn's parallel kernels then
+    // start where they are instead of handing every operation to another
+    // thread and waiting (a context switch per op with one thread).
+    pool.install(|| run_command(args.command))
+}
+
+fn run_command(command: Command) -> anyhow::Result<()> {
+    match command {
         Command::Train(args) => policy::run_train(&args),
         Command::Eval(args) => policy::run_eval(&args),
         Command::Suite {

@@ -5,6 +5,7 @@
 pub mod checkpoint;
 pub mod config;
 pub mod device;
+pub mod dropout;
 pub mod features;
 pub mod gmm;
 pub mod language;

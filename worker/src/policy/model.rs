@@ -7,13 +7,12 @@
 //! action token.
 
 use burn::module::Param;
-use burn::nn::{
-    Dropout, DropoutConfig, Initializer, LayerNorm, LayerNormConfig, Linear, LinearConfig,
-};
+use burn::nn::{Initializer, LayerNorm, LayerNormConfig, Linear, LinearConfig};
 use burn::prelude::*;
 use burn::tensor::activation;
 
 use super::config::ModelConfig;
+use super::dropout::{HostDropout, MaskRng};
 use super::gmm::{GmmHead, GmmOutput};
 
 /// Tokens per time step: instruction, proprioception, objects, action.
@@ -22,47 +21,44 @@ pub const TOKENS_PER_STEP: usize = 4;
 /// Multi-head self-attention with its own head width (burn's splits `d_model`).
 #[derive(Module, Debug)]
 pub struct Attention {
-    query: Linear,
-    key: Linear,
-    value: Linear,
+    /// Query, key and value projections in one matrix: one matmul, not three.
+    qkv: Linear,
     output: Linear,
-    dropout: Dropout,
+    dropout: HostDropout,
     heads: usize,
     head_dim: usize,
 }
 
 impl Attention {
-    fn new(cfg: &ModelConfig, device: &Device) -> Self {
+    fn new(cfg: &ModelConfig, rng: &MaskRng, device: &Device) -> Self {
         let inner = cfg.heads * cfg.head_dim;
         Self {
-            query: LinearConfig::new(cfg.embed, inner).init(device),
-            key: LinearConfig::new(cfg.embed, inner).init(device),
-            value: LinearConfig::new(cfg.embed, inner).init(device),
+            qkv: LinearConfig::new(cfg.embed, 3 * inner).init(device),
             output: LinearConfig::new(inner, cfg.embed).init(device),
-            dropout: DropoutConfig::new(cfg.dropout).init(),
+            dropout: HostDropout::new(cfg.dropout, rng.clone()),
             heads: cfg.heads,
             head_dim: cfg.head_dim,
         }
     }
 
-    /// x: [batch, len, embed]; blocked: [len, len], true where attention is
-    /// not allowed. Returns [batch, len, embed].
-    fn forward(&self, x: Tensor<3>, blocked: Tensor<2, Bool>) -> Tensor<3> {
+    /// x: [batch, len, embed]; bias: [1, 1, len, len], 0 where attention is
+    /// allowed and -1e9 where not. Returns [batch, len, embed].
+    fn forward(&self, x: Tensor<3>, bias: Tensor<4>) -> Tensor<3> {
         let [b, l, _] = x.dims();
-        let split = |t: Tensor<3>| t.reshape([b, l, self.heads, self.head_dim]).swap_dims(1, 2);
-        let q = split(self.query.forward(x.clone()));
-        let k = split(self.key.forward(x.clone()));
-        let v = split(self.value.forward(x));
+        let (h, hd) = (self.heads, self.head_dim);
+        // [3, batch, heads, len, head_dim]
+        let qkv = self.qkv.forward(x).reshape([b, l, 3, h, hd]).permute([2, 0, 3, 1, 4]);
+        let part = |i: usize| {
+            qkv.clone()
+                .slice([i..i + 1, 0..b, 0..h, 0..l, 0..hd])
+                .reshape([b, h, l, hd])
+        };
+        let (q, k, v) = (part(0), part(1), part(2));
         // [batch, heads, len, len]
-        let scores = q.matmul(k.swap_dims(2, 3)) / (self.head_dim as f64).sqrt();
-        let mask = blocked
-            .unsqueeze_dims::<4>(&[0, 1])
-            .expand([b, self.heads, l, l]);
-        let weights = activation::softmax(scores.mask_fill(mask, -1e9), 3);
+        let scores = q.matmul(k.swap_dims(2, 3)) * (1.0 / (hd as f64).sqrt()) + bias;
+        let weights = activation::softmax(scores, 3);
         let context = self.dropout.forward(weights).matmul(v);
-        let context = context
-            .swap_dims(1, 2)
-            .reshape([b, l, self.heads * self.head_dim]);
+        let context = context.swap_dims(1, 2).reshape([b, l, h * hd]);
         self.output.forward(context)
     }
 }
@@ -75,26 +71,24 @@ pub struct Block {
     norm_mlp: LayerNorm,
     fc1: Linear,
     fc2: Linear,
-    dropout: Dropout,
+    dropout: HostDropout,
 }
 
 impl Block {
-    fn new(cfg: &ModelConfig, device: &Device) -> Self {
+    fn new(cfg: &ModelConfig, rng: &MaskRng, device: &Device) -> Self {
         Self {
             norm_attn: LayerNormConfig::new(cfg.embed).init(device),
-            attention: Attention::new(cfg, device),
+            attention: Attention::new(cfg, rng, device),
             norm_mlp: LayerNormConfig::new(cfg.embed).init(device),
             fc1: LinearConfig::new(cfg.embed, cfg.mlp).init(device),
             fc2: LinearConfig::new(cfg.mlp, cfg.embed).init(device),
-            dropout: DropoutConfig::new(cfg.dropout).init(),
+            dropout: HostDropout::new(cfg.dropout, rng.clone()),
         }
     }
 
     /// x: [batch, len, embed] -> [batch, len, embed]
-    fn forward(&self, x: Tensor<3>, blocked: Tensor<2, Bool>) -> Tensor<3> {
-        let a = self
-            .attention
-            .forward(self.norm_attn.forward(x.clone()), blocked);
+    fn forward(&self, x: Tensor<3>, bias: Tensor<4>) -> Tensor<3> {
+        let a = self.attention.forward(self.norm_attn.forward(x.clone()), bias);
         let x = x + self.dropout.forward(a);
         let h = self.fc2.forward(activation::gelu(
             self.fc1.forward(self.norm_mlp.forward(x.clone())),
@@ -117,6 +111,9 @@ pub struct BcTransformer {
     norm_out: LayerNorm,
     head: GmmHead,
     embed: usize,
+    /// Dropout's generator, shared by every layer.
+    #[module(skip)]
+    dropout_rng: MaskRng,
 }
 
 /// One batch of windows.
@@ -136,17 +133,24 @@ impl BcTransformer {
             mean: 0.0,
             std: 0.02,
         };
+        let rng = MaskRng::new(0);
         Self {
             instruction: LinearConfig::new(cfg.instruction_dim, cfg.embed).init(device),
             proprio: LinearConfig::new(cfg.proprio_dim(), cfg.embed).init(device),
             objects: LinearConfig::new(cfg.object_dim, cfg.embed).init(device),
             action_token: small.init([cfg.embed], device),
             modality: small.init([TOKENS_PER_STEP, cfg.embed], device),
-            blocks: (0..cfg.layers).map(|_| Block::new(cfg, device)).collect(),
+            blocks: (0..cfg.layers).map(|_| Block::new(cfg, &rng, device)).collect(),
             norm_out: LayerNormConfig::new(cfg.embed).init(device),
             head: GmmHead::new(cfg, device),
             embed: cfg.embed,
+            dropout_rng: rng,
         }
+    }
+
+    /// Restarts the dropout masks' generator (training does, from its seed).
+    pub fn seed_dropout(&self, seed: u64) {
+        self.dropout_rng.reseed(seed);
     }
 
     /// Mixture parameters of the action at every step of every window:
@@ -169,10 +173,15 @@ impl BcTransformer {
         let modality = self.modality.val().reshape([1, 1, TOKENS_PER_STEP, d]);
         let time = sinusoid(t, d, &device).reshape([1, t, 1, d]);
         let x = (tokens + modality + time).reshape([b, t * TOKENS_PER_STEP, d]);
-        let blocked = block_causal_mask(t, TOKENS_PER_STEP, &device);
+        let l = t * TOKENS_PER_STEP;
+        // An additive bias broadcast over batch and heads is cheaper than
+        // filling an expanded boolean mask in every layer.
+        let bias = Tensor::<2>::zeros([l, l], &device)
+            .mask_fill(block_causal_mask(t, TOKENS_PER_STEP, &device), -1e9)
+            .reshape([1, 1, l, l]);
         let mut x = x;
         for block in &self.blocks {
-            x = block.forward(x, blocked.clone());
+            x = block.forward(x, bias.clone());
         }
         let x = self.norm_out.forward(x).reshape([b, t, TOKENS_PER_STEP, d]);
         // The action token of each step: [batch, window, embed].

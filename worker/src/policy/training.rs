@@ -7,7 +7,7 @@ use std::time::Instant;
 use ata_common::rng::Rng;
 use ata_common::seed::derive_seed;
 use burn::module::{ModuleVisitor, Param};
-use burn::optim::GradientsParams;
+use burn::optim::{GradientsParams, ModuleOptimizer};
 use burn::prelude::*;
 use serde::{Deserialize, Serialize};
 
@@ -145,6 +145,23 @@ fn clip_global_norm(
     Ok(())
 }
 
+/// One optimiser step on one batch: NLL, backward, global-norm clipping,
+/// AdamW. Returns the updated model and the batch's loss.
+pub fn train_step(
+    model: BcTransformer,
+    optim: &mut ModuleOptimizer,
+    input: PolicyInput,
+    actions: Tensor<3>,
+    lr: f64,
+    grad_clip_norm: f64,
+) -> Result<(BcTransformer, f64), PolicyError> {
+    let loss = model.forward(input).nll(actions);
+    let loss_value = f64::from(super::to_vec(loss.clone())?[0]);
+    let mut grads = GradientsParams::from_grads(loss.backward(), &model);
+    clip_global_norm(&model, &mut grads, grad_clip_norm)?;
+    Ok((optim.step(lr, model, grads), loss_value))
+}
+
 /// A fresh model on `device` (autodiff for training), seeded so the same
 /// config and seed give the same initial weights.
 pub fn init_model(config: &ModelConfig, seed: u64, device: &Device) -> BcTransformer {
@@ -195,9 +212,7 @@ pub fn train(
     if let Some(ckpt) = init {
         model = ckpt.load_into(model, model_config)?;
     }
-    // Dropout masks draw from the device's generator: reseed after init so
-    // training from a checkpoint is as deterministic as from scratch.
-    ad.seed(derive_seed(config.seed, &["dropout"]));
+    model.seed_dropout(derive_seed(config.seed, &["dropout"]));
     let mut optim = config.optimizer.init();
     let mut windows = set.windows();
     let batches = windows.len().div_ceil(config.batch_size);
@@ -214,12 +229,9 @@ pub fn train(
         let mut lr = config.lr;
         for (i, chunk) in windows.chunks(config.batch_size).enumerate() {
             let (input, actions) = batch_input(set, chunk, model_config.window, &ad);
-            let loss = model.forward(input).nll(actions);
-            let loss_value = f64::from(super::to_vec(loss.clone())?[0]);
-            let mut grads = GradientsParams::from_grads(loss.backward(), &model);
-            clip_global_norm(&model, &mut grads, config.grad_clip_norm)?;
             lr = cosine_lr(config, step, total_steps);
-            model = optim.step(lr, model, grads);
+            let (next, loss_value) = train_step(model, &mut optim, input, actions, lr, config.grad_clip_norm)?;
+            model = next;
             step += 1;
             samples += chunk.len();
             loss_sum += loss_value;
