@@ -6,3 +6,4 @@
 
 mod demos_cli;
 mod harness;
+mod policy_cli;

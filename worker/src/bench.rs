@@ -175,14 +175,26 @@ pub fn train(args: &TrainBenchArgs) -> anyhow::Result<()> {
     let train_config = crate::policy::TrainConfig::default();
     let mut step = |model: BcModel| -> anyhow::Result<BcModel> {
         let input = PolicyInput {
-            instruction: Tensor::from_data(TensorData::new(ins.clone(), [b, t, cfg.instruction_dim]), &device),
+            instruction: Tensor::from_data(
+                TensorData::new(ins.clone(), [b, t, cfg.instruction_dim]),
+                &device,
+            ),
             proprio: Tensor::from_data(TensorData::new(pro.clone(), [b, t, PROPRIO_DIM]), &device),
-            objects: Tensor::from_data(TensorData::new(obj.clone(), [b, t, cfg.object_dim]), &device),
+            objects: Tensor::from_data(
+                TensorData::new(obj.clone(), [b, t, cfg.object_dim]),
+                &device,
+            ),
         };
         let actions = Tensor::from_data(TensorData::new(act.clone(), [b, t, ACTION_DIM]), &device);
         // The trainer's own step: forward, NLL, backward, clipping, AdamW.
-        let (model, _loss) =
-            train_step(model, &mut optim, input, actions, train_config.lr, train_config.grad_clip_norm)?;
+        let (model, _loss) = train_step(
+            model,
+            &mut optim,
+            input,
+            actions,
+            train_config.lr,
+            train_config.grad_clip_norm,
+        )?;
         Ok(model)
     };
     for _ in 0..10 {

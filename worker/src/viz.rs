@@ -43,6 +43,10 @@ impl SceneRecorder {
         }
     }
 
+    pub fn is_enabled(&self) -> bool {
+        self.enabled
+    }
+
     /// Records the current state of `env` as one frame.
     pub fn capture(&mut self, env: &Env) {
         if !self.enabled {

@@ -12,7 +12,7 @@ use crate::policy::device::{self, Backend};
 use crate::policy::features::TrainingSet;
 use crate::policy::gmm::Sampling;
 use crate::policy::language::HashedWords;
-use crate::policy::rollout::{EvalSpec, evaluate};
+use crate::policy::rollout::{EvalSpec, RecordedRollout, evaluate, evaluate_recorded};
 use crate::policy::training::{EpochReport, train};
 use crate::policy::{Checkpoint, ModelConfig, TrainConfig};
 use crate::sim::{SuiteConfig, SuiteModel, Task};
@@ -37,7 +37,7 @@ pub struct TrainArgs {
     #[arg(long, default_value_t = 32)]
     pub batch_size: usize,
     /// Peak learning rate (cosine down to lr/10).
-    #[arg(long, default_value_t = 1e-4)]
+    #[arg(long, default_value_t = 1e-3)]
     pub lr: f64,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -69,13 +69,23 @@ pub struct EvalArgs {
     /// Environments stepped side by side, one batched forward for all.
     #[arg(long, default_value_t = 50)]
     pub batch: u32,
-    #[arg(long, value_enum, default_value = "low-noise")]
+    /// How actions are drawn: `mode` (the most likely mode's mean, the
+    /// default), `low-noise` (LIBERO's: a mode drawn by weight, its mean) or
+    /// `full`.
+    #[arg(long, value_enum, default_value = "mode")]
     pub sampling: Sampling,
     #[arg(long, value_enum, default_value = "cpu")]
     pub backend: Backend,
     /// Also write the report as JSON here.
     #[arg(long)]
     pub json: Option<PathBuf>,
+    /// Record the first N rollouts as a Foxglove scene (`/scene`) into
+    /// `--record-out`.
+    #[arg(long, default_value_t = 0, requires = "record_out")]
+    pub record: u32,
+    /// MCAP file for `--record`.
+    #[arg(long)]
+    pub record_out: Option<PathBuf>,
 }
 
 /// `FILE.mcap[:N]` into the path and the optional count.
@@ -106,6 +116,7 @@ pub fn run_train(args: &TrainArgs) -> anyhow::Result<()> {
         );
     };
     let eval_task = args.eval_task.as_deref().map(Task::from_name).transpose()?;
+    let device = device::device(args.backend)?;
     let mut datasets = Vec::new();
     for arg in &args.demos {
         let (path, count) = parse_demos_arg(arg)?;
@@ -139,7 +150,6 @@ pub fn run_train(args: &TrainArgs) -> anyhow::Result<()> {
         seed: args.seed,
         ..TrainConfig::default()
     };
-    let device = device::device(args.backend)?;
     tracing::info!(device = %device::describe(&device), demos = set.demos.len(), windows = set.windows().len(), "training");
 
     let suite = SuiteModel::new()?;
@@ -225,11 +235,12 @@ fn print_epoch(e: &EpochReport) {
 
 pub fn run_eval(args: &EvalArgs) -> anyhow::Result<()> {
     let task = Task::from_name(&args.task)?;
+    // The backend first: a missing one is said before any work is done.
+    let device = device::device(args.backend)?;
     let bytes = std::fs::read(&args.checkpoint)
         .with_context(|| format!("while reading {}", args.checkpoint.display()))?;
     let ckpt = Checkpoint::from_bytes(&bytes)
         .with_context(|| format!("while loading {}", args.checkpoint.display()))?;
-    let device = device::device(args.backend)?;
     tracing::info!(device = %device::describe(&device), "evaluating");
     let model = ckpt.build(&device)?;
     let suite = SuiteModel::new()?;
@@ -238,9 +249,10 @@ pub fn run_eval(args: &EvalArgs) -> anyhow::Result<()> {
         seed: args.seed,
         sampling: args.sampling,
         batch: args.batch,
+        record: args.record,
     };
     let start = Instant::now();
-    let report = evaluate(
+    let (report, rollouts) = evaluate_recorded(
         &model,
         &ckpt.model,
         &device,
@@ -249,6 +261,10 @@ pub fn run_eval(args: &EvalArgs) -> anyhow::Result<()> {
         task,
         &spec,
     )?;
+    if let Some(path) = &args.record_out {
+        write_rollouts(path, &rollouts)
+            .with_context(|| format!("while writing {}", path.display()))?;
+    }
     let secs = start.elapsed().as_secs_f64();
     let mean_len = report.lengths.iter().map(|&l| f64::from(l)).sum::<f64>()
         / report.lengths.len().max(1) as f64;
@@ -267,5 +283,35 @@ pub fn run_eval(args: &EvalArgs) -> anyhow::Result<()> {
     if let Some(path) = &args.json {
         write_file(path, &serde_json::to_vec_pretty(&report)?)?;
     }
+    Ok(())
+}
+
+/// The recorded rollouts on one timeline (a second apart) on `/scene`.
+fn write_rollouts(path: &Path, rollouts: &[RecordedRollout]) -> anyhow::Result<()> {
+    use ata_common::foxglove::{SCENE, Time};
+    use ata_common::mcap_io::{JsonWriter, WriterParams};
+    let step_ns = (crate::sim::scene::CONTROL_DT * 1e9).round() as u64;
+    let mut writer = JsonWriter::create(path, WriterParams::default())?;
+    let mut clock = 0u64;
+    for r in rollouts {
+        for update in &r.scene {
+            let mut update = update.clone();
+            for e in &mut update.entities {
+                e.timestamp = Time::from_ns(clock);
+                e.metadata.push(ata_common::foxglove::KeyValuePair {
+                    key: "rollout".to_owned(),
+                    value: format!(
+                        "trial {} ({})",
+                        r.trial,
+                        if r.success { "success" } else { "failure" }
+                    ),
+                });
+            }
+            writer.write(&SCENE, clock, &update)?;
+            clock += step_ns;
+        }
+        clock += 1_000_000_000;
+    }
+    writer.finish()?;
     Ok(())
 }

@@ -102,8 +102,12 @@ impl Default for TrainConfig {
         Self {
             epochs: 50,
             batch_size: 32,
-            lr: 1e-4,
-            lr_min: 1e-5,
+            // LIBERO trains at 1e-4; our demonstrations are about half as
+            // long, so 50 epochs are half the steps: at 1e-4 the small model
+            // had not learned to act (0/20 on milk), at 1e-3 it succeeds
+            // (20/20), at 3e-3 it diverges (docs/fewshot-gap.md).
+            lr: 1e-3,
+            lr_min: 1e-4,
             optimizer: AdamWConfig::new().with_weight_decay(1e-4),
             grad_clip_norm: 100.0,
             seed: 0,

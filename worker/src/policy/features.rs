@@ -28,8 +28,8 @@ pub struct StepFeatures {
 
 pub fn step_features(obs: &ObservationRecord) -> StepFeatures {
     let mut proprio = [0.0; PROPRIO_DIM];
-    for i in 0..3 {
-        proprio[i] = obs.ee_pos[i] / POS_SCALE;
+    for (p, x) in proprio.iter_mut().zip(obs.ee_pos) {
+        *p = x / POS_SCALE;
     }
     proprio[3..7].copy_from_slice(&obs.ee_quat);
     proprio[7] = obs.fingers[0] / FINGER_SCALE;

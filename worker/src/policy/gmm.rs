@@ -97,6 +97,8 @@ fn log_sum_exp(x: Tensor<3>) -> Tensor<2> {
 )]
 #[serde(rename_all = "snake_case")]
 pub enum Sampling {
+    /// Act the mean of the most likely mode: no randomness at all.
+    Mode,
     /// Pick a mode by its weight, act its mean (LIBERO's low-noise eval).
     LowNoise,
     /// Pick a mode, then sample its Gaussian.
@@ -125,19 +127,26 @@ impl ActionMixture {
             .map(|l| f64::from(l - max).exp())
             .collect();
         let total: f64 = weights.iter().sum();
-        let mut u = rng.unit() * total;
         let mut k = weights.len() - 1;
-        for (i, w) in weights.iter().enumerate() {
-            if u < *w {
-                k = i;
-                break;
+        if sampling == Sampling::Mode {
+            k = (0..weights.len()).fold(
+                0,
+                |best, i| if weights[i] > weights[best] { i } else { best },
+            );
+        } else {
+            let mut u = rng.unit() * total;
+            for (i, w) in weights.iter().enumerate() {
+                if u < *w {
+                    k = i;
+                    break;
+                }
+                u -= w;
             }
-            u -= w;
         }
         std::array::from_fn(|d| {
             let mean = f64::from(self.means[k][d]);
             let a = match sampling {
-                Sampling::LowNoise => mean,
+                Sampling::Mode | Sampling::LowNoise => mean,
                 Sampling::Full => mean + f64::from(self.stds[k][d]) * rng.normal(),
             };
             a.clamp(-1.0, 1.0)

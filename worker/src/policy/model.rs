@@ -47,7 +47,11 @@ impl Attention {
         let [b, l, _] = x.dims();
         let (h, hd) = (self.heads, self.head_dim);
         // [3, batch, heads, len, head_dim]
-        let qkv = self.qkv.forward(x).reshape([b, l, 3, h, hd]).permute([2, 0, 3, 1, 4]);
+        let qkv = self
+            .qkv
+            .forward(x)
+            .reshape([b, l, 3, h, hd])
+            .permute([2, 0, 3, 1, 4]);
         let part = |i: usize| {
             qkv.clone()
                 .slice([i..i + 1, 0..b, 0..h, 0..l, 0..hd])
@@ -88,7 +92,9 @@ impl Block {
 
     /// x: [batch, len, embed] -> [batch, len, embed]
     fn forward(&self, x: Tensor<3>, bias: Tensor<4>) -> Tensor<3> {
-        let a = self.attention.forward(self.norm_attn.forward(x.clone()), bias);
+        let a = self
+            .attention
+            .forward(self.norm_attn.forward(x.clone()), bias);
         let x = x + self.dropout.forward(a);
         let h = self.fc2.forward(activation::gelu(
             self.fc1.forward(self.norm_mlp.forward(x.clone())),
@@ -140,7 +146,9 @@ impl BcTransformer {
             objects: LinearConfig::new(cfg.object_dim, cfg.embed).init(device),
             action_token: small.init([cfg.embed], device),
             modality: small.init([TOKENS_PER_STEP, cfg.embed], device),
-            blocks: (0..cfg.layers).map(|_| Block::new(cfg, &rng, device)).collect(),
+            blocks: (0..cfg.layers)
+                .map(|_| Block::new(cfg, &rng, device))
+                .collect(),
             norm_out: LayerNormConfig::new(cfg.embed).init(device),
             head: GmmHead::new(cfg, device),
             embed: cfg.embed,

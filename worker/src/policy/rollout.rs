@@ -16,6 +16,8 @@ use super::language::{HashedWords, InstructionEncoder};
 use super::model::{BcTransformer, PolicyInput};
 use super::{PolicyError, to_vec};
 use crate::sim::{Env, SuiteConfig, SuiteModel, Task};
+use crate::viz::SceneRecorder;
+use ata_common::foxglove::SceneUpdate;
 
 /// What to evaluate and how.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -26,6 +28,9 @@ pub struct EvalSpec {
     pub sampling: Sampling,
     /// Environments stepped side by side (one batched forward for all).
     pub batch: u32,
+    /// Record the first this many rollouts as Foxglove scenes.
+    #[serde(default)]
+    pub record: u32,
 }
 
 impl Default for EvalSpec {
@@ -33,8 +38,11 @@ impl Default for EvalSpec {
         Self {
             trials: 50,
             seed: 0,
-            sampling: Sampling::LowNoise,
+            // Measured: LFS-50 on alphabet soup succeeds 49/50 acting the
+            // most likely mode, 30/50 sampling the mode (docs/fewshot-gap.md).
+            sampling: Sampling::Mode,
             batch: 50,
+            record: 0,
         }
     }
 }
@@ -58,8 +66,17 @@ pub fn eval_episode_seed(task: Task, seed: u64, trial: u64) -> u64 {
     derive_index(derive_seed(seed, &["eval", task.object().name]), trial)
 }
 
+/// One recorded rollout: its scene, one update per control step.
+#[derive(Debug)]
+pub struct RecordedRollout {
+    pub trial: u32,
+    pub success: bool,
+    pub scene: Vec<SceneUpdate>,
+}
+
 struct Running {
     trial: usize,
+    scene: SceneRecorder,
     env: Env,
     history: Vec<StepFeatures>,
     rng: Rng,
@@ -76,6 +93,21 @@ pub fn evaluate(
     task: Task,
     spec: &EvalSpec,
 ) -> Result<EvalReport, PolicyError> {
+    evaluate_recorded(model, config, device, suite, suite_config, task, spec)
+        .map(|(report, _)| report)
+}
+
+/// [`evaluate`], also returning the first `spec.record` rollouts' scenes.
+pub fn evaluate_recorded(
+    model: &BcTransformer,
+    config: &ModelConfig,
+    device: &Device,
+    suite: &Arc<SuiteModel>,
+    suite_config: &SuiteConfig,
+    task: Task,
+    spec: &EvalSpec,
+) -> Result<(EvalReport, Vec<RecordedRollout>), PolicyError> {
+    let mut recorded = Vec::new();
     let instruction = HashedWords {
         dim: config.instruction_dim,
     }
@@ -91,8 +123,11 @@ pub fn evaluate(
             let seed = eval_episode_seed(task, spec.seed, trial as u64);
             let mut env = Env::new(suite.clone(), suite_config.clone())?;
             let obs = env.reset(task, seed)?;
+            let mut scene = SceneRecorder::new(trial < spec.record as usize);
+            scene.capture(&env);
             running.push(Running {
                 trial,
+                scene,
                 env,
                 history: vec![step_features(&obs.record())],
                 rng: Rng::new(derive_seed(seed, &["policy"])),
@@ -106,10 +141,19 @@ pub fn evaluate(
             for (mut r, mixture) in running.into_iter().zip(mixtures) {
                 let action = mixture.sample(&mut r.rng, spec.sampling);
                 let outcome = r.env.step(&action)?;
+                tracing::trace!(trial = r.trial, step = r.steps, ?action, ee = ?outcome.obs.ee_pos, "rollout");
                 r.steps += 1;
+                r.scene.capture(&r.env);
                 if outcome.done {
                     lengths[r.trial] = r.steps;
                     successes += u32::from(outcome.success);
+                    if r.scene.is_enabled() {
+                        recorded.push(RecordedRollout {
+                            trial: r.trial as u32,
+                            success: outcome.success,
+                            scene: r.scene.into_updates(0),
+                        });
+                    }
                 } else {
                     r.history.push(step_features(&outcome.obs.record()));
                     if r.history.len() > config.window {
@@ -121,14 +165,16 @@ pub fn evaluate(
             running = still;
         }
     }
-    Ok(EvalReport {
+    recorded.sort_by_key(|r| r.trial);
+    let report = EvalReport {
         task: task.object().name.to_owned(),
         trials: spec.trials,
         successes,
         lengths,
         success_rate: f64::from(successes) / f64::from(spec.trials.max(1)),
         interval: wilson95(successes, spec.trials),
-    })
+    };
+    Ok((report, recorded))
 }
 
 /// One batched forward: the action mixture at the last step of each

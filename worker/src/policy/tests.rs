@@ -75,7 +75,7 @@ fn forward_shapes() {
     assert_eq!(out.logits.dims(), [3, 4, 2]);
     let means = to_vec(out.means).unwrap();
     assert!(means.iter().all(|m| m.abs() <= 1.0), "tanh means");
-    assert!(to_vec(out.stds).unwrap().iter().all(|&s| s >= 1e-4 as f32));
+    assert!(to_vec(out.stds).unwrap().iter().all(|&s| s >= 1e-4_f32));
 }
 
 #[test]

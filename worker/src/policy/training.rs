@@ -42,6 +42,9 @@ pub struct TrainOutcome {
     pub samples_per_second: f64,
 }
 
+/// Per-epoch evaluation: the eval-mode model and the epoch (1-based).
+pub type EpochEval<'a> = dyn FnMut(&BcTransformer, usize) -> Result<EvalReport, PolicyError> + 'a;
+
 /// Progress of a run, for a bar or a log.
 #[derive(Debug, Clone, Copy)]
 pub struct Progress {
@@ -188,7 +191,7 @@ pub fn train(
     config: &TrainConfig,
     init: Option<&Checkpoint>,
     device: &Device,
-    mut evaluate: Option<&mut dyn FnMut(&BcTransformer, usize) -> Result<EvalReport, PolicyError>>,
+    mut evaluate: Option<&mut EpochEval<'_>>,
     mut progress: impl FnMut(Progress),
 ) -> Result<TrainOutcome, PolicyError> {
     if config.batch_size == 0 || config.epochs == 0 {
@@ -230,7 +233,8 @@ pub fn train(
         for (i, chunk) in windows.chunks(config.batch_size).enumerate() {
             let (input, actions) = batch_input(set, chunk, model_config.window, &ad);
             lr = cosine_lr(config, step, total_steps);
-            let (next, loss_value) = train_step(model, &mut optim, input, actions, lr, config.grad_clip_norm)?;
+            let (next, loss_value) =
+                train_step(model, &mut optim, input, actions, lr, config.grad_clip_norm)?;
             model = next;
             step += 1;
             samples += chunk.len();

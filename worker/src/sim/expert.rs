@@ -6,7 +6,7 @@ use ata_common::rng::Rng;
 use serde::{Deserialize, Serialize};
 
 use super::env::{Env, Observation, POS_SCALE, ROT_SCALE};
-use super::math::{wrap, yaw_of};
+use super::math::{quat_conj, quat_from_yaw, quat_mul, rotvec_of, wrap, yaw_of};
 use super::scene::{BASKET_FLOOR, FINGER_OPEN};
 
 /// How the expert moves.
@@ -15,7 +15,7 @@ use super::scene::{BASKET_FLOOR, FINGER_OPEN};
 pub struct ExpertConfig {
     /// Standard deviation of the Gaussian noise added to translation actions.
     pub noise: f64,
-    /// Standard deviation of the noise added to the yaw action.
+    /// Standard deviation of the noise added to each rotation action.
     pub rot_noise: f64,
     /// Height of the end effector while carrying, metres above the table.
     pub carry_height: f64,
@@ -201,7 +201,15 @@ impl Expert {
             let a = (goal[i] - ee[i]) / POS_SCALE + noise * self.rng.normal();
             action[i] = a.clamp(-c.max_speed, c.max_speed);
         }
-        action[5] = (goal_yaw_err / ROT_SCALE + c.rot_noise * self.rng.normal()).clamp(-1.0, 1.0);
+        // Orientation: fingers down, at the goal yaw. The correction of any
+        // tilt (which the rotation noise causes) keeps all three rotation
+        // actions alive, as in human teleoperation data.
+        let target = quat_from_yaw(ee_yaw + goal_yaw_err);
+        let error = rotvec_of(quat_mul(target, quat_conj(obs.ee_quat)));
+        for i in 0..3 {
+            action[3 + i] =
+                (error[i] / ROT_SCALE + c.rot_noise * self.rng.normal()).clamp(-1.0, 1.0);
+        }
         action[6] = grip;
         action
     }

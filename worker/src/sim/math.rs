@@ -31,6 +31,25 @@ pub fn quat_from_rotvec(v: Vec3) -> Quat {
     [(angle / 2.0).cos(), v[0] * s, v[1] * s, v[2] * s]
 }
 
+pub fn quat_conj(q: Quat) -> Quat {
+    [q[0], -q[1], -q[2], -q[3]]
+}
+
+/// Axis-angle vector of a unit quaternion (the shorter way round).
+pub fn rotvec_of(q: Quat) -> Vec3 {
+    let q = if q[0] < 0.0 {
+        [-q[0], -q[1], -q[2], -q[3]]
+    } else {
+        q
+    };
+    let s = (q[1] * q[1] + q[2] * q[2] + q[3] * q[3]).sqrt();
+    if s < 1e-12 {
+        return [0.0; 3];
+    }
+    let angle = 2.0 * s.atan2(q[0]);
+    [q[1] / s * angle, q[2] / s * angle, q[3] / s * angle]
+}
+
 /// Rotation about the world z axis.
 pub fn quat_from_yaw(yaw: f64) -> Quat {
     [(yaw / 2.0).cos(), 0.0, 0.0, (yaw / 2.0).sin()]
@@ -82,6 +101,22 @@ mod tests {
         assert!((yaw_of(q) - 0.5).abs() < 1e-12);
         assert!((wrap(3.0, std::f64::consts::PI) - (3.0 - std::f64::consts::PI)).abs() < 1e-12);
         assert!((wrap(-0.2, 1.0) + 0.2).abs() < 1e-12);
+    }
+
+    #[test]
+    fn rotvec_inverts_quat_from_rotvec() {
+        for v in [[0.1, -0.2, 0.3], [0.0, 0.0, -1.0], [2.0, 0.5, 0.0]] {
+            let back = rotvec_of(quat_from_rotvec(v));
+            for i in 0..3 {
+                assert!((back[i] - v[i]).abs() < 1e-9, "{v:?} -> {back:?}");
+            }
+        }
+        let q = quat_from_yaw(0.7);
+        assert!(
+            rotvec_of(quat_mul(q, quat_conj(q)))
+                .iter()
+                .all(|x| x.abs() < 1e-12)
+        );
     }
 
     #[test]

@@ -1,0 +1,167 @@
+//! `ata-worker train` and `ata-worker eval` on the command line.
+
+use std::process::Command;
+use std::time::Duration;
+
+use crate::harness::{binary, run, text};
+
+const LIMIT: Duration = Duration::from_secs(300);
+
+fn worker() -> Command {
+    let mut c = Command::new(binary("ata-worker"));
+    c.args(["--threads", "1"]);
+    c
+}
+
+#[test]
+fn train_then_eval_writes_a_checkpoint_a_curve_and_a_report() {
+    let dir = tempfile::tempdir().unwrap();
+    let demos = dir.path().join("milk.mcap");
+    let out = run(
+        worker()
+            .args(["demos", "--task", "milk", "--count", "3", "--out"])
+            .arg(&demos),
+        LIMIT,
+    );
+    assert!(out.status.success(), "{}", text(&out.stderr));
+
+    let ckpt = dir.path().join("milk.ckpt");
+    let curve = dir.path().join("curve.json");
+    let out = run(
+        worker()
+            .arg("train")
+            .arg("--demos")
+            .arg(format!("{}:2", demos.display()))
+            .args(["--epochs", "2", "--out"])
+            .arg(&ckpt)
+            .arg("--curve")
+            .arg(&curve),
+        LIMIT,
+    );
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    assert!(
+        text(&out.stdout).contains("epoch   2"),
+        "{}",
+        text(&out.stdout)
+    );
+    assert!(
+        text(&out.stderr).contains("Flex"),
+        "the worker says which device it got: {}",
+        text(&out.stderr)
+    );
+    let curve: serde_json::Value = serde_json::from_slice(&std::fs::read(&curve).unwrap()).unwrap();
+    assert_eq!(curve.as_array().unwrap().len(), 2);
+    assert!(curve[1]["loss"].as_f64().unwrap().is_finite());
+
+    let report = dir.path().join("report.json");
+    let scene = dir.path().join("rollouts.mcap");
+    let out = run(
+        worker()
+            .args([
+                "eval",
+                "--task",
+                "milk",
+                "--trials",
+                "2",
+                "--record",
+                "1",
+                "--checkpoint",
+            ])
+            .arg(&ckpt)
+            .arg("--json")
+            .arg(&report)
+            .arg("--record-out")
+            .arg(&scene),
+        LIMIT,
+    );
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&report).unwrap()).unwrap();
+    assert_eq!(report["trials"], 2);
+    assert_eq!(report["lengths"].as_array().unwrap().len(), 2);
+    let rate = report["success_rate"].as_f64().unwrap();
+    assert!((0.0..=1.0).contains(&rate));
+    let messages = ata_common::mcap_io::read_all(&scene).unwrap();
+    assert!(!messages.is_empty() && messages.iter().all(|m| m.topic == "/scene"));
+
+    // The same training twice gives the same checkpoint bytes.
+    let again = dir.path().join("again.ckpt");
+    let out = run(
+        worker()
+            .arg("train")
+            .arg("--demos")
+            .arg(format!("{}:2", demos.display()))
+            .args(["--epochs", "2", "--out"])
+            .arg(&again),
+        LIMIT,
+    );
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    assert!(std::fs::read(&ckpt).unwrap() == std::fs::read(&again).unwrap());
+}
+
+#[test]
+fn bad_policy_input_is_refused_clearly() {
+    let dir = tempfile::tempdir().unwrap();
+    let junk = dir.path().join("junk.ckpt");
+    std::fs::write(&junk, b"not a checkpoint").unwrap();
+    let out = run(
+        worker()
+            .args(["eval", "--task", "milk", "--checkpoint"])
+            .arg(&junk),
+        LIMIT,
+    );
+    assert!(!out.status.success());
+    let err = text(&out.stderr);
+    assert!(
+        err.contains("junk.ckpt") && err.contains("not an ata checkpoint"),
+        "{err}"
+    );
+
+    let out = run(
+        worker().args([
+            "train", "--size", "huge", "--demos", "x.mcap", "--out", "y.ckpt",
+        ]),
+        LIMIT,
+    );
+    assert!(!out.status.success());
+    assert!(
+        text(&out.stderr).contains("known sizes: small, paper"),
+        "{}",
+        text(&out.stderr)
+    );
+
+    let out = run(
+        worker()
+            .args(["train", "--demos", "missing.mcap", "--out"])
+            .arg(dir.path().join("z.ckpt")),
+        LIMIT,
+    );
+    assert!(!out.status.success());
+    assert!(
+        text(&out.stderr).contains("missing.mcap"),
+        "{}",
+        text(&out.stderr)
+    );
+}
+
+#[test]
+fn wgpu_without_the_feature_says_how_to_get_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = run(
+        worker()
+            .args([
+                "eval",
+                "--task",
+                "milk",
+                "--backend",
+                "wgpu",
+                "--checkpoint",
+            ])
+            .arg(dir.path().join("none.ckpt")),
+        LIMIT,
+    );
+    assert!(!out.status.success());
+    // The backend is checked before anything is read.
+    let err = text(&out.stderr);
+    assert!(err.contains("--features wgpu"), "{err}");
+}
