@@ -31,6 +31,19 @@ fn demos(task: &str, count: u32, seed: u64, out: &std::path::Path) -> std::proce
     )
 }
 
+/// `tests/python/check_mcap.py` on `path`, with Foxglove's official schemas.
+fn python_check(path: &std::path::Path, extra: &[&str]) -> std::process::Output {
+    run(
+        Command::new(test_tool("venv/bin/python"))
+            .arg(workspace_root().join("tests/python/check_mcap.py"))
+            .arg(path)
+            .arg("--foxglove-schemas")
+            .arg(test_tool("foxglove-schemas"))
+            .args(extra),
+        LIMIT,
+    )
+}
+
 #[test]
 fn suite_list_prints_ten_instructions() {
     let out = run(worker().args(["suite", "list"]), LIMIT);
@@ -81,15 +94,7 @@ fn datasets_read_back_with_the_mcap_python_package_and_foxglove_schema() {
         text(&inspect.stdout)
     );
 
-    let check = run(
-        Command::new(test_tool("venv/bin/python"))
-            .arg(workspace_root().join("tests/python/check_mcap.py"))
-            .arg(&path)
-            .arg("--foxglove-schemas")
-            .arg(test_tool("foxglove-schemas"))
-            .args(["--expect-demos", "2"]),
-        LIMIT,
-    );
+    let check = python_check(&path, &["--expect-demos", "2"]);
     assert!(
         check.status.success(),
         "python check failed:\n{}{}",
@@ -116,15 +121,7 @@ fn image_datasets_carry_png_frames_foxglove_accepts() {
         LIMIT,
     );
     assert!(out.status.success(), "{}", text(&out.stderr));
-    let check = run(
-        Command::new(test_tool("venv/bin/python"))
-            .arg(workspace_root().join("tests/python/check_mcap.py"))
-            .arg(&path)
-            .arg("--foxglove-schemas")
-            .arg(test_tool("foxglove-schemas"))
-            .args(["--expect-demos", "1", "--expect-images"]),
-        LIMIT,
-    );
+    let check = python_check(&path, &["--expect-demos", "1", "--expect-images"]);
     assert!(
         check.status.success(),
         "python check failed:\n{}{}",

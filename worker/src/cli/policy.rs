@@ -13,7 +13,7 @@ use crate::policy::features::TrainingSet;
 use crate::policy::gmm::Sampling;
 use crate::policy::language::HashedWords;
 use crate::policy::rollout::{EvalSpec, RecordedRollout, evaluate, evaluate_recorded};
-use crate::policy::training::{EpochReport, train};
+use crate::policy::training::{EpochEval, EpochReport, train};
 use crate::policy::{Checkpoint, ModelConfig, TrainConfig};
 use crate::sim::{SuiteConfig, SuiteModel, Task};
 
@@ -159,20 +159,21 @@ pub fn run_train(args: &TrainArgs) -> anyhow::Result<()> {
         seed: args.seed,
         ..EvalSpec::default()
     };
-    let plain = device.clone();
-    let mut eval_fn = |model: &crate::policy::model::BcTransformer, _epoch: usize| {
-        // `eval_task` is Some whenever this closure is used.
-        let task = eval_task.unwrap_or(Task { target: 0 });
-        evaluate(
-            model,
-            &model_config,
-            &plain,
-            &suite,
-            &suite_config,
-            task,
-            &spec,
-        )
-    };
+    let (config_ref, device_ref, suite_ref, suite_config_ref, spec_ref) =
+        (&model_config, &device, &suite, &suite_config, &spec);
+    let mut eval_fn = eval_task.map(|task| {
+        move |model: &crate::policy::model::BcTransformer, _epoch: usize| {
+            evaluate(
+                model,
+                config_ref,
+                device_ref,
+                suite_ref,
+                suite_config_ref,
+                task,
+                spec_ref,
+            )
+        }
+    });
     let bar = ProgressBar::new((args.epochs) as u64).with_style(
         ProgressStyle::with_template("epoch {pos}/{len} {bar:25} loss {msg}  eta {eta}")
             .unwrap_or_else(|_| ProgressStyle::default_bar()),
@@ -184,11 +185,7 @@ pub fn run_train(args: &TrainArgs) -> anyhow::Result<()> {
         &train_config,
         init.as_ref(),
         &device,
-        if eval_task.is_some() {
-            Some(&mut eval_fn)
-        } else {
-            None
-        },
+        eval_fn.as_mut().map(|f| f as &mut EpochEval<'_>),
         |p| {
             bar.set_position((p.epoch - 1) as u64);
             bar.set_message(format!("{:.3}", p.loss));
