@@ -13,6 +13,17 @@ fn worker() -> Command {
     c
 }
 
+/// `train` on the first 2 demos of `demos` for 2 epochs, into `out`.
+fn train_two_epochs(demos: &std::path::Path, out: &std::path::Path) -> Command {
+    let mut c = worker();
+    c.arg("train")
+        .arg("--demos")
+        .arg(format!("{}:2", demos.display()))
+        .args(["--epochs", "2", "--out"])
+        .arg(out);
+    c
+}
+
 #[test]
 fn train_then_eval_writes_a_checkpoint_a_curve_and_a_report() {
     let dir = tempfile::tempdir().unwrap();
@@ -28,14 +39,7 @@ fn train_then_eval_writes_a_checkpoint_a_curve_and_a_report() {
     let ckpt = dir.path().join("milk.ckpt");
     let curve = dir.path().join("curve.json");
     let out = run(
-        worker()
-            .arg("train")
-            .arg("--demos")
-            .arg(format!("{}:2", demos.display()))
-            .args(["--epochs", "2", "--out"])
-            .arg(&ckpt)
-            .arg("--curve")
-            .arg(&curve),
+        train_two_epochs(&demos, &ckpt).arg("--curve").arg(&curve),
         LIMIT,
     );
     assert!(out.status.success(), "{}", text(&out.stderr));
@@ -86,15 +90,7 @@ fn train_then_eval_writes_a_checkpoint_a_curve_and_a_report() {
 
     // The same training twice gives the same checkpoint bytes.
     let again = dir.path().join("again.ckpt");
-    let out = run(
-        worker()
-            .arg("train")
-            .arg("--demos")
-            .arg(format!("{}:2", demos.display()))
-            .args(["--epochs", "2", "--out"])
-            .arg(&again),
-        LIMIT,
-    );
+    let out = run(&mut train_two_epochs(&demos, &again), LIMIT);
     assert!(out.status.success(), "{}", text(&out.stderr));
     assert!(std::fs::read(&ckpt).unwrap() == std::fs::read(&again).unwrap());
 }

@@ -13,6 +13,7 @@ use burn::tensor::activation;
 
 use super::config::ModelConfig;
 use super::dropout::{HostDropout, MaskRng};
+use super::features::{PROPRIO_DIM, StepFeatures};
 use super::gmm::{GmmHead, GmmOutput};
 
 /// Tokens per time step: instruction, proprioception, objects, action.
@@ -131,6 +132,33 @@ pub struct PolicyInput {
     pub proprio: Tensor<3>,
     /// [batch, window, object_dim]
     pub objects: Tensor<3>,
+}
+
+impl PolicyInput {
+    /// A batch of `batch` windows of `window` steps from `rows`, in
+    /// batch-major order: each row is one step's instruction embedding and
+    /// features. The one place host features become the model's tensors.
+    pub fn from_rows<'a>(
+        batch: usize,
+        window: usize,
+        rows: impl Iterator<Item = (&'a [f32], &'a StepFeatures)>,
+        device: &Device,
+    ) -> Self {
+        let (mut ins, mut pro, mut objs) = (Vec::new(), Vec::new(), Vec::new());
+        let (mut ins_dim, mut obj_dim) = (0, 0);
+        for (instruction, step) in rows {
+            ins_dim = instruction.len();
+            obj_dim = step.objects.len();
+            ins.extend_from_slice(instruction);
+            pro.extend_from_slice(&step.proprio);
+            objs.extend_from_slice(&step.objects);
+        }
+        Self {
+            instruction: Tensor::from_data(TensorData::new(ins, [batch, window, ins_dim]), device),
+            proprio: Tensor::from_data(TensorData::new(pro, [batch, window, PROPRIO_DIM]), device),
+            objects: Tensor::from_data(TensorData::new(objs, [batch, window, obj_dim]), device),
+        }
+    }
 }
 
 impl BcTransformer {

@@ -136,7 +136,7 @@ pub fn evaluate_recorded(
         }
         next_trial = end;
         while !running.is_empty() {
-            let mixtures = act(model, config, device, &instruction, &running)?;
+            let mixtures = act(model, device, &instruction, &running)?;
             let mut still = Vec::with_capacity(running.len());
             for (mut r, mixture) in running.into_iter().zip(mixtures) {
                 let action = mixture.sample(&mut r.rng, spec.sampling);
@@ -182,29 +182,16 @@ pub fn evaluate_recorded(
 /// (all episodes started together), so the window is uniform.
 fn act(
     model: &BcTransformer,
-    config: &ModelConfig,
     device: &Device,
     instruction: &[f32],
     running: &[Running],
 ) -> Result<Vec<ActionMixture>, PolicyError> {
     let n = running.len();
     let t = running[0].history.len();
-    let obj = config.object_dim;
-    let mut ins = Vec::with_capacity(n * t * instruction.len());
-    let mut pro = Vec::with_capacity(n * t * 9);
-    let mut objs = Vec::with_capacity(n * t * obj);
-    for r in running {
-        for f in &r.history {
-            ins.extend_from_slice(instruction);
-            pro.extend_from_slice(&f.proprio);
-            objs.extend_from_slice(&f.objects);
-        }
-    }
-    let input = PolicyInput {
-        instruction: Tensor::from_data(TensorData::new(ins, [n, t, instruction.len()]), device),
-        proprio: Tensor::from_data(TensorData::new(pro, [n, t, 9]), device),
-        objects: Tensor::from_data(TensorData::new(objs, [n, t, obj]), device),
-    };
+    let rows = running
+        .iter()
+        .flat_map(|r| r.history.iter().map(|f| (instruction, f)));
+    let input = PolicyInput::from_rows(n, t, rows, device);
     let out = model.forward(input);
     let [_, _, k, a] = out.means.dims();
     let last = |x: Tensor<4>| to_vec(x.slice([0..n, t - 1..t, 0..k, 0..a]));

@@ -13,7 +13,7 @@ use serde::{Deserialize, Serialize};
 
 use super::checkpoint::Checkpoint;
 use super::config::{ModelConfig, TrainConfig};
-use super::features::{ACTION_DIM, PROPRIO_DIM, TrainingSet};
+use super::features::{ACTION_DIM, TrainingSet};
 use super::model::{BcTransformer, PolicyInput};
 use super::{EvalReport, PolicyError};
 
@@ -63,29 +63,17 @@ pub fn batch_input(
     device: &Device,
 ) -> (PolicyInput, Tensor<3>) {
     let b = windows.len();
-    let ins_dim = set.instructions[0].len();
-    let obj = set.object_dim;
-    let mut ins = Vec::with_capacity(b * window * ins_dim);
-    let mut pro = Vec::with_capacity(b * window * PROPRIO_DIM);
-    let mut objs = Vec::with_capacity(b * window * obj);
-    let mut acts = Vec::with_capacity(b * window * ACTION_DIM);
-    for &(d, start) in windows {
+    // Past the end of a demo, its last step repeats (robomimic's padding).
+    let steps = windows.iter().flat_map(|&(d, start)| {
         let demo = &set.demos[d as usize];
         let last = demo.steps.len() - 1;
-        for p in 0..window {
-            // Past the end, the last step repeats (robomimic's padding).
-            let s = (start as usize + p).min(last);
-            ins.extend_from_slice(&set.instructions[demo.task]);
-            pro.extend_from_slice(&demo.steps[s].proprio);
-            objs.extend_from_slice(&demo.steps[s].objects);
-            acts.extend_from_slice(&demo.actions[s]);
-        }
-    }
-    let input = PolicyInput {
-        instruction: Tensor::from_data(TensorData::new(ins, [b, window, ins_dim]), device),
-        proprio: Tensor::from_data(TensorData::new(pro, [b, window, PROPRIO_DIM]), device),
-        objects: Tensor::from_data(TensorData::new(objs, [b, window, obj]), device),
-    };
+        (0..window).map(move |p| (demo, (start as usize + p).min(last)))
+    });
+    let rows = steps
+        .clone()
+        .map(|(demo, s)| (set.instructions[demo.task].as_slice(), &demo.steps[s]));
+    let input = PolicyInput::from_rows(b, window, rows, device);
+    let acts: Vec<f32> = steps.flat_map(|(demo, s)| demo.actions[s]).collect();
     let actions = Tensor::from_data(TensorData::new(acts, [b, window, ACTION_DIM]), device);
     (input, actions)
 }
