@@ -161,3 +161,50 @@ fn wgpu_without_the_feature_says_how_to_get_it() {
     let err = text(&out.stderr);
     assert!(err.contains("--features wgpu"), "{err}");
 }
+
+#[test]
+fn an_image_model_trains_on_image_datasets_and_refuses_others() {
+    let dir = tempfile::tempdir().unwrap();
+    let (with, without) = (
+        dir.path().join("with.mcap"),
+        dir.path().join("without.mcap"),
+    );
+    for (path, images) in [(&with, "rgb"), (&without, "off")] {
+        let out = run(
+            worker()
+                .args([
+                    "demos", "--task", "butter", "--count", "1", "--images", images, "--out",
+                ])
+                .arg(path),
+            LIMIT,
+        );
+        assert!(out.status.success(), "{}", text(&out.stderr));
+    }
+    let ckpt = dir.path().join("img.ckpt");
+    let out = run(
+        worker()
+            .arg("train")
+            .arg("--demos")
+            .arg(&with)
+            .args(["--images", "rgb", "--epochs", "1", "--out"])
+            .arg(&ckpt),
+        LIMIT,
+    );
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    assert!(ckpt.exists());
+    let out = run(
+        worker()
+            .arg("train")
+            .arg("--demos")
+            .arg(&without)
+            .args(["--images", "rgb", "--epochs", "1", "--out"])
+            .arg(dir.path().join("no.ckpt")),
+        LIMIT,
+    );
+    assert!(!out.status.success());
+    assert!(
+        text(&out.stderr).contains("--images rgb"),
+        "{}",
+        text(&out.stderr)
+    );
+}

@@ -184,6 +184,7 @@ pub fn train(args: &TrainBenchArgs) -> anyhow::Result<()> {
                 TensorData::new(obj.clone(), [b, t, cfg.object_dim]),
                 &device,
             ),
+            images: Vec::new(),
         };
         let actions = Tensor::from_data(TensorData::new(act.clone(), [b, t, ACTION_DIM]), &device);
         // The trainer's own step: forward, NLL, backward, clipping, AdamW.

@@ -15,7 +15,7 @@ use crate::policy::language::HashedWords;
 use crate::policy::rollout::{EvalSpec, RecordedRollout, evaluate, evaluate_recorded};
 use crate::policy::training::{EpochEval, EpochReport, train};
 use crate::policy::{Checkpoint, ModelConfig, TrainConfig};
-use crate::sim::{SuiteConfig, SuiteModel, Task};
+use crate::sim::{ImageObs, SuiteConfig, SuiteModel, Task};
 
 #[derive(Debug, clap::Args)]
 pub struct TrainArgs {
@@ -32,6 +32,10 @@ pub struct TrainArgs {
     /// Model size: `small` (default) or `paper` (LIBERO's BC-Transformer).
     #[arg(long, default_value = "small")]
     pub size: String,
+    /// `rgb`: the model also reads both camera images (the datasets must
+    /// have them: `ata-worker demos --images rgb`).
+    #[arg(long, value_enum, default_value = "off")]
+    pub images: ImageObs,
     #[arg(long, default_value_t = 50)]
     pub epochs: usize,
     #[arg(long, default_value_t = 32)]
@@ -109,12 +113,13 @@ fn write_file(path: &Path, bytes: &[u8]) -> anyhow::Result<()> {
 }
 
 pub fn run_train(args: &TrainArgs) -> anyhow::Result<()> {
-    let Some(model_config) = ModelConfig::named(&args.size) else {
+    let Some(mut model_config) = ModelConfig::named(&args.size) else {
         bail!(
             "unknown model size {:?}; known sizes: small, paper",
             args.size
         );
     };
+    model_config.images = args.images;
     let eval_task = args.eval_task.as_deref().map(Task::from_name).transpose()?;
     let device = device::device(args.backend)?;
     let mut datasets = Vec::new();
@@ -130,6 +135,7 @@ pub fn run_train(args: &TrainArgs) -> anyhow::Result<()> {
         &HashedWords {
             dim: model_config.instruction_dim,
         },
+        model_config.images,
     )?;
     let init = match &args.init {
         Some(path) => {

@@ -4,6 +4,7 @@ use burn::optim::AdamWConfig;
 use serde::{Deserialize, Serialize};
 
 use super::features::{ACTION_DIM, OBJECT_DIM, PROPRIO_DIM};
+use crate::sim::ImageObs;
 
 /// Shape of the BC-Transformer. Two named sizes: [`ModelConfig::small`]
 /// (the default, trains in minutes on two cores) and [`ModelConfig::paper`]
@@ -30,6 +31,10 @@ pub struct ModelConfig {
     pub instruction_dim: usize,
     /// Object-state features per step: `OBJECT_DIM` per slot.
     pub object_dim: usize,
+    /// With `rgb`, each camera image of a step is one more token, from a
+    /// small conv encoder per camera.
+    #[serde(default)]
+    pub images: ImageObs,
 }
 
 impl ModelConfig {
@@ -47,6 +52,7 @@ impl ModelConfig {
             gmm_trunk: 256,
             instruction_dim: 32,
             object_dim: 10 * OBJECT_DIM,
+            images: ImageObs::Off,
         }
     }
 
@@ -77,6 +83,14 @@ impl ModelConfig {
 
     pub fn action_dim(&self) -> usize {
         ACTION_DIM
+    }
+
+    /// Cameras the model reads (0 or 2).
+    pub fn cameras(&self) -> usize {
+        match self.images {
+            ImageObs::Off => 0,
+            ImageObs::Rgb => crate::sim::render::CAMERAS.len(),
+        }
     }
 }
 

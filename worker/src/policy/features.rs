@@ -6,6 +6,7 @@
 use ata_common::dataset::{DemoDataset, ObservationRecord};
 
 use super::language::{HashedWords, InstructionEncoder};
+use crate::sim::ImageObs;
 
 /// Positions are divided by this (metres): the workspace is about +-0.3 m.
 const POS_SCALE: f32 = 0.3;
@@ -24,6 +25,8 @@ pub struct StepFeatures {
     pub proprio: [f32; PROPRIO_DIM],
     /// `OBJECT_DIM` per slot, slots in catalogue order.
     pub objects: Vec<f32>,
+    /// RGB bytes (row-major, interleaved) per camera; empty without images.
+    pub images: Vec<Vec<u8>>,
 }
 
 pub fn step_features(obs: &ObservationRecord) -> StepFeatures {
@@ -40,7 +43,29 @@ pub fn step_features(obs: &ObservationRecord) -> StepFeatures {
         objects.extend_from_slice(&o.quat);
         objects.push(if o.present { 1.0 } else { 0.0 });
     }
-    StepFeatures { proprio, objects }
+    StepFeatures {
+        proprio,
+        objects,
+        images: Vec::new(),
+    }
+}
+
+/// A live observation's features, with its camera images when it has them.
+pub fn live_features(obs: &crate::sim::Observation) -> StepFeatures {
+    let mut f = step_features(&obs.record());
+    if let Some(images) = &obs.images {
+        f.images = vec![images.agentview.clone(), images.eye_in_hand.clone()];
+    }
+    f
+}
+
+/// RGB bytes of a PNG image.
+fn decode_png(png: &[u8]) -> Result<Vec<u8>, png::DecodingError> {
+    let mut reader = png::Decoder::new(std::io::Cursor::new(png)).read_info()?;
+    let mut buf = vec![0; reader.output_buffer_size().unwrap_or(0)];
+    let info = reader.next_frame(&mut buf)?;
+    buf.truncate(info.buffer_size());
+    Ok(buf)
 }
 
 /// One demonstration as the trainer sees it.
@@ -79,6 +104,16 @@ pub enum FeaturesError {
     },
     #[error("no demonstrations to train on")]
     Empty,
+    #[error(
+        "the model reads camera images but the dataset of {task} has none (write it with `ata-worker demos --images rgb`)"
+    )]
+    NoImages { task: String },
+    #[error("a camera image of {task} is not a valid PNG")]
+    Png {
+        task: String,
+        #[source]
+        source: png::DecodingError,
+    },
 }
 
 impl TrainingSet {
@@ -86,6 +121,7 @@ impl TrainingSet {
     pub fn from_datasets(
         datasets: &[(&DemoDataset, Option<usize>)],
         encoder: &HashedWords,
+        images: ImageObs,
     ) -> Result<Self, FeaturesError> {
         let mut set = TrainingSet {
             instructions: Vec::new(),
@@ -123,9 +159,25 @@ impl TrainingSet {
                 }
             };
             for demo in &ds.demos[..count] {
+                let mut steps: Vec<StepFeatures> =
+                    demo.observations.iter().map(step_features).collect();
+                if images == ImageObs::Rgb {
+                    if demo.images.len() != steps.len() {
+                        return Err(FeaturesError::NoImages { task: name });
+                    }
+                    for (step, pngs) in steps.iter_mut().zip(&demo.images) {
+                        for png in pngs {
+                            let rgb = decode_png(png).map_err(|source| FeaturesError::Png {
+                                task: name.clone(),
+                                source,
+                            })?;
+                            step.images.push(rgb);
+                        }
+                    }
+                }
                 set.demos.push(DemoFeatures {
                     task,
-                    steps: demo.observations.iter().map(step_features).collect(),
+                    steps,
                     actions: demo.actions.clone(),
                 });
             }

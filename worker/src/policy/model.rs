@@ -7,7 +7,8 @@
 //! action token.
 
 use burn::module::Param;
-use burn::nn::{Initializer, LayerNorm, LayerNormConfig, Linear, LinearConfig};
+use burn::nn::conv::{Conv2d, Conv2dConfig};
+use burn::nn::{Initializer, LayerNorm, LayerNormConfig, Linear, LinearConfig, PaddingConfig2d};
 use burn::prelude::*;
 use burn::tensor::activation;
 
@@ -16,8 +17,46 @@ use super::dropout::{HostDropout, MaskRng};
 use super::features::{PROPRIO_DIM, StepFeatures};
 use super::gmm::{GmmHead, GmmOutput};
 
-/// Tokens per time step: instruction, proprioception, objects, action.
+/// Tokens per time step without images: instruction, proprioception,
+/// objects, action. Each camera adds one, before the action token.
 pub const TOKENS_PER_STEP: usize = 4;
+
+/// A small conv encoder: one camera image to one token.
+#[derive(Module, Debug)]
+pub struct ImageEncoder {
+    conv1: Conv2d,
+    conv2: Conv2d,
+    conv3: Conv2d,
+    project: Linear,
+}
+
+impl ImageEncoder {
+    fn new(embed: usize, device: &Device) -> Self {
+        let conv = |cin: usize, cout: usize, k: usize| {
+            Conv2dConfig::new([cin, cout], [k, k])
+                .with_stride([2, 2])
+                .with_padding(PaddingConfig2d::Explicit(k / 2, k / 2, k / 2, k / 2))
+                .init(device)
+        };
+        Self {
+            conv1: conv(3, 16, 5),
+            conv2: conv(16, 32, 3),
+            conv3: conv(32, 32, 3),
+            project: LinearConfig::new(32, embed).init(device),
+        }
+    }
+
+    /// images: [n, 3, height, width] in [0, 1] -> [n, embed]
+    fn forward(&self, images: Tensor<4>) -> Tensor<2> {
+        let x = activation::relu(self.conv1.forward(images));
+        let x = activation::relu(self.conv2.forward(x));
+        let x = activation::relu(self.conv3.forward(x));
+        let [n, c, h, w] = x.dims();
+        // Global average pooling.
+        let pooled = x.reshape([n, c, h * w]).mean_dim(2).reshape([n, c]);
+        self.project.forward(pooled)
+    }
+}
 
 /// Multi-head self-attention with its own head width (burn's splits `d_model`).
 #[derive(Module, Debug)]
@@ -110,14 +149,17 @@ pub struct BcTransformer {
     instruction: Linear,
     proprio: Linear,
     objects: Linear,
+    /// One encoder per camera; empty without image observations.
+    cameras: Vec<ImageEncoder>,
     /// The learned action token, one per step: [embed].
     action_token: Param<Tensor<1>>,
-    /// Learned modality embeddings: [TOKENS_PER_STEP, embed].
+    /// Learned modality embeddings: [tokens per step, embed].
     modality: Param<Tensor<2>>,
     blocks: Vec<Block>,
     norm_out: LayerNorm,
     head: GmmHead,
     embed: usize,
+    tokens: usize,
     /// Dropout's generator, shared by every layer.
     #[module(skip)]
     dropout_rng: MaskRng,
@@ -132,6 +174,9 @@ pub struct PolicyInput {
     pub proprio: Tensor<3>,
     /// [batch, window, object_dim]
     pub objects: Tensor<3>,
+    /// Per camera: [batch * window, 3, height, width] in [0, 1]; empty
+    /// without image observations.
+    pub images: Vec<Tensor<4>>,
 }
 
 impl PolicyInput {
@@ -145,18 +190,39 @@ impl PolicyInput {
         device: &Device,
     ) -> Self {
         let (mut ins, mut pro, mut objs) = (Vec::new(), Vec::new(), Vec::new());
-        let (mut ins_dim, mut obj_dim) = (0, 0);
+        let mut pixels: Vec<Vec<f32>> = Vec::new();
+        let (mut ins_dim, mut obj_dim, mut side) = (0, 0, 0);
         for (instruction, step) in rows {
             ins_dim = instruction.len();
             obj_dim = step.objects.len();
             ins.extend_from_slice(instruction);
             pro.extend_from_slice(&step.proprio);
             objs.extend_from_slice(&step.objects);
+            pixels.resize(step.images.len(), Vec::new());
+            for (out, rgb) in pixels.iter_mut().zip(&step.images) {
+                // Interleaved RGB bytes (HWC) to planar [0, 1] floats (CHW).
+                let n = rgb.len() / 3;
+                side = (n as f64).sqrt().round() as usize;
+                for c in 0..3 {
+                    out.extend(
+                        rgb[c..]
+                            .iter()
+                            .step_by(3)
+                            .take(n)
+                            .map(|&v| f32::from(v) / 255.0),
+                    );
+                }
+            }
         }
+        let images = pixels
+            .into_iter()
+            .map(|p| Tensor::from_data(TensorData::new(p, [batch * window, 3, side, side]), device))
+            .collect();
         Self {
             instruction: Tensor::from_data(TensorData::new(ins, [batch, window, ins_dim]), device),
             proprio: Tensor::from_data(TensorData::new(pro, [batch, window, PROPRIO_DIM]), device),
             objects: Tensor::from_data(TensorData::new(objs, [batch, window, obj_dim]), device),
+            images,
         }
     }
 }
@@ -168,18 +234,23 @@ impl BcTransformer {
             std: 0.02,
         };
         let rng = MaskRng::new(0);
+        let tokens = TOKENS_PER_STEP + cfg.cameras();
         Self {
             instruction: LinearConfig::new(cfg.instruction_dim, cfg.embed).init(device),
             proprio: LinearConfig::new(cfg.proprio_dim(), cfg.embed).init(device),
             objects: LinearConfig::new(cfg.object_dim, cfg.embed).init(device),
+            cameras: (0..cfg.cameras())
+                .map(|_| ImageEncoder::new(cfg.embed, device))
+                .collect(),
             action_token: small.init([cfg.embed], device),
-            modality: small.init([TOKENS_PER_STEP, cfg.embed], device),
+            modality: small.init([tokens, cfg.embed], device),
             blocks: (0..cfg.layers)
                 .map(|_| Block::new(cfg, &rng, device))
                 .collect(),
             norm_out: LayerNormConfig::new(cfg.embed).init(device),
             head: GmmHead::new(cfg, device),
             embed: cfg.embed,
+            tokens,
             dropout_rng: rng,
         }
     }
@@ -195,35 +266,35 @@ impl BcTransformer {
         let [b, t, _] = input.proprio.dims();
         let device = input.proprio.device();
         let d = self.embed;
+        let m = self.tokens;
         let action = self.action_token.val().reshape([1, 1, d]).expand([b, t, d]);
+        let mut per_step = vec![
+            self.instruction.forward(input.instruction),
+            self.proprio.forward(input.proprio),
+            self.objects.forward(input.objects),
+        ];
+        for (encoder, images) in self.cameras.iter().zip(input.images) {
+            per_step.push(encoder.forward(images).reshape([b, t, d]));
+        }
+        per_step.push(action);
         // [batch, window, tokens, embed]
-        let tokens = Tensor::stack::<4>(
-            vec![
-                self.instruction.forward(input.instruction),
-                self.proprio.forward(input.proprio),
-                self.objects.forward(input.objects),
-                action,
-            ],
-            2,
-        );
-        let modality = self.modality.val().reshape([1, 1, TOKENS_PER_STEP, d]);
+        let tokens = Tensor::stack::<4>(per_step, 2);
+        let modality = self.modality.val().reshape([1, 1, m, d]);
         let time = sinusoid(t, d, &device).reshape([1, t, 1, d]);
-        let x = (tokens + modality + time).reshape([b, t * TOKENS_PER_STEP, d]);
-        let l = t * TOKENS_PER_STEP;
+        let x = (tokens + modality + time).reshape([b, t * m, d]);
+        let l = t * m;
         // An additive bias broadcast over batch and heads is cheaper than
         // filling an expanded boolean mask in every layer.
         let bias = Tensor::<2>::zeros([l, l], &device)
-            .mask_fill(block_causal_mask(t, TOKENS_PER_STEP, &device), -1e9)
+            .mask_fill(block_causal_mask(t, m, &device), -1e9)
             .reshape([1, 1, l, l]);
         let mut x = x;
         for block in &self.blocks {
             x = block.forward(x, bias.clone());
         }
-        let x = self.norm_out.forward(x).reshape([b, t, TOKENS_PER_STEP, d]);
+        let x = self.norm_out.forward(x).reshape([b, t, m, d]);
         // The action token of each step: [batch, window, embed].
-        let action_out = x
-            .slice([0..b, 0..t, TOKENS_PER_STEP - 1..TOKENS_PER_STEP, 0..d])
-            .reshape([b, t, d]);
+        let action_out = x.slice([0..b, 0..t, m - 1..m, 0..d]).reshape([b, t, d]);
         self.head.forward(action_out)
     }
 }

@@ -10,7 +10,7 @@ use burn::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use super::config::ModelConfig;
-use super::features::{StepFeatures, step_features};
+use super::features::{StepFeatures, live_features};
 use super::gmm::{ActionMixture, Sampling};
 use super::language::{HashedWords, InstructionEncoder};
 use super::model::{BcTransformer, PolicyInput};
@@ -108,6 +108,11 @@ pub fn evaluate_recorded(
     spec: &EvalSpec,
 ) -> Result<(EvalReport, Vec<RecordedRollout>), PolicyError> {
     let mut recorded = Vec::new();
+    // The environments render what the model reads.
+    let env_config = SuiteConfig {
+        images: config.images,
+        ..suite_config.clone()
+    };
     let instruction = HashedWords {
         dim: config.instruction_dim,
     }
@@ -121,7 +126,7 @@ pub fn evaluate_recorded(
         let mut running = Vec::with_capacity(end - next_trial);
         for trial in next_trial..end {
             let seed = eval_episode_seed(task, spec.seed, trial as u64);
-            let mut env = Env::new(suite.clone(), suite_config.clone())?;
+            let mut env = Env::new(suite.clone(), env_config.clone())?;
             let obs = env.reset(task, seed)?;
             let mut scene = SceneRecorder::new(trial < spec.record as usize);
             scene.capture(&env);
@@ -129,7 +134,7 @@ pub fn evaluate_recorded(
                 trial,
                 scene,
                 env,
-                history: vec![step_features(&obs.record())],
+                history: vec![live_features(&obs)],
                 rng: Rng::new(derive_seed(seed, &["policy"])),
                 steps: 0,
             });
@@ -155,7 +160,7 @@ pub fn evaluate_recorded(
                         });
                     }
                 } else {
-                    r.history.push(step_features(&outcome.obs.record()));
+                    r.history.push(live_features(&outcome.obs));
                     if r.history.len() > config.window {
                         r.history.remove(0);
                     }

@@ -24,6 +24,7 @@ fn tiny() -> ModelConfig {
         gmm_trunk: 16,
         instruction_dim: 8,
         object_dim: 16,
+        images: crate::sim::ImageObs::Off,
     }
 }
 
@@ -37,6 +38,7 @@ fn synthetic_set(demos: usize, len: usize) -> TrainingSet {
                 StepFeatures {
                     proprio: [x, -x, 0.5 * x, 1.0, 0.0, 0.0, 0.0, 0.5, 0.5],
                     objects: vec![x; 16],
+                    images: Vec::new(),
                 }
             })
             .collect();
@@ -239,4 +241,86 @@ fn checkpoints_round_trip_and_refuse_what_does_not_fit() {
         Checkpoint::from_bytes(&wrong_version),
         Err(CheckpointError::Version { found: 99, .. })
     ));
+}
+
+fn with_images(mut set: TrainingSet, side: usize) -> TrainingSet {
+    let mut rng = ata_common::rng::Rng::new(9);
+    for demo in &mut set.demos {
+        for step in &mut demo.steps {
+            step.images = (0..2)
+                .map(|_| {
+                    (0..side * side * 3)
+                        .map(|_| (rng.next_u64() & 0xFF) as u8)
+                        .collect()
+                })
+                .collect();
+        }
+    }
+    set
+}
+
+#[test]
+fn camera_tokens_join_the_window_and_respect_the_mask() {
+    let cfg = ModelConfig {
+        images: crate::sim::ImageObs::Rgb,
+        ..tiny()
+    };
+    let device = Device::flex();
+    let model = init_model(&cfg, 3, &device);
+    let set = with_images(synthetic_set(1, 6), 8);
+    let (input, _) = batch_input(&set, &[(0, 0)], cfg.window, &device);
+    assert_eq!(input.images.len(), 2);
+    assert_eq!(input.images[0].dims(), [4, 3, 8, 8]);
+    let before = to_vec(model.forward(input.clone()).means).unwrap();
+    // Change step 2's agentview image only.
+    let mut pixels = to_vec(input.images[0].clone()).unwrap();
+    for v in &mut pixels[2 * 3 * 64..3 * 3 * 64] {
+        *v = 1.0 - *v;
+    }
+    let mut images = input.images.clone();
+    images[0] = Tensor::from_data(TensorData::new(pixels, [4, 3, 8, 8]), &device);
+    let after = to_vec(model.forward(PolicyInput { images, ..input }).means).unwrap();
+    let per_step = 2 * ACTION_DIM;
+    assert_eq!(&before[..2 * per_step], &after[..2 * per_step]);
+    assert_ne!(
+        &before[2 * per_step..3 * per_step],
+        &after[2 * per_step..3 * per_step]
+    );
+
+    // It trains, and a model without cameras refuses image data.
+    let config = TrainConfig {
+        epochs: 2,
+        batch_size: 4,
+        ..TrainConfig::default()
+    };
+    let out = train(&set, &cfg, &config, None, &device, None, |_| {}).unwrap();
+    assert!(out.curve.iter().all(|e| e.loss.is_finite()));
+    let err = train(&set, &tiny(), &config, None, &device, None, |_| {}).unwrap_err();
+    assert!(err.to_string().contains("camera images"), "{err}");
+}
+
+#[test]
+fn rollouts_render_what_an_image_model_reads() {
+    use crate::policy::rollout::{EvalSpec, evaluate};
+    use crate::sim::{SuiteConfig, SuiteModel, Task};
+    let cfg = ModelConfig {
+        images: crate::sim::ImageObs::Rgb,
+        object_dim: 10 * super::features::OBJECT_DIM,
+        instruction_dim: 8,
+        ..tiny()
+    };
+    let device = Device::flex();
+    let model = init_model(&cfg, 4, &device);
+    let suite = SuiteModel::new().unwrap();
+    let suite_config = SuiteConfig {
+        horizon: 3,
+        ..SuiteConfig::default()
+    };
+    let spec = EvalSpec {
+        trials: 2,
+        ..EvalSpec::default()
+    };
+    let task = Task::from_name("milk").unwrap();
+    let report = evaluate(&model, &cfg, &device, &suite, &suite_config, task, &spec).unwrap();
+    assert_eq!(report.lengths, vec![3, 3]);
 }

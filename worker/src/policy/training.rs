@@ -198,6 +198,13 @@ pub fn train(
             model_config.instruction_dim
         )));
     }
+    let cameras = set.demos[0].steps.first().map_or(0, |s| s.images.len());
+    if cameras != model_config.cameras() {
+        return Err(PolicyError::Config(format!(
+            "data has {cameras} camera images per step, the model reads {}",
+            model_config.cameras()
+        )));
+    }
     let ad = device.clone().autodiff();
     let mut model = init_model(model_config, config.seed, &ad);
     if let Some(ckpt) = init {

@@ -36,9 +36,10 @@ pub struct SuiteConfig {
 
 /// Image observations: off, or RGB from the agentview and eye-in-hand
 /// cameras (128 x 128).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
 pub enum ImageObs {
+    #[default]
     Off,
     Rgb,
 }
