@@ -180,27 +180,21 @@ fn an_image_model_trains_on_image_datasets_and_refuses_others() {
         );
         assert!(out.status.success(), "{}", text(&out.stderr));
     }
-    let ckpt = dir.path().join("img.ckpt");
-    let out = run(
-        worker()
-            .arg("train")
+    // One epoch of an image model on `demos`, into `out`.
+    let train_images = |demos: &std::path::Path, out: &std::path::Path| {
+        let mut c = worker();
+        c.arg("train")
             .arg("--demos")
-            .arg(&with)
+            .arg(demos)
             .args(["--images", "rgb", "--epochs", "1", "--out"])
-            .arg(&ckpt),
-        LIMIT,
-    );
+            .arg(out);
+        run(&mut c, LIMIT)
+    };
+    let ckpt = dir.path().join("img.ckpt");
+    let out = train_images(&with, &ckpt);
     assert!(out.status.success(), "{}", text(&out.stderr));
     assert!(ckpt.exists());
-    let out = run(
-        worker()
-            .arg("train")
-            .arg("--demos")
-            .arg(&without)
-            .args(["--images", "rgb", "--epochs", "1", "--out"])
-            .arg(dir.path().join("no.ckpt")),
-        LIMIT,
-    );
+    let out = train_images(&without, &dir.path().join("no.ckpt"));
     assert!(!out.status.success());
     assert!(
         text(&out.stderr).contains("--images rgb"),

@@ -156,7 +156,7 @@ pub fn run_train(args: &TrainArgs) -> anyhow::Result<()> {
         seed: args.seed,
         ..TrainConfig::default()
     };
-    tracing::info!(device = %device::describe(&device), demos = set.demos.len(), windows = set.windows().len(), "training");
+    tracing::info!(device = %device::describe(&device), demos = set.demos.len(), windows = set.demos.iter().map(|d| d.steps.len()).sum::<usize>(), "training");
 
     let suite = SuiteModel::new()?;
     let suite_config = SuiteConfig::default();
