@@ -24,3 +24,167 @@ impl fmt::Display for TaskId {
         f.write_str(&self.0)
     }
 }
+
+/// The suite's ten tasks in catalogue order, so the coordinator can check
+/// an experiment's task names without the simulator (the worker's suite
+/// asserts that its catalogue matches).
+pub const TASK_NAMES: [&str; 10] = [
+    "alphabet_soup",
+    "tomato_sauce",
+    "milk",
+    "orange_juice",
+    "cream_cheese",
+    "butter",
+    "chocolate_pudding",
+    "bbq_sauce",
+    "ketchup",
+    "salad_dressing",
+];
+
+/// Checks that `name` is usable as one chunk of a zenoh key expression and
+/// as a file name: ASCII letters, digits, `_`, `-` and `.`, not empty.
+pub fn is_key_chunk(name: &str) -> bool {
+    !name.is_empty()
+        && name != "."
+        && name != ".."
+        && name
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || matches!(b, b'_' | b'-' | b'.'))
+}
+
+macro_rules! key_id {
+    ($(#[$doc:meta])* $name:ident) => {
+        $(#[$doc])*
+        #[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+        #[serde(transparent)]
+        pub struct $name(String);
+
+        impl $name {
+            /// `None` unless `name` is one key chunk (see [`is_key_chunk`]).
+            pub fn new(name: impl Into<String>) -> Option<Self> {
+                let name = name.into();
+                is_key_chunk(&name).then_some(Self(name))
+            }
+
+            pub fn as_str(&self) -> &str {
+                &self.0
+            }
+        }
+
+        impl fmt::Display for $name {
+            fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+                f.write_str(&self.0)
+            }
+        }
+    };
+}
+
+key_id!(
+    /// One run of an experiment: the `<run>` of every bus key, and the name
+    /// of its run directory.
+    RunId
+);
+key_id!(
+    /// A worker process on the bus (`host-pid` unless given).
+    WorkerId
+);
+
+/// A job of a run's graph, e.g. `pretrain.milk` or `finetune.milk.butter`:
+/// `/`-free so that it is one key chunk and one file name.
+#[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(transparent)]
+pub struct JobId(String);
+
+impl JobId {
+    /// Joins `parts` with `.`; `None` if the result is not one key chunk.
+    pub fn from_parts(parts: &[&str]) -> Option<Self> {
+        let name = parts.join(".");
+        is_key_chunk(&name).then_some(Self(name))
+    }
+
+    pub fn as_str(&self) -> &str {
+        &self.0
+    }
+}
+
+impl fmt::Display for JobId {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+/// Which lease of a job: the first is 1. A result counts only for the
+/// attempt that holds the lease, so a retried job's late result is ignored.
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize, Default,
+)]
+#[serde(transparent)]
+pub struct Attempt(pub u32);
+
+impl fmt::Display for Attempt {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}", self.0)
+    }
+}
+
+/// Content address of an artifact: the lowercase hex SHA-256 of its bytes.
+#[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(transparent)]
+pub struct ArtifactHash(String);
+
+impl ArtifactHash {
+    pub fn of(bytes: &[u8]) -> Self {
+        use sha2::Digest;
+        Self(hex::encode(sha2::Sha256::digest(bytes)))
+    }
+
+    /// Parses a 64-digit lowercase hex string.
+    pub fn parse(text: &str) -> Option<Self> {
+        (text.len() == 64 && text.bytes().all(|b| matches!(b, b'0'..=b'9' | b'a'..=b'f')))
+            .then(|| Self(text.to_owned()))
+    }
+
+    pub fn as_str(&self) -> &str {
+        &self.0
+    }
+
+    /// The first 12 digits, for logs and file listings.
+    pub fn short(&self) -> &str {
+        &self.0[..12]
+    }
+}
+
+impl fmt::Display for ArtifactHash {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn key_chunks() {
+        assert!(RunId::new("quick-20261212").is_some());
+        for bad in ["", "a/b", "a*", "$x", "a b", "..", "x?y", "a#b"] {
+            assert!(RunId::new(bad).is_none(), "{bad:?}");
+        }
+        assert_eq!(
+            JobId::from_parts(&["finetune", "milk", "butter"]).map(|j| j.0),
+            Some("finetune.milk.butter".into())
+        );
+    }
+
+    #[test]
+    fn artifact_hash_is_sha256() {
+        let h = ArtifactHash::of(b"abc");
+        assert_eq!(
+            h.as_str(),
+            "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad"
+        );
+        assert_eq!(ArtifactHash::parse(h.as_str()), Some(h.clone()));
+        assert_eq!(ArtifactHash::parse("BA78"), None);
+        assert_eq!(h.short(), "ba7816bf8f01");
+    }
+}

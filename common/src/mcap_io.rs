@@ -158,6 +158,14 @@ impl<W: Write + Seek> JsonWriter<W> {
         Ok(())
     }
 
+    /// Closes the open chunk and hands everything written so far to the
+    /// operating system: a crash of this process after `flush` loses none
+    /// of it (the run log flushes before it acknowledges a result).
+    pub fn flush(&mut self) -> Result<(), McapIoError> {
+        self.inner.flush()?;
+        Ok(())
+    }
+
     /// Writes the summary and flushes. Must be called: the writer's `Drop`
     /// would swallow the error.
     pub fn finish(mut self) -> Result<W, McapIoError> {

@@ -1,0 +1,211 @@
+//! Opening zenoh sessions the way every ata process does, and the few
+//! query helpers both sides use.
+//!
+//! Defaults keep a run private to the machine: the coordinator is a router
+//! listening on loopback only, workers are clients that connect to it, and
+//! neither scouts by multicast or gossips into a mesh. `--zenoh-config FILE`
+//! replaces all of that with a plain zenoh json5 file, used as-is.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use zenoh::Session;
+
+/// Bus options shared by `ata` and `ata-worker`.
+#[derive(Debug, Clone, Default, clap::Args)]
+pub struct BusArgs {
+    /// Endpoint to connect to, e.g. `tcp/10.0.0.5:7447` (repeatable).
+    #[arg(long = "connect", value_name = "ENDPOINT")]
+    pub connect: Vec<String>,
+    /// Endpoint to listen on, e.g. `tcp/0.0.0.0:7447` (repeatable).
+    #[arg(long = "listen", value_name = "ENDPOINT")]
+    pub listen: Vec<String>,
+    /// A zenoh json5 configuration file, used as-is (`--connect` and
+    /// `--listen`, when given, still replace its endpoints).
+    #[arg(long = "zenoh-config", value_name = "FILE")]
+    pub zenoh_config: Option<PathBuf>,
+}
+
+/// What a process is on the bus: it picks the default configuration.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Role {
+    /// A router that workers connect to.
+    Coordinator,
+    /// A client that retries its connection until the coordinator is there.
+    Worker,
+    /// A client that gives up quickly (`ata status`).
+    Probe,
+}
+
+/// The coordinator's listen endpoint when none is given: loopback only, so
+/// nothing off the machine can join unless the user opens it up.
+pub const DEFAULT_ENDPOINT: &str = "tcp/127.0.0.1:7447";
+
+/// Link lease: a frozen or unplugged peer is noticed within this time
+/// (zenoh's default is 10 s). Keep-alives go at a quarter of it.
+pub const LINK_LEASE_MS: u64 = 2500;
+
+#[derive(Debug, thiserror::Error)]
+pub enum BusError {
+    #[error("cannot read zenoh configuration {path}")]
+    ConfigFile {
+        path: PathBuf,
+        #[source]
+        source: zenoh::Error,
+    },
+    #[error("invalid zenoh configuration value {key} = {value}")]
+    ConfigValue {
+        key: &'static str,
+        value: String,
+        #[source]
+        source: zenoh::Error,
+    },
+    #[error("cannot open the zenoh session")]
+    Open {
+        #[source]
+        source: zenoh::Error,
+    },
+    #[error("zenoh {what} on {key} failed")]
+    Zenoh {
+        what: &'static str,
+        key: String,
+        #[source]
+        source: zenoh::Error,
+    },
+}
+
+/// The zenoh configuration for `role` from `args`.
+pub fn config(args: &BusArgs, role: Role) -> Result<zenoh::Config, BusError> {
+    let mut config = match &args.zenoh_config {
+        Some(path) => {
+            zenoh::Config::from_file(path).map_err(|source| BusError::ConfigFile {
+                path: path.clone(),
+                source,
+            })?
+        }
+        None => default_config(role)?,
+    };
+    if !args.connect.is_empty() {
+        set(&mut config, "connect/endpoints", json_list(&args.connect))?;
+    }
+    if !args.listen.is_empty() {
+        set(&mut config, "listen/endpoints", json_list(&args.listen))?;
+    }
+    Ok(config)
+}
+
+fn default_config(role: Role) -> Result<zenoh::Config, BusError> {
+    let mut config = zenoh::Config::default();
+    set(&mut config, "scouting/multicast/enabled", "false".into())?;
+    set(&mut config, "scouting/gossip/enabled", "false".into())?;
+    set(&mut config, "transport/link/tx/lease", LINK_LEASE_MS.to_string())?;
+    match role {
+        Role::Coordinator => {
+            set(&mut config, "mode", "\"router\"".into())?;
+            set(&mut config, "listen/endpoints", json_list(&[DEFAULT_ENDPOINT]))?;
+        }
+        Role::Worker => {
+            set(&mut config, "mode", "\"client\"".into())?;
+            set(&mut config, "connect/endpoints", json_list(&[DEFAULT_ENDPOINT]))?;
+            // Wait for the coordinator forever, and come back after it
+            // restarts: the session retries in the background.
+            set(&mut config, "connect/timeout_ms", "-1".into())?;
+            set(&mut config, "connect/exit_on_failure", "false".into())?;
+        }
+        Role::Probe => {
+            set(&mut config, "mode", "\"client\"".into())?;
+            set(&mut config, "connect/endpoints", json_list(&[DEFAULT_ENDPOINT]))?;
+        }
+    }
+    Ok(config)
+}
+
+fn set(config: &mut zenoh::Config, key: &'static str, value: String) -> Result<(), BusError> {
+    config
+        .insert_json5(key, &value)
+        .map_err(|source| BusError::ConfigValue { key, value, source })
+}
+
+fn json_list<S: AsRef<str>>(items: &[S]) -> String {
+    let items: Vec<&str> = items.iter().map(AsRef::as_ref).collect();
+    serde_json::to_string(&items).unwrap_or_else(|_| "[]".into())
+}
+
+/// Opens a session.
+pub async fn open(config: zenoh::Config) -> Result<Session, BusError> {
+    zenoh::open(config)
+        .await
+        .map_err(|source| BusError::Open { source })
+}
+
+/// Sends one query to `key` and returns the first reply's payload, or
+/// `None` when nobody answered within `timeout` (the queryable is gone, or
+/// not there yet): callers retry what must arrive.
+pub async fn query(
+    session: &Session,
+    key: &str,
+    payload: Vec<u8>,
+    timeout: Duration,
+) -> Result<Option<Vec<u8>>, BusError> {
+    let replies = session
+        .get(key)
+        .payload(payload)
+        .timeout(timeout)
+        .await
+        .map_err(|source| BusError::Zenoh {
+            what: "get",
+            key: key.to_owned(),
+            source,
+        })?;
+    while let Ok(reply) = replies.recv_async().await {
+        if let Ok(sample) = reply.result() {
+            return Ok(Some(sample.payload().to_bytes().into_owned()));
+        }
+    }
+    Ok(None)
+}
+
+/// Where this machine is, for logs and worker ids.
+pub fn hostname() -> String {
+    std::fs::read_to_string("/proc/sys/kernel/hostname")
+        .or_else(|_| std::fs::read_to_string("/etc/hostname"))
+        .map(|h| h.trim().to_owned())
+        .ok()
+        .filter(|h| !h.is_empty())
+        .unwrap_or_else(|| "host".into())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn defaults_per_role_and_overrides() {
+        for role in [Role::Coordinator, Role::Worker, Role::Probe] {
+            config(&BusArgs::default(), role).unwrap();
+        }
+        let args = BusArgs {
+            connect: vec!["tcp/10.0.0.1:7447".into()],
+            listen: vec!["tcp/127.0.0.1:0".into()],
+            zenoh_config: None,
+        };
+        let c = config(&args, Role::Coordinator).unwrap();
+        let text = format!("{c}");
+        assert!(text.contains("10.0.0.1:7447") && text.contains("127.0.0.1:0"), "{text}");
+        let bad = BusArgs {
+            connect: vec!["not an endpoint".into()],
+            ..BusArgs::default()
+        };
+        assert!(config(&bad, Role::Worker).is_err());
+    }
+
+    #[test]
+    fn missing_config_file_names_it() {
+        let args = BusArgs {
+            zenoh_config: Some("/nonexistent/z.json5".into()),
+            ..BusArgs::default()
+        };
+        let err = config(&args, Role::Worker).unwrap_err();
+        assert!(err.to_string().contains("/nonexistent/z.json5"), "{err}");
+    }
+}

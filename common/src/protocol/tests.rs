@@ -1,0 +1,78 @@
+use super::*;
+use crate::ids::{ArtifactHash, Attempt, JobId, TaskId, WorkerId};
+use crate::protocol::jobs::{DemosSpec, SleepSpec};
+use crate::protocol::coordinator_to_worker::Lease;
+
+fn hello() -> Hello {
+    Hello {
+        worker: WorkerId::new("w-1").unwrap(),
+        host: "h".into(),
+        pid: 7,
+        backend: Backend::Cpu,
+        free_slots: 1,
+        cached: vec![ArtifactHash::of(b"a")],
+        holding: Vec::new(),
+    }
+}
+
+#[test]
+fn round_trip_with_tail() {
+    let bytes = encode(&hello(), b"tail bytes");
+    let (back, tail): (Hello, _) = decode(&bytes).unwrap();
+    assert_eq!(back, hello());
+    assert_eq!(tail, b"tail bytes");
+}
+
+#[test]
+fn lease_round_trip() {
+    let reply = LeaseReply::Job(Lease {
+        job: JobId::from_parts(&["demos", "milk"]).unwrap(),
+        attempt: Attempt(2),
+        spec: JobSpec::Demos(DemosSpec {
+            task: TaskId::new("milk"),
+            count: 3,
+            seed: 9,
+        }),
+        heartbeat_ms: 1000,
+    });
+    let (back, _): (LeaseReply, _) = decode(&encode(&reply, &[])).unwrap();
+    assert_eq!(back, reply);
+    let sleep = JobSpec::Sleep(SleepSpec {
+        ms: 1,
+        inputs: vec![ArtifactRef::Output(JobId::from_parts(&["a"]).unwrap())],
+        output_bytes: 0,
+        fail_attempts: 0,
+        seed: 0,
+    });
+    let (back, _): (JobSpec, _) = decode(&encode(&sleep, &[])).unwrap();
+    assert_eq!(back, sleep);
+}
+
+#[test]
+fn other_version_is_refused_naming_both() {
+    let bytes = encode_as(PROTOCOL_VERSION + 1, &hello(), &[]);
+    assert_eq!(version_of(&bytes).unwrap(), PROTOCOL_VERSION + 1);
+    let err = decode::<Hello>(&bytes).unwrap_err();
+    let text = err.to_string();
+    assert!(
+        text.contains(&format!("{}", PROTOCOL_VERSION + 1))
+            && text.contains(&format!("{PROTOCOL_VERSION}")),
+        "{text}"
+    );
+}
+
+#[test]
+fn garbage_is_an_error_not_a_panic() {
+    for bytes in [
+        &b""[..],
+        &b"\x01"[..],
+        &b"\xff\xff\xff\xff{}"[..],
+        &b"\x02\x00\x00\x00{}"[..],
+        &b"\x0c\x00\x00\x00{\"protocol\":"[..],
+    ] {
+        assert!(decode::<Hello>(bytes).is_err(), "{bytes:?}");
+    }
+    // Right version, wrong body.
+    let bytes = encode(&LeaseReply::Done, &[]);
+    assert!(decode::<Hello>(&bytes).is_err());
+}

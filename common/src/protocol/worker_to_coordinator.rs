@@ -1,0 +1,73 @@
+//! Queries and publications of a worker.
+
+use serde::{Deserialize, Serialize};
+
+use super::jobs::{Backend, CurvePoint, Outcome};
+use crate::ids::{ArtifactHash, Attempt, JobId, WorkerId};
+
+/// A lease request: who the worker is and what it can take.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Hello {
+    pub worker: WorkerId,
+    pub host: String,
+    pub pid: u32,
+    pub backend: Backend,
+    /// Slots free now; a request with 0 only re-announces `holding`.
+    pub free_slots: u32,
+    /// Artifacts in the worker's cache, so jobs go where their inputs are.
+    pub cached: Vec<ArtifactHash>,
+    /// Leases the worker holds and is still running: after a coordinator or
+    /// router restart, they tell the coordinator that the jobs live on.
+    pub holding: Vec<Held>,
+}
+
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Held {
+    pub job: JobId,
+    pub attempt: Attempt,
+}
+
+/// Progress of a running job; also its heartbeat.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Progress {
+    pub worker: WorkerId,
+    pub job: JobId,
+    pub attempt: Attempt,
+    /// Fraction done in [0, 1], when the job knows.
+    pub fraction: Option<f64>,
+    /// A finished training epoch, streamed as it happens.
+    pub curve: Option<CurvePoint>,
+}
+
+/// The end of an attempt, delivered until acknowledged.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Report {
+    pub worker: WorkerId,
+    pub job: JobId,
+    pub attempt: Attempt,
+    pub outcome: Outcome,
+    pub elapsed_ms: u64,
+    /// The job's own log lines (the coordinator keeps them per job).
+    pub log: String,
+}
+
+/// One chunk of an artifact upload; the bytes are the message's tail.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Upload {
+    pub worker: WorkerId,
+    pub hash: ArtifactHash,
+    pub index: u32,
+    pub count: u32,
+    pub total_len: u64,
+}
+
+/// Request for one chunk of an artifact.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Fetch {
+    pub hash: ArtifactHash,
+    pub index: u32,
+}
+
+/// `ata status` asking a coordinator.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, Default)]
+pub struct StatusQuery {}

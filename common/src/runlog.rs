@@ -1,0 +1,131 @@
+//! The run log's topics and records: what the coordinator writes into its
+//! MCAP segments and what replay, resume and reports read back.
+//!
+//! Log times are wall-clock nanoseconds since the Unix epoch, so the
+//! segments of a resumed run merge by time.
+
+use serde::{Deserialize, Serialize};
+
+use crate::ids::{Attempt, JobId, WorkerId};
+use crate::mcap_io::Topic;
+use crate::protocol::jobs::JobOutput;
+
+pub const MANIFEST: Topic = Topic {
+    name: "/run/manifest",
+    schema_name: "ata.RunManifest",
+    schema: include_str!("schemas/RunManifest.json"),
+};
+pub const PLAN: Topic = Topic {
+    name: "/job/plan",
+    schema_name: "ata.JobPlanned",
+    schema: include_str!("schemas/JobPlanned.json"),
+};
+pub const JOB_EVENT: Topic = Topic {
+    name: "/job/event",
+    schema_name: "ata.JobEvent",
+    schema: include_str!("schemas/JobEvent.json"),
+};
+pub const JOB_RESULT: Topic = Topic {
+    name: "/job/result",
+    schema_name: "ata.JobResult",
+    schema: include_str!("schemas/JobResult.json"),
+};
+pub const CURVE: Topic = Topic {
+    name: "/train/curve",
+    schema_name: "ata.CurvePoint",
+    schema: include_str!("schemas/CurvePoint.json"),
+};
+pub const WORKER_EVENT: Topic = Topic {
+    name: "/worker/event",
+    schema_name: "ata.WorkerEvent",
+    schema: include_str!("schemas/WorkerEvent.json"),
+};
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunManifest {
+    pub run: String,
+    pub segment: u32,
+    pub experiment: String,
+    pub experiment_toml: String,
+    pub seed: u64,
+    pub ata_version: String,
+    pub protocol: u32,
+    pub git_revision: Option<String>,
+    pub host: String,
+    pub started_unix_ms: u64,
+    pub jobs: u32,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct JobPlanned {
+    pub job: JobId,
+    pub kind: String,
+    pub deps: Vec<JobId>,
+    pub spec: crate::protocol::JobSpec,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum JobEventKind {
+    /// All dependencies done: the job can be leased.
+    Ready,
+    Leased,
+    /// The worker's first progress message arrived.
+    Started,
+    Finished,
+    /// An attempt failed (the job may be retried: see `Requeued`).
+    Failed,
+    /// Back in the queue after a failure or a lost worker.
+    Requeued,
+    /// Never run: a dependency failed for good.
+    Skipped,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct JobEvent {
+    pub job: JobId,
+    pub attempt: Attempt,
+    pub event: JobEventKind,
+    pub worker: Option<WorkerId>,
+    pub reason: Option<String>,
+    pub log: Option<String>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct JobResult {
+    pub job: JobId,
+    pub attempt: Attempt,
+    pub worker: WorkerId,
+    pub elapsed_ms: u64,
+    pub output: JobOutput,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CurveRecord {
+    pub job: JobId,
+    pub attempt: Attempt,
+    pub worker: WorkerId,
+    pub epoch: u32,
+    pub loss: f64,
+    pub success: Option<f64>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum WorkerEventKind {
+    Joined,
+    /// Its liveliness token vanished.
+    Lost,
+    /// Back within the grace period, holding its jobs.
+    Returned,
+    Refused,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct WorkerEvent {
+    pub worker: String,
+    pub event: WorkerEventKind,
+    pub host: Option<String>,
+    pub backend: Option<String>,
+    pub reason: Option<String>,
+}
