@@ -1,0 +1,321 @@
+//! Experiment files: TOML under `experiments/`, one section per kind.
+//!
+//! ```toml
+//! name = "smoke"
+//! seed = 7
+//!
+//! [synthetic]        # or [transfer]
+//! sources = 2
+//! targets = 2
+//! pretrain_ms = 200
+//! finetune_ms = 100
+//! ```
+
+use std::path::{Path, PathBuf};
+
+use ata_common::ids::{RunId, TASK_NAMES, is_key_chunk};
+use ata_common::protocol::Backend;
+use ata_common::protocol::jobs::ModelSize;
+use serde::{Deserialize, Serialize};
+
+use crate::scheduler::SchedulerConfig;
+
+#[derive(Debug, thiserror::Error)]
+pub enum ExperimentError {
+    #[error("cannot read experiment file {path}")]
+    Read {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("{path} is not a valid experiment")]
+    Parse {
+        path: PathBuf,
+        #[source]
+        source: toml::de::Error,
+    },
+    #[error("{field}: {message}")]
+    Invalid { field: &'static str, message: String },
+}
+
+/// A whole experiment file.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ExperimentConfig {
+    /// Names the run directory and the bus keys: letters, digits, `_`, `-`.
+    pub name: String,
+    /// Every job's seed derives from this and the job's id.
+    pub seed: u64,
+    #[serde(default)]
+    pub scheduler: SchedulerSection,
+    /// Fixed-duration jobs: the orchestrator's benchmark and tests.
+    pub synthetic: Option<SyntheticConfig>,
+    /// Pre-train on each source, fine-tune on each target, evaluate.
+    pub transfer: Option<TransferConfig>,
+}
+
+/// Scheduler knobs (defaults in [`SchedulerConfig`]).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SchedulerSection {
+    pub max_attempts: Option<u32>,
+    pub grace_ms: Option<u64>,
+    pub progress_timeout_ms: Option<u64>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SyntheticConfig {
+    /// Pre-training jobs, each `pretrain_ms` long.
+    pub sources: u32,
+    /// Fine-tune jobs per source, each `finetune_ms` long, each reading its
+    /// source's artifact. 0 makes the sources independent jobs.
+    pub targets: u32,
+    pub pretrain_ms: u64,
+    pub finetune_ms: u64,
+    /// Size of each pre-training job's artifact.
+    #[serde(default = "default_artifact_bytes")]
+    pub artifact_bytes: u64,
+    /// Pre-training jobs fail (retryably) on their first this-many attempts.
+    #[serde(default)]
+    pub flaky_attempts: u32,
+}
+
+fn default_artifact_bytes() -> u64 {
+    1024
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TransferConfig {
+    /// Task names (see `ata-worker suite list`); each is a source and a target.
+    pub tasks: Vec<String>,
+    /// Demonstrations of a source for its pre-training.
+    pub source_demos: u32,
+    /// Demonstrations of a target for fine-tuning.
+    pub target_demos: u32,
+    pub pretrain_epochs: u32,
+    pub finetune_epochs: u32,
+    /// Rollouts after every fine-tuning epoch (the best epoch is kept); 0
+    /// keeps the last epoch.
+    pub epoch_eval_trials: u32,
+    /// Rollouts of the final evaluation.
+    pub eval_trials: u32,
+    #[serde(default = "default_model")]
+    pub model: ModelSize,
+    #[serde(default = "default_batch")]
+    pub batch_size: u32,
+    #[serde(default = "default_lr")]
+    pub lr: f64,
+    /// Run training only on workers of this backend (default: any).
+    pub backend: Option<Backend>,
+}
+
+fn default_model() -> ModelSize {
+    ModelSize::Small
+}
+fn default_batch() -> u32 {
+    32
+}
+fn default_lr() -> f64 {
+    1e-3
+}
+
+/// What an experiment is, once checked.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ExperimentKind {
+    Synthetic(SyntheticConfig),
+    Transfer(TransferConfig),
+}
+
+/// A checked experiment and its file's text (kept verbatim in the run log).
+#[derive(Debug, Clone)]
+pub struct Experiment {
+    pub config: ExperimentConfig,
+    pub kind: ExperimentKind,
+    pub text: String,
+}
+
+impl Experiment {
+    pub fn read(path: &Path) -> Result<Self, ExperimentError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ExperimentError::Read {
+            path: path.to_owned(),
+            source,
+        })?;
+        Self::parse(&text).map_err(|err| match err {
+            ParseError::Toml(source) => ExperimentError::Parse {
+                path: path.to_owned(),
+                source,
+            },
+            ParseError::Invalid(e) => e,
+        })
+    }
+
+    /// Parses and checks an experiment's text.
+    pub fn parse(text: &str) -> Result<Self, ParseError> {
+        let config: ExperimentConfig = toml::from_str(text).map_err(ParseError::Toml)?;
+        let kind = config.check().map_err(ParseError::Invalid)?;
+        Ok(Self {
+            config,
+            kind,
+            text: text.to_owned(),
+        })
+    }
+
+    pub fn scheduler_config(&self) -> SchedulerConfig {
+        let d = SchedulerConfig::default();
+        let s = &self.config.scheduler;
+        SchedulerConfig {
+            max_attempts: s.max_attempts.unwrap_or(d.max_attempts),
+            grace_ms: s.grace_ms.unwrap_or(d.grace_ms),
+            progress_timeout_ms: s.progress_timeout_ms.unwrap_or(d.progress_timeout_ms),
+            ..d
+        }
+    }
+
+    /// A fresh run id: the experiment's name and the start time.
+    pub fn new_run_id(&self, unix_ms: u64) -> Option<RunId> {
+        RunId::new(format!("{}-{}", self.config.name, unix_ms))
+    }
+}
+
+/// Why an experiment text was refused.
+#[derive(Debug, thiserror::Error)]
+pub enum ParseError {
+    #[error(transparent)]
+    Toml(toml::de::Error),
+    #[error(transparent)]
+    Invalid(ExperimentError),
+}
+
+fn invalid(field: &'static str, message: impl Into<String>) -> ExperimentError {
+    ExperimentError::Invalid {
+        field,
+        message: message.into(),
+    }
+}
+
+impl ExperimentConfig {
+    fn check(&self) -> Result<ExperimentKind, ExperimentError> {
+        if !is_key_chunk(&self.name) || self.name.contains('.') {
+            return Err(invalid(
+                "name",
+                format!(
+                    "{:?} must be letters, digits, `_` or `-` (it names the run directory and bus keys)",
+                    self.name
+                ),
+            ));
+        }
+        if self.scheduler.max_attempts == Some(0) {
+            return Err(invalid("scheduler.max_attempts", "must be at least 1"));
+        }
+        match (&self.synthetic, &self.transfer) {
+            (Some(s), None) => {
+                if s.sources == 0 {
+                    return Err(invalid("synthetic.sources", "must be at least 1"));
+                }
+                Ok(ExperimentKind::Synthetic(s.clone()))
+            }
+            (None, Some(t)) => {
+                check_transfer(t)?;
+                Ok(ExperimentKind::Transfer(t.clone()))
+            }
+            (None, None) => Err(invalid(
+                "synthetic",
+                "the file names no experiment kind: add a [synthetic] or [transfer] section",
+            )),
+            (Some(_), Some(_)) => Err(invalid(
+                "transfer",
+                "one experiment kind per file: both [synthetic] and [transfer] are given",
+            )),
+        }
+    }
+}
+
+fn check_transfer(t: &TransferConfig) -> Result<(), ExperimentError> {
+    if t.tasks.is_empty() {
+        return Err(invalid("transfer.tasks", "needs at least one task"));
+    }
+    for (i, task) in t.tasks.iter().enumerate() {
+        if !TASK_NAMES.contains(&task.as_str()) {
+            return Err(invalid(
+                "transfer.tasks",
+                format!(
+                    "unknown task {task:?}; known tasks: {}",
+                    TASK_NAMES.join(", ")
+                ),
+            ));
+        }
+        if t.tasks[..i].contains(task) {
+            return Err(invalid("transfer.tasks", format!("{task:?} is listed twice")));
+        }
+    }
+    for (field, value) in [
+        ("transfer.source_demos", t.source_demos),
+        ("transfer.target_demos", t.target_demos),
+        ("transfer.pretrain_epochs", t.pretrain_epochs),
+        ("transfer.finetune_epochs", t.finetune_epochs),
+        ("transfer.eval_trials", t.eval_trials),
+        ("transfer.batch_size", t.batch_size),
+    ] {
+        if value == 0 {
+            return Err(invalid(field, "must be at least 1"));
+        }
+    }
+    if !(t.lr.is_finite() && t.lr > 0.0) {
+        return Err(invalid("transfer.lr", format!("{} is not a positive rate", t.lr)));
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const TRANSFER: &str = r#"
+name = "t"
+seed = 1
+[transfer]
+tasks = ["milk", "butter"]
+source_demos = 5
+target_demos = 2
+pretrain_epochs = 1
+finetune_epochs = 1
+epoch_eval_trials = 0
+eval_trials = 2
+"#;
+
+    #[test]
+    fn parses_both_kinds() {
+        let e = Experiment::parse(TRANSFER).unwrap();
+        assert!(matches!(e.kind, ExperimentKind::Transfer(_)));
+        let s = Experiment::parse(
+            "name = \"s\"\nseed = 0\n[synthetic]\nsources = 2\ntargets = 3\npretrain_ms = 1\nfinetune_ms = 1\n",
+        )
+        .unwrap();
+        assert!(matches!(s.kind, ExperimentKind::Synthetic(_)));
+    }
+
+    fn error_of(text: &str) -> String {
+        match Experiment::parse(text) {
+            Ok(_) => panic!("accepted:\n{text}"),
+            Err(err) => err.to_string(),
+        }
+    }
+
+    #[test]
+    fn bad_input_names_the_field() {
+        let unknown_field = TRANSFER.replace("eval_trials = 2", "eval_trials = 2\nrollouts = 3");
+        assert!(error_of(&unknown_field).contains("rollouts"));
+        let unknown_task = TRANSFER.replace("\"butter\"", "\"buter\"");
+        let msg = error_of(&unknown_task);
+        assert!(msg.contains("transfer.tasks") && msg.contains("buter") && msg.contains("ketchup"), "{msg}");
+        let zero = TRANSFER.replace("eval_trials = 2", "eval_trials = 0");
+        assert!(error_of(&zero).contains("transfer.eval_trials"));
+        let bad_name = TRANSFER.replace("name = \"t\"", "name = \"a/b\"");
+        assert!(error_of(&bad_name).starts_with("name:"));
+        assert!(error_of("name = \"x\"\nseed = 1\n").contains("[synthetic] or [transfer]"));
+        let wrong_type = TRANSFER.replace("seed = 1", "seed = \"one\"");
+        assert!(error_of(&wrong_type).contains("seed"));
+    }
+}

@@ -1,0 +1,866 @@
+use std::collections::{BTreeMap, BTreeSet};
+
+use ata_common::ids::{ArtifactHash, Attempt, JobId, WorkerId};
+use ata_common::protocol::coordinator_to_worker::Lease;
+use ata_common::protocol::{
+    ArtifactRef, Backend, FailureKind, Hello, JobFailure, JobOutput, JobSpec, LeaseReply, Outcome,
+};
+use ata_common::runlog::{JobEventKind, WorkerEventKind};
+
+/// Milliseconds on the coordinator's monotonic clock (a fake one in tests).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Default)]
+pub struct Millis(pub u64);
+
+impl Millis {
+    fn since(self, earlier: Millis) -> u64 {
+        self.0.saturating_sub(earlier.0)
+    }
+}
+
+/// What a job needs of the worker that runs it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Needs {
+    /// A backend, or any.
+    pub backend: Option<Backend>,
+    /// Slots it occupies (a worker announces its free slots).
+    pub slots: u32,
+}
+
+impl Default for Needs {
+    fn default() -> Self {
+        Self {
+            backend: None,
+            slots: 1,
+        }
+    }
+}
+
+/// A job as the plan makes it: inputs name the jobs that produce them.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlannedJob {
+    pub id: JobId,
+    pub spec: JobSpec,
+    pub deps: Vec<JobId>,
+    pub needs: Needs,
+}
+
+#[derive(Debug, Clone)]
+pub struct SchedulerConfig {
+    /// Attempts a job may fail by its own fault before it fails for good.
+    pub max_attempts: u32,
+    /// Infrastructure failures (lost workers, expired leases) after which a
+    /// job is given up anyway: a job that kills every worker it touches.
+    pub max_infra_requeues: u32,
+    /// How long a vanished worker keeps its leases. A router restart makes
+    /// every token vanish at once; workers that come back within this time
+    /// and say they hold their jobs keep them, so no job runs twice.
+    pub grace_ms: u64,
+    /// Workers publish progress at least this often.
+    pub heartbeat_ms: u64,
+    /// A lease without progress for this long is taken back.
+    pub progress_timeout_ms: u64,
+}
+
+impl Default for SchedulerConfig {
+    fn default() -> Self {
+        Self {
+            max_attempts: 3,
+            max_infra_requeues: 10,
+            grace_ms: 3000,
+            heartbeat_ms: 1000,
+            progress_timeout_ms: 30_000,
+        }
+    }
+}
+
+/// A job's state; each state holds only its own fields.
+#[derive(Debug, Clone, PartialEq)]
+pub enum JobState {
+    /// Waiting for dependencies.
+    Blocked,
+    Ready,
+    Leased(Leased),
+    Done(Done),
+    /// Failed for good.
+    Failed { reason: String },
+    /// Never run because `because` failed.
+    Skipped { because: JobId },
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct Leased {
+    pub worker: WorkerId,
+    pub attempt: Attempt,
+    pub since: Millis,
+    pub last_heard: Millis,
+    pub started: bool,
+}
+
+#[derive(Debug, Clone, PartialEq)]
+pub struct Done {
+    pub worker: WorkerId,
+    pub attempt: Attempt,
+    pub output: JobOutput,
+}
+
+impl JobState {
+    pub fn name(&self) -> &'static str {
+        match self {
+            Self::Blocked => "blocked",
+            Self::Ready => "ready",
+            Self::Leased(_) => "leased",
+            Self::Done(_) => "done",
+            Self::Failed { .. } => "failed",
+            Self::Skipped { .. } => "skipped",
+        }
+    }
+
+    fn is_open(&self) -> bool {
+        matches!(self, Self::Blocked | Self::Ready | Self::Leased(_))
+    }
+}
+
+#[derive(Debug)]
+struct Job {
+    planned: PlannedJob,
+    /// Position in the plan: ties are broken by it, so leasing order is
+    /// deterministic.
+    order: usize,
+    state: JobState,
+    /// Leases given so far (the next lease is attempt `leases + 1`).
+    leases: u32,
+    /// Failures by the job's own fault, with their messages.
+    failures: Vec<(Attempt, String)>,
+    infra_requeues: u32,
+    dependents: Vec<JobId>,
+}
+
+#[derive(Debug, Clone, PartialEq, Eq)]
+enum Liveness {
+    Alive,
+    Lost { since: Millis },
+}
+
+#[derive(Debug)]
+struct Worker {
+    backend: Backend,
+    host: String,
+    liveness: Liveness,
+}
+
+/// What the run log should record, in order.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Effect {
+    Job {
+        job: JobId,
+        attempt: Attempt,
+        event: JobEventKind,
+        worker: Option<WorkerId>,
+        reason: Option<String>,
+    },
+    Worker {
+        worker: WorkerId,
+        event: WorkerEventKind,
+        host: Option<String>,
+        backend: Option<Backend>,
+        reason: Option<String>,
+    },
+}
+
+/// How to treat a report, decided before anything is written.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum ReportDecision {
+    /// The attempt holds the lease: write it, then [`Scheduler::apply_report`].
+    Record,
+    /// The job already has its result.
+    Duplicate,
+    /// The attempt lost its lease.
+    Stale,
+    Unknown,
+}
+
+/// Jobs per state, for status lines.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct StateCounts {
+    pub by_state: BTreeMap<&'static str, u32>,
+    pub total: u32,
+}
+
+impl StateCounts {
+    pub fn get(&self, state: &str) -> u32 {
+        self.by_state.get(state).copied().unwrap_or(0)
+    }
+}
+
+/// The scheduler's whole state.
+#[derive(Debug)]
+pub struct Scheduler {
+    config: SchedulerConfig,
+    jobs: BTreeMap<JobId, Job>,
+    /// Ready jobs by plan order.
+    ready: BTreeSet<(usize, JobId)>,
+    /// Jobs in the `Leased` state, so that per-worker checks do not walk
+    /// every job.
+    leased: BTreeSet<JobId>,
+    /// Jobs not yet done, failed or skipped.
+    open: usize,
+    workers: BTreeMap<WorkerId, Worker>,
+    effects: Vec<Effect>,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum PlanError {
+    #[error("job {0} is planned twice")]
+    Duplicate(JobId),
+    #[error("job {job} depends on {dep}, which is not in the plan")]
+    MissingDep { job: JobId, dep: JobId },
+    #[error("job {job} reads the output of {input}, which is not one of its dependencies")]
+    UndeclaredInput { job: JobId, input: JobId },
+    #[error("the plan has a dependency cycle through {0}")]
+    Cycle(JobId),
+}
+
+impl Scheduler {
+    /// Takes a plan; jobs without dependencies are ready at once.
+    pub fn new(config: SchedulerConfig, plan: Vec<PlannedJob>) -> Result<Self, PlanError> {
+        let mut jobs = BTreeMap::new();
+        for (order, planned) in plan.into_iter().enumerate() {
+            let id = planned.id.clone();
+            let job = Job {
+                planned,
+                order,
+                state: JobState::Blocked,
+                leases: 0,
+                failures: Vec::new(),
+                infra_requeues: 0,
+                dependents: Vec::new(),
+            };
+            if jobs.insert(id.clone(), job).is_some() {
+                return Err(PlanError::Duplicate(id));
+            }
+        }
+        let mut edges = Vec::new();
+        for (id, job) in &jobs {
+            for dep in &job.planned.deps {
+                if !jobs.contains_key(dep) {
+                    return Err(PlanError::MissingDep {
+                        job: id.clone(),
+                        dep: dep.clone(),
+                    });
+                }
+                edges.push((dep.clone(), id.clone()));
+            }
+            for input in job.planned.spec.inputs() {
+                if let ArtifactRef::Output(input) = input
+                    && !job.planned.deps.contains(input)
+                {
+                    return Err(PlanError::UndeclaredInput {
+                        job: id.clone(),
+                        input: input.clone(),
+                    });
+                }
+            }
+        }
+        for (dep, id) in edges {
+            if let Some(job) = jobs.get_mut(&dep) {
+                job.dependents.push(id);
+            }
+        }
+        check_acyclic(&jobs)?;
+        let open = jobs.len();
+        let mut scheduler = Self {
+            config,
+            jobs,
+            ready: BTreeSet::new(),
+            leased: BTreeSet::new(),
+            open,
+            workers: BTreeMap::new(),
+            effects: Vec::new(),
+        };
+        let roots: Vec<JobId> = scheduler
+            .jobs
+            .iter()
+            .filter(|(_, j)| j.planned.deps.is_empty())
+            .map(|(id, _)| id.clone())
+            .collect();
+        for id in roots {
+            scheduler.make_ready(&id);
+        }
+        Ok(scheduler)
+    }
+
+    pub fn config(&self) -> &SchedulerConfig {
+        &self.config
+    }
+
+    /// Takes the effects produced since the last call.
+    pub fn drain_effects(&mut self) -> Vec<Effect> {
+        std::mem::take(&mut self.effects)
+    }
+
+    /// True when no job can run any more.
+    pub fn finished(&self) -> bool {
+        self.open == 0
+    }
+
+    pub fn state(&self, job: &JobId) -> Option<&JobState> {
+        self.jobs.get(job).map(|j| &j.state)
+    }
+
+    pub fn counts(&self) -> StateCounts {
+        let mut counts = StateCounts::default();
+        for job in self.jobs.values() {
+            *counts.by_state.entry(job.state.name()).or_default() += 1;
+            counts.total += 1;
+        }
+        counts
+    }
+
+    /// Workers known now, whether alive, and the jobs each holds.
+    pub fn workers(&self) -> Vec<(WorkerId, Backend, bool, Vec<JobId>)> {
+        self.workers
+            .iter()
+            .map(|(id, w)| {
+                let jobs = self
+                    .leased
+                    .iter()
+                    .filter(|job| {
+                        matches!(self.jobs.get(*job).map(|j| &j.state), Some(JobState::Leased(l)) if &l.worker == id)
+                    })
+                    .cloned()
+                    .collect();
+                (id.clone(), w.backend, w.liveness == Liveness::Alive, jobs)
+            })
+            .collect()
+    }
+
+    /// Every failed attempt so far: (job, attempt, message).
+    pub fn failures(&self) -> Vec<(JobId, Attempt, String)> {
+        let mut out: Vec<_> = self
+            .jobs
+            .iter()
+            .flat_map(|(id, j)| {
+                j.failures
+                    .iter()
+                    .map(move |(a, m)| (id.clone(), *a, m.clone()))
+            })
+            .collect();
+        out.sort_by(|a, b| (&a.0, a.1).cmp(&(&b.0, b.1)));
+        out
+    }
+
+    /// The indexes agree with the job states (tests call this after every
+    /// step).
+    #[cfg(test)]
+    pub fn assert_consistent(&self) {
+        let open = self.jobs.values().filter(|j| j.state.is_open()).count();
+        assert_eq!(open, self.open, "open count");
+        let leased: BTreeSet<JobId> = self
+            .jobs
+            .iter()
+            .filter(|(_, j)| matches!(j.state, JobState::Leased(_)))
+            .map(|(id, _)| id.clone())
+            .collect();
+        assert_eq!(leased, self.leased, "leased index");
+        let ready: BTreeSet<JobId> = self
+            .jobs
+            .iter()
+            .filter(|(_, j)| j.state == JobState::Ready)
+            .map(|(id, _)| id.clone())
+            .collect();
+        let indexed: BTreeSet<JobId> = self.ready.iter().map(|(_, id)| id.clone()).collect();
+        assert_eq!(ready, indexed, "ready index");
+    }
+
+    /// Jobs failed for good, with their reasons, sorted.
+    pub fn failed_jobs(&self) -> Vec<(JobId, String)> {
+        self.jobs
+            .iter()
+            .filter_map(|(id, j)| match &j.state {
+                JobState::Failed { reason } => Some((id.clone(), reason.clone())),
+                _ => None,
+            })
+            .collect()
+    }
+
+    /// A worker asks for work (or re-announces what it holds).
+    pub fn hello(&mut self, now: Millis, hello: &Hello) -> LeaseReply {
+        let known = self.workers.get(&hello.worker).map(|w| w.liveness.clone());
+        match known {
+            None => self.effects.push(Effect::Worker {
+                worker: hello.worker.clone(),
+                event: WorkerEventKind::Joined,
+                host: Some(hello.host.clone()),
+                backend: Some(hello.backend),
+                reason: None,
+            }),
+            Some(Liveness::Lost { .. }) => self.effects.push(Effect::Worker {
+                worker: hello.worker.clone(),
+                event: WorkerEventKind::Returned,
+                host: Some(hello.host.clone()),
+                backend: Some(hello.backend),
+                reason: None,
+            }),
+            Some(Liveness::Alive) => {}
+        }
+        self.workers.insert(
+            hello.worker.clone(),
+            Worker {
+                backend: hello.backend,
+                host: hello.host.clone(),
+                liveness: Liveness::Alive,
+            },
+        );
+        // Reconcile: a lease this worker does not say it holds was lost on
+        // the way (a reply that never arrived); a held one it still has is
+        // alive again.
+        let held: BTreeSet<(&JobId, Attempt)> =
+            hello.holding.iter().map(|h| (&h.job, h.attempt)).collect();
+        let mut lost = Vec::new();
+        for id in &self.leased {
+            let Some(job) = self.jobs.get_mut(id) else {
+                continue;
+            };
+            if let JobState::Leased(lease) = &mut job.state
+                && lease.worker == hello.worker
+            {
+                if held.contains(&(id, lease.attempt)) {
+                    lease.last_heard = now;
+                } else {
+                    lost.push(id.clone());
+                }
+            }
+        }
+        for id in lost {
+            self.requeue_infra(&id, "the worker no longer holds the lease".into());
+        }
+
+        if self.finished() {
+            return LeaseReply::Done;
+        }
+        if hello.free_slots == 0 {
+            return LeaseReply::Wait {
+                retry_ms: self.config.heartbeat_ms,
+            };
+        }
+        match self.pick(hello) {
+            Some(id) => self.lease(now, &id, &hello.worker),
+            None => LeaseReply::Wait {
+                retry_ms: self.config.heartbeat_ms,
+            },
+        }
+    }
+
+    /// The best ready job for this worker: one it can run, preferring the
+    /// one with most inputs already in its cache, then plan order.
+    fn pick(&self, hello: &Hello) -> Option<JobId> {
+        let mut best: Option<(usize, usize, &JobId)> = None;
+        for (order, id) in &self.ready {
+            let Some(job) = self.jobs.get(id) else {
+                continue;
+            };
+            let needs = job.planned.needs;
+            if needs.slots > hello.free_slots
+                || needs.backend.is_some_and(|b| b != hello.backend)
+            {
+                continue;
+            }
+            let cached = self
+                .resolved_inputs(job)
+                .iter()
+                .filter(|h| hello.cached.contains(h))
+                .count();
+            let better = match best {
+                None => true,
+                Some((best_cached, _, _)) => cached > best_cached,
+            };
+            if better {
+                best = Some((cached, *order, id));
+            }
+        }
+        best.map(|(_, _, id)| id.clone())
+    }
+
+    fn resolved_inputs(&self, job: &Job) -> Vec<ArtifactHash> {
+        job.planned
+            .spec
+            .inputs()
+            .into_iter()
+            .filter_map(|input| match input {
+                ArtifactRef::Hash(h) => Some(h.clone()),
+                ArtifactRef::Output(dep) => match self.jobs.get(dep).map(|d| &d.state) {
+                    Some(JobState::Done(done)) => done.output.artifact().cloned(),
+                    _ => None,
+                },
+            })
+            .collect()
+    }
+
+    fn lease(&mut self, now: Millis, id: &JobId, worker: &WorkerId) -> LeaseReply {
+        let outputs: BTreeMap<JobId, Option<ArtifactHash>> = match self.jobs.get(id) {
+            Some(job) => job
+                .planned
+                .deps
+                .iter()
+                .filter_map(|dep| match self.jobs.get(dep).map(|d| &d.state) {
+                    Some(JobState::Done(d)) => Some((dep.clone(), d.output.artifact().cloned())),
+                    _ => None,
+                })
+                .collect(),
+            None => BTreeMap::new(),
+        };
+        let Some(job) = self.jobs.get_mut(id) else {
+            return LeaseReply::Wait {
+                retry_ms: self.config.heartbeat_ms,
+            };
+        };
+        let mut spec = job.planned.spec.clone();
+        for input in spec.inputs_mut() {
+            if let ArtifactRef::Output(dep) = input {
+                match outputs.get(dep) {
+                    Some(Some(hash)) => *input = ArtifactRef::Hash(hash.clone()),
+                    // The dependency is done but made no artifact: a plan
+                    // error that `new` cannot see; fail the job clearly.
+                    _ => {
+                        let reason = format!("input {dep} produced no artifact");
+                        self.ready.remove(&(job.order, id.clone()));
+                        job.state = JobState::Failed {
+                            reason: reason.clone(),
+                        };
+                        self.open -= 1;
+                        self.effects.push(Effect::Job {
+                            job: id.clone(),
+                            attempt: Attempt(job.leases),
+                            event: JobEventKind::Failed,
+                            worker: None,
+                            reason: Some(reason),
+                        });
+                        let id = id.clone();
+                        self.skip_dependents(&id);
+                        return LeaseReply::Wait {
+                            retry_ms: self.config.heartbeat_ms,
+                        };
+                    }
+                }
+            }
+        }
+        job.leases += 1;
+        let attempt = Attempt(job.leases);
+        self.ready.remove(&(job.order, id.clone()));
+        self.leased.insert(id.clone());
+        job.state = JobState::Leased(Leased {
+            worker: worker.clone(),
+            attempt,
+            since: now,
+            last_heard: now,
+            started: false,
+        });
+        self.effects.push(Effect::Job {
+            job: id.clone(),
+            attempt,
+            event: JobEventKind::Leased,
+            worker: Some(worker.clone()),
+            reason: None,
+        });
+        LeaseReply::Job(Lease {
+            job: id.clone(),
+            attempt,
+            spec,
+            heartbeat_ms: self.config.heartbeat_ms,
+        })
+    }
+
+    /// Progress of a job: the lease is alive.
+    pub fn progress(&mut self, now: Millis, worker: &WorkerId, job: &JobId, attempt: Attempt) {
+        let Some(entry) = self.jobs.get_mut(job) else {
+            return;
+        };
+        if let JobState::Leased(lease) = &mut entry.state
+            && &lease.worker == worker
+            && lease.attempt == attempt
+        {
+            lease.last_heard = now;
+            if !lease.started {
+                lease.started = true;
+                self.effects.push(Effect::Job {
+                    job: job.clone(),
+                    attempt,
+                    event: JobEventKind::Started,
+                    worker: Some(worker.clone()),
+                    reason: None,
+                });
+            }
+        }
+    }
+
+    /// Whether a report should be recorded; changes nothing.
+    pub fn classify_report(&self, job: &JobId, attempt: Attempt) -> ReportDecision {
+        match self.jobs.get(job).map(|j| &j.state) {
+            None => ReportDecision::Unknown,
+            Some(JobState::Leased(lease)) if lease.attempt == attempt => ReportDecision::Record,
+            Some(JobState::Done(_)) => ReportDecision::Duplicate,
+            Some(_) => ReportDecision::Stale,
+        }
+    }
+
+    /// Applies a report that [`Self::classify_report`] said to record and
+    /// that is now in the run log.
+    pub fn apply_report(&mut self, job: &JobId, attempt: Attempt, outcome: Outcome) {
+        if self.classify_report(job, attempt) != ReportDecision::Record {
+            return;
+        }
+        let Some(entry) = self.jobs.get_mut(job) else {
+            return;
+        };
+        let worker = match &entry.state {
+            JobState::Leased(l) => l.worker.clone(),
+            _ => return,
+        };
+        match outcome {
+            Outcome::Finished(output) => {
+                self.leased.remove(job);
+                self.open -= 1;
+                entry.state = JobState::Done(Done {
+                    worker: worker.clone(),
+                    attempt,
+                    output,
+                });
+                self.effects.push(Effect::Job {
+                    job: job.clone(),
+                    attempt,
+                    event: JobEventKind::Finished,
+                    worker: Some(worker),
+                    reason: None,
+                });
+                let dependents = entry.dependents.clone();
+                for dependent in dependents {
+                    let ready = self.jobs.get(&dependent).is_some_and(|d| {
+                        d.state == JobState::Blocked
+                            && d.planned.deps.iter().all(|dep| {
+                                matches!(self.jobs.get(dep).map(|j| &j.state), Some(JobState::Done(_)))
+                            })
+                    });
+                    if ready {
+                        self.make_ready(&dependent);
+                    }
+                }
+            }
+            Outcome::Failed(failure) => self.failed(job, attempt, worker, failure),
+        }
+    }
+
+    fn failed(&mut self, id: &JobId, attempt: Attempt, worker: WorkerId, failure: JobFailure) {
+        self.effects.push(Effect::Job {
+            job: id.clone(),
+            attempt,
+            event: JobEventKind::Failed,
+            worker: Some(worker),
+            reason: Some(failure.message.clone()),
+        });
+        if failure.kind == FailureKind::Infrastructure {
+            self.requeue_infra(id, failure.message);
+            return;
+        }
+        let max = self.config.max_attempts;
+        let Some(job) = self.jobs.get_mut(id) else {
+            return;
+        };
+        self.leased.remove(id);
+        job.failures.push((attempt, failure.message.clone()));
+        if failure.retryable && (job.failures.len() as u32) < max {
+            job.state = JobState::Ready;
+            self.ready.insert((job.order, id.clone()));
+            self.effects.push(Effect::Job {
+                job: id.clone(),
+                attempt,
+                event: JobEventKind::Requeued,
+                worker: None,
+                reason: Some(format!(
+                    "failed attempt {} of at most {max}: {}",
+                    job.failures.len(),
+                    failure.message
+                )),
+            });
+        } else {
+            let reasons: Vec<String> = job
+                .failures
+                .iter()
+                .map(|(a, m)| format!("attempt {a}: {m}"))
+                .collect();
+            job.state = JobState::Failed {
+                reason: reasons.join("; "),
+            };
+            self.open -= 1;
+            self.skip_dependents(id);
+        }
+    }
+
+    /// A worker's liveliness token vanished. Its leases wait out the grace
+    /// period (see [`SchedulerConfig::grace_ms`]).
+    pub fn worker_lost(&mut self, now: Millis, worker: &WorkerId) {
+        if let Some(w) = self.workers.get_mut(worker)
+            && w.liveness == Liveness::Alive
+        {
+            w.liveness = Liveness::Lost { since: now };
+            self.effects.push(Effect::Worker {
+                worker: worker.clone(),
+                event: WorkerEventKind::Lost,
+                host: Some(w.host.clone()),
+                backend: Some(w.backend),
+                reason: None,
+            });
+        }
+    }
+
+    /// The clock moved: expire leases of workers lost for longer than the
+    /// grace period, and leases without progress.
+    pub fn tick(&mut self, now: Millis) {
+        let grace = self.config.grace_ms;
+        let expired: Vec<WorkerId> = self
+            .workers
+            .iter()
+            .filter(|(_, w)| matches!(w.liveness, Liveness::Lost { since } if now.since(since) >= grace))
+            .map(|(id, _)| id.clone())
+            .collect();
+        for worker in expired {
+            self.workers.remove(&worker);
+            let jobs: Vec<JobId> = self
+                .leased
+                .iter()
+                .filter(|id| matches!(self.jobs.get(*id).map(|j| &j.state), Some(JobState::Leased(l)) if l.worker == worker))
+                .cloned()
+                .collect();
+            for job in jobs {
+                self.requeue_infra(&job, format!("worker {worker} was lost"));
+            }
+        }
+        let timeout = self.config.progress_timeout_ms;
+        let silent: Vec<JobId> = self
+            .leased
+            .iter()
+            .filter(|id| matches!(self.jobs.get(*id).map(|j| &j.state), Some(JobState::Leased(l)) if now.since(l.last_heard) >= timeout))
+            .cloned()
+            .collect();
+        for job in silent {
+            self.requeue_infra(&job, format!("no progress for {} s", timeout / 1000));
+        }
+    }
+
+    fn requeue_infra(&mut self, id: &JobId, reason: String) {
+        let max = self.config.max_infra_requeues;
+        let Some(job) = self.jobs.get_mut(id) else {
+            return;
+        };
+        let attempt = match &job.state {
+            JobState::Leased(l) => l.attempt,
+            _ => return,
+        };
+        self.leased.remove(id);
+        job.infra_requeues += 1;
+        if job.infra_requeues > max {
+            job.state = JobState::Failed {
+                reason: format!("given up after {max} infrastructure failures, last: {reason}"),
+            };
+            self.open -= 1;
+            self.effects.push(Effect::Job {
+                job: id.clone(),
+                attempt,
+                event: JobEventKind::Failed,
+                worker: None,
+                reason: Some(reason),
+            });
+            self.skip_dependents(id);
+            return;
+        }
+        job.state = JobState::Ready;
+        self.ready.insert((job.order, id.clone()));
+        self.effects.push(Effect::Job {
+            job: id.clone(),
+            attempt,
+            event: JobEventKind::Requeued,
+            worker: None,
+            reason: Some(reason),
+        });
+    }
+
+    fn make_ready(&mut self, id: &JobId) {
+        if let Some(job) = self.jobs.get_mut(id) {
+            job.state = JobState::Ready;
+            self.ready.insert((job.order, id.clone()));
+            self.effects.push(Effect::Job {
+                job: id.clone(),
+                attempt: Attempt(0),
+                event: JobEventKind::Ready,
+                worker: None,
+                reason: None,
+            });
+        }
+    }
+
+    fn skip_dependents(&mut self, failed: &JobId) {
+        let mut stack = vec![failed.clone()];
+        while let Some(id) = stack.pop() {
+            let dependents = self
+                .jobs
+                .get(&id)
+                .map(|j| j.dependents.clone())
+                .unwrap_or_default();
+            for dependent in dependents {
+                if let Some(job) = self.jobs.get_mut(&dependent)
+                    && job.state.is_open()
+                {
+                    self.ready.remove(&(job.order, dependent.clone()));
+                    self.leased.remove(&dependent);
+                    self.open -= 1;
+                    job.state = JobState::Skipped {
+                        because: failed.clone(),
+                    };
+                    self.effects.push(Effect::Job {
+                        job: dependent.clone(),
+                        attempt: Attempt(0),
+                        event: JobEventKind::Skipped,
+                        worker: None,
+                        reason: Some(format!("{failed} failed")),
+                    });
+                    stack.push(dependent);
+                }
+            }
+        }
+    }
+}
+
+fn check_acyclic(jobs: &BTreeMap<JobId, Job>) -> Result<(), PlanError> {
+    // Kahn's algorithm: whatever is left with unmet dependencies is on a cycle.
+    let mut missing: BTreeMap<&JobId, usize> = jobs
+        .iter()
+        .map(|(id, j)| (id, j.planned.deps.len()))
+        .collect();
+    let mut queue: Vec<&JobId> = missing
+        .iter()
+        .filter(|(_, n)| **n == 0)
+        .map(|(id, _)| *id)
+        .collect();
+    let mut seen = 0;
+    while let Some(id) = queue.pop() {
+        seen += 1;
+        for dependent in jobs.get(id).map(|j| j.dependents.as_slice()).unwrap_or(&[]) {
+            if let Some(n) = missing.get_mut(dependent) {
+                *n -= 1;
+                if *n == 0 {
+                    queue.push(dependent);
+                }
+            }
+        }
+    }
+    if seen == jobs.len() {
+        return Ok(());
+    }
+    let on_cycle = missing
+        .into_iter()
+        .find(|(_, n)| *n > 0)
+        .map(|(id, _)| id.clone());
+    match on_cycle {
+        Some(id) => Err(PlanError::Cycle(id)),
+        None => Ok(()),
+    }
+}

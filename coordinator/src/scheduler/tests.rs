@@ -1,0 +1,364 @@
+//! The scheduler's rules, with fake workers and a fake clock.
+
+use super::*;
+use ata_common::ids::{ArtifactHash, Attempt, JobId, WorkerId};
+use ata_common::protocol::jobs::SleepSpec;
+use ata_common::protocol::worker_to_coordinator::Held;
+use ata_common::protocol::{
+    ArtifactRef, Backend, FailureKind, Hello, JobFailure, JobOutput, JobSpec, LeaseReply, Outcome,
+};
+
+fn id(name: &str) -> JobId {
+    JobId::from_parts(&[name]).unwrap()
+}
+
+fn worker(name: &str) -> WorkerId {
+    WorkerId::new(name).unwrap()
+}
+
+fn sleep(inputs: &[&str]) -> JobSpec {
+    JobSpec::Sleep(SleepSpec {
+        ms: 0,
+        inputs: inputs.iter().map(|i| ArtifactRef::Output(id(i))).collect(),
+        output_bytes: 1,
+        fail_attempts: 0,
+        seed: 0,
+    })
+}
+
+fn job(name: &str, deps: &[&str]) -> PlannedJob {
+    PlannedJob {
+        id: id(name),
+        spec: sleep(deps),
+        deps: deps.iter().map(|d| id(d)).collect(),
+        needs: Needs::default(),
+    }
+}
+
+fn hello(name: &str) -> Hello {
+    Hello {
+        worker: worker(name),
+        host: "test".into(),
+        pid: 1,
+        backend: Backend::Cpu,
+        free_slots: 1,
+        cached: Vec::new(),
+        holding: Vec::new(),
+    }
+}
+
+fn holding(name: &str, held: &[(&str, u32)]) -> Hello {
+    Hello {
+        holding: held
+            .iter()
+            .map(|(j, a)| Held {
+                job: id(j),
+                attempt: Attempt(*a),
+            })
+            .collect(),
+        ..hello(name)
+    }
+}
+
+fn leased(reply: &LeaseReply) -> (JobId, Attempt) {
+    match reply {
+        LeaseReply::Job(lease) => (lease.job.clone(), lease.attempt),
+        other => panic!("expected a lease, got {other:?}"),
+    }
+}
+
+fn output(tag: &[u8]) -> Outcome {
+    Outcome::Finished(JobOutput::Sleep {
+        artifact: Some(ArtifactHash::of(tag)),
+    })
+}
+
+fn finish(s: &mut Scheduler, job: &JobId, attempt: Attempt, tag: &[u8]) {
+    s.assert_consistent();
+    assert_eq!(s.classify_report(job, attempt), ReportDecision::Record);
+    s.apply_report(job, attempt, output(tag));
+    s.assert_consistent();
+}
+
+fn diamond() -> Scheduler {
+    // a -> b, a -> c, (b, c) -> d
+    Scheduler::new(
+        SchedulerConfig::default(),
+        vec![
+            job("a", &[]),
+            job("b", &["a"]),
+            job("c", &["a"]),
+            job("d", &["b", "c"]),
+        ],
+    )
+    .unwrap()
+}
+
+#[test]
+fn dependency_order_and_resolved_inputs() {
+    let mut s = diamond();
+    let t = Millis(0);
+    let (a, att) = leased(&s.hello(t, &hello("w1")));
+    assert_eq!(a, id("a"));
+    // Nothing else is ready while a runs.
+    assert!(matches!(
+        s.hello(t, &holding("w2", &[])),
+        LeaseReply::Wait { .. }
+    ));
+    finish(&mut s, &a, att, b"a");
+    let reply = s.hello(t, &hello("w1"));
+    let LeaseReply::Job(lease) = &reply else {
+        panic!("{reply:?}")
+    };
+    assert_eq!(lease.job, id("b"));
+    assert_eq!(
+        lease.spec.inputs(),
+        vec![&ArtifactRef::Hash(ArtifactHash::of(b"a"))]
+    );
+    let (c, c_att) = leased(&s.hello(t, &hello("w2")));
+    assert_eq!(c, id("c"));
+    finish(&mut s, &id("b"), lease.attempt, b"b");
+    assert!(matches!(
+        s.hello(t, &holding("w1", &[])),
+        LeaseReply::Wait { .. }
+    ));
+    finish(&mut s, &c, c_att, b"c");
+    let (d, d_att) = leased(&s.hello(t, &hello("w1")));
+    assert_eq!(d, id("d"));
+    finish(&mut s, &d, d_att, b"d");
+    assert!(s.finished());
+    assert_eq!(s.hello(t, &hello("w2")), LeaseReply::Done);
+}
+
+#[test]
+fn plan_errors() {
+    let dup = Scheduler::new(SchedulerConfig::default(), vec![job("a", &[]), job("a", &[])]);
+    assert!(matches!(dup, Err(PlanError::Duplicate(_))));
+    let missing = Scheduler::new(SchedulerConfig::default(), vec![job("b", &["a"])]);
+    assert!(matches!(missing, Err(PlanError::MissingDep { .. })));
+    let cycle = Scheduler::new(
+        SchedulerConfig::default(),
+        vec![job("a", &["b"]), job("b", &["a"])],
+    );
+    assert!(matches!(cycle, Err(PlanError::Cycle(_))));
+    let mut undeclared = job("b", &[]);
+    undeclared.spec = sleep(&["a"]);
+    let undeclared = Scheduler::new(
+        SchedulerConfig::default(),
+        vec![job("a", &[]), undeclared],
+    );
+    assert!(matches!(undeclared, Err(PlanError::UndeclaredInput { .. })));
+}
+
+#[test]
+fn leasing_by_backend_and_slots() {
+    let mut gpu = job("gpu", &[]);
+    gpu.needs.backend = Some(Backend::Wgpu);
+    let mut big = job("big", &[]);
+    big.needs.slots = 2;
+    let mut s =
+        Scheduler::new(SchedulerConfig::default(), vec![gpu, big, job("small", &[])]).unwrap();
+    let t = Millis(0);
+    // A one-slot CPU worker can take neither the GPU job nor the big one.
+    assert_eq!(leased(&s.hello(t, &hello("cpu1"))).0, id("small"));
+    assert!(matches!(
+        s.hello(t, &holding("cpu2", &[])),
+        LeaseReply::Wait { .. }
+    ));
+    let two_slots = Hello {
+        free_slots: 2,
+        ..hello("cpu3")
+    };
+    assert_eq!(leased(&s.hello(t, &two_slots)).0, id("big"));
+    let wgpu = Hello {
+        backend: Backend::Wgpu,
+        ..hello("gpu1")
+    };
+    assert_eq!(leased(&s.hello(t, &wgpu)).0, id("gpu"));
+}
+
+#[test]
+fn locality_prefers_the_worker_with_the_input_cached() {
+    let mut s = Scheduler::new(
+        SchedulerConfig::default(),
+        vec![
+            job("p1", &[]),
+            job("p2", &[]),
+            job("f1", &["p1"]),
+            job("f2", &["p2"]),
+        ],
+    )
+    .unwrap();
+    let t = Millis(0);
+    let (p1, a1) = leased(&s.hello(t, &hello("w1")));
+    let (p2, a2) = leased(&s.hello(t, &hello("w2")));
+    finish(&mut s, &p1, a1, b"p1");
+    finish(&mut s, &p2, a2, b"p2");
+    // Plan order alone would give f1 to w2; w2 holds p2's output.
+    let w2 = Hello {
+        cached: vec![ArtifactHash::of(b"p2")],
+        ..hello("w2")
+    };
+    assert_eq!(leased(&s.hello(t, &w2)).0, id("f2"));
+}
+
+#[test]
+fn bounded_retries_keep_every_reason_and_skip_dependents() {
+    let mut s = Scheduler::new(
+        SchedulerConfig {
+            max_attempts: 2,
+            ..SchedulerConfig::default()
+        },
+        vec![job("a", &[]), job("b", &["a"]), job("c", &["b"])],
+    )
+    .unwrap();
+    let t = Millis(0);
+    let fail = |msg: &str| {
+        Outcome::Failed(JobFailure {
+            kind: FailureKind::Job,
+            retryable: true,
+            message: msg.into(),
+        })
+    };
+    let (a, att) = leased(&s.hello(t, &hello("w1")));
+    s.apply_report(&a, att, fail("first"));
+    assert_eq!(s.state(&a), Some(&JobState::Ready));
+    let (a, att2) = leased(&s.hello(t, &hello("w1")));
+    assert_eq!(att2, Attempt(2));
+    s.apply_report(&a, att2, fail("second"));
+    match s.state(&a) {
+        Some(JobState::Failed { reason }) => {
+            assert!(reason.contains("first") && reason.contains("second"), "{reason}")
+        }
+        other => panic!("{other:?}"),
+    }
+    assert!(matches!(s.state(&id("b")), Some(JobState::Skipped { .. })));
+    assert!(matches!(s.state(&id("c")), Some(JobState::Skipped { .. })));
+    assert!(s.finished());
+    assert_eq!(s.failures().len(), 2);
+    s.assert_consistent();
+}
+
+#[test]
+fn non_retryable_failure_fails_at_once() {
+    let mut s = Scheduler::new(SchedulerConfig::default(), vec![job("a", &[])]).unwrap();
+    let (a, att) = leased(&s.hello(Millis(0), &hello("w1")));
+    s.apply_report(
+        &a,
+        att,
+        Outcome::Failed(JobFailure {
+            kind: FailureKind::Job,
+            retryable: false,
+            message: "bad task".into(),
+        }),
+    );
+    assert!(matches!(s.state(&a), Some(JobState::Failed { .. })));
+}
+
+#[test]
+fn lost_worker_requeues_after_grace_without_using_the_retry_budget() {
+    let config = SchedulerConfig {
+        max_attempts: 1,
+        grace_ms: 3000,
+        ..SchedulerConfig::default()
+    };
+    let mut s = Scheduler::new(config, vec![job("a", &[])]).unwrap();
+    let (a, att) = leased(&s.hello(Millis(0), &hello("w1")));
+    s.worker_lost(Millis(100), &worker("w1"));
+    s.tick(Millis(2000));
+    assert!(matches!(s.state(&a), Some(JobState::Leased(_))), "within grace");
+    s.tick(Millis(3100));
+    assert_eq!(s.state(&a), Some(&JobState::Ready));
+    let (_, att2) = leased(&s.hello(Millis(3200), &hello("w2")));
+    assert_eq!(att2, Attempt(2));
+    // The lost worker's late result is stale; the new lease's counts.
+    assert_eq!(s.classify_report(&a, att), ReportDecision::Stale);
+    finish(&mut s, &a, att2, b"a");
+    assert_eq!(s.classify_report(&a, att2), ReportDecision::Duplicate);
+    assert!(s.finished());
+}
+
+#[test]
+fn a_worker_back_within_grace_keeps_its_job() {
+    // A router restart: every token vanishes, the workers come back.
+    let mut s = Scheduler::new(SchedulerConfig::default(), vec![job("a", &[])]).unwrap();
+    let (a, att) = leased(&s.hello(Millis(0), &hello("w1")));
+    s.worker_lost(Millis(10), &worker("w1"));
+    let back = Hello {
+        free_slots: 0,
+        ..holding("w1", &[("a", att.0)])
+    };
+    assert!(matches!(s.hello(Millis(1500), &back), LeaseReply::Wait { .. }));
+    s.tick(Millis(10_000));
+    assert!(matches!(s.state(&a), Some(JobState::Leased(_))));
+    finish(&mut s, &a, att, b"a");
+    assert!(s.finished());
+    let effects = s.drain_effects();
+    assert!(effects.iter().any(|e| matches!(
+        e,
+        Effect::Worker {
+            event: ata_common::runlog::WorkerEventKind::Returned,
+            ..
+        }
+    )));
+}
+
+#[test]
+fn a_lease_the_worker_never_got_is_requeued_at_its_next_hello() {
+    let mut s = Scheduler::new(SchedulerConfig::default(), vec![job("a", &[])]).unwrap();
+    let (a, _) = leased(&s.hello(Millis(0), &hello("w1")));
+    // The reply was lost: w1 asks again holding nothing, and gets `a` anew.
+    let (again, att) = leased(&s.hello(Millis(5), &holding("w1", &[])));
+    assert_eq!((again, att), (a, Attempt(2)));
+}
+
+#[test]
+fn silent_lease_expires_by_progress_deadline() {
+    let config = SchedulerConfig {
+        progress_timeout_ms: 5000,
+        ..SchedulerConfig::default()
+    };
+    let mut s = Scheduler::new(config, vec![job("a", &[])]).unwrap();
+    let (a, att) = leased(&s.hello(Millis(0), &hello("w1")));
+    s.progress(Millis(4000), &worker("w1"), &a, att);
+    s.tick(Millis(8000));
+    assert!(matches!(s.state(&a), Some(JobState::Leased(_))));
+    s.tick(Millis(9000));
+    assert_eq!(s.state(&a), Some(&JobState::Ready));
+    s.assert_consistent();
+}
+
+#[test]
+fn infrastructure_failures_are_bounded_too() {
+    let config = SchedulerConfig {
+        max_infra_requeues: 2,
+        ..SchedulerConfig::default()
+    };
+    let mut s = Scheduler::new(config, vec![job("a", &[])]).unwrap();
+    for round in 0..3u64 {
+        let name = format!("w{round}");
+        leased(&s.hello(Millis(round * 10_000), &hello(&name)));
+        s.worker_lost(Millis(round * 10_000 + 1), &worker(&name));
+        s.tick(Millis(round * 10_000 + 5000));
+    }
+    assert!(matches!(s.state(&id("a")), Some(JobState::Failed { .. })));
+    s.assert_consistent();
+}
+
+#[test]
+fn the_same_events_give_the_same_leases() {
+    let run = || {
+        let mut s = diamond();
+        let mut order = Vec::new();
+        for step in 0..8u64 {
+            let name = format!("w{}", step % 2);
+            if let LeaseReply::Job(lease) = s.hello(Millis(step), &hello(&name)) {
+                order.push(lease.job.clone());
+                finish(&mut s, &lease.job, lease.attempt, lease.job.as_str().as_bytes());
+            }
+        }
+        order
+    };
+    assert_eq!(run(), run());
+    assert_eq!(run().len(), 4);
+}
