@@ -1,9 +1,11 @@
-//! The ata worker: the simulated suite, its scripted expert and the
-//! demonstration datasets; later the policy and the job kinds.
+//! The ata worker: the simulated suite, its scripted expert, the
+//! demonstration datasets, the policy, and the bus loop that runs them as
+//! leased jobs ([`serve`]).
 
 pub mod bench;
 pub mod cli;
 pub mod demos;
 pub mod policy;
+pub mod serve;
 pub mod sim;
 pub mod viz;

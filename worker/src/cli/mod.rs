@@ -15,16 +15,20 @@ use ata_common::dataset::DemoDataset;
 
 use crate::sim::{Env, ExpertConfig, ImageObs, SuiteConfig, SuiteModel, Task};
 
-/// The ata worker: runs the simulated suite, its scripted expert, and (in
-/// later versions) the training, evaluation and affinity jobs of a run.
+/// The ata worker. Without a command it joins a run: it connects to the
+/// coordinator (`--connect`), pulls jobs, runs them (demonstrations,
+/// training, evaluation) and returns their results. The commands run the
+/// same work by hand on local files.
 #[derive(Debug, Parser)]
-#[command(name = "ata-worker", version)]
+#[command(name = "ata-worker", version, args_conflicts_with_subcommands = true)]
 pub struct Args {
     /// Threads for the CPU backend's pool (default: all cores).
     #[arg(long, global = true)]
     pub threads: Option<usize>,
+    #[command(flatten)]
+    pub serve: crate::serve::ServeArgs,
     #[command(subcommand)]
-    pub command: Command,
+    pub command: Option<Command>,
 }
 
 #[derive(Debug, Subcommand)]
@@ -122,6 +126,7 @@ pub fn init_tracing() {
     tracing_subscriber::fmt()
         .with_env_filter(filter)
         .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
 }
 
@@ -131,10 +136,15 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         pool = pool.num_threads(n);
     }
     let pool = pool.build().context("while building the thread pool")?;
-    // The whole command runs on a pool thread: burn's parallel kernels then
-    // start where they are instead of handing every operation to another
-    // thread and waiting (a context switch per op with one thread).
-    pool.install(|| run_command(args.command))
+    match args.command {
+        // Each job runs on a pool thread (see below).
+        None => crate::serve::serve(&args.serve, std::sync::Arc::new(pool)),
+        // The whole command runs on a pool thread: burn's parallel kernels
+        // then start where they are instead of handing every operation to
+        // another thread and waiting (a context switch per op with one
+        // thread).
+        Some(command) => pool.install(|| run_command(command)),
+    }
 }
 
 fn run_command(command: Command) -> anyhow::Result<()> {

@@ -3,17 +3,9 @@
 
 use burn::prelude::*;
 
-/// Which burn backend runs the policy.
-#[derive(
-    Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum,
-)]
-#[serde(rename_all = "snake_case")]
-pub enum Backend {
-    /// burn's flex backend on the CPU.
-    Cpu,
-    /// burn's wgpu backend (Vulkan, Metal or DX12; WGSL shaders).
-    Wgpu,
-}
+/// Which burn backend runs the policy: the protocol's type, since a worker
+/// announces it and jobs may require one.
+pub use ata_common::protocol::Backend;
 
 #[derive(Debug, thiserror::Error)]
 pub enum DeviceError {

@@ -138,6 +138,12 @@ mod tests {
     use super::*;
 
     #[test]
+    fn catalogue_matches_the_protocol_task_list() {
+        let names: Vec<&str> = Task::all().map(|t| t.object().name).collect();
+        assert_eq!(names, ata_common::ids::TASK_NAMES);
+    }
+
+    #[test]
     fn instructions_and_lookup() {
         let t = Task::from_name("alphabet_soup").unwrap();
         assert_eq!(

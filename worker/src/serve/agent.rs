@@ -1,0 +1,683 @@
+//! The worker's bus loop.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
+use ata_common::bus::{self, Role};
+use ata_common::ids::{ArtifactHash, Attempt, JobId, RunId, WorkerId};
+use ata_common::protocol::coordinator_to_worker::Lease;
+use ata_common::protocol::worker_to_coordinator::Held;
+use ata_common::protocol::{
+    CHUNK_BYTES, FailureKind, Fetch, FetchReply, Hello, JobFailure, LeaseReply, Outcome,
+    ProtocolError, Progress, Report, ReportAck, Upload, UploadAck, decode_as, encode_as, keys,
+};
+use tokio::sync::{mpsc, oneshot};
+use zenoh::Session;
+use zenoh::qos::CongestionControl;
+
+use super::ServeArgs;
+use super::cache::ArtifactCache;
+use super::jobs::{JobContext, JobNews, Produced, execute};
+
+/// A lease query waits this long for the coordinator (which holds it open
+/// for at most a couple of seconds when nothing is ready).
+const LEASE_TIMEOUT: Duration = Duration::from_secs(10);
+/// Any other query.
+const QUERY_TIMEOUT: Duration = Duration::from_secs(10);
+/// While all slots are busy, re-announce the held jobs this often.
+const BUSY_HELLO: Duration = Duration::from_secs(2);
+
+struct Agent {
+    session: Session,
+    run: RunId,
+    me: WorkerId,
+    host: String,
+    args: ServeArgs,
+    cache: Arc<ArtifactCache>,
+    pool: Arc<rayon::ThreadPool>,
+    /// Leases held until their report is acknowledged.
+    held: Mutex<BTreeMap<JobId, Attempt>>,
+    /// `RUST_LOG` for job threads, parsed once (a job's subscriber is
+    /// built per job).
+    log_filter: tracing_subscriber::filter::Targets,
+}
+
+/// `RUST_LOG` as target=level directives; `info` when unset or not of
+/// that simple form.
+fn log_filter() -> tracing_subscriber::filter::Targets {
+    std::env::var("RUST_LOG")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| {
+            tracing_subscriber::filter::Targets::new()
+                .with_default(tracing::level_filters::LevelFilter::INFO)
+        })
+}
+
+/// A job's progress through its slot.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum JobDone {
+    /// The work is done: the slot is free.
+    Ran,
+    /// The report is acknowledged: the lease is no longer held.
+    Delivered,
+}
+
+#[derive(Debug)]
+enum LeaseError {
+    NoReply,
+    Protocol(ProtocolError),
+    Bus(bus::BusError),
+}
+
+pub async fn run(
+    args: ServeArgs,
+    cache: Arc<ArtifactCache>,
+    pool: Arc<rayon::ThreadPool>,
+) -> anyhow::Result<()> {
+    let config = bus::config(&args.bus, Role::Worker)?;
+    let session = bus::open(config).await?;
+    let run = match &args.run {
+        Some(name) => RunId::new(name.as_str())
+            .with_context(|| format!("--run {name:?} is not a run id"))?,
+        None => discover(&session).await?,
+    };
+    let host = bus::hostname();
+    let me = match &args.id {
+        Some(id) => WorkerId::new(id.as_str())
+            .with_context(|| format!("--id {id:?}: use letters, digits, `_`, `-`, `.`"))?,
+        None => default_id(&host),
+    };
+    let token = session
+        .liveliness()
+        .declare_token(keys::worker_token(&run, &me))
+        .await
+        .map_err(|source| bus::BusError::Zenoh {
+            what: "liveliness token",
+            key: keys::worker_token(&run, &me),
+            source,
+        })?;
+    tracing::info!(worker = %me, run = %run, backend = %args.backend, slots = args.slots, cache = %cache.dir().display(), "joined");
+    let slots = args.slots;
+    let agent = Arc::new(Agent {
+        session,
+        run,
+        me,
+        host,
+        args,
+        cache,
+        pool,
+        held: Mutex::new(BTreeMap::new()),
+        log_filter: log_filter(),
+    });
+    let result = agent.clone().serve(slots).await;
+    // Best effort: the session is going away anyway.
+    let _ = token.undeclare().await;
+    let _ = agent.session.close().await;
+    result
+}
+
+fn default_id(host: &str) -> WorkerId {
+    let clean: String = host
+        .chars()
+        .map(|c| if c.is_ascii_alphanumeric() || c == '-' { c } else { '_' })
+        .collect();
+    let name = format!("{clean}-{}", std::process::id());
+    WorkerId::new(name).unwrap_or_else(|| {
+        WorkerId::new(format!("worker-{}", std::process::id()))
+            .unwrap_or_else(|| unreachable!("a valid literal id"))
+    })
+}
+
+/// The one run whose coordinator is on the bus; waits for one to appear.
+async fn discover(session: &Session) -> anyhow::Result<RunId> {
+    let mut said = false;
+    loop {
+        let key = keys::any_coordinator_token();
+        let replies = session
+            .liveliness()
+            .get(&key)
+            .timeout(Duration::from_secs(2))
+            .await
+            .map_err(|source| bus::BusError::Zenoh {
+                what: "liveliness get",
+                key: key.clone(),
+                source,
+            })?;
+        let mut runs = BTreeSet::new();
+        while let Ok(reply) = replies.recv_async().await {
+            if let Ok(sample) = reply.result()
+                && let Some(run) = keys::parse_coordinator_token(sample.key_expr().as_str())
+            {
+                runs.insert(run);
+            }
+        }
+        match runs.len() {
+            0 => {
+                if !said {
+                    tracing::info!("waiting for a coordinator");
+                    said = true;
+                }
+                tokio::time::sleep(Duration::from_secs(1)).await;
+            }
+            1 => return Ok(runs.into_iter().next().unwrap_or_else(|| unreachable!())),
+            _ => {
+                let names: Vec<String> = runs.iter().map(ToString::to_string).collect();
+                bail!(
+                    "several runs are on this bus ({}): pick one with --run",
+                    names.join(", ")
+                )
+            }
+        }
+    }
+}
+
+impl Agent {
+    async fn serve(self: Arc<Self>, slots: u32) -> anyhow::Result<()> {
+        use tokio::signal::unix::{SignalKind, signal};
+        let mut term = signal(SignalKind::terminate()).context("while installing SIGTERM")?;
+        let mut int = signal(SignalKind::interrupt()).context("while installing SIGINT")?;
+        let (done_tx, mut done_rx) = mpsc::unbounded_channel::<JobDone>();
+        let (lease_tx, mut lease_rx) = mpsc::channel::<Result<LeaseReply, LeaseError>>(1);
+        let mut running = 0u32;
+        let mut lease_in_flight = false;
+        let mut draining = false;
+        let mut next_hello = Instant::now();
+        let mut unreachable_since: Option<Instant> = None;
+        // Free slots announced by the lease query in flight.
+        let mut asked_free = 0u32;
+        loop {
+            if draining && running == 0 && self.held().is_empty() {
+                tracing::info!("all jobs delivered; exiting");
+                return Ok(());
+            }
+            if !lease_in_flight && !draining && Instant::now() >= next_hello {
+                lease_in_flight = true;
+                let agent = self.clone();
+                let tx = lease_tx.clone();
+                let free = slots.saturating_sub(running);
+                asked_free = free;
+                tokio::spawn(async move {
+                    let t = Instant::now();
+                    let outcome = agent.request_lease(free).await;
+                    tracing::debug!(lease_us = t.elapsed().as_micros(), "lease timing");
+                    let _ = tx.send(outcome).await;
+                });
+            }
+            let wake = tokio::time::Instant::from_std(next_hello);
+            tokio::select! {
+                _ = term.recv() => {
+                    if draining { self.hand_back().await; return Ok(()); }
+                    draining = true;
+                    tracing::info!(running, "SIGTERM: finishing the running jobs, then exiting (again: hand them back now)");
+                }
+                _ = int.recv() => {
+                    if draining { self.hand_back().await; return Ok(()); }
+                    draining = true;
+                    tracing::info!(running, "interrupted: finishing the running jobs, then exiting (again: hand them back now)");
+                }
+                Some(done) = done_rx.recv() => {
+                    if done == JobDone::Ran {
+                        running = running.saturating_sub(1);
+                        next_hello = Instant::now();
+                    }
+                }
+                Some(outcome) = lease_rx.recv() => {
+                    lease_in_flight = false;
+                    let now = Instant::now();
+                    match outcome {
+                        Ok(reply) => {
+                            if unreachable_since.take().is_some() {
+                                tracing::info!("coordinator reachable again");
+                            }
+                            match reply {
+                                LeaseReply::Job(lease) => {
+                                    running += 1;
+                                    // Busy: only re-announce now and then.
+                                    next_hello = if running < slots { now } else { now + BUSY_HELLO };
+                                    self.start(lease, done_tx.clone());
+                                }
+                                LeaseReply::Wait { retry_ms } => {
+                                    let free = slots.saturating_sub(running);
+                                    next_hello = if free > asked_free {
+                                        // A slot freed while the query was out.
+                                        now
+                                    } else if free == 0 {
+                                        now + BUSY_HELLO
+                                    } else {
+                                        now + Duration::from_millis(retry_ms)
+                                    };
+                                }
+                                LeaseReply::Done => {
+                                    tracing::info!("the run is over; exiting");
+                                    return Ok(());
+                                }
+                                LeaseReply::Refused { reason } => {
+                                    bail!("the coordinator refused this worker: {reason}")
+                                }
+                            }
+                        }
+                        Err(LeaseError::NoReply) => {
+                            if unreachable_since.is_none() {
+                                tracing::warn!(run = %self.run, "no coordinator answers; retrying");
+                                unreachable_since = Some(now);
+                            }
+                            next_hello = now + Duration::from_millis(500);
+                        }
+                        Err(LeaseError::Protocol(ProtocolError::Version { ours, theirs })) => {
+                            bail!("the coordinator speaks protocol version {theirs}, this worker {ours}: run the same ata release on both sides")
+                        }
+                        Err(LeaseError::Protocol(err)) => {
+                            return Err(err).context("while reading the coordinator's lease reply");
+                        }
+                        Err(LeaseError::Bus(err)) => {
+                            tracing::warn!(error = %format!("{:#}", anyhow::Error::from(err)), "lease query failed; retrying");
+                            next_hello = now + Duration::from_millis(500);
+                        }
+                    }
+                }
+                _ = tokio::time::sleep_until(wake), if !lease_in_flight => {}
+            }
+        }
+    }
+
+    fn held(&self) -> Vec<Held> {
+        self.held
+            .lock()
+            .map(|h| {
+                h.iter()
+                    .map(|(job, attempt)| Held {
+                        job: job.clone(),
+                        attempt: *attempt,
+                    })
+                    .collect()
+            })
+            .unwrap_or_default()
+    }
+
+    async fn request_lease(&self, free: u32) -> Result<LeaseReply, LeaseError> {
+        let hello = Hello {
+            worker: self.me.clone(),
+            host: self.host.clone(),
+            pid: std::process::id(),
+            backend: self.args.backend,
+            free_slots: free,
+            cached: self.cache.list(),
+            holding: self.held(),
+        };
+        let payload = encode_as(self.args.protocol_version, &hello, &[]);
+        match bus::query(&self.session, &keys::lease(&self.run), payload, LEASE_TIMEOUT).await {
+            Ok(Some(bytes)) => decode_as(self.args.protocol_version, &bytes)
+                .map(|(reply, _)| reply)
+                .map_err(LeaseError::Protocol),
+            Ok(None) => Err(LeaseError::NoReply),
+            Err(err) => Err(LeaseError::Bus(err)),
+        }
+    }
+
+    fn start(self: &Arc<Self>, lease: Lease, done: mpsc::UnboundedSender<JobDone>) {
+        if let Ok(mut held) = self.held.lock() {
+            held.insert(lease.job.clone(), lease.attempt);
+        }
+        let agent = self.clone();
+        tokio::spawn(async move {
+            let job = lease.job.clone();
+            agent.clone().run_job(lease, &done).await;
+            if let Ok(mut held) = agent.held.lock() {
+                held.remove(&job);
+            }
+            let _ = done.send(JobDone::Delivered);
+        });
+    }
+
+    /// Fetch, run, upload, deliver: one lease from start to acknowledgement.
+    /// The slot is free (`JobDone::Ran`) as soon as the work is done, so the
+    /// next lease overlaps the upload and the report.
+    async fn run_job(self: Arc<Self>, lease: Lease, done: &mpsc::UnboundedSender<JobDone>) {
+        let started = Instant::now();
+        tracing::info!(job = %lease.job, attempt = %lease.attempt, kind = lease.spec.kind(), "leased");
+        let log = Arc::new(Mutex::new(Vec::<u8>::new()));
+        let outcome = match self.fetch_inputs(&lease).await {
+            Err(failure) => Err(failure),
+            Ok(()) => self.execute(&lease, log.clone()).await,
+        };
+        let ran_us = started.elapsed().as_micros();
+        let _ = done.send(JobDone::Ran);
+        let outcome = match outcome {
+            Ok(produced) => match self.upload_all(&produced.artifacts).await {
+                Ok(()) => Outcome::Finished(produced.output),
+                Err(failure) => Outcome::Failed(failure),
+            },
+            Err(failure) => Outcome::Failed(failure),
+        };
+        if let Outcome::Failed(f) = &outcome {
+            tracing::warn!(job = %lease.job, attempt = %lease.attempt, error = %f.message, "job failed");
+        }
+        let log = log
+            .lock()
+            .map(|l| String::from_utf8_lossy(&l).into_owned())
+            .unwrap_or_default();
+        let report = Report {
+            worker: self.me.clone(),
+            job: lease.job.clone(),
+            attempt: lease.attempt,
+            outcome,
+            elapsed_ms: started.elapsed().as_millis() as u64,
+            log,
+        };
+        let t = Instant::now();
+        self.deliver(&report).await;
+        tracing::debug!(job = %lease.job, ran_us, deliver_us = t.elapsed().as_micros(), "job timing");
+    }
+
+    async fn execute(
+        self: &Arc<Self>,
+        lease: &Lease,
+        log: Arc<Mutex<Vec<u8>>>,
+    ) -> Result<Produced, JobFailure> {
+        let (news_tx, mut news_rx) = mpsc::unbounded_channel::<JobNews>();
+        let (result_tx, mut result_rx) = oneshot::channel();
+        let spec = lease.spec.clone();
+        let attempt = lease.attempt;
+        let cache = self.cache.clone();
+        let pool = self.pool.clone();
+        let backend = self.args.backend;
+        let filter = self.log_filter.clone();
+        // On a pool thread, so burn's parallel kernels start where the job
+        // runs (and no thread is created per job).
+        pool.spawn(move || {
+            let news = move |n: JobNews| {
+                let _ = news_tx.send(n);
+            };
+            let ctx = JobContext {
+                cache: &cache,
+                attempt,
+                backend,
+                news: &news,
+            };
+            let subscriber = job_subscriber(log, filter);
+            let result = tracing::subscriber::with_default(subscriber, || {
+                std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| execute(&spec, &ctx)))
+            });
+            let result = result.unwrap_or_else(|panic| {
+                let what = panic
+                    .downcast_ref::<String>()
+                    .cloned()
+                    .or_else(|| panic.downcast_ref::<&str>().map(|s| (*s).to_owned()))
+                    .unwrap_or_else(|| "unknown panic".into());
+                Err(JobFailure {
+                    kind: FailureKind::Job,
+                    retryable: false,
+                    message: format!("the job panicked: {what}"),
+                })
+            });
+            let _ = result_tx.send(result);
+        });
+        let mut beat = tokio::time::interval(Duration::from_millis(lease.heartbeat_ms.max(50)));
+        let mut fraction = None;
+        loop {
+            tokio::select! {
+                result = &mut result_rx => {
+                    return result.unwrap_or_else(|_| Err(JobFailure {
+                        kind: FailureKind::Infrastructure,
+                        retryable: true,
+                        message: "the job thread vanished".into(),
+                    }));
+                }
+                Some(news) = news_rx.recv() => match news {
+                    JobNews::Fraction(f) => fraction = Some(f),
+                    JobNews::Epoch(point) => self.publish(lease, fraction, Some(point)).await,
+                },
+                _ = beat.tick() => self.publish(lease, fraction, None).await,
+            }
+        }
+    }
+
+    async fn publish(
+        &self,
+        lease: &Lease,
+        fraction: Option<f64>,
+        curve: Option<ata_common::protocol::jobs::CurvePoint>,
+    ) {
+        let progress = Progress {
+            worker: self.me.clone(),
+            job: lease.job.clone(),
+            attempt: lease.attempt,
+            fraction,
+            curve,
+        };
+        let key = keys::progress(&self.run, &lease.job);
+        let payload = encode_as(self.args.protocol_version, &progress, &[]);
+        // Block, not Drop: curve points are part of the run log.
+        if let Err(err) = self
+            .session
+            .put(&key, payload)
+            .congestion_control(CongestionControl::Block)
+            .await
+        {
+            tracing::debug!(%key, error = %err, "progress not sent");
+        }
+    }
+
+    /// A query that must get an answer: retried with backoff while nobody
+    /// answers (the coordinator restarting).
+    async fn must_query(&self, key: &str, payload: Vec<u8>) -> Vec<u8> {
+        let mut pause = Duration::from_millis(100);
+        loop {
+            match bus::query(&self.session, key, payload.clone(), QUERY_TIMEOUT).await {
+                Ok(Some(bytes)) => return bytes,
+                Ok(None) => {}
+                Err(err) => {
+                    tracing::warn!(%key, error = %format!("{:#}", anyhow::Error::from(err)), "query failed")
+                }
+            }
+            tokio::time::sleep(pause).await;
+            pause = (pause * 2).min(Duration::from_secs(2));
+        }
+    }
+
+    async fn fetch_inputs(&self, lease: &Lease) -> Result<(), JobFailure> {
+        for input in lease.spec.inputs() {
+            let Some(hash) = input.hash() else {
+                return Err(JobFailure {
+                    kind: FailureKind::Job,
+                    retryable: false,
+                    message: format!("input {input:?} was not resolved by the coordinator"),
+                });
+            };
+            if !self.cache.contains(hash) {
+                self.fetch(hash).await?;
+            }
+        }
+        Ok(())
+    }
+
+    async fn fetch(&self, hash: &ArtifactHash) -> Result<(), JobFailure> {
+        let infra = |message: String| JobFailure {
+            kind: FailureKind::Infrastructure,
+            retryable: true,
+            message,
+        };
+        let version = self.args.protocol_version;
+        let key = keys::fetch(&self.run, hash);
+        let mut bytes = Vec::new();
+        let (mut index, mut count) = (0u32, 1u32);
+        while index < count {
+            let request = Fetch {
+                hash: hash.clone(),
+                index,
+            };
+            let reply = self.must_query(&key, encode_as(version, &request, &[])).await;
+            let (reply, tail): (FetchReply, _) = decode_as(version, &reply)
+                .map_err(|e| infra(format!("bad fetch reply for {}: {e}", hash.short())))?;
+            match reply {
+                FetchReply::Chunk {
+                    index: got,
+                    count: total,
+                    ..
+                } if got == index => {
+                    bytes.extend_from_slice(tail);
+                    count = total;
+                    index += 1;
+                }
+                FetchReply::Chunk { index: got, .. } => {
+                    return Err(infra(format!(
+                        "asked for chunk {index} of {}, got chunk {got}",
+                        hash.short()
+                    )));
+                }
+                FetchReply::Missing => {
+                    return Err(infra(format!(
+                        "the coordinator has no artifact {}",
+                        hash.short()
+                    )));
+                }
+            }
+        }
+        let got = ArtifactHash::of(&bytes);
+        if &got != hash {
+            return Err(infra(format!(
+                "artifact {} arrived with hash {}: not used",
+                hash.short(),
+                got.short()
+            )));
+        }
+        self.cache
+            .insert(&bytes)
+            .map_err(|e| infra(format!("{:#}", anyhow::Error::from(e))))?;
+        tracing::info!(artifact = hash.short(), bytes = bytes.len(), "fetched");
+        Ok(())
+    }
+
+    async fn upload_all(&self, artifacts: &[ArtifactHash]) -> Result<(), JobFailure> {
+        for hash in artifacts {
+            self.upload(hash).await?;
+        }
+        Ok(())
+    }
+
+    async fn upload(&self, hash: &ArtifactHash) -> Result<(), JobFailure> {
+        let infra = |message: String| JobFailure {
+            kind: FailureKind::Infrastructure,
+            retryable: true,
+            message,
+        };
+        let bytes = match self.cache.read(hash) {
+            Ok(Some(bytes)) => bytes,
+            Ok(None) => return Err(infra(format!("artifact {} left the cache", hash.short()))),
+            Err(e) => return Err(infra(format!("{:#}", anyhow::Error::from(e)))),
+        };
+        let version = self.args.protocol_version;
+        let chunks: Vec<&[u8]> = if bytes.is_empty() {
+            vec![&[]]
+        } else {
+            bytes.chunks(CHUNK_BYTES).collect()
+        };
+        let count = chunks.len() as u32;
+        for (index, chunk) in chunks.into_iter().enumerate() {
+            let upload = Upload {
+                worker: self.me.clone(),
+                hash: hash.clone(),
+                index: index as u32,
+                count,
+                total_len: bytes.len() as u64,
+            };
+            let reply = self
+                .must_query(&keys::upload(&self.run), encode_as(version, &upload, chunk))
+                .await;
+            let (ack, _): (UploadAck, _) = decode_as(version, &reply)
+                .map_err(|e| infra(format!("bad upload reply: {e}")))?;
+            match ack {
+                UploadAck::Chunk | UploadAck::Stored => {}
+                UploadAck::Mismatch { got } => {
+                    return Err(infra(format!(
+                        "the coordinator received {} as {}",
+                        hash.short(),
+                        got.short()
+                    )));
+                }
+                UploadAck::Rejected { reason } => {
+                    return Err(infra(format!("upload of {} refused: {reason}", hash.short())));
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Sends the report until the coordinator acknowledges it.
+    async fn deliver(&self, report: &Report) {
+        let version = self.args.protocol_version;
+        let payload = encode_as(version, report, &[]);
+        let reply = self.must_query(&keys::report(&self.run), payload).await;
+        match decode_as::<ReportAck>(version, &reply) {
+            Ok((ReportAck::Recorded, _)) => {
+                tracing::info!(job = %report.job, attempt = %report.attempt, ms = report.elapsed_ms, "delivered")
+            }
+            Ok((ack, _)) => {
+                tracing::info!(job = %report.job, attempt = %report.attempt, ?ack, "result not recorded")
+            }
+            Err(err) => tracing::warn!(job = %report.job, error = %err, "bad report acknowledgement"),
+        }
+    }
+
+    /// Second signal: tell the coordinator the running jobs are coming back.
+    async fn hand_back(&self) {
+        for held in self.held() {
+            let report = Report {
+                worker: self.me.clone(),
+                job: held.job.clone(),
+                attempt: held.attempt,
+                outcome: Outcome::Failed(JobFailure {
+                    kind: FailureKind::Infrastructure,
+                    retryable: true,
+                    message: "the worker was stopped".into(),
+                }),
+                elapsed_ms: 0,
+                log: String::new(),
+            };
+            let payload = encode_as(self.args.protocol_version, &report, &[]);
+            // One try each: the user wants out now.
+            let _ = bus::query(&self.session, &keys::report(&self.run), payload, Duration::from_secs(2)).await;
+            tracing::info!(job = %held.job, "handed back");
+        }
+    }
+}
+
+/// Tracing for one job's thread: to stderr as usual, and into `log` so the
+/// coordinator can keep the job's own log.
+fn job_subscriber(
+    log: Arc<Mutex<Vec<u8>>>,
+    filter: tracing_subscriber::filter::Targets,
+) -> impl tracing::Subscriber + Send + Sync {
+    use tracing_subscriber::Layer;
+    use tracing_subscriber::layer::SubscriberExt;
+    let to_log = tracing_subscriber::fmt::layer()
+        .with_ansi(false)
+        .with_writer(move || JobLog(log.clone()))
+        .with_filter(tracing_subscriber::filter::LevelFilter::INFO);
+    tracing_subscriber::registry()
+        .with(
+            tracing_subscriber::fmt::layer()
+                .with_writer(std::io::stderr)
+                .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+                .with_filter(filter),
+        )
+        .with(to_log)
+}
+
+struct JobLog(Arc<Mutex<Vec<u8>>>);
+
+impl std::io::Write for JobLog {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        if let Ok(mut log) = self.0.lock() {
+            log.extend_from_slice(buf);
+        }
+        Ok(buf.len())
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        Ok(())
+    }
+}

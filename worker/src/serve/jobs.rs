@@ -1,0 +1,345 @@
+//! Running one leased job: its kind's work on this thread, inputs read
+//! from the artifact cache, outputs put into it.
+
+use std::sync::Arc;
+
+use ata_common::dataset::DemoDataset;
+use ata_common::ids::{ArtifactHash, Attempt};
+use ata_common::protocol::jobs::{
+    CurvePoint, DemosSpec, EvaluateSpec, ModelSize, SleepSpec, TrainSpec,
+};
+use ata_common::protocol::{ArtifactRef, Backend, FailureKind, JobFailure, JobOutput, JobSpec};
+use ata_common::rng::Rng;
+
+use super::cache::ArtifactCache;
+use crate::demos::{DatasetParams, write_dataset};
+use crate::policy::device;
+use crate::policy::features::TrainingSet;
+use crate::policy::language::HashedWords;
+use crate::policy::rollout::{EvalSpec, evaluate};
+use crate::policy::training::{EpochEval, train};
+use crate::policy::{Checkpoint, ModelConfig, TrainConfig};
+use crate::sim::{Env, ExpertConfig, SuiteConfig, SuiteModel, Task};
+
+/// What a running job tells the worker loop.
+#[derive(Debug, Clone)]
+pub enum JobNews {
+    Fraction(f64),
+    Epoch(CurvePoint),
+}
+
+/// A job's result before it is delivered: its output and the artifacts it
+/// put into the cache (to upload first).
+#[derive(Debug)]
+pub struct Produced {
+    pub output: JobOutput,
+    pub artifacts: Vec<ArtifactHash>,
+}
+
+pub struct JobContext<'a> {
+    pub cache: &'a ArtifactCache,
+    pub attempt: Attempt,
+    pub backend: Backend,
+    pub news: &'a (dyn Fn(JobNews) + Sync),
+}
+
+impl std::fmt::Debug for JobContext<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("JobContext")
+            .field("attempt", &self.attempt)
+            .finish()
+    }
+}
+
+fn job_error(message: impl std::fmt::Display, retryable: bool) -> JobFailure {
+    JobFailure {
+        kind: FailureKind::Job,
+        retryable,
+        message: message.to_string(),
+    }
+}
+
+fn infra_error(message: impl std::fmt::Display) -> JobFailure {
+    JobFailure {
+        kind: FailureKind::Infrastructure,
+        retryable: true,
+        message: message.to_string(),
+    }
+}
+
+/// The error chain of `err` on one line, as `{:#}` prints an anyhow error.
+fn chain(err: &dyn std::error::Error) -> String {
+    let mut text = err.to_string();
+    let mut source = err.source();
+    while let Some(cause) = source {
+        text.push_str(": ");
+        text.push_str(&cause.to_string());
+        source = cause.source();
+    }
+    text
+}
+
+/// Runs `spec` (its inputs already in the cache).
+pub fn execute(spec: &JobSpec, ctx: &JobContext<'_>) -> Result<Produced, JobFailure> {
+    match spec {
+        JobSpec::Demos(d) => demos(d, ctx),
+        JobSpec::Train(t) => train_job(t, ctx),
+        JobSpec::Evaluate(e) => evaluate_job(e, ctx),
+        JobSpec::Sleep(s) => sleep(s, ctx),
+    }
+}
+
+fn input_bytes(cache: &ArtifactCache, input: &ArtifactRef) -> Result<Vec<u8>, JobFailure> {
+    let Some(hash) = input.hash() else {
+        return Err(job_error(
+            format!("input {input:?} was not resolved by the coordinator"),
+            false,
+        ));
+    };
+    match cache.read(hash) {
+        Ok(Some(bytes)) => Ok(bytes),
+        Ok(None) => Err(infra_error(format!("artifact {} is not in the cache", hash.short()))),
+        Err(err) => Err(infra_error(chain(&err))),
+    }
+}
+
+fn task_of(name: &str) -> Result<Task, JobFailure> {
+    Task::from_name(name).map_err(|e| job_error(e, false))
+}
+
+fn demos(spec: &DemosSpec, ctx: &JobContext<'_>) -> Result<Produced, JobFailure> {
+    let task = task_of(spec.task.as_str())?;
+    let suite = SuiteModel::new().map_err(|e| job_error(chain(&e), true))?;
+    let mut env = Env::new(suite, SuiteConfig::default()).map_err(|e| job_error(chain(&e), true))?;
+    let params = DatasetParams {
+        task,
+        count: spec.count,
+        seed: spec.seed,
+        expert: ExpertConfig::default(),
+        scene_episodes: 0,
+        max_failures_in_a_row: 50,
+    };
+    let tmp = tempfile::Builder::new()
+        .prefix(".demos-")
+        .suffix(".mcap")
+        .tempfile_in(ctx.cache.dir())
+        .map_err(|e| infra_error(format!("cannot make a temporary file: {e}")))?
+        .into_temp_path();
+    let count = f64::from(spec.count.max(1));
+    let stats = write_dataset(&mut env, &params, &tmp, |kept| {
+        (ctx.news)(JobNews::Fraction(f64::from(kept) / count))
+    })
+    .map_err(|e| job_error(chain(&e), false))?;
+    let bytes = std::fs::read(&tmp).map_err(|e| infra_error(format!("cannot read back the dataset: {e}")))?;
+    let hash = ctx.cache.insert(&bytes).map_err(|e| infra_error(chain(&e)))?;
+    tracing::info!(task = %spec.task, demos = stats.kept, attempts = stats.attempts, bytes = bytes.len(), "dataset written");
+    Ok(Produced {
+        output: JobOutput::Demos {
+            dataset: hash.clone(),
+            demos: stats.kept,
+            episodes: stats.attempts as u32,
+            mean_steps: stats.steps as f64 / f64::from(stats.kept.max(1)),
+        },
+        artifacts: vec![hash],
+    })
+}
+
+fn model_config(size: ModelSize) -> ModelConfig {
+    match size {
+        ModelSize::Small => ModelConfig::small(),
+        ModelSize::Paper => ModelConfig::paper(),
+    }
+}
+
+fn train_job(spec: &TrainSpec, ctx: &JobContext<'_>) -> Result<Produced, JobFailure> {
+    let device = device::device(ctx.backend).map_err(|e| infra_error(chain(&e)))?;
+    let mut datasets = Vec::new();
+    for data in &spec.data {
+        // Checks the hash, then reads the verified file.
+        input_bytes(ctx.cache, &data.dataset)?;
+        let path = data
+            .dataset
+            .hash()
+            .map(|h| ctx.cache.path(h))
+            .ok_or_else(|| job_error("unresolved dataset input", false))?;
+        let ds = DemoDataset::read(&path).map_err(|e| job_error(chain(&e), false))?;
+        if ds.demos.len() < data.demos as usize {
+            return Err(job_error(
+                format!(
+                    "dataset of {} has {} demos, the job asks for {}",
+                    ds.manifest.task,
+                    ds.demos.len(),
+                    data.demos
+                ),
+                false,
+            ));
+        }
+        datasets.push((ds, Some(data.demos as usize)));
+    }
+    let mut model = model_config(spec.model);
+    let init = match &spec.init {
+        Some(input) => {
+            let ckpt = Checkpoint::from_bytes(&input_bytes(ctx.cache, input)?)
+                .map_err(|e| job_error(chain(&e), false))?;
+            // Fine-tuning continues the checkpoint's own architecture.
+            model = ckpt.model.clone();
+            Some(ckpt)
+        }
+        None => None,
+    };
+    let refs: Vec<(&DemoDataset, Option<usize>)> = datasets.iter().map(|(d, c)| (d, *c)).collect();
+    let set = TrainingSet::from_datasets(
+        &refs,
+        &HashedWords {
+            dim: model.instruction_dim,
+        },
+        model.images,
+    )
+    .map_err(|e| job_error(chain(&e), false))?;
+    let config = TrainConfig {
+        epochs: spec.epochs as usize,
+        batch_size: spec.batch_size as usize,
+        lr: spec.lr,
+        lr_min: spec.lr / 10.0,
+        seed: spec.seed,
+        ..TrainConfig::default()
+    };
+    let suite = SuiteModel::new().map_err(|e| job_error(chain(&e), true))?;
+    let suite_config = SuiteConfig::default();
+    let eval_task = spec
+        .epoch_eval
+        .as_ref()
+        .map(|e| task_of(e.task.as_str()))
+        .transpose()?;
+    let eval_spec = spec.epoch_eval.as_ref().map(|e| EvalSpec {
+        trials: e.trials,
+        seed: e.seed,
+        ..EvalSpec::default()
+    });
+    let (model_ref, device_ref, suite_ref, suite_config_ref) = (&model, &device, &suite, &suite_config);
+    let mut eval_fn = eval_task.zip(eval_spec.as_ref()).map(|(task, es)| {
+        move |m: &crate::policy::model::BcTransformer, _epoch: usize| {
+            evaluate(m, model_ref, device_ref, suite_ref, suite_config_ref, task, es)
+        }
+    });
+    let epochs = config.epochs;
+    let mut epoch_loss = 0.0;
+    tracing::info!(device = %device::describe(&device), windows = set.windows().len(), epochs, "training");
+    let outcome = train(
+        &set,
+        &model,
+        &config,
+        init.as_ref(),
+        &device,
+        eval_fn.as_mut().map(|f| f as &mut EpochEval<'_>),
+        |p| {
+            epoch_loss += p.loss;
+            let done = (p.epoch - 1) as f64 + p.batch as f64 / p.batches as f64;
+            (ctx.news)(JobNews::Fraction(done / p.epochs as f64));
+            if p.batch == p.batches {
+                (ctx.news)(JobNews::Epoch(CurvePoint {
+                    epoch: p.epoch as u32,
+                    loss: epoch_loss / p.batches as f64,
+                    success: None,
+                }));
+                epoch_loss = 0.0;
+            }
+        },
+    )
+    .map_err(|e| job_error(chain(&e), true))?;
+    let curve: Vec<CurvePoint> = outcome
+        .curve
+        .iter()
+        .map(|e| CurvePoint {
+            epoch: e.epoch as u32,
+            loss: e.loss,
+            success: e.eval.as_ref().map(|r| r.success_rate),
+        })
+        .collect();
+    for point in &curve {
+        tracing::info!(epoch = point.epoch, loss = point.loss, success = ?point.success, "epoch");
+    }
+    let hash = ctx
+        .cache
+        .insert(&outcome.checkpoint.to_bytes())
+        .map_err(|e| infra_error(chain(&e)))?;
+    Ok(Produced {
+        output: JobOutput::Train {
+            checkpoint: hash.clone(),
+            curve,
+            best_epoch: outcome.best_epoch.map(|e| e as u32),
+        },
+        artifacts: vec![hash],
+    })
+}
+
+fn evaluate_job(spec: &EvaluateSpec, ctx: &JobContext<'_>) -> Result<Produced, JobFailure> {
+    let task = task_of(spec.task.as_str())?;
+    let device = device::device(ctx.backend).map_err(|e| infra_error(chain(&e)))?;
+    let ckpt = Checkpoint::from_bytes(&input_bytes(ctx.cache, &spec.checkpoint)?)
+        .map_err(|e| job_error(chain(&e), false))?;
+    let model = ckpt.build(&device).map_err(|e| job_error(chain(&e), false))?;
+    let suite = SuiteModel::new().map_err(|e| job_error(chain(&e), true))?;
+    let eval_spec = EvalSpec {
+        trials: spec.trials,
+        seed: spec.seed,
+        ..EvalSpec::default()
+    };
+    let report = evaluate(
+        &model,
+        &ckpt.model,
+        &device,
+        &suite,
+        &SuiteConfig::default(),
+        task,
+        &eval_spec,
+    )
+    .map_err(|e| job_error(chain(&e), true))?;
+    tracing::info!(task = %spec.task, successes = report.successes, trials = report.trials, "evaluated");
+    let mean_steps = report.lengths.iter().map(|&l| f64::from(l)).sum::<f64>()
+        / report.lengths.len().max(1) as f64;
+    Ok(Produced {
+        output: JobOutput::Evaluate {
+            successes: report.successes,
+            trials: report.trials,
+            mean_steps,
+        },
+        artifacts: Vec::new(),
+    })
+}
+
+fn sleep(spec: &SleepSpec, ctx: &JobContext<'_>) -> Result<Produced, JobFailure> {
+    for input in &spec.inputs {
+        input_bytes(ctx.cache, input)?;
+    }
+    if ctx.attempt.0 <= spec.fail_attempts {
+        return Err(job_error(
+            format!(
+                "synthetic failure on attempt {} (fails until attempt {})",
+                ctx.attempt, spec.fail_attempts
+            ),
+            true,
+        ));
+    }
+    if spec.ms > 0 {
+        std::thread::sleep(std::time::Duration::from_millis(spec.ms));
+    }
+    if spec.output_bytes == 0 {
+        return Ok(Produced {
+            output: JobOutput::Sleep { artifact: None },
+            artifacts: Vec::new(),
+        });
+    }
+    let mut rng = Rng::new(spec.seed);
+    let bytes: Vec<u8> = (0..spec.output_bytes).map(|_| rng.below(256) as u8).collect();
+    let hash = ctx.cache.insert(&bytes).map_err(|e| infra_error(chain(&e)))?;
+    Ok(Produced {
+        output: JobOutput::Sleep {
+            artifact: Some(hash.clone()),
+        },
+        artifacts: vec![hash],
+    })
+}
+
+/// Shared, so the job thread and the bus loop can both reach it.
+pub type SharedCache = Arc<ArtifactCache>;
