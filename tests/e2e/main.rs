@@ -6,4 +6,5 @@
 
 mod demos_cli;
 mod harness;
+mod orchestrator;
 mod policy_cli;

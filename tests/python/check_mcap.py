@@ -9,7 +9,8 @@ Usage: check_mcap.py FILE [--foxglove-schemas DIR] [--expect-demos N] [--expect-
   against Foxglove's official JSON schema DIR/X.json (from @foxglove/schemas),
   and every foxglove.CompressedImage decodes as a 128x128 PNG;
 - a demonstration dataset has a manifest, steps numbered 0.. per demo, and a
-  summary per demo; with --expect-demos, exactly N of them.
+  summary per demo; with --expect-demos, exactly N of them;
+- a run log has one manifest and exactly one result per planned job.
 Prints a one-line summary; exits non-zero with the reason on any failure.
 """
 
@@ -44,6 +45,7 @@ def main() -> int:
     steps = defaultdict(list)
     summaries = {}
     manifest = None
+    planned, results = [], []
     with open(args.file, "rb") as f:
         reader = make_reader(f)
         for schema, channel, message in reader.iter_messages(log_time_order=False):
@@ -67,6 +69,10 @@ def main() -> int:
                 steps[doc["demo"]].append(doc["step"])
             elif channel.topic == "/demo/summary":
                 summaries[doc["demo"]] = doc
+            elif channel.topic == "/job/plan":
+                planned.append(doc["job"])
+            elif channel.topic == "/job/result":
+                results.append(doc["job"])
 
     if "/demo/step" in topics or "/dataset/manifest" in topics:
         if manifest is None:
@@ -84,6 +90,11 @@ def main() -> int:
                     raise SystemExit(f"{topics[cam]} images on {cam} for {topics['/demo/step']} steps")
         if args.expect_demos is not None and manifest["count"] != args.expect_demos:
             raise SystemExit(f"{manifest['count']} demos, expected {args.expect_demos}")
+    if "/run/manifest" in topics:
+        if topics["/run/manifest"] != 1:
+            raise SystemExit(f"{topics['/run/manifest']} run manifests")
+        if sorted(results) != sorted(planned) or len(set(results)) != len(results):
+            raise SystemExit(f"results {sorted(results)} for planned jobs {sorted(planned)}")
     print("ok", json.dumps(dict(sorted(topics.items()))))
     return 0
 

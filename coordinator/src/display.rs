@@ -1,0 +1,120 @@
+//! The live status line of `ata run`.
+
+use std::time::Duration;
+
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
+
+use crate::scheduler::{Scheduler, StateCounts};
+
+/// Seconds left, from the pace so far (jobs of a run differ in length, so
+/// this is rough until a good share is done).
+pub fn eta(counts: &StateCounts, elapsed_s: f64) -> Option<f64> {
+    let closed = counts.get("done") + counts.get("failed") + counts.get("skipped");
+    if closed == 0 {
+        return None;
+    }
+    let open = counts.total.saturating_sub(closed);
+    Some(elapsed_s * f64::from(open) / f64::from(closed))
+}
+
+/// One line: jobs by state, workers, ETA, failures.
+pub fn line(s: &Scheduler, elapsed: Duration) -> String {
+    let c = s.counts();
+    let workers = s.workers();
+    let alive = workers.iter().filter(|w| w.2).count();
+    let eta = eta(&c, elapsed.as_secs_f64())
+        .map(|e| format!(" · eta {}", fmt_secs(e)))
+        .unwrap_or_default();
+    let mut text = format!(
+        "{} done · {} running · {} ready · {} waiting · {} failed · {alive} worker{}{eta}",
+        c.get("done"),
+        c.get("leased"),
+        c.get("ready"),
+        c.get("blocked"),
+        c.get("failed") + c.get("skipped"),
+        if alive == 1 { "" } else { "s" },
+    );
+    let failures = s.failures();
+    if let Some((job, attempt, _)) = failures.last() {
+        text.push_str(&format!(
+            " · last failure {}",
+            crate::runlog::job_log_path(job, *attempt)
+        ));
+    }
+    text
+}
+
+pub fn fmt_secs(s: f64) -> String {
+    let s = s.max(0.0).round() as u64;
+    if s >= 3600 {
+        format!("{}h{:02}m", s / 3600, (s % 3600) / 60)
+    } else if s >= 60 {
+        format!("{}m{:02}s", s / 60, s % 60)
+    } else {
+        format!("{s}s")
+    }
+}
+
+#[derive(Debug)]
+pub struct Display {
+    bar: ProgressBar,
+    /// Without a terminal, a plain log line this often.
+    last_plain: Duration,
+    live: bool,
+}
+
+impl Display {
+    pub fn new(total: u32, live: bool) -> Self {
+        let bar = ProgressBar::with_draw_target(
+            Some(u64::from(total)),
+            if live {
+                ProgressDrawTarget::stderr_with_hz(4)
+            } else {
+                ProgressDrawTarget::hidden()
+            },
+        );
+        bar.set_style(
+            ProgressStyle::with_template("{elapsed_precise} [{bar:24}] {pos}/{len} {msg}")
+                .unwrap_or_else(|_| ProgressStyle::default_bar())
+                .progress_chars("=> "),
+        );
+        Self {
+            bar,
+            last_plain: Duration::ZERO,
+            live,
+        }
+    }
+
+    pub fn update(&mut self, s: &Scheduler, elapsed: Duration) {
+        let c = s.counts();
+        let line = line(s, elapsed);
+        if self.live && !self.bar.is_hidden() {
+            self.bar.set_position(u64::from(c.get("done")));
+            self.bar.set_message(line);
+        } else if elapsed >= self.last_plain + Duration::from_secs(10) {
+            self.last_plain = elapsed;
+            tracing::info!("{}/{} · {line}", c.get("done"), c.total);
+        }
+    }
+
+    pub fn finish(&self) {
+        self.bar.finish_and_clear();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn eta_and_times() {
+        let mut c = StateCounts::default();
+        c.total = 10;
+        assert_eq!(eta(&c, 5.0), None);
+        c.by_state.insert("done", 5);
+        assert_eq!(eta(&c, 5.0), Some(5.0));
+        assert_eq!(fmt_secs(59.4), "59s");
+        assert_eq!(fmt_secs(61.0), "1m01s");
+        assert_eq!(fmt_secs(3700.0), "1h01m");
+    }
+}

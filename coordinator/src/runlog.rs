@@ -1,0 +1,214 @@
+//! The run directory and the run log (DESIGN.md, "Run log").
+//!
+//! ```text
+//! RUN_DIR/experiment.toml      the experiment file, verbatim
+//! RUN_DIR/log-000.mcap         run-log segments (a resumed run adds one)
+//! RUN_DIR/artifacts/HASH       the artifact store
+//! RUN_DIR/jobs/JOB.ATTEMPT.log each attempt's own log lines
+//! RUN_DIR/workers/ID.log       output of the workers `--local` started
+//! RUN_DIR/bus.json             where the coordinator listens (`ata status`)
+//! ```
+
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+use std::time::{SystemTime, UNIX_EPOCH};
+
+use ata_common::ids::{Attempt, JobId};
+use ata_common::mcap_io::{JsonWriter, McapIoError, WriterParams};
+use ata_common::runlog::{
+    CURVE, CurveRecord, JOB_EVENT, JOB_RESULT, JobEvent, JobEventKind, JobPlanned, JobResult,
+    MANIFEST, PLAN, RunManifest, WORKER_EVENT, WorkerEvent,
+};
+
+use crate::scheduler::Effect;
+
+#[derive(Debug, thiserror::Error)]
+pub enum RunLogError {
+    #[error("cannot write {path}")]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("cannot write the run log {path}")]
+    Mcap {
+        path: PathBuf,
+        #[source]
+        source: McapIoError,
+    },
+}
+
+/// Wall-clock nanoseconds since the Unix epoch: the run log's time base.
+pub fn unix_ns() -> u64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map(|d| d.as_nanos() as u64)
+        .unwrap_or(0)
+}
+
+/// The log of an attempt, relative to the run directory.
+pub fn job_log_path(job: &JobId, attempt: Attempt) -> String {
+    format!("jobs/{job}.{attempt}.log")
+}
+
+/// One segment of a run log being written.
+pub struct RunLog {
+    dir: PathBuf,
+    path: PathBuf,
+    writer: Option<JsonWriter<BufWriter<File>>>,
+}
+
+impl std::fmt::Debug for RunLog {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("RunLog").field("path", &self.path).finish()
+    }
+}
+
+/// Small chunks: each acknowledged result closes its chunk anyway, and a
+/// crash between results loses at most this much of events and curves.
+const CHUNK_BYTES: u64 = 16 * 1024;
+
+impl RunLog {
+    /// Creates segment `segment` in `dir` (which must exist).
+    pub fn create(dir: &Path, segment: u32) -> Result<Self, RunLogError> {
+        let path = dir.join(format!("log-{segment:03}.mcap"));
+        let writer = JsonWriter::create(
+            &path,
+            WriterParams {
+                chunk_size: CHUNK_BYTES,
+            },
+        )
+        .map_err(|source| RunLogError::Mcap {
+            path: path.clone(),
+            source,
+        })?;
+        for sub in ["jobs", "workers"] {
+            let p = dir.join(sub);
+            std::fs::create_dir_all(&p).map_err(|source| RunLogError::Io { path: p, source })?;
+        }
+        Ok(Self {
+            dir: dir.to_owned(),
+            path,
+            writer: Some(writer),
+        })
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    fn write<T: serde::Serialize>(
+        &mut self,
+        topic: &ata_common::mcap_io::Topic,
+        message: &T,
+    ) -> Result<(), RunLogError> {
+        let path = &self.path;
+        match self.writer.as_mut() {
+            Some(w) => w
+                .write(topic, unix_ns(), message)
+                .map_err(|source| RunLogError::Mcap {
+                    path: path.clone(),
+                    source,
+                }),
+            None => Ok(()),
+        }
+    }
+
+    pub fn manifest(&mut self, manifest: &RunManifest) -> Result<(), RunLogError> {
+        self.write(&MANIFEST, manifest)
+    }
+
+    pub fn planned(&mut self, job: &JobPlanned) -> Result<(), RunLogError> {
+        self.write(&PLAN, job)
+    }
+
+    pub fn result(&mut self, result: &JobResult) -> Result<(), RunLogError> {
+        self.write(&JOB_RESULT, result)
+    }
+
+    pub fn curve(&mut self, point: &CurveRecord) -> Result<(), RunLogError> {
+        self.write(&CURVE, point)
+    }
+
+    /// Records the scheduler's effects.
+    pub fn effects(&mut self, effects: &[Effect]) -> Result<(), RunLogError> {
+        for effect in effects {
+            match effect {
+                Effect::Job {
+                    job,
+                    attempt,
+                    event,
+                    worker,
+                    reason,
+                } => {
+                    let log = matches!(event, JobEventKind::Failed | JobEventKind::Finished)
+                        .then(|| job_log_path(job, *attempt));
+                    self.write(
+                        &JOB_EVENT,
+                        &JobEvent {
+                            job: job.clone(),
+                            attempt: *attempt,
+                            event: *event,
+                            worker: worker.clone(),
+                            reason: reason.clone(),
+                            log,
+                        },
+                    )?;
+                }
+                Effect::Worker {
+                    worker,
+                    event,
+                    host,
+                    backend,
+                    reason,
+                } => self.worker_event(&WorkerEvent {
+                    worker: worker.to_string(),
+                    event: *event,
+                    host: host.clone(),
+                    backend: backend.map(|b| b.to_string()),
+                    reason: reason.clone(),
+                })?,
+            }
+        }
+        Ok(())
+    }
+
+    pub fn worker_event(&mut self, event: &WorkerEvent) -> Result<(), RunLogError> {
+        self.write(&WORKER_EVENT, event)
+    }
+
+    /// Hands everything written so far to the operating system.
+    pub fn flush(&mut self) -> Result<(), RunLogError> {
+        let path = &self.path;
+        match self.writer.as_mut() {
+            Some(w) => w.flush().map_err(|source| RunLogError::Mcap {
+                path: path.clone(),
+                source,
+            }),
+            None => Ok(()),
+        }
+    }
+
+    /// Writes an attempt's log file; returns its path relative to the run
+    /// directory.
+    pub fn job_log(&self, job: &JobId, attempt: Attempt, text: &str) -> Result<String, RunLogError> {
+        let rel = job_log_path(job, attempt);
+        let path = self.dir.join(&rel);
+        std::fs::write(&path, text).map_err(|source| RunLogError::Io { path, source })?;
+        Ok(rel)
+    }
+
+    /// Writes the summary. Must be called: a dropped writer loses the
+    /// summary silently.
+    pub fn finish(&mut self) -> Result<(), RunLogError> {
+        let path = &self.path;
+        match self.writer.take() {
+            Some(w) => w.finish().map(|_| ()).map_err(|source| RunLogError::Mcap {
+                path: path.clone(),
+                source,
+            }),
+            None => Ok(()),
+        }
+    }
+}

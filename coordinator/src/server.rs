@@ -1,0 +1,653 @@
+//! The coordinator's bus loop: queryables for leases, reports, uploads,
+//! downloads and status; liveliness of workers; progress; the clock. It
+//! feeds the pure [`Scheduler`] and writes what it decides to the run log.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
+use ata_common::bus::{self, BusArgs, Role};
+use ata_common::ids::{JobId, RunId, WorkerId};
+use ata_common::protocol::coordinator_to_worker::{FailureStatus, StatusReport, WorkerStatus};
+use ata_common::protocol::{
+    Fetch, Hello, LeaseReply, Outcome, PROTOCOL_VERSION, ProtocolError, Report, ReportAck,
+    StatusQuery, Upload, UploadAck, decode, encode, keys, version_of,
+};
+use ata_common::runlog::{CurveRecord, JobPlanned, JobResult, RunManifest, WorkerEvent, WorkerEventKind};
+use tokio::sync::mpsc;
+use zenoh::Session;
+use zenoh::query::Query;
+use zenoh::sample::SampleKind;
+
+use crate::display::Display;
+use crate::experiment::Experiment;
+use crate::local::{LocalWorkers, WorkerParams};
+use crate::runlog::{RunLog, job_log_path};
+use crate::scheduler::{Effect, JobState, Millis, PlannedJob, ReportDecision, Scheduler};
+use crate::store::{ArtifactStore, read_chunk};
+
+/// A parked lease query is answered `Wait` after this long (workers wait
+/// up to 10 s for an answer).
+const LONG_POLL: Duration = Duration::from_secs(2);
+/// The clock of the scheduler.
+const TICK: Duration = Duration::from_millis(100);
+/// After the last job, keep answering `Done` this long so that polling
+/// workers hear it and exit.
+const LINGER: Duration = Duration::from_millis(1500);
+
+/// Everything a run needs.
+#[derive(Debug)]
+pub struct RunParams {
+    pub experiment: Experiment,
+    pub plan: Vec<PlannedJob>,
+    pub run: RunId,
+    pub run_dir: PathBuf,
+    pub bus: BusArgs,
+    /// Workers to spawn on this machine (`--local W`).
+    pub local: Option<WorkerParams>,
+    /// Draw a live status line on the terminal.
+    pub live: bool,
+}
+
+/// How a run ended.
+#[derive(Debug, Clone)]
+pub struct RunSummary {
+    pub run: RunId,
+    pub run_dir: PathBuf,
+    pub log: PathBuf,
+    pub wall: Duration,
+    /// From the first lease to the last result.
+    pub makespan: Option<Duration>,
+    pub done: u32,
+    pub failed: Vec<(JobId, String)>,
+    pub skipped: u32,
+    pub total: u32,
+}
+
+struct Parked {
+    query: Query,
+    hello: Hello,
+    until: Instant,
+}
+
+struct Coordinator {
+    run: RunId,
+    run_dir: PathBuf,
+    experiment_name: String,
+    scheduler: Scheduler,
+    log: RunLog,
+    store: ArtifactStore,
+    start: Instant,
+    parked: Vec<Parked>,
+    first_lease: Option<Instant>,
+    last_result: Option<Instant>,
+}
+
+pub async fn run(params: RunParams) -> anyhow::Result<RunSummary> {
+    let RunParams {
+        experiment,
+        plan,
+        run,
+        run_dir,
+        bus: bus_args,
+        local,
+        live,
+    } = params;
+    std::fs::create_dir_all(&run_dir)
+        .with_context(|| format!("while creating the run directory {}", run_dir.display()))?;
+    std::fs::write(run_dir.join("experiment.toml"), &experiment.text)
+        .with_context(|| format!("while writing {}", run_dir.join("experiment.toml").display()))?;
+    let scheduler = Scheduler::new(experiment.scheduler_config(), plan.clone())
+        .context("while planning the experiment")?;
+    let mut log = RunLog::create(&run_dir, 0)?;
+    log.manifest(&RunManifest {
+        run: run.to_string(),
+        segment: 0,
+        experiment: experiment.config.name.clone(),
+        experiment_toml: experiment.text.clone(),
+        seed: experiment.config.seed,
+        ata_version: env!("CARGO_PKG_VERSION").to_owned(),
+        protocol: PROTOCOL_VERSION,
+        git_revision: option_env!("ATA_GIT_REVISION").map(str::to_owned),
+        host: bus::hostname(),
+        started_unix_ms: crate::runlog::unix_ns() / 1_000_000,
+        jobs: plan.len() as u32,
+    })?;
+    for job in &plan {
+        log.planned(&JobPlanned {
+            job: job.id.clone(),
+            kind: job.spec.kind().to_owned(),
+            deps: job.deps.clone(),
+            spec: job.spec.clone(),
+        })?;
+    }
+    let store = ArtifactStore::open(&run_dir.join("artifacts"))?;
+
+    // The bus: a router on loopback unless told otherwise. With --local and
+    // no --listen, an OS-chosen port, so runs never collide.
+    let mut bus_args = bus_args;
+    if local.is_some() && bus_args.listen.is_empty() && bus_args.zenoh_config.is_none() {
+        bus_args.listen = vec!["tcp/127.0.0.1:0".into()];
+    }
+    let session = bus::open(bus::config(&bus_args, Role::Coordinator)?).await?;
+    let endpoints: Vec<String> = session
+        .info()
+        .locators()
+        .await
+        .iter()
+        .map(ToString::to_string)
+        .collect();
+    std::fs::write(
+        run_dir.join("bus.json"),
+        serde_json::to_vec_pretty(&serde_json::json!({ "run": run.as_str(), "endpoints": endpoints }))?,
+    )
+    .context("while writing bus.json")?;
+    tracing::info!(run = %run, endpoints = ?endpoints, dir = %run_dir.display(), "coordinator listening");
+
+    let zerr = |what: &'static str, key: String| {
+        move |source| bus::BusError::Zenoh { what, key, source }
+    };
+    let _token = session
+        .liveliness()
+        .declare_token(keys::coordinator_token(&run))
+        .await
+        .map_err(zerr("liveliness token", keys::coordinator_token(&run)))?;
+    let lease_q = session
+        .declare_queryable(keys::lease(&run))
+        .await
+        .map_err(zerr("queryable", keys::lease(&run)))?;
+    let report_q = session
+        .declare_queryable(keys::report(&run))
+        .await
+        .map_err(zerr("queryable", keys::report(&run)))?;
+    let upload_q = session
+        .declare_queryable(keys::upload(&run))
+        .await
+        .map_err(zerr("queryable", keys::upload(&run)))?;
+    let status_q = session
+        .declare_queryable(keys::status(&run))
+        .await
+        .map_err(zerr("queryable", keys::status(&run)))?;
+    let tokens = session
+        .liveliness()
+        .declare_subscriber(keys::all_worker_tokens(&run))
+        .history(true)
+        .await
+        .map_err(zerr("liveliness subscriber", keys::all_worker_tokens(&run)))?;
+    let progress = session
+        .declare_subscriber(keys::all_progress(&run))
+        .await
+        .map_err(zerr("subscriber", keys::all_progress(&run)))?;
+    let fetch_task = spawn_fetch_server(&session, &run, store.dir().to_owned()).await?;
+
+    let mut workers = match &local {
+        Some(params) => {
+            let endpoint = endpoints
+                .iter()
+                .find(|e| e.starts_with("tcp/127.0.0.1"))
+                .or_else(|| endpoints.first())
+                .context("the coordinator listens nowhere: give --listen")?;
+            Some(LocalWorkers::spawn(params, endpoint, &run, &run_dir)?)
+        }
+        None => {
+            eprintln!(
+                "waiting for workers: ata-worker --connect {} --run {run}",
+                endpoints.first().map(String::as_str).unwrap_or("ENDPOINT")
+            );
+            None
+        }
+    };
+
+    let mut c = Coordinator {
+        run: run.clone(),
+        run_dir: run_dir.clone(),
+        experiment_name: experiment.config.name.clone(),
+        scheduler,
+        log,
+        store,
+        start: Instant::now(),
+        parked: Vec::new(),
+        first_lease: None,
+        last_result: None,
+    };
+    c.record_effects()?;
+    let mut display = Display::new(c.scheduler.counts().total, live);
+    let mut tick = tokio::time::interval(TICK);
+    let (exit_tx, mut exit_rx) = mpsc::unbounded_channel::<(WorkerId, String)>();
+    if let Some(w) = workers.as_mut() {
+        w.watch(exit_tx);
+    }
+    let mut finished_at: Option<Instant> = None;
+    let mut interrupted = false;
+    let mut local_exits = 0usize;
+    loop {
+        tokio::select! {
+            Ok(query) = lease_q.recv_async() => c.on_lease(query).await?,
+            Ok(query) = report_q.recv_async() => c.on_report(query).await?,
+            Ok(query) = upload_q.recv_async() => c.on_upload(query).await?,
+            Ok(query) = status_q.recv_async() => c.on_status(query).await,
+            Ok(sample) = tokens.recv_async() => {
+                if sample.kind() == SampleKind::Delete
+                    && let Some(worker) = keys::parse_worker_token(&run, sample.key_expr().as_str())
+                {
+                    c.scheduler.worker_lost(c.now(), &worker);
+                    c.record_effects()?;
+                }
+            }
+            Ok(sample) = progress.recv_async() => {
+                let bytes = sample.payload().to_bytes();
+                c.on_progress(&bytes)?;
+            }
+            Some((worker, status)) = exit_rx.recv() => {
+                local_exits += 1;
+                let over = c.scheduler.finished();
+                if !over {
+                    tracing::warn!(worker = %worker, %status, log = %run_dir.join("workers").join(format!("{worker}.log")).display(), "local worker exited");
+                }
+                let all = workers.as_ref().map_or(0, LocalWorkers::len);
+                if !over && local_exits >= all && all > 0 {
+                    c.finish_log()?;
+                    bail!(
+                        "all {all} local workers exited before the run finished; see their logs in {}",
+                        run_dir.join("workers").display()
+                    );
+                }
+            }
+            _ = tokio::signal::ctrl_c() => {
+                interrupted = true;
+                break;
+            }
+            _ = tick.tick() => {
+                let now = c.now();
+                c.scheduler.tick(now);
+                c.record_effects()?;
+                c.retry_parked(Instant::now()).await?;
+                display.update(&c.scheduler, c.start.elapsed());
+                if c.scheduler.finished() && finished_at.is_none() {
+                    finished_at = Some(Instant::now());
+                    c.release_parked().await;
+                }
+                if let Some(at) = finished_at {
+                    let local_done = workers.as_ref().is_none_or(|w| local_exits >= w.len());
+                    if at.elapsed() >= LINGER || (local.is_some() && local_done) {
+                        break;
+                    }
+                }
+            }
+        }
+    }
+    display.finish();
+    c.release_parked().await;
+    fetch_task.abort();
+    if let Some(w) = workers.as_mut() {
+        w.stop().await;
+    }
+    c.finish_log()?;
+    let _ = session.close().await;
+    if interrupted {
+        bail!(
+            "interrupted; the run log so far is in {}",
+            c.log.path().display()
+        );
+    }
+    Ok(c.summary())
+}
+
+/// Downloads are served off the main loop: they only read immutable files.
+async fn spawn_fetch_server(
+    session: &Session,
+    run: &RunId,
+    dir: PathBuf,
+) -> anyhow::Result<tokio::task::JoinHandle<()>> {
+    let key = keys::all_fetches(run);
+    let queryable = session
+        .declare_queryable(&key)
+        .await
+        .map_err(|source| bus::BusError::Zenoh {
+            what: "queryable",
+            key: key.clone(),
+            source,
+        })?;
+    let dir = Arc::new(dir);
+    Ok(tokio::spawn(async move {
+        while let Ok(query) = queryable.recv_async().await {
+            let dir = dir.clone();
+            tokio::spawn(async move {
+                let payload = query.payload().map(|p| p.to_bytes().into_owned()).unwrap_or_default();
+                let reply = match decode::<Fetch>(&payload) {
+                    Ok((fetch, _)) => {
+                        let read = tokio::task::spawn_blocking(move || read_chunk(&dir, &fetch.hash, fetch.index)).await;
+                        match read {
+                            Ok(Ok((reply, bytes))) => encode(&reply, &bytes),
+                            Ok(Err(err)) => {
+                                tracing::error!(error = %format!("{:#}", anyhow::Error::from(err)), "artifact read failed");
+                                encode(&ata_common::protocol::FetchReply::Missing, &[])
+                            }
+                            Err(err) => {
+                                tracing::error!(error = %err, "artifact read task failed");
+                                encode(&ata_common::protocol::FetchReply::Missing, &[])
+                            }
+                        }
+                    }
+                    Err(err) => {
+                        tracing::warn!(error = %err, "undecodable fetch request");
+                        return;
+                    }
+                };
+                if let Err(err) = query.reply(query.key_expr().clone(), reply).await {
+                    tracing::debug!(error = %err, "fetch reply not sent");
+                }
+            });
+        }
+    }))
+}
+
+fn payload_of(query: &Query) -> Vec<u8> {
+    query
+        .payload()
+        .map(|p| p.to_bytes().into_owned())
+        .unwrap_or_default()
+}
+
+async fn reply(query: &Query, payload: Vec<u8>) {
+    if let Err(err) = query.reply(query.key_expr().clone(), payload).await {
+        tracing::debug!(error = %err, "reply not sent");
+    }
+}
+
+impl Coordinator {
+    fn now(&self) -> Millis {
+        Millis(self.start.elapsed().as_millis() as u64)
+    }
+
+    fn record_effects(&mut self) -> anyhow::Result<()> {
+        let effects = self.scheduler.drain_effects();
+        for effect in &effects {
+            match effect {
+                Effect::Job { event: ata_common::runlog::JobEventKind::Leased, .. } => {
+                    self.first_lease.get_or_insert_with(Instant::now);
+                }
+                Effect::Worker { worker, event, reason, .. } => {
+                    tracing::info!(worker = %worker, event = ?event, reason = reason.as_deref().unwrap_or(""), "worker");
+                }
+                _ => {}
+            }
+        }
+        self.log.effects(&effects)?;
+        Ok(())
+    }
+
+    async fn on_lease(&mut self, query: Query) -> anyhow::Result<()> {
+        let payload = payload_of(&query);
+        let hello = match decode::<Hello>(&payload) {
+            Ok((hello, _)) => hello,
+            Err(err) => {
+                self.refuse(&query, &payload, err).await?;
+                return Ok(());
+            }
+        };
+        let reply_msg = self.scheduler.hello(self.now(), &hello);
+        self.record_effects()?;
+        match reply_msg {
+            LeaseReply::Wait { .. } if hello.free_slots > 0 => {
+                self.parked.push(Parked {
+                    query,
+                    hello,
+                    until: Instant::now() + LONG_POLL,
+                });
+            }
+            other => reply(&query, encode(&other, &[])).await,
+        }
+        Ok(())
+    }
+
+    /// A hello we cannot read: another protocol version, or garbage.
+    async fn refuse(&mut self, query: &Query, payload: &[u8], err: ProtocolError) -> anyhow::Result<()> {
+        // Best effort at naming the peer: the envelope of any version has
+        // a body, and hellos of every version so far have a worker field.
+        let who = serde_json::from_slice::<serde_json::Value>(
+            payload.get(4..).unwrap_or_default(),
+        )
+        .ok()
+        .and_then(|v| v.get("body")?.get("worker")?.as_str().map(str::to_owned))
+        .unwrap_or_else(|| "unknown".into());
+        let reason = match (&err, version_of(payload)) {
+            (ProtocolError::Version { .. }, Ok(theirs)) => format!(
+                "worker speaks protocol version {theirs}, this coordinator speaks {PROTOCOL_VERSION}"
+            ),
+            _ => format!("unreadable hello: {err}"),
+        };
+        tracing::warn!(worker = %who, %reason, "refused a worker");
+        self.log.worker_event(&WorkerEvent {
+            worker: who,
+            event: WorkerEventKind::Refused,
+            host: None,
+            backend: None,
+            reason: Some(reason.clone()),
+        })?;
+        reply(query, encode(&LeaseReply::Refused { reason }, &[])).await;
+        Ok(())
+    }
+
+    async fn retry_parked(&mut self, now: Instant) -> anyhow::Result<()> {
+        if self.parked.is_empty() {
+            return Ok(());
+        }
+        let parked = std::mem::take(&mut self.parked);
+        for p in parked {
+            let decision = self.scheduler.hello(self.now(), &p.hello);
+            self.record_effects()?;
+            match decision {
+                LeaseReply::Wait { .. } if now < p.until => self.parked.push(p),
+                LeaseReply::Wait { .. } => {
+                    reply(&p.query, encode(&LeaseReply::Wait { retry_ms: 0 }, &[])).await;
+                }
+                other => reply(&p.query, encode(&other, &[])).await,
+            }
+        }
+        Ok(())
+    }
+
+    async fn release_parked(&mut self) {
+        let answer = if self.scheduler.finished() {
+            LeaseReply::Done
+        } else {
+            LeaseReply::Wait { retry_ms: 0 }
+        };
+        for p in std::mem::take(&mut self.parked) {
+            reply(&p.query, encode(&answer, &[])).await;
+        }
+    }
+
+    async fn on_report(&mut self, query: Query) -> anyhow::Result<()> {
+        let payload = payload_of(&query);
+        let report = match decode::<Report>(&payload) {
+            Ok((report, _)) => report,
+            Err(err) => {
+                tracing::warn!(error = %err, "undecodable report");
+                let ack = ReportAck::Rejected {
+                    reason: err.to_string(),
+                };
+                reply(&query, encode(&ack, &[])).await;
+                return Ok(());
+            }
+        };
+        let ack = match self.scheduler.classify_report(&report.job, report.attempt) {
+            ReportDecision::Record => self.record_report(report)?,
+            ReportDecision::Duplicate => ReportAck::Duplicate,
+            ReportDecision::Stale => {
+                // Keep its log: it may explain why a lease was lost.
+                self.log.job_log(&report.job, report.attempt, &report.log)?;
+                ReportAck::Stale
+            }
+            ReportDecision::Unknown => ReportAck::Rejected {
+                reason: format!("run {} has no job {}", self.run, report.job),
+            },
+        };
+        // Acknowledged only now: the result is in the run log.
+        reply(&query, encode(&ack, &[])).await;
+        if ack == ReportAck::Recorded {
+            self.retry_parked(Instant::now()).await?;
+        }
+        Ok(())
+    }
+
+    fn record_report(&mut self, report: Report) -> anyhow::Result<ReportAck> {
+        if let Outcome::Finished(output) = &report.outcome
+            && let Some(hash) = output.artifact()
+            && !self.store.contains(hash)
+        {
+            return Ok(ReportAck::Rejected {
+                reason: format!("artifact {} was never uploaded", hash.short()),
+            });
+        }
+        self.log.job_log(&report.job, report.attempt, &report.log)?;
+        if let Outcome::Finished(output) = &report.outcome {
+            self.log.result(&JobResult {
+                job: report.job.clone(),
+                attempt: report.attempt,
+                worker: report.worker.clone(),
+                elapsed_ms: report.elapsed_ms,
+                output: output.clone(),
+            })?;
+            self.last_result = Some(Instant::now());
+        } else if let Outcome::Failed(f) = &report.outcome {
+            tracing::warn!(job = %report.job, attempt = %report.attempt, worker = %report.worker, error = %f.message, log = %self.run_dir.join(job_log_path(&report.job, report.attempt)).display(), "job failed");
+        }
+        self.scheduler
+            .apply_report(&report.job, report.attempt, report.outcome);
+        self.record_effects()?;
+        self.log.flush()?;
+        Ok(ReportAck::Recorded)
+    }
+
+    async fn on_upload(&mut self, query: Query) -> anyhow::Result<()> {
+        let payload = payload_of(&query);
+        let ack = match decode::<Upload>(&payload) {
+            Ok((upload, chunk)) => self.store.put_chunk(&upload, chunk)?,
+            Err(err) => UploadAck::Rejected {
+                reason: err.to_string(),
+            },
+        };
+        if let UploadAck::Mismatch { got } = &ack {
+            tracing::warn!(got = %got.short(), "an upload did not match its hash; dropped");
+        }
+        reply(&query, encode(&ack, &[])).await;
+        Ok(())
+    }
+
+    fn on_progress(&mut self, bytes: &[u8]) -> anyhow::Result<()> {
+        let Ok((p, _)) = decode::<ata_common::protocol::Progress>(bytes) else {
+            return Ok(());
+        };
+        self.scheduler.progress(self.now(), &p.worker, &p.job, p.attempt);
+        self.record_effects()?;
+        if let Some(point) = p.curve
+            && matches!(self.scheduler.state(&p.job), Some(JobState::Leased(_)))
+        {
+            self.log.curve(&CurveRecord {
+                job: p.job,
+                attempt: p.attempt,
+                worker: p.worker,
+                epoch: point.epoch,
+                loss: point.loss,
+                success: point.success,
+            })?;
+        }
+        Ok(())
+    }
+
+    async fn on_status(&mut self, query: Query) {
+        let payload = payload_of(&query);
+        if decode::<StatusQuery>(&payload).is_err() {
+            return;
+        }
+        let report = self.status();
+        reply(&query, encode(&report, &[])).await;
+    }
+
+    fn status(&self) -> StatusReport {
+        let counts = self.scheduler.counts();
+        let elapsed = self.start.elapsed().as_secs_f64();
+        StatusReport {
+            run: self.run.to_string(),
+            experiment: self.experiment_name.clone(),
+            jobs: counts
+                .by_state
+                .iter()
+                .map(|(k, v)| ((*k).to_owned(), *v))
+                .collect(),
+            workers: self
+                .scheduler
+                .workers()
+                .into_iter()
+                .map(|(worker, backend, alive, jobs)| WorkerStatus {
+                    worker,
+                    backend: backend.to_string(),
+                    jobs,
+                    alive,
+                })
+                .collect(),
+            failures: self
+                .scheduler
+                .failures()
+                .into_iter()
+                .map(|(job, attempt, message)| FailureStatus {
+                    log: job_log_path(&job, attempt),
+                    job,
+                    attempt,
+                    message,
+                })
+                .collect(),
+            elapsed_s: elapsed,
+            eta_s: crate::display::eta(&counts, elapsed),
+        }
+    }
+
+    fn finish_log(&mut self) -> anyhow::Result<()> {
+        self.record_effects()?;
+        self.log.finish()?;
+        Ok(())
+    }
+
+    fn summary(&self) -> RunSummary {
+        let counts = self.scheduler.counts();
+        let failed = self
+            .scheduler
+            .failed_jobs()
+            .into_iter()
+            .collect();
+        RunSummary {
+            run: self.run.clone(),
+            run_dir: self.run_dir.clone(),
+            log: self.log.path().to_owned(),
+            wall: self.start.elapsed(),
+            makespan: self
+                .first_lease
+                .zip(self.last_result)
+                .map(|(a, b)| b.saturating_duration_since(a)),
+            done: counts.get("done"),
+            failed,
+            skipped: counts.get("skipped"),
+            total: counts.total,
+        }
+    }
+}
+
+/// Where `ata status` finds a run: its directory's `bus.json`.
+pub fn read_bus_file(run_dir: &Path) -> anyhow::Result<(RunId, Vec<String>)> {
+    let path = run_dir.join("bus.json");
+    let text = std::fs::read_to_string(&path)
+        .with_context(|| format!("while reading {}", path.display()))?;
+    #[derive(serde::Deserialize)]
+    struct BusFile {
+        run: String,
+        endpoints: Vec<String>,
+    }
+    let file: BusFile =
+        serde_json::from_str(&text).with_context(|| format!("while parsing {}", path.display()))?;
+    let run = RunId::new(file.run.as_str())
+        .with_context(|| format!("{}: {:?} is not a run id", path.display(), file.run))?;
+    Ok((run, file.endpoints))
+}

@@ -1,0 +1,287 @@
+//! The coordinator and its workers as real processes on loopback: a graph
+//! completes, every result is logged exactly once, and faults do not lose
+//! or duplicate anything.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::Duration;
+
+use ata_common::mcap_io::read_all;
+use ata_common::runlog::{self, JobEvent, JobEventKind, JobPlanned, JobResult, WorkerEvent};
+
+use crate::harness::{Proc, binary, run, test_tool, text, wait_for_file, workspace_root};
+
+const LIMIT: Duration = Duration::from_secs(120);
+
+fn write_experiment(dir: &Path, body: &str) -> PathBuf {
+    let path = dir.join("experiment.toml");
+    std::fs::write(&path, body).unwrap();
+    path
+}
+
+fn ata() -> Command {
+    Command::new(binary("ata"))
+}
+
+/// A coordinator that waits for workers, listening on an OS-chosen port.
+fn coordinator(dir: &Path, experiment: &Path, run_id: &str) -> (Proc, String) {
+    let mut proc = Proc::spawn(
+        ata()
+            .arg("run")
+            .arg(experiment)
+            .args(["--listen", "tcp/127.0.0.1:0", "--run-id", run_id, "--out"])
+            .arg(dir.join("runs")),
+        dir.join(format!("{run_id}.coordinator.log")),
+    );
+    let bus = dir.join("runs").join(run_id).join("bus.json");
+    wait_for_file(&bus, LIMIT);
+    // The file is written whole in one call; read until it parses.
+    let endpoint = loop {
+        if let Ok(v) = serde_json::from_str::<serde_json::Value>(
+            &std::fs::read_to_string(&bus).unwrap_or_default(),
+        ) {
+            break v["endpoints"][0].as_str().unwrap().to_owned();
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    proc.wait_for_output("coordinator listening", LIMIT);
+    (proc, endpoint)
+}
+
+fn worker(dir: &Path, endpoint: &str, id: &str, extra: &[&str]) -> Proc {
+    Proc::spawn(
+        Command::new(binary("ata-worker"))
+            .args(["--threads", "1", "--connect", endpoint, "--id", id, "--cache"])
+            .arg(dir.join(format!("cache-{id}")))
+            .args(extra),
+        dir.join(format!("{id}.log")),
+    )
+}
+
+/// What a run log holds, decoded.
+struct Log {
+    planned: Vec<JobPlanned>,
+    results: Vec<JobResult>,
+    events: Vec<JobEvent>,
+    workers: Vec<WorkerEvent>,
+}
+
+fn read_log(path: &Path) -> Log {
+    let mut log = Log {
+        planned: Vec::new(),
+        results: Vec::new(),
+        events: Vec::new(),
+        workers: Vec::new(),
+    };
+    for m in read_all(path).unwrap() {
+        match m.topic.as_str() {
+            t if t == runlog::PLAN.name => log.planned.push(m.decode(&runlog::PLAN).unwrap()),
+            t if t == runlog::JOB_RESULT.name => {
+                log.results.push(m.decode(&runlog::JOB_RESULT).unwrap())
+            }
+            t if t == runlog::JOB_EVENT.name => {
+                log.events.push(m.decode(&runlog::JOB_EVENT).unwrap())
+            }
+            t if t == runlog::WORKER_EVENT.name => {
+                log.workers.push(m.decode(&runlog::WORKER_EVENT).unwrap())
+            }
+            _ => {}
+        }
+    }
+    log
+}
+
+/// Every planned job has exactly one result; returns them by job.
+fn exactly_once(log: &Log) -> BTreeMap<String, JobResult> {
+    let mut by_job = BTreeMap::new();
+    for r in &log.results {
+        assert!(
+            by_job.insert(r.job.to_string(), r.clone()).is_none(),
+            "two results for {}",
+            r.job
+        );
+    }
+    let planned: Vec<String> = log.planned.iter().map(|p| p.job.to_string()).collect();
+    let got: Vec<String> = by_job.keys().cloned().collect();
+    let mut planned_sorted = planned.clone();
+    planned_sorted.sort();
+    assert_eq!(got, planned_sorted, "results for exactly the planned jobs");
+    by_job
+}
+
+fn python_check(path: &Path) {
+    let out = run(
+        Command::new(test_tool("venv/bin/python"))
+            .arg(workspace_root().join("tests/python/check_mcap.py"))
+            .arg(path),
+        LIMIT,
+    );
+    assert!(out.status.success(), "{}{}", text(&out.stdout), text(&out.stderr));
+}
+
+#[test]
+fn local_run_logs_every_result_exactly_once_with_retries_and_big_artifacts() {
+    let dir = tempfile::tempdir().unwrap();
+    // Artifacts of 5 MiB travel in two chunks each; every pre-training fails
+    // on its first attempt and succeeds on its second.
+    let exp = write_experiment(
+        dir.path(),
+        "name = \"graph\"\nseed = 3\n[synthetic]\nsources = 3\ntargets = 2\npretrain_ms = 100\nfinetune_ms = 50\nartifact_bytes = 5242880\nflaky_attempts = 1\n",
+    );
+    let out = run(
+        ata()
+            .arg("run")
+            .arg(&exp)
+            .args(["--local", "2", "--run-id", "r1", "--out"])
+            .arg(dir.path().join("runs")),
+        LIMIT,
+    );
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    assert!(text(&out.stdout).contains("9/9 jobs done, 0 failed"), "{}", text(&out.stdout));
+    let run_dir = dir.path().join("runs/r1");
+    let log = read_log(&run_dir.join("log-000.mcap"));
+    let results = exactly_once(&log);
+    for s in 0..3 {
+        let job = format!("pretrain.s{s}");
+        assert_eq!(results[&job].attempt.0, 2, "{job} succeeded on its second attempt");
+        let failed = log
+            .events
+            .iter()
+            .any(|e| e.job.as_str() == job && e.event == JobEventKind::Failed && e.attempt.0 == 1);
+        assert!(failed, "{job}'s first attempt is logged as failed");
+        for attempt in [1, 2] {
+            let path = run_dir.join(format!("jobs/{job}.{attempt}.log"));
+            assert!(path.exists(), "{} missing", path.display());
+        }
+    }
+    // The store holds each pre-training's artifact, whole, under its hash.
+    let mut stored = 0;
+    for entry in std::fs::read_dir(run_dir.join("artifacts")).unwrap() {
+        let path = entry.unwrap().path();
+        let bytes = std::fs::read(&path).unwrap();
+        assert_eq!(bytes.len(), 5 * 1024 * 1024);
+        assert_eq!(
+            ata_common::ids::ArtifactHash::of(&bytes).as_str(),
+            path.file_name().unwrap().to_str().unwrap()
+        );
+        stored += 1;
+    }
+    assert_eq!(stored, 3);
+    python_check(&run_dir.join("log-000.mcap"));
+}
+
+#[test]
+fn a_hand_started_worker_finds_the_run_status_answers_and_sigterm_drains() {
+    let dir = tempfile::tempdir().unwrap();
+    let exp = write_experiment(
+        dir.path(),
+        "name = \"drain\"\nseed = 0\n[synthetic]\nsources = 3\ntargets = 0\npretrain_ms = 1500\nfinetune_ms = 0\n",
+    );
+    let (mut coord, endpoint) = coordinator(dir.path(), &exp, "r2");
+    let run_dir = dir.path().join("runs/r2");
+    let out = run(ata().arg("status").arg(&run_dir), LIMIT);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    assert!(text(&out.stdout).contains("run r2 (drain): 3 jobs: 3 ready"), "{}", text(&out.stdout));
+
+    // No --run: the worker finds the only run on the bus.
+    let mut first = worker(dir.path(), &endpoint, "first", &[]);
+    first.wait_for_output("leased", LIMIT);
+    first.signal("TERM");
+    let status = first.wait(LIMIT);
+    assert!(status.success(), "{}", first.output());
+    assert!(first.output().contains("all jobs delivered"), "{}", first.output());
+
+    let mut second = worker(dir.path(), &endpoint, "second", &[]);
+    assert!(coord.wait(LIMIT).success(), "{}", coord.output());
+    assert!(second.wait(LIMIT).success(), "{}", second.output());
+    let log = read_log(&run_dir.join("log-000.mcap"));
+    let results = exactly_once(&log);
+    // The drained worker's job counted: it was finished, not run again.
+    assert_eq!(results.values().filter(|r| r.worker.as_str() == "first").count(), 1);
+    assert!(results.values().all(|r| r.attempt.0 == 1));
+}
+
+#[test]
+fn kill_9_of_a_worker_mid_job_re_leases_the_job_and_loses_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let exp = write_experiment(
+        dir.path(),
+        "name = \"kill\"\nseed = 0\n[scheduler]\ngrace_ms = 300\n[synthetic]\nsources = 4\ntargets = 0\npretrain_ms = 1000\nfinetune_ms = 0\n",
+    );
+    let (mut coord, endpoint) = coordinator(dir.path(), &exp, "r3");
+    let mut victim = worker(dir.path(), &endpoint, "victim", &[]);
+    victim.wait_for_output("leased", LIMIT);
+    let _survivor = worker(dir.path(), &endpoint, "survivor", &[]);
+    std::thread::sleep(Duration::from_millis(300));
+    victim.signal("KILL");
+    victim.wait(LIMIT);
+    assert!(coord.wait(LIMIT).success(), "{}", coord.output());
+
+    let log = read_log(&dir.path().join("runs/r3/log-000.mcap"));
+    let results = exactly_once(&log);
+    // The victim's job went back to the queue and was finished elsewhere.
+    let requeued: Vec<&JobEvent> = log
+        .events
+        .iter()
+        .filter(|e| e.event == JobEventKind::Requeued)
+        .collect();
+    assert_eq!(requeued.len(), 1, "{requeued:?}");
+    assert!(requeued[0].reason.as_deref().unwrap_or("").contains("victim"), "{requeued:?}");
+    let job = requeued[0].job.to_string();
+    assert_eq!(results[&job].worker.as_str(), "survivor");
+    assert_eq!(results[&job].attempt.0, 2);
+}
+
+#[test]
+fn a_worker_of_another_protocol_version_is_refused_clearly() {
+    let dir = tempfile::tempdir().unwrap();
+    let exp = write_experiment(
+        dir.path(),
+        "name = \"version\"\nseed = 0\n[synthetic]\nsources = 1\ntargets = 0\npretrain_ms = 0\nfinetune_ms = 0\n",
+    );
+    let (mut coord, endpoint) = coordinator(dir.path(), &exp, "r4");
+    let mut old = worker(dir.path(), &endpoint, "old", &["--protocol-version", "99"]);
+    let status = old.wait(LIMIT);
+    assert!(!status.success());
+    let said = old.output();
+    assert!(
+        said.contains("protocol version 1, this worker 99"),
+        "the worker names both versions:\n{said}"
+    );
+    coord.wait_for_output("refused a worker", LIMIT);
+    // The run goes on with a worker of the right version.
+    let _good = worker(dir.path(), &endpoint, "good", &[]);
+    assert!(coord.wait(LIMIT).success(), "{}", coord.output());
+    let log = read_log(&dir.path().join("runs/r4/log-000.mcap"));
+    exactly_once(&log);
+    let refused: Vec<&WorkerEvent> = log
+        .workers
+        .iter()
+        .filter(|w| w.event == runlog::WorkerEventKind::Refused)
+        .collect();
+    assert_eq!(refused.len(), 1);
+    assert_eq!(refused[0].worker, "old");
+    assert!(refused[0].reason.as_deref().unwrap_or("").contains("99"));
+}
+
+#[test]
+fn a_bad_experiment_is_refused_naming_the_field_and_leaves_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let exp = write_experiment(
+        dir.path(),
+        "name = \"bad\"\nseed = 0\n[transfer]\ntasks = [\"milk\", \"buter\"]\nsource_demos = 5\ntarget_demos = 2\npretrain_epochs = 1\nfinetune_epochs = 1\nepoch_eval_trials = 0\neval_trials = 2\n",
+    );
+    let out = run(
+        ata()
+            .arg("run")
+            .arg(&exp)
+            .args(["--local", "1", "--out"])
+            .arg(dir.path().join("runs")),
+        LIMIT,
+    );
+    assert!(!out.status.success());
+    let err = text(&out.stderr);
+    assert!(err.contains("transfer.tasks") && err.contains("\"buter\""), "{err}");
+    assert!(!dir.path().join("runs").exists(), "no run directory for a refused file");
+}
