@@ -77,12 +77,10 @@ pub enum BusError {
 /// The zenoh configuration for `role` from `args`.
 pub fn config(args: &BusArgs, role: Role) -> Result<zenoh::Config, BusError> {
     let mut config = match &args.zenoh_config {
-        Some(path) => {
-            zenoh::Config::from_file(path).map_err(|source| BusError::ConfigFile {
-                path: path.clone(),
-                source,
-            })?
-        }
+        Some(path) => zenoh::Config::from_file(path).map_err(|source| BusError::ConfigFile {
+            path: path.clone(),
+            source,
+        })?,
         None => default_config(role)?,
     };
     if !args.connect.is_empty() {
@@ -98,15 +96,27 @@ fn default_config(role: Role) -> Result<zenoh::Config, BusError> {
     let mut config = zenoh::Config::default();
     set(&mut config, "scouting/multicast/enabled", "false".into())?;
     set(&mut config, "scouting/gossip/enabled", "false".into())?;
-    set(&mut config, "transport/link/tx/lease", LINK_LEASE_MS.to_string())?;
+    set(
+        &mut config,
+        "transport/link/tx/lease",
+        LINK_LEASE_MS.to_string(),
+    )?;
     match role {
         Role::Coordinator => {
             set(&mut config, "mode", "\"router\"".into())?;
-            set(&mut config, "listen/endpoints", json_list(&[DEFAULT_ENDPOINT]))?;
+            set(
+                &mut config,
+                "listen/endpoints",
+                json_list(&[DEFAULT_ENDPOINT]),
+            )?;
         }
         Role::Worker => {
             set(&mut config, "mode", "\"client\"".into())?;
-            set(&mut config, "connect/endpoints", json_list(&[DEFAULT_ENDPOINT]))?;
+            set(
+                &mut config,
+                "connect/endpoints",
+                json_list(&[DEFAULT_ENDPOINT]),
+            )?;
             // Wait for the coordinator forever, and come back after it
             // restarts: the session retries in the background.
             set(&mut config, "connect/timeout_ms", "-1".into())?;
@@ -114,7 +124,11 @@ fn default_config(role: Role) -> Result<zenoh::Config, BusError> {
         }
         Role::Probe => {
             set(&mut config, "mode", "\"client\"".into())?;
-            set(&mut config, "connect/endpoints", json_list(&[DEFAULT_ENDPOINT]))?;
+            set(
+                &mut config,
+                "connect/endpoints",
+                json_list(&[DEFAULT_ENDPOINT]),
+            )?;
         }
     }
     Ok(config)
@@ -191,7 +205,10 @@ mod tests {
         };
         let c = config(&args, Role::Coordinator).unwrap();
         let text = format!("{c}");
-        assert!(text.contains("10.0.0.1:7447") && text.contains("127.0.0.1:0"), "{text}");
+        assert!(
+            text.contains("10.0.0.1:7447") && text.contains("127.0.0.1:0"),
+            "{text}"
+        );
         let bad = BusArgs {
             connect: vec!["not an endpoint".into()],
             ..BusArgs::default()

@@ -12,12 +12,12 @@
 //! assert_ne!(derive_seed(7, &["demos", "milk"]), derive_seed(8, &["demos", "milk"]));
 //! ```
 
+pub mod bus;
 pub mod dataset;
 pub mod foxglove;
 pub mod ids;
 pub mod mcap_io;
 pub mod protocol;
-pub mod bus;
 pub mod rng;
 pub mod runlog;
 pub mod seed;

@@ -90,8 +90,14 @@ async fn synthetic_run(
 pub async fn dispatch(args: &DispatchArgs) -> anyhow::Result<()> {
     let tmp = tempfile::tempdir().context("while making a temporary directory")?;
     let dir = args.out.clone().unwrap_or_else(|| tmp.path().to_owned());
-    println!("no-op jobs ({} per run): first lease to last result", args.jobs);
-    println!("{:>8} {:>10} {:>10} {:>16}", "workers", "seconds", "jobs/s", "overhead/job");
+    println!(
+        "no-op jobs ({} per run): first lease to last result",
+        args.jobs
+    );
+    println!(
+        "{:>8} {:>10} {:>10} {:>16}",
+        "workers", "seconds", "jobs/s", "overhead/job"
+    );
     for &w in &args.workers {
         let toml = format!(
             "name = \"noop\"\nseed = 0\n[synthetic]\nsources = {}\ntargets = 0\npretrain_ms = 0\nfinetune_ms = 0\n",

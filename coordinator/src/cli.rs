@@ -222,9 +222,63 @@ fn print_summary(s: &RunSummary) {
             .unwrap_or_default()
     );
     println!("run log: {}", s.log.display());
+    if let Some(table) = transfer_table(&s.outputs) {
+        print!("{table}");
+    }
     for (job, reason) in &s.failed {
         println!("failed: {job}: {reason}");
     }
+}
+
+/// The success rates of `eval.SOURCE.TARGET` jobs as a matrix (sources as
+/// rows), with successes/trials in each cell; `None` without such jobs.
+pub fn transfer_table(
+    outputs: &std::collections::BTreeMap<ata_common::ids::JobId, ata_common::protocol::JobOutput>,
+) -> Option<String> {
+    use std::collections::{BTreeMap, BTreeSet};
+    let mut cells = BTreeMap::new();
+    let (mut sources, mut targets) = (BTreeSet::new(), BTreeSet::new());
+    for (job, output) in outputs {
+        let parts: Vec<&str> = job.as_str().split('.').collect();
+        if let (
+            ["eval", source, target],
+            ata_common::protocol::JobOutput::Evaluate {
+                successes, trials, ..
+            },
+        ) = (parts.as_slice(), output)
+        {
+            sources.insert(source.to_string());
+            targets.insert(target.to_string());
+            cells.insert(
+                (source.to_string(), target.to_string()),
+                (*successes, *trials),
+            );
+        }
+    }
+    if cells.is_empty() {
+        return None;
+    }
+    let width = targets.iter().map(String::len).max().unwrap_or(0).max(9);
+    let mut out = format!(
+        "success after fine-tuning (rows: pre-trained on; columns: target)\n{:<18}",
+        ""
+    );
+    for t in &targets {
+        out.push_str(&format!(" {t:>width$}"));
+    }
+    out.push('\n');
+    for s in &sources {
+        out.push_str(&format!("{s:<18}"));
+        for t in &targets {
+            let cell = cells
+                .get(&(s.clone(), t.clone()))
+                .map(|(k, n)| format!("{k}/{n}"))
+                .unwrap_or_else(|| "-".into());
+            out.push_str(&format!(" {cell:>width$}"));
+        }
+        out.push('\n');
+    }
+    Some(out)
 }
 
 async fn status(args: &StatusArgs) -> anyhow::Result<()> {
@@ -287,11 +341,18 @@ fn print_status(r: &StatusReport) {
             w.worker.as_str(),
             w.backend,
             if w.alive { "alive" } else { "lost" },
-            if jobs.is_empty() { "idle".to_owned() } else { jobs.join(", ") }
+            if jobs.is_empty() {
+                "idle".to_owned()
+            } else {
+                jobs.join(", ")
+            }
         );
     }
     for f in &r.failures {
-        println!("  failed {} attempt {}: {} (log: {})", f.job, f.attempt, f.message, f.log);
+        println!(
+            "  failed {} attempt {}: {} (log: {})",
+            f.job, f.attempt, f.message, f.log
+        );
     }
 }
 
@@ -308,9 +369,48 @@ mod tests {
     }
 
     #[test]
+    fn transfer_table_lays_out_sources_by_targets() {
+        use ata_common::ids::JobId;
+        use ata_common::protocol::JobOutput;
+        let mut outputs = std::collections::BTreeMap::new();
+        for (s, t, k) in [
+            ("milk", "milk", 9),
+            ("milk", "butter", 3),
+            ("butter", "milk", 1),
+        ] {
+            outputs.insert(
+                JobId::from_parts(&["eval", s, t]).unwrap(),
+                JobOutput::Evaluate {
+                    successes: k,
+                    trials: 10,
+                    mean_steps: 50.0,
+                },
+            );
+        }
+        let table = transfer_table(&outputs).unwrap();
+        let lines: Vec<&str> = table.lines().collect();
+        assert_eq!(lines.len(), 4, "{table}");
+        assert!(
+            lines[2].starts_with("butter") && lines[2].contains(" -") && lines[2].ends_with("1/10"),
+            "{table}"
+        );
+        assert!(
+            lines[3].contains("3/10") && lines[3].ends_with("9/10"),
+            "{table}"
+        );
+        assert_eq!(transfer_table(&std::collections::BTreeMap::new()), None);
+    }
+
+    #[test]
     fn run_args_parse() {
         let args = Args::try_parse_from([
-            "ata", "run", "e.toml", "--local", "2", "--listen", "tcp/127.0.0.1:0",
+            "ata",
+            "run",
+            "e.toml",
+            "--local",
+            "2",
+            "--listen",
+            "tcp/127.0.0.1:0",
         ])
         .unwrap();
         let Command::Run(run) = args.command else {

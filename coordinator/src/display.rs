@@ -108,8 +108,10 @@ mod tests {
 
     #[test]
     fn eta_and_times() {
-        let mut c = StateCounts::default();
-        c.total = 10;
+        let mut c = StateCounts {
+            total: 10,
+            ..StateCounts::default()
+        };
         assert_eq!(eta(&c, 5.0), None);
         c.by_state.insert("done", 5);
         assert_eq!(eta(&c, 5.0), Some(5.0));

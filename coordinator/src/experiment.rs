@@ -35,7 +35,10 @@ pub enum ExperimentError {
         source: toml::de::Error,
     },
     #[error("{field}: {message}")]
-    Invalid { field: &'static str, message: String },
+    Invalid {
+        field: &'static str,
+        message: String,
+    },
 }
 
 /// A whole experiment file.
@@ -247,7 +250,10 @@ fn check_transfer(t: &TransferConfig) -> Result<(), ExperimentError> {
             ));
         }
         if t.tasks[..i].contains(task) {
-            return Err(invalid("transfer.tasks", format!("{task:?} is listed twice")));
+            return Err(invalid(
+                "transfer.tasks",
+                format!("{task:?} is listed twice"),
+            ));
         }
     }
     for (field, value) in [
@@ -263,7 +269,10 @@ fn check_transfer(t: &TransferConfig) -> Result<(), ExperimentError> {
         }
     }
     if !(t.lr.is_finite() && t.lr > 0.0) {
-        return Err(invalid("transfer.lr", format!("{} is not a positive rate", t.lr)));
+        return Err(invalid(
+            "transfer.lr",
+            format!("{} is not a positive rate", t.lr),
+        ));
     }
     Ok(())
 }
@@ -309,7 +318,10 @@ eval_trials = 2
         assert!(error_of(&unknown_field).contains("rollouts"));
         let unknown_task = TRANSFER.replace("\"butter\"", "\"buter\"");
         let msg = error_of(&unknown_task);
-        assert!(msg.contains("transfer.tasks") && msg.contains("buter") && msg.contains("ketchup"), "{msg}");
+        assert!(
+            msg.contains("transfer.tasks") && msg.contains("buter") && msg.contains("ketchup"),
+            "{msg}"
+        );
         let zero = TRANSFER.replace("eval_trials = 2", "eval_trials = 0");
         assert!(error_of(&zero).contains("transfer.eval_trials"));
         let bad_name = TRANSFER.replace("name = \"t\"", "name = \"a/b\"");

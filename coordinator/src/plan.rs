@@ -169,7 +169,11 @@ mod tests {
     fn transfer_plan_shares_datasets_and_pretraining() {
         let jobs = plan(&transfer_experiment(&["milk", "butter", "ketchup"]));
         let n = 3;
-        let count = |prefix: &str| jobs.iter().filter(|j| j.id.as_str().starts_with(prefix)).count();
+        let count = |prefix: &str| {
+            jobs.iter()
+                .filter(|j| j.id.as_str().starts_with(prefix))
+                .count()
+        };
         assert_eq!(count("demos."), n);
         assert_eq!(count("pretrain."), n);
         assert_eq!(count("finetune."), n * n);
@@ -183,7 +187,10 @@ mod tests {
         // The plan is a valid graph.
         Scheduler::new(SchedulerConfig::default(), jobs.clone()).unwrap();
         // Same experiment, same plan.
-        assert_eq!(jobs, plan(&transfer_experiment(&["milk", "butter", "ketchup"])));
+        assert_eq!(
+            jobs,
+            plan(&transfer_experiment(&["milk", "butter", "ketchup"]))
+        );
     }
 
     #[test]

@@ -192,7 +192,12 @@ impl RunLog {
 
     /// Writes an attempt's log file; returns its path relative to the run
     /// directory.
-    pub fn job_log(&self, job: &JobId, attempt: Attempt, text: &str) -> Result<String, RunLogError> {
+    pub fn job_log(
+        &self,
+        job: &JobId,
+        attempt: Attempt,
+        text: &str,
+    ) -> Result<String, RunLogError> {
         let rel = job_log_path(job, attempt);
         let path = self.dir.join(&rel);
         std::fs::write(&path, text).map_err(|source| RunLogError::Io { path, source })?;

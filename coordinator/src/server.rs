@@ -14,7 +14,9 @@ use ata_common::protocol::{
     Fetch, Hello, LeaseReply, Outcome, PROTOCOL_VERSION, ProtocolError, Report, ReportAck,
     StatusQuery, Upload, UploadAck, decode, encode, keys, version_of,
 };
-use ata_common::runlog::{CurveRecord, JobPlanned, JobResult, RunManifest, WorkerEvent, WorkerEventKind};
+use ata_common::runlog::{
+    CurveRecord, JobPlanned, JobResult, RunManifest, WorkerEvent, WorkerEventKind,
+};
 use tokio::sync::mpsc;
 use zenoh::Session;
 use zenoh::query::Query;
@@ -63,6 +65,7 @@ pub struct RunSummary {
     pub failed: Vec<(JobId, String)>,
     pub skipped: u32,
     pub total: u32,
+    pub outputs: std::collections::BTreeMap<JobId, ata_common::protocol::JobOutput>,
 }
 
 struct Parked {
@@ -96,8 +99,12 @@ pub async fn run(params: RunParams) -> anyhow::Result<RunSummary> {
     } = params;
     std::fs::create_dir_all(&run_dir)
         .with_context(|| format!("while creating the run directory {}", run_dir.display()))?;
-    std::fs::write(run_dir.join("experiment.toml"), &experiment.text)
-        .with_context(|| format!("while writing {}", run_dir.join("experiment.toml").display()))?;
+    std::fs::write(run_dir.join("experiment.toml"), &experiment.text).with_context(|| {
+        format!(
+            "while writing {}",
+            run_dir.join("experiment.toml").display()
+        )
+    })?;
     let scheduler = Scheduler::new(experiment.scheduler_config(), plan.clone())
         .context("while planning the experiment")?;
     let mut log = RunLog::create(&run_dir, 0)?;
@@ -140,14 +147,15 @@ pub async fn run(params: RunParams) -> anyhow::Result<RunSummary> {
         .collect();
     std::fs::write(
         run_dir.join("bus.json"),
-        serde_json::to_vec_pretty(&serde_json::json!({ "run": run.as_str(), "endpoints": endpoints }))?,
+        serde_json::to_vec_pretty(
+            &serde_json::json!({ "run": run.as_str(), "endpoints": endpoints }),
+        )?,
     )
     .context("while writing bus.json")?;
     tracing::info!(run = %run, endpoints = ?endpoints, dir = %run_dir.display(), "coordinator listening");
 
-    let zerr = |what: &'static str, key: String| {
-        move |source| bus::BusError::Zenoh { what, key, source }
-    };
+    let zerr =
+        |what: &'static str, key: String| move |source| bus::BusError::Zenoh { what, key, source };
     let _token = session
         .liveliness()
         .declare_token(keys::coordinator_token(&run))
@@ -218,6 +226,8 @@ pub async fn run(params: RunParams) -> anyhow::Result<RunSummary> {
     if let Some(w) = workers.as_mut() {
         w.watch(exit_tx);
     }
+    let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
+        .context("while installing SIGTERM")?;
     let mut finished_at: Option<Instant> = None;
     let mut interrupted = false;
     let mut local_exits = 0usize;
@@ -255,6 +265,10 @@ pub async fn run(params: RunParams) -> anyhow::Result<RunSummary> {
                 }
             }
             _ = tokio::signal::ctrl_c() => {
+                interrupted = true;
+                break;
+            }
+            _ = term.recv() => {
                 interrupted = true;
                 break;
             }
@@ -301,23 +315,30 @@ async fn spawn_fetch_server(
     dir: PathBuf,
 ) -> anyhow::Result<tokio::task::JoinHandle<()>> {
     let key = keys::all_fetches(run);
-    let queryable = session
-        .declare_queryable(&key)
-        .await
-        .map_err(|source| bus::BusError::Zenoh {
-            what: "queryable",
-            key: key.clone(),
-            source,
-        })?;
+    let queryable =
+        session
+            .declare_queryable(&key)
+            .await
+            .map_err(|source| bus::BusError::Zenoh {
+                what: "queryable",
+                key: key.clone(),
+                source,
+            })?;
     let dir = Arc::new(dir);
     Ok(tokio::spawn(async move {
         while let Ok(query) = queryable.recv_async().await {
             let dir = dir.clone();
             tokio::spawn(async move {
-                let payload = query.payload().map(|p| p.to_bytes().into_owned()).unwrap_or_default();
+                let payload = query
+                    .payload()
+                    .map(|p| p.to_bytes().into_owned())
+                    .unwrap_or_default();
                 let reply = match decode::<Fetch>(&payload) {
                     Ok((fetch, _)) => {
-                        let read = tokio::task::spawn_blocking(move || read_chunk(&dir, &fetch.hash, fetch.index)).await;
+                        let read = tokio::task::spawn_blocking(move || {
+                            read_chunk(&dir, &fetch.hash, fetch.index)
+                        })
+                        .await;
                         match read {
                             Ok(Ok((reply, bytes))) => encode(&reply, &bytes),
                             Ok(Err(err)) => {
@@ -365,10 +386,18 @@ impl Coordinator {
         let effects = self.scheduler.drain_effects();
         for effect in &effects {
             match effect {
-                Effect::Job { event: ata_common::runlog::JobEventKind::Leased, .. } => {
+                Effect::Job {
+                    event: ata_common::runlog::JobEventKind::Leased,
+                    ..
+                } => {
                     self.first_lease.get_or_insert_with(Instant::now);
                 }
-                Effect::Worker { worker, event, reason, .. } => {
+                Effect::Worker {
+                    worker,
+                    event,
+                    reason,
+                    ..
+                } => {
                     tracing::info!(worker = %worker, event = ?event, reason = reason.as_deref().unwrap_or(""), "worker");
                 }
                 _ => {}
@@ -403,15 +432,18 @@ impl Coordinator {
     }
 
     /// A hello we cannot read: another protocol version, or garbage.
-    async fn refuse(&mut self, query: &Query, payload: &[u8], err: ProtocolError) -> anyhow::Result<()> {
+    async fn refuse(
+        &mut self,
+        query: &Query,
+        payload: &[u8],
+        err: ProtocolError,
+    ) -> anyhow::Result<()> {
         // Best effort at naming the peer: the envelope of any version has
         // a body, and hellos of every version so far have a worker field.
-        let who = serde_json::from_slice::<serde_json::Value>(
-            payload.get(4..).unwrap_or_default(),
-        )
-        .ok()
-        .and_then(|v| v.get("body")?.get("worker")?.as_str().map(str::to_owned))
-        .unwrap_or_else(|| "unknown".into());
+        let who = serde_json::from_slice::<serde_json::Value>(payload.get(4..).unwrap_or_default())
+            .ok()
+            .and_then(|v| v.get("body")?.get("worker")?.as_str().map(str::to_owned))
+            .unwrap_or_else(|| "unknown".into());
         let reason = match (&err, version_of(payload)) {
             (ProtocolError::Version { .. }, Ok(theirs)) => format!(
                 "worker speaks protocol version {theirs}, this coordinator speaks {PROTOCOL_VERSION}"
@@ -541,10 +573,11 @@ impl Coordinator {
         let Ok((p, _)) = decode::<ata_common::protocol::Progress>(bytes) else {
             return Ok(());
         };
-        self.scheduler.progress(self.now(), &p.worker, &p.job, p.attempt);
+        self.scheduler
+            .progress(self.now(), &p.worker, &p.job, p.attempt);
         self.record_effects()?;
         if let Some(point) = p.curve
-            && matches!(self.scheduler.state(&p.job), Some(JobState::Leased(_)))
+            && matches!(self.scheduler.state(&p.job), Some(JobState::Leased(l)) if l.attempt == p.attempt && l.worker == p.worker)
         {
             self.log.curve(&CurveRecord {
                 job: p.job,
@@ -613,11 +646,7 @@ impl Coordinator {
 
     fn summary(&self) -> RunSummary {
         let counts = self.scheduler.counts();
-        let failed = self
-            .scheduler
-            .failed_jobs()
-            .into_iter()
-            .collect();
+        let failed = self.scheduler.failed_jobs().into_iter().collect();
         RunSummary {
             run: self.run.clone(),
             run_dir: self.run_dir.clone(),
@@ -631,6 +660,7 @@ impl Coordinator {
             failed,
             skipped: counts.get("skipped"),
             total: counts.total,
+            outputs: self.scheduler.outputs(),
         }
     }
 }

@@ -197,29 +197,63 @@ mod tests {
     fn chunked_upload_then_chunked_fetch() {
         let dir = tempfile::tempdir().unwrap();
         let mut store = ArtifactStore::open(dir.path()).unwrap();
-        let bytes: Vec<u8> = (0..(CHUNK_BYTES * 2 + 10)).map(|i| (i % 251) as u8).collect();
+        let bytes: Vec<u8> = (0..(CHUNK_BYTES * 2 + 10))
+            .map(|i| (i % 251) as u8)
+            .collect();
         let hash = ArtifactHash::of(&bytes);
         let chunks: Vec<&[u8]> = bytes.chunks(CHUNK_BYTES).collect();
         let n = chunks.len() as u32;
         assert_eq!(n, 3);
         let total = bytes.len() as u64;
-        assert_eq!(store.put_chunk(&upload(&hash, 0, n, total), chunks[0]).unwrap(), UploadAck::Chunk);
+        assert_eq!(
+            store
+                .put_chunk(&upload(&hash, 0, n, total), chunks[0])
+                .unwrap(),
+            UploadAck::Chunk
+        );
         // A retried chunk is acknowledged again, not appended twice.
-        assert_eq!(store.put_chunk(&upload(&hash, 0, n, total), chunks[0]).unwrap(), UploadAck::Chunk);
-        assert_eq!(store.put_chunk(&upload(&hash, 1, n, total), chunks[1]).unwrap(), UploadAck::Chunk);
+        assert_eq!(
+            store
+                .put_chunk(&upload(&hash, 0, n, total), chunks[0])
+                .unwrap(),
+            UploadAck::Chunk
+        );
+        assert_eq!(
+            store
+                .put_chunk(&upload(&hash, 1, n, total), chunks[1])
+                .unwrap(),
+            UploadAck::Chunk
+        );
         assert!(!store.contains(&hash));
-        assert_eq!(store.put_chunk(&upload(&hash, 2, n, total), chunks[2]).unwrap(), UploadAck::Stored);
+        assert_eq!(
+            store
+                .put_chunk(&upload(&hash, 2, n, total), chunks[2])
+                .unwrap(),
+            UploadAck::Stored
+        );
         assert!(store.contains(&hash));
         let mut back = Vec::new();
         for i in 0..n {
             let (reply, chunk) = read_chunk(dir.path(), &hash, i).unwrap();
-            assert_eq!(reply, FetchReply::Chunk { index: i, count: n, total_len: total });
+            assert_eq!(
+                reply,
+                FetchReply::Chunk {
+                    index: i,
+                    count: n,
+                    total_len: total
+                }
+            );
             back.extend(chunk);
         }
         assert_eq!(back, bytes);
-        assert_eq!(read_chunk(dir.path(), &hash, n).unwrap().0, FetchReply::Missing);
         assert_eq!(
-            read_chunk(dir.path(), &ArtifactHash::of(b"x"), 0).unwrap().0,
+            read_chunk(dir.path(), &hash, n).unwrap().0,
+            FetchReply::Missing
+        );
+        assert_eq!(
+            read_chunk(dir.path(), &ArtifactHash::of(b"x"), 0)
+                .unwrap()
+                .0,
             FetchReply::Missing
         );
     }

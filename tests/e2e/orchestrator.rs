@@ -52,7 +52,15 @@ fn coordinator(dir: &Path, experiment: &Path, run_id: &str) -> (Proc, String) {
 fn worker(dir: &Path, endpoint: &str, id: &str, extra: &[&str]) -> Proc {
     Proc::spawn(
         Command::new(binary("ata-worker"))
-            .args(["--threads", "1", "--connect", endpoint, "--id", id, "--cache"])
+            .args([
+                "--threads",
+                "1",
+                "--connect",
+                endpoint,
+                "--id",
+                id,
+                "--cache",
+            ])
             .arg(dir.join(format!("cache-{id}")))
             .args(extra),
         dir.join(format!("{id}.log")),
@@ -117,7 +125,12 @@ fn python_check(path: &Path) {
             .arg(path),
         LIMIT,
     );
-    assert!(out.status.success(), "{}{}", text(&out.stdout), text(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}{}",
+        text(&out.stdout),
+        text(&out.stderr)
+    );
 }
 
 #[test]
@@ -138,13 +151,20 @@ fn local_run_logs_every_result_exactly_once_with_retries_and_big_artifacts() {
         LIMIT,
     );
     assert!(out.status.success(), "{}", text(&out.stderr));
-    assert!(text(&out.stdout).contains("9/9 jobs done, 0 failed"), "{}", text(&out.stdout));
+    assert!(
+        text(&out.stdout).contains("9/9 jobs done, 0 failed"),
+        "{}",
+        text(&out.stdout)
+    );
     let run_dir = dir.path().join("runs/r1");
     let log = read_log(&run_dir.join("log-000.mcap"));
     let results = exactly_once(&log);
     for s in 0..3 {
         let job = format!("pretrain.s{s}");
-        assert_eq!(results[&job].attempt.0, 2, "{job} succeeded on its second attempt");
+        assert_eq!(
+            results[&job].attempt.0, 2,
+            "{job} succeeded on its second attempt"
+        );
         let failed = log
             .events
             .iter()
@@ -182,7 +202,11 @@ fn a_hand_started_worker_finds_the_run_status_answers_and_sigterm_drains() {
     let run_dir = dir.path().join("runs/r2");
     let out = run(ata().arg("status").arg(&run_dir), LIMIT);
     assert!(out.status.success(), "{}", text(&out.stderr));
-    assert!(text(&out.stdout).contains("run r2 (drain): 3 jobs: 3 ready"), "{}", text(&out.stdout));
+    assert!(
+        text(&out.stdout).contains("run r2 (drain): 3 jobs: 3 ready"),
+        "{}",
+        text(&out.stdout)
+    );
 
     // No --run: the worker finds the only run on the bus.
     let mut first = worker(dir.path(), &endpoint, "first", &[]);
@@ -190,7 +214,11 @@ fn a_hand_started_worker_finds_the_run_status_answers_and_sigterm_drains() {
     first.signal("TERM");
     let status = first.wait(LIMIT);
     assert!(status.success(), "{}", first.output());
-    assert!(first.output().contains("all jobs delivered"), "{}", first.output());
+    assert!(
+        first.output().contains("all jobs delivered"),
+        "{}",
+        first.output()
+    );
 
     let mut second = worker(dir.path(), &endpoint, "second", &[]);
     assert!(coord.wait(LIMIT).success(), "{}", coord.output());
@@ -198,7 +226,13 @@ fn a_hand_started_worker_finds_the_run_status_answers_and_sigterm_drains() {
     let log = read_log(&run_dir.join("log-000.mcap"));
     let results = exactly_once(&log);
     // The drained worker's job counted: it was finished, not run again.
-    assert_eq!(results.values().filter(|r| r.worker.as_str() == "first").count(), 1);
+    assert_eq!(
+        results
+            .values()
+            .filter(|r| r.worker.as_str() == "first")
+            .count(),
+        1
+    );
     assert!(results.values().all(|r| r.attempt.0 == 1));
 }
 
@@ -227,7 +261,14 @@ fn kill_9_of_a_worker_mid_job_re_leases_the_job_and_loses_nothing() {
         .filter(|e| e.event == JobEventKind::Requeued)
         .collect();
     assert_eq!(requeued.len(), 1, "{requeued:?}");
-    assert!(requeued[0].reason.as_deref().unwrap_or("").contains("victim"), "{requeued:?}");
+    assert!(
+        requeued[0]
+            .reason
+            .as_deref()
+            .unwrap_or("")
+            .contains("victim"),
+        "{requeued:?}"
+    );
     let job = requeued[0].job.to_string();
     assert_eq!(results[&job].worker.as_str(), "survivor");
     assert_eq!(results[&job].attempt.0, 2);
@@ -282,6 +323,12 @@ fn a_bad_experiment_is_refused_naming_the_field_and_leaves_nothing() {
     );
     assert!(!out.status.success());
     let err = text(&out.stderr);
-    assert!(err.contains("transfer.tasks") && err.contains("\"buter\""), "{err}");
-    assert!(!dir.path().join("runs").exists(), "no run directory for a refused file");
+    assert!(
+        err.contains("transfer.tasks") && err.contains("\"buter\""),
+        "{err}"
+    );
+    assert!(
+        !dir.path().join("runs").exists(),
+        "no run directory for a refused file"
+    );
 }

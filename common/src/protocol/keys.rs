@@ -121,7 +121,10 @@ mod tests {
             all_fetches(&run()),
             status(&run()),
         ] {
-            assert!(zenoh::key_expr::KeyExpr::try_from(key.clone()).is_ok(), "{key}");
+            assert!(
+                zenoh::key_expr::KeyExpr::try_from(key.clone()).is_ok(),
+                "{key}"
+            );
             assert!(key.starts_with("ata/"), "{key}");
         }
         assert_eq!(

@@ -21,9 +21,7 @@ pub mod keys;
 pub mod worker_to_coordinator;
 
 pub use coordinator_to_worker::{FetchReply, LeaseReply, ReportAck, UploadAck};
-pub use jobs::{
-    ArtifactRef, Backend, FailureKind, JobFailure, JobOutput, JobSpec, Outcome,
-};
+pub use jobs::{ArtifactRef, Backend, FailureKind, JobFailure, JobOutput, JobSpec, Outcome};
 pub use worker_to_coordinator::{Fetch, Hello, Progress, Report, StatusQuery, Upload};
 
 use serde::Serialize;

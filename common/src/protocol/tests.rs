@@ -1,7 +1,7 @@
 use super::*;
 use crate::ids::{ArtifactHash, Attempt, JobId, TaskId, WorkerId};
-use crate::protocol::jobs::{DemosSpec, SleepSpec};
 use crate::protocol::coordinator_to_worker::Lease;
+use crate::protocol::jobs::{DemosSpec, SleepSpec};
 
 fn hello() -> Hello {
     Hello {

@@ -82,9 +82,13 @@ pub enum JobState {
     Leased(Leased),
     Done(Done),
     /// Failed for good.
-    Failed { reason: String },
+    Failed {
+        reason: String,
+    },
     /// Never run because `because` failed.
-    Skipped { because: JobId },
+    Skipped {
+        because: JobId,
+    },
 }
 
 #[derive(Debug, Clone, PartialEq)]
@@ -372,6 +376,17 @@ impl Scheduler {
         assert_eq!(ready, indexed, "ready index");
     }
 
+    /// Outputs of the finished jobs, by job.
+    pub fn outputs(&self) -> BTreeMap<JobId, JobOutput> {
+        self.jobs
+            .iter()
+            .filter_map(|(id, j)| match &j.state {
+                JobState::Done(d) => Some((id.clone(), d.output.clone())),
+                _ => None,
+            })
+            .collect()
+    }
+
     /// Jobs failed for good, with their reasons, sorted.
     pub fn failed_jobs(&self) -> Vec<(JobId, String)> {
         self.jobs
@@ -460,9 +475,7 @@ impl Scheduler {
                 continue;
             };
             let needs = job.planned.needs;
-            if needs.slots > hello.free_slots
-                || needs.backend.is_some_and(|b| b != hello.backend)
-            {
+            if needs.slots > hello.free_slots || needs.backend.is_some_and(|b| b != hello.backend) {
                 continue;
             }
             let cached = self
@@ -637,7 +650,10 @@ impl Scheduler {
                     let ready = self.jobs.get(&dependent).is_some_and(|d| {
                         d.state == JobState::Blocked
                             && d.planned.deps.iter().all(|dep| {
-                                matches!(self.jobs.get(dep).map(|j| &j.state), Some(JobState::Done(_)))
+                                matches!(
+                                    self.jobs.get(dep).map(|j| &j.state),
+                                    Some(JobState::Done(_))
+                                )
                             })
                     });
                     if ready {

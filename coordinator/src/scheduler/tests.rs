@@ -132,7 +132,10 @@ fn dependency_order_and_resolved_inputs() {
 
 #[test]
 fn plan_errors() {
-    let dup = Scheduler::new(SchedulerConfig::default(), vec![job("a", &[]), job("a", &[])]);
+    let dup = Scheduler::new(
+        SchedulerConfig::default(),
+        vec![job("a", &[]), job("a", &[])],
+    );
     assert!(matches!(dup, Err(PlanError::Duplicate(_))));
     let missing = Scheduler::new(SchedulerConfig::default(), vec![job("b", &["a"])]);
     assert!(matches!(missing, Err(PlanError::MissingDep { .. })));
@@ -143,10 +146,7 @@ fn plan_errors() {
     assert!(matches!(cycle, Err(PlanError::Cycle(_))));
     let mut undeclared = job("b", &[]);
     undeclared.spec = sleep(&["a"]);
-    let undeclared = Scheduler::new(
-        SchedulerConfig::default(),
-        vec![job("a", &[]), undeclared],
-    );
+    let undeclared = Scheduler::new(SchedulerConfig::default(), vec![job("a", &[]), undeclared]);
     assert!(matches!(undeclared, Err(PlanError::UndeclaredInput { .. })));
 }
 
@@ -156,8 +156,11 @@ fn leasing_by_backend_and_slots() {
     gpu.needs.backend = Some(Backend::Wgpu);
     let mut big = job("big", &[]);
     big.needs.slots = 2;
-    let mut s =
-        Scheduler::new(SchedulerConfig::default(), vec![gpu, big, job("small", &[])]).unwrap();
+    let mut s = Scheduler::new(
+        SchedulerConfig::default(),
+        vec![gpu, big, job("small", &[])],
+    )
+    .unwrap();
     let t = Millis(0);
     // A one-slot CPU worker can take neither the GPU job nor the big one.
     assert_eq!(leased(&s.hello(t, &hello("cpu1"))).0, id("small"));
@@ -228,7 +231,10 @@ fn bounded_retries_keep_every_reason_and_skip_dependents() {
     s.apply_report(&a, att2, fail("second"));
     match s.state(&a) {
         Some(JobState::Failed { reason }) => {
-            assert!(reason.contains("first") && reason.contains("second"), "{reason}")
+            assert!(
+                reason.contains("first") && reason.contains("second"),
+                "{reason}"
+            )
         }
         other => panic!("{other:?}"),
     }
@@ -266,7 +272,10 @@ fn lost_worker_requeues_after_grace_without_using_the_retry_budget() {
     let (a, att) = leased(&s.hello(Millis(0), &hello("w1")));
     s.worker_lost(Millis(100), &worker("w1"));
     s.tick(Millis(2000));
-    assert!(matches!(s.state(&a), Some(JobState::Leased(_))), "within grace");
+    assert!(
+        matches!(s.state(&a), Some(JobState::Leased(_))),
+        "within grace"
+    );
     s.tick(Millis(3100));
     assert_eq!(s.state(&a), Some(&JobState::Ready));
     let (_, att2) = leased(&s.hello(Millis(3200), &hello("w2")));
@@ -288,7 +297,10 @@ fn a_worker_back_within_grace_keeps_its_job() {
         free_slots: 0,
         ..holding("w1", &[("a", att.0)])
     };
-    assert!(matches!(s.hello(Millis(1500), &back), LeaseReply::Wait { .. }));
+    assert!(matches!(
+        s.hello(Millis(1500), &back),
+        LeaseReply::Wait { .. }
+    ));
     s.tick(Millis(10_000));
     assert!(matches!(s.state(&a), Some(JobState::Leased(_))));
     finish(&mut s, &a, att, b"a");
@@ -354,7 +366,12 @@ fn the_same_events_give_the_same_leases() {
             let name = format!("w{}", step % 2);
             if let LeaseReply::Job(lease) = s.hello(Millis(step), &hello(&name)) {
                 order.push(lease.job.clone());
-                finish(&mut s, &lease.job, lease.attempt, lease.job.as_str().as_bytes());
+                finish(
+                    &mut s,
+                    &lease.job,
+                    lease.attempt,
+                    lease.job.as_str().as_bytes(),
+                );
             }
         }
         order

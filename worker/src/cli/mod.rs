@@ -20,7 +20,7 @@ use crate::sim::{Env, ExpertConfig, ImageObs, SuiteConfig, SuiteModel, Task};
 /// training, evaluation) and returns their results. The commands run the
 /// same work by hand on local files.
 #[derive(Debug, Parser)]
-#[command(name = "ata-worker", version, args_conflicts_with_subcommands = true)]
+#[command(name = "ata-worker", version)]
 pub struct Args {
     /// Threads for the CPU backend's pool (default: all cores).
     #[arg(long, global = true)]
@@ -136,6 +136,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         pool = pool.num_threads(n);
     }
     let pool = pool.build().context("while building the thread pool")?;
+    if args.command.is_some() && args.serve.is_given() {
+        bail!(
+            "--connect, --listen, --zenoh-config, --backend, --slots, --run, --id and --cache before a command only apply when joining a run (no command); a command takes its own options after its name"
+        );
+    }
     match args.command {
         // Each job runs on a pool thread (see below).
         None => crate::serve::serve(&args.serve, std::sync::Arc::new(pool)),
@@ -308,4 +313,42 @@ fn inspect(file: &std::path::Path) -> anyhow::Result<()> {
         );
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn serve_options_and_commands_parse_apart() {
+        let a = Args::try_parse_from([
+            "ata-worker",
+            "--threads",
+            "1",
+            "--connect",
+            "tcp/10.0.0.1:7447",
+            "--slots",
+            "2",
+        ])
+        .unwrap();
+        assert!(a.command.is_none());
+        assert_eq!(a.serve.bus.connect, vec!["tcp/10.0.0.1:7447".to_owned()]);
+        assert!(a.serve.is_given());
+        let a = Args::try_parse_from([
+            "ata-worker",
+            "--threads",
+            "1",
+            "eval",
+            "--checkpoint",
+            "c",
+            "--task",
+            "milk",
+            "--backend",
+            "wgpu",
+        ])
+        .unwrap();
+        assert!(matches!(a.command, Some(Command::Eval(_))));
+        assert!(!a.serve.is_given());
+        assert!(Args::try_parse_from(["ata-worker", "--slots", "0"]).is_err());
+    }
 }

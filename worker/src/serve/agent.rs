@@ -10,8 +10,8 @@ use ata_common::ids::{ArtifactHash, Attempt, JobId, RunId, WorkerId};
 use ata_common::protocol::coordinator_to_worker::Lease;
 use ata_common::protocol::worker_to_coordinator::Held;
 use ata_common::protocol::{
-    CHUNK_BYTES, FailureKind, Fetch, FetchReply, Hello, JobFailure, LeaseReply, Outcome,
-    ProtocolError, Progress, Report, ReportAck, Upload, UploadAck, decode_as, encode_as, keys,
+    CHUNK_BYTES, FailureKind, Fetch, FetchReply, Hello, JobFailure, LeaseReply, Outcome, Progress,
+    ProtocolError, Report, ReportAck, Upload, UploadAck, decode_as, encode_as, keys,
 };
 use tokio::sync::{mpsc, oneshot};
 use zenoh::Session;
@@ -80,8 +80,9 @@ pub async fn run(
     let config = bus::config(&args.bus, Role::Worker)?;
     let session = bus::open(config).await?;
     let run = match &args.run {
-        Some(name) => RunId::new(name.as_str())
-            .with_context(|| format!("--run {name:?} is not a run id"))?,
+        Some(name) => {
+            RunId::new(name.as_str()).with_context(|| format!("--run {name:?} is not a run id"))?
+        }
         None => discover(&session).await?,
     };
     let host = bus::hostname();
@@ -122,7 +123,13 @@ pub async fn run(
 fn default_id(host: &str) -> WorkerId {
     let clean: String = host
         .chars()
-        .map(|c| if c.is_ascii_alphanumeric() || c == '-' { c } else { '_' })
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '-' {
+                c
+            } else {
+                '_'
+            }
+        })
         .collect();
     let name = format!("{clean}-{}", std::process::id());
     WorkerId::new(name).unwrap_or_else(|| {
@@ -308,7 +315,14 @@ impl Agent {
             holding: self.held(),
         };
         let payload = encode_as(self.args.protocol_version, &hello, &[]);
-        match bus::query(&self.session, &keys::lease(&self.run), payload, LEASE_TIMEOUT).await {
+        match bus::query(
+            &self.session,
+            &keys::lease(&self.run),
+            payload,
+            LEASE_TIMEOUT,
+        )
+        .await
+        {
             Ok(Some(bytes)) => decode_as(self.args.protocol_version, &bytes)
                 .map(|(reply, _)| reply)
                 .map_err(LeaseError::Protocol),
@@ -345,9 +359,13 @@ impl Agent {
         };
         let ran_us = started.elapsed().as_micros();
         let _ = done.send(JobDone::Ran);
+        let mut artifacts = Vec::new();
         let outcome = match outcome {
             Ok(produced) => match self.upload_all(&produced.artifacts).await {
-                Ok(()) => Outcome::Finished(produced.output),
+                Ok(()) => {
+                    artifacts = produced.artifacts;
+                    Outcome::Finished(produced.output)
+                }
                 Err(failure) => Outcome::Failed(failure),
             },
             Err(failure) => Outcome::Failed(failure),
@@ -368,7 +386,7 @@ impl Agent {
             log,
         };
         let t = Instant::now();
-        self.deliver(&report).await;
+        self.deliver(&report, &artifacts).await;
         tracing::debug!(job = %lease.job, ran_us, deliver_us = t.elapsed().as_micros(), "job timing");
     }
 
@@ -509,7 +527,9 @@ impl Agent {
                 hash: hash.clone(),
                 index,
             };
-            let reply = self.must_query(&key, encode_as(version, &request, &[])).await;
+            let reply = self
+                .must_query(&key, encode_as(version, &request, &[]))
+                .await;
             let (reply, tail): (FetchReply, _) = decode_as(version, &reply)
                 .map_err(|e| infra(format!("bad fetch reply for {}: {e}", hash.short())))?;
             match reply {
@@ -587,8 +607,8 @@ impl Agent {
             let reply = self
                 .must_query(&keys::upload(&self.run), encode_as(version, &upload, chunk))
                 .await;
-            let (ack, _): (UploadAck, _) = decode_as(version, &reply)
-                .map_err(|e| infra(format!("bad upload reply: {e}")))?;
+            let (ack, _): (UploadAck, _) =
+                decode_as(version, &reply).map_err(|e| infra(format!("bad upload reply: {e}")))?;
             match ack {
                 UploadAck::Chunk | UploadAck::Stored => {}
                 UploadAck::Mismatch { got } => {
@@ -599,26 +619,46 @@ impl Agent {
                     )));
                 }
                 UploadAck::Rejected { reason } => {
-                    return Err(infra(format!("upload of {} refused: {reason}", hash.short())));
+                    return Err(infra(format!(
+                        "upload of {} refused: {reason}",
+                        hash.short()
+                    )));
                 }
             }
         }
         Ok(())
     }
 
-    /// Sends the report until the coordinator acknowledges it.
-    async fn deliver(&self, report: &Report) {
+    /// Sends the report until the coordinator acknowledges it. A report
+    /// rejected for a missing artifact (a coordinator that restarted
+    /// mid-upload) uploads again and retries, a few times.
+    async fn deliver(&self, report: &Report, artifacts: &[ArtifactHash]) {
         let version = self.args.protocol_version;
         let payload = encode_as(version, report, &[]);
-        let reply = self.must_query(&keys::report(&self.run), payload).await;
-        match decode_as::<ReportAck>(version, &reply) {
-            Ok((ReportAck::Recorded, _)) => {
-                tracing::info!(job = %report.job, attempt = %report.attempt, ms = report.elapsed_ms, "delivered")
+        for round in 1..=3 {
+            let reply = self
+                .must_query(&keys::report(&self.run), payload.clone())
+                .await;
+            match decode_as::<ReportAck>(version, &reply) {
+                Ok((ReportAck::Recorded, _)) => {
+                    tracing::info!(job = %report.job, attempt = %report.attempt, ms = report.elapsed_ms, "delivered");
+                    return;
+                }
+                Ok((ReportAck::Rejected { reason }, _)) if round < 3 && !artifacts.is_empty() => {
+                    tracing::warn!(job = %report.job, %reason, "report rejected; uploading again");
+                    if let Err(f) = self.upload_all(artifacts).await {
+                        tracing::warn!(job = %report.job, error = %f.message, "upload failed");
+                    }
+                }
+                Ok((ack, _)) => {
+                    tracing::info!(job = %report.job, attempt = %report.attempt, ?ack, "result not recorded");
+                    return;
+                }
+                Err(err) => {
+                    tracing::warn!(job = %report.job, error = %err, "bad report acknowledgement");
+                    return;
+                }
             }
-            Ok((ack, _)) => {
-                tracing::info!(job = %report.job, attempt = %report.attempt, ?ack, "result not recorded")
-            }
-            Err(err) => tracing::warn!(job = %report.job, error = %err, "bad report acknowledgement"),
         }
     }
 
@@ -639,7 +679,13 @@ impl Agent {
             };
             let payload = encode_as(self.args.protocol_version, &report, &[]);
             // One try each: the user wants out now.
-            let _ = bus::query(&self.session, &keys::report(&self.run), payload, Duration::from_secs(2)).await;
+            let _ = bus::query(
+                &self.session,
+                &keys::report(&self.run),
+                payload,
+                Duration::from_secs(2),
+            )
+            .await;
             tracing::info!(job = %held.job, "handed back");
         }
     }

@@ -131,7 +131,10 @@ mod tests {
         assert!(cache.contains(&h));
         assert_eq!(cache.read(&h).unwrap().as_deref(), Some(&b"hello"[..]));
         // Reopening lists it.
-        assert_eq!(ArtifactCache::open(dir.path()).unwrap().list(), vec![h.clone()]);
+        assert_eq!(
+            ArtifactCache::open(dir.path()).unwrap().list(),
+            vec![h.clone()]
+        );
         std::fs::write(cache.path(&h), b"tampered").unwrap();
         assert!(matches!(cache.read(&h), Err(CacheError::Corrupt { .. })));
         assert!(!cache.contains(&h));

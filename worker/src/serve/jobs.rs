@@ -98,7 +98,10 @@ fn input_bytes(cache: &ArtifactCache, input: &ArtifactRef) -> Result<Vec<u8>, Jo
     };
     match cache.read(hash) {
         Ok(Some(bytes)) => Ok(bytes),
-        Ok(None) => Err(infra_error(format!("artifact {} is not in the cache", hash.short()))),
+        Ok(None) => Err(infra_error(format!(
+            "artifact {} is not in the cache",
+            hash.short()
+        ))),
         Err(err) => Err(infra_error(chain(&err))),
     }
 }
@@ -110,7 +113,8 @@ fn task_of(name: &str) -> Result<Task, JobFailure> {
 fn demos(spec: &DemosSpec, ctx: &JobContext<'_>) -> Result<Produced, JobFailure> {
     let task = task_of(spec.task.as_str())?;
     let suite = SuiteModel::new().map_err(|e| job_error(chain(&e), true))?;
-    let mut env = Env::new(suite, SuiteConfig::default()).map_err(|e| job_error(chain(&e), true))?;
+    let mut env =
+        Env::new(suite, SuiteConfig::default()).map_err(|e| job_error(chain(&e), true))?;
     let params = DatasetParams {
         task,
         count: spec.count,
@@ -130,8 +134,12 @@ fn demos(spec: &DemosSpec, ctx: &JobContext<'_>) -> Result<Produced, JobFailure>
         (ctx.news)(JobNews::Fraction(f64::from(kept) / count))
     })
     .map_err(|e| job_error(chain(&e), false))?;
-    let bytes = std::fs::read(&tmp).map_err(|e| infra_error(format!("cannot read back the dataset: {e}")))?;
-    let hash = ctx.cache.insert(&bytes).map_err(|e| infra_error(chain(&e)))?;
+    let bytes = std::fs::read(&tmp)
+        .map_err(|e| infra_error(format!("cannot read back the dataset: {e}")))?;
+    let hash = ctx
+        .cache
+        .insert(&bytes)
+        .map_err(|e| infra_error(chain(&e)))?;
     tracing::info!(task = %spec.task, demos = stats.kept, attempts = stats.attempts, bytes = bytes.len(), "dataset written");
     Ok(Produced {
         output: JobOutput::Demos {
@@ -216,10 +224,19 @@ fn train_job(spec: &TrainSpec, ctx: &JobContext<'_>) -> Result<Produced, JobFail
         seed: e.seed,
         ..EvalSpec::default()
     });
-    let (model_ref, device_ref, suite_ref, suite_config_ref) = (&model, &device, &suite, &suite_config);
+    let (model_ref, device_ref, suite_ref, suite_config_ref) =
+        (&model, &device, &suite, &suite_config);
     let mut eval_fn = eval_task.zip(eval_spec.as_ref()).map(|(task, es)| {
         move |m: &crate::policy::model::BcTransformer, _epoch: usize| {
-            evaluate(m, model_ref, device_ref, suite_ref, suite_config_ref, task, es)
+            evaluate(
+                m,
+                model_ref,
+                device_ref,
+                suite_ref,
+                suite_config_ref,
+                task,
+                es,
+            )
         }
     });
     let epochs = config.epochs;
@@ -278,7 +295,9 @@ fn evaluate_job(spec: &EvaluateSpec, ctx: &JobContext<'_>) -> Result<Produced, J
     let device = device::device(ctx.backend).map_err(|e| infra_error(chain(&e)))?;
     let ckpt = Checkpoint::from_bytes(&input_bytes(ctx.cache, &spec.checkpoint)?)
         .map_err(|e| job_error(chain(&e), false))?;
-    let model = ckpt.build(&device).map_err(|e| job_error(chain(&e), false))?;
+    let model = ckpt
+        .build(&device)
+        .map_err(|e| job_error(chain(&e), false))?;
     let suite = SuiteModel::new().map_err(|e| job_error(chain(&e), true))?;
     let eval_spec = EvalSpec {
         trials: spec.trials,
@@ -331,8 +350,13 @@ fn sleep(spec: &SleepSpec, ctx: &JobContext<'_>) -> Result<Produced, JobFailure>
         });
     }
     let mut rng = Rng::new(spec.seed);
-    let bytes: Vec<u8> = (0..spec.output_bytes).map(|_| rng.below(256) as u8).collect();
-    let hash = ctx.cache.insert(&bytes).map_err(|e| infra_error(chain(&e)))?;
+    let bytes: Vec<u8> = (0..spec.output_bytes)
+        .map(|_| rng.below(256) as u8)
+        .collect();
+    let hash = ctx
+        .cache
+        .insert(&bytes)
+        .map_err(|e| infra_error(chain(&e)))?;
     Ok(Produced {
         output: JobOutput::Sleep {
             artifact: Some(hash.clone()),

@@ -42,12 +42,30 @@ pub struct ServeArgs {
     pub protocol_version: u32,
 }
 
+impl ServeArgs {
+    /// Whether any option differs from its default.
+    pub fn is_given(&self) -> bool {
+        !self.bus.connect.is_empty()
+            || !self.bus.listen.is_empty()
+            || self.bus.zenoh_config.is_some()
+            || self.backend != Backend::Cpu
+            || self.slots != 1
+            || self.run.is_some()
+            || self.id.is_some()
+            || self.cache.is_some()
+            || self.protocol_version != PROTOCOL_VERSION
+    }
+}
+
 /// Serves until the run is over, or SIGTERM.
 pub fn serve(args: &ServeArgs, pool: Arc<rayon::ThreadPool>) -> anyhow::Result<()> {
     // A missing backend is said before joining anything.
     let dev = device::device(args.backend)?;
     tracing::info!(device = %device::describe(&dev), "backend ready");
-    let dir = args.cache.clone().unwrap_or_else(ArtifactCache::default_dir);
+    let dir = args
+        .cache
+        .clone()
+        .unwrap_or_else(ArtifactCache::default_dir);
     let cache = Arc::new(ArtifactCache::open(&dir)?);
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
