@@ -332,3 +332,140 @@ fn a_bad_experiment_is_refused_naming_the_field_and_leaves_nothing() {
         "no run directory for a refused file"
     );
 }
+
+#[test]
+fn a_transfer_experiment_gives_the_same_results_twice() {
+    let dir = tempfile::tempdir().unwrap();
+    // Real datasets, training, fine-tuning with per-epoch selection and
+    // evaluation, at the smallest scale.
+    let exp = write_experiment(
+        dir.path(),
+        "name = \"tiny\"\nseed = 5\n[transfer]\ntasks = [\"milk\", \"butter\"]\nsource_demos = 3\ntarget_demos = 2\npretrain_epochs = 1\nfinetune_epochs = 2\nepoch_eval_trials = 2\neval_trials = 2\n",
+    );
+    let mut outputs = Vec::new();
+    for run_id in ["a", "b"] {
+        let out = run(
+            ata()
+                .arg("run")
+                .arg(&exp)
+                .args([
+                    "--local",
+                    "2",
+                    "--worker-threads",
+                    "1",
+                    "--run-id",
+                    run_id,
+                    "--out",
+                ])
+                .arg(dir.path().join("runs")),
+            LIMIT * 3,
+        );
+        assert!(out.status.success(), "{}", text(&out.stderr));
+        let stdout = text(&out.stdout);
+        assert!(stdout.contains("12/12 jobs done"), "{stdout}");
+        assert!(stdout.contains("success after fine-tuning"), "{stdout}");
+        let log = read_log(&dir.path().join(format!("runs/{run_id}/log-000.mcap")));
+        let by_job: BTreeMap<String, String> = exactly_once(&log)
+            .into_iter()
+            .map(|(job, r)| (job, serde_json::to_string(&r.output).unwrap()))
+            .collect();
+        outputs.push(by_job);
+    }
+    // Which worker ran what may differ; every output, checkpoint hashes
+    // included, may not.
+    assert_eq!(outputs[0], outputs[1]);
+}
+
+#[test]
+fn a_worker_reconnects_after_the_coordinator_restarts() {
+    let dir = tempfile::tempdir().unwrap();
+    let exp = write_experiment(
+        dir.path(),
+        "name = \"restart\"\nseed = 0\n[synthetic]\nsources = 3\ntargets = 0\npretrain_ms = 500\nfinetune_ms = 0\n",
+    );
+    let first_dir = dir.path().join("first");
+    std::fs::create_dir_all(&first_dir).unwrap();
+    let (mut first, endpoint) = coordinator(&first_dir, &exp, "r6");
+    let mut w = worker(dir.path(), &endpoint, "steady", &["--run", "r6"]);
+    w.wait_for_output("leased", LIMIT);
+    first.signal("KILL");
+    first.wait(LIMIT);
+    // A new coordinator of the same run on the same endpoint: the worker's
+    // session reconnects by itself and it goes on working.
+    let second_dir = dir.path().join("second");
+    let mut second = Proc::spawn(
+        ata()
+            .arg("run")
+            .arg(&exp)
+            .args(["--listen", &endpoint, "--run-id", "r6", "--out"])
+            .arg(second_dir.join("runs")),
+        dir.path().join("second.log"),
+    );
+    assert!(
+        second.wait(LIMIT).success(),
+        "{}\n{}",
+        second.output(),
+        w.output()
+    );
+    assert!(w.wait(LIMIT).success(), "{}", w.output());
+    let log = read_log(&second_dir.join("runs/r6/log-000.mcap"));
+    let results = exactly_once(&log);
+    assert!(results.values().all(|r| r.worker.as_str() == "steady"));
+}
+
+#[test]
+fn an_affinity_experiment_gives_a_row_per_source_and_the_same_rows_twice() {
+    let dir = tempfile::tempdir().unwrap();
+    let exp = write_experiment(
+        dir.path(),
+        "name = \"aff\"\nseed = 2\n[affinity]\ntasks = [\"milk\", \"butter\"]\nsource_demos = 3\ntarget_demos = 2\npretrain_epochs = 1\ntrajectories = 2\nsteps = 2\nstep_size = 0.001\n",
+    );
+    let mut rows = Vec::new();
+    for run_id in ["a", "b"] {
+        let out = run(
+            ata()
+                .arg("run")
+                .arg(&exp)
+                .args([
+                    "--local",
+                    "2",
+                    "--worker-threads",
+                    "1",
+                    "--run-id",
+                    run_id,
+                    "--out",
+                ])
+                .arg(dir.path().join("runs")),
+            LIMIT * 3,
+        );
+        assert!(out.status.success(), "{}", text(&out.stderr));
+        let stdout = text(&out.stdout);
+        assert!(
+            stdout.contains("5/5 jobs done") && stdout.contains("sign-safe"),
+            "{stdout}"
+        );
+        let log = read_log(&dir.path().join(format!("runs/{run_id}/log-000.mcap")));
+        let results = exactly_once(&log);
+        let mut by_source = BTreeMap::new();
+        for source in ["milk", "butter"] {
+            let output = &results[&format!("affinity.{source}")].output;
+            let ata_common::protocol::JobOutput::Affinity { source: s, row } = output else {
+                panic!("{output:?}")
+            };
+            assert_eq!(s.as_str(), source);
+            let targets: Vec<&str> = row.iter().map(|e| e.target.as_str()).collect();
+            assert_eq!(targets, ["milk", "butter"]);
+            for e in row {
+                assert!(
+                    e.loss_before.is_finite() && e.loss_after.is_finite(),
+                    "{e:?}"
+                );
+                let sign_safe = (e.loss_before - e.loss_after) / e.loss_before.abs();
+                assert!((e.sign_safe - sign_safe).abs() < 1e-12);
+            }
+            by_source.insert(source, serde_json::to_string(row).unwrap());
+        }
+        rows.push(by_source);
+    }
+    assert_eq!(rows[0], rows[1]);
+}
