@@ -225,6 +225,9 @@ fn print_summary(s: &RunSummary) {
     if let Some(table) = transfer_table(&s.outputs) {
         print!("{table}");
     }
+    if let Some(table) = affinity_table(&s.outputs) {
+        print!("{table}");
+    }
     for (job, reason) in &s.failed {
         println!("failed: {job}: {reason}");
     }
@@ -277,6 +280,50 @@ pub fn transfer_table(
             out.push_str(&format!(" {cell:>width$}"));
         }
         out.push('\n');
+    }
+    Some(out)
+}
+
+/// The rows of `affinity.SOURCE` jobs as two matrices (sources as rows):
+/// the paper's score and the sign-safe one; `None` without such jobs.
+pub fn affinity_table(
+    outputs: &std::collections::BTreeMap<ata_common::ids::JobId, ata_common::protocol::JobOutput>,
+) -> Option<String> {
+    use ata_common::protocol::JobOutput;
+    let rows: Vec<(
+        &ata_common::ids::TaskId,
+        &Vec<ata_common::protocol::jobs::AffinityEntry>,
+    )> = outputs
+        .values()
+        .filter_map(|o| match o {
+            JobOutput::Affinity { source, row } => Some((source, row)),
+            _ => None,
+        })
+        .collect();
+    let first = rows.first()?;
+    let targets: Vec<&str> = first.1.iter().map(|e| e.target.as_str()).collect();
+    let width = targets.iter().map(|t| t.len()).max().unwrap_or(0).max(9);
+    let mut out = String::new();
+    for (title, score) in [
+        ("affinity, the paper's 1 - L_after/L_before", 0),
+        ("affinity, sign-safe (L_before - L_after)/|L_before|", 1),
+    ] {
+        out.push_str(&format!(
+            "{title} (rows: look-ahead on; columns: target)\n{:<18}",
+            ""
+        ));
+        for t in &targets {
+            out.push_str(&format!(" {t:>width$}"));
+        }
+        out.push('\n');
+        for (source, row) in &rows {
+            out.push_str(&format!("{:<18}", source.as_str()));
+            for e in row.iter() {
+                let v = if score == 0 { e.paper } else { e.sign_safe };
+                out.push_str(&format!(" {v:>width$.5}"));
+            }
+            out.push('\n');
+        }
     }
     Some(out)
 }

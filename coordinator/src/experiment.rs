@@ -15,7 +15,7 @@ use std::path::{Path, PathBuf};
 
 use ata_common::ids::{RunId, TASK_NAMES, is_key_chunk};
 use ata_common::protocol::Backend;
-use ata_common::protocol::jobs::ModelSize;
+use ata_common::protocol::jobs::{LookaheadOptimizer, ModelSize};
 use serde::{Deserialize, Serialize};
 
 use crate::scheduler::SchedulerConfig;
@@ -55,6 +55,8 @@ pub struct ExperimentConfig {
     pub synthetic: Option<SyntheticConfig>,
     /// Pre-train on each source, fine-tune on each target, evaluate.
     pub transfer: Option<TransferConfig>,
+    /// The TAG look-ahead affinity between every pair of tasks.
+    pub affinity: Option<AffinityConfig>,
 }
 
 /// Scheduler knobs (defaults in [`SchedulerConfig`]).
@@ -124,11 +126,55 @@ fn default_lr() -> f64 {
     1e-3
 }
 
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AffinityConfig {
+    /// Task names; each is a source row and a target column.
+    pub tasks: Vec<String>,
+    /// Demonstrations per task for the multitask pre-training, and the
+    /// pool the look-ahead draws source trajectories from.
+    pub source_demos: u32,
+    /// Demonstrations of each target whose loss is measured.
+    pub target_demos: u32,
+    pub pretrain_epochs: u32,
+    /// Trajectories per look-ahead (the paper: k = 2); 0 steps on every
+    /// source demonstration.
+    #[serde(default = "default_trajectories")]
+    pub trajectories: u32,
+    /// Look-ahead steps (the paper: n = 5).
+    #[serde(default = "default_steps")]
+    pub steps: u32,
+    /// Look-ahead step size alpha (no default: it sets the scale of every
+    /// score).
+    pub step_size: f64,
+    #[serde(default = "default_optimizer")]
+    pub optimizer: LookaheadOptimizer,
+    #[serde(default = "default_model")]
+    pub model: ModelSize,
+    #[serde(default = "default_batch")]
+    pub batch_size: u32,
+    #[serde(default = "default_lr")]
+    pub lr: f64,
+    /// Run training and look-aheads only on workers of this backend.
+    pub backend: Option<Backend>,
+}
+
+fn default_trajectories() -> u32 {
+    2
+}
+fn default_steps() -> u32 {
+    5
+}
+fn default_optimizer() -> LookaheadOptimizer {
+    LookaheadOptimizer::Sgd
+}
+
 /// What an experiment is, once checked.
 #[derive(Debug, Clone, PartialEq)]
 pub enum ExperimentKind {
     Synthetic(SyntheticConfig),
     Transfer(TransferConfig),
+    Affinity(AffinityConfig),
 }
 
 /// A checked experiment and its file's text (kept verbatim in the run log).
@@ -212,50 +258,92 @@ impl ExperimentConfig {
         if self.scheduler.max_attempts == Some(0) {
             return Err(invalid("scheduler.max_attempts", "must be at least 1"));
         }
-        match (&self.synthetic, &self.transfer) {
-            (Some(s), None) => {
-                if s.sources == 0 {
-                    return Err(invalid("synthetic.sources", "must be at least 1"));
-                }
-                Ok(ExperimentKind::Synthetic(s.clone()))
-            }
-            (None, Some(t)) => {
-                check_transfer(t)?;
-                Ok(ExperimentKind::Transfer(t.clone()))
-            }
-            (None, None) => Err(invalid(
-                "synthetic",
-                "the file names no experiment kind: add a [synthetic] or [transfer] section",
-            )),
-            (Some(_), Some(_)) => Err(invalid(
-                "transfer",
-                "one experiment kind per file: both [synthetic] and [transfer] are given",
-            )),
+        let given: Vec<&'static str> = [
+            self.synthetic.as_ref().map(|_| "synthetic"),
+            self.transfer.as_ref().map(|_| "transfer"),
+            self.affinity.as_ref().map(|_| "affinity"),
+        ]
+        .into_iter()
+        .flatten()
+        .collect();
+        if given.len() > 1 {
+            return Err(invalid(
+                given[1],
+                format!(
+                    "one experiment kind per file: [{}] are given",
+                    given.join("] and [")
+                ),
+            ));
         }
+        if let Some(s) = &self.synthetic {
+            if s.sources == 0 {
+                return Err(invalid("synthetic.sources", "must be at least 1"));
+            }
+            return Ok(ExperimentKind::Synthetic(s.clone()));
+        }
+        if let Some(t) = &self.transfer {
+            check_transfer(t)?;
+            return Ok(ExperimentKind::Transfer(t.clone()));
+        }
+        if let Some(a) = &self.affinity {
+            check_tasks("affinity.tasks", &a.tasks)?;
+            for (field, value) in [
+                ("affinity.source_demos", a.source_demos),
+                ("affinity.target_demos", a.target_demos),
+                ("affinity.pretrain_epochs", a.pretrain_epochs),
+                ("affinity.steps", a.steps),
+                ("affinity.batch_size", a.batch_size),
+            ] {
+                if value == 0 {
+                    return Err(invalid(field, "must be at least 1"));
+                }
+            }
+            if a.trajectories > a.source_demos {
+                return Err(invalid(
+                    "affinity.trajectories",
+                    format!(
+                        "{} is more than source_demos = {}",
+                        a.trajectories, a.source_demos
+                    ),
+                ));
+            }
+            for (field, value) in [("affinity.step_size", a.step_size), ("affinity.lr", a.lr)] {
+                if !(value.is_finite() && value > 0.0) {
+                    return Err(invalid(field, format!("{value} is not a positive rate")));
+                }
+            }
+            return Ok(ExperimentKind::Affinity(a.clone()));
+        }
+        Err(invalid(
+            "synthetic",
+            "the file names no experiment kind: add a [synthetic], [transfer] or [affinity] section",
+        ))
     }
 }
 
-fn check_transfer(t: &TransferConfig) -> Result<(), ExperimentError> {
-    if t.tasks.is_empty() {
-        return Err(invalid("transfer.tasks", "needs at least one task"));
+fn check_tasks(field: &'static str, tasks: &[String]) -> Result<(), ExperimentError> {
+    if tasks.is_empty() {
+        return Err(invalid(field, "needs at least one task"));
     }
-    for (i, task) in t.tasks.iter().enumerate() {
+    for (i, task) in tasks.iter().enumerate() {
         if !TASK_NAMES.contains(&task.as_str()) {
             return Err(invalid(
-                "transfer.tasks",
+                field,
                 format!(
                     "unknown task {task:?}; known tasks: {}",
                     TASK_NAMES.join(", ")
                 ),
             ));
         }
-        if t.tasks[..i].contains(task) {
-            return Err(invalid(
-                "transfer.tasks",
-                format!("{task:?} is listed twice"),
-            ));
+        if tasks[..i].contains(task) {
+            return Err(invalid(field, format!("{task:?} is listed twice")));
         }
     }
+    Ok(())
+}
+
+fn check_transfer(t: &TransferConfig) -> Result<(), ExperimentError> {
+    check_tasks("transfer.tasks", &t.tasks)?;
     for (field, value) in [
         ("transfer.source_demos", t.source_demos),
         ("transfer.target_demos", t.target_demos),
@@ -295,7 +383,7 @@ eval_trials = 2
 "#;
 
     #[test]
-    fn parses_both_kinds() {
+    fn parses_every_kind() {
         let e = Experiment::parse(TRANSFER).unwrap();
         assert!(matches!(e.kind, ExperimentKind::Transfer(_)));
         let s = Experiment::parse(
@@ -303,7 +391,35 @@ eval_trials = 2
         )
         .unwrap();
         assert!(matches!(s.kind, ExperimentKind::Synthetic(_)));
+        let a = Experiment::parse(AFFINITY).unwrap();
+        let ExperimentKind::Affinity(cfg) = &a.kind else {
+            panic!("{:?}", a.kind)
+        };
+        assert_eq!(
+            (cfg.trajectories, cfg.steps),
+            (2, 5),
+            "the paper's k and n by default"
+        );
+        let both = format!(
+            "{TRANSFER}\n[affinity]\ntasks = [\"milk\"]\nsource_demos = 2\ntarget_demos = 1\npretrain_epochs = 1\nstep_size = 0.1\n"
+        );
+        assert!(error_of(&both).contains("one experiment kind per file"));
+        let no_alpha = AFFINITY.replace("step_size = 0.01\n", "");
+        assert!(error_of(&no_alpha).contains("step_size"));
+        let too_many = AFFINITY.replace("source_demos = 5", "source_demos = 1");
+        assert!(error_of(&too_many).starts_with("affinity.trajectories"));
     }
+
+    const AFFINITY: &str = r#"
+name = "a"
+seed = 1
+[affinity]
+tasks = ["milk", "butter"]
+source_demos = 5
+target_demos = 2
+pretrain_epochs = 1
+step_size = 0.01
+"#;
 
     fn error_of(text: &str) -> String {
         match Experiment::parse(text) {
@@ -326,7 +442,9 @@ eval_trials = 2
         assert!(error_of(&zero).contains("transfer.eval_trials"));
         let bad_name = TRANSFER.replace("name = \"t\"", "name = \"a/b\"");
         assert!(error_of(&bad_name).starts_with("name:"));
-        assert!(error_of("name = \"x\"\nseed = 1\n").contains("[synthetic] or [transfer]"));
+        assert!(
+            error_of("name = \"x\"\nseed = 1\n").contains("[synthetic], [transfer] or [affinity]")
+        );
         let wrong_type = TRANSFER.replace("seed = 1", "seed = \"one\"");
         assert!(error_of(&wrong_type).contains("seed"));
     }

@@ -3,12 +3,15 @@
 
 use ata_common::ids::{JobId, TaskId};
 use ata_common::protocol::jobs::{
-    DemosSpec, EpochEvalSpec, EvaluateSpec, SleepSpec, TrainData, TrainSpec,
+    AffinitySpec, DemosSpec, EpochEvalSpec, EvaluateSpec, LookaheadData, SleepSpec, TrainData,
+    TrainSpec,
 };
 use ata_common::protocol::{ArtifactRef, JobSpec};
 use ata_common::seed::derive_seed;
 
-use crate::experiment::{Experiment, ExperimentKind, SyntheticConfig, TransferConfig};
+use crate::experiment::{
+    AffinityConfig, Experiment, ExperimentKind, SyntheticConfig, TransferConfig,
+};
 use crate::scheduler::{Needs, PlannedJob};
 
 /// The job graph of an experiment, in a fixed order.
@@ -17,7 +20,93 @@ pub fn plan(experiment: &Experiment) -> Vec<PlannedJob> {
     match &experiment.kind {
         ExperimentKind::Synthetic(s) => synthetic(s, seed),
         ExperimentKind::Transfer(t) => transfer(t, seed),
+        ExperimentKind::Affinity(a) => affinity(a, seed),
     }
+}
+
+fn demos_jobs(tasks: &[String], count: u32, seed: u64) -> Vec<PlannedJob> {
+    tasks
+        .iter()
+        .map(|task| PlannedJob {
+            id: job_id(&["demos", task]),
+            spec: JobSpec::Demos(DemosSpec {
+                task: TaskId::new(task.as_str()),
+                count,
+                seed: derive_seed(seed, &["demos", task]),
+            }),
+            deps: Vec::new(),
+            needs: Needs::default(),
+        })
+        .collect()
+}
+
+/// One multitask pre-training on every task (Algorithm 1's theta), then one
+/// look-ahead job per source row.
+fn affinity(a: &AffinityConfig, seed: u64) -> Vec<PlannedJob> {
+    let needs = Needs {
+        backend: a.backend,
+        slots: 1,
+    };
+    let mut jobs = demos_jobs(&a.tasks, a.source_demos.max(a.target_demos), seed);
+    let demos: Vec<JobId> = a.tasks.iter().map(|t| job_id(&["demos", t])).collect();
+    let pre = job_id(&["pretrain", "all"]);
+    jobs.push(PlannedJob {
+        id: pre.clone(),
+        spec: JobSpec::Train(TrainSpec {
+            init: None,
+            data: demos
+                .iter()
+                .map(|d| TrainData {
+                    dataset: ArtifactRef::Output(d.clone()),
+                    demos: a.source_demos,
+                })
+                .collect(),
+            model: a.model,
+            epochs: a.pretrain_epochs,
+            batch_size: a.batch_size,
+            lr: a.lr,
+            seed: derive_seed(seed, &["pretrain", "all"]),
+            epoch_eval: None,
+        }),
+        deps: demos.clone(),
+        needs,
+    });
+    for (source, source_demos) in a.tasks.iter().zip(&demos) {
+        let mut deps = vec![pre.clone()];
+        deps.extend(demos.iter().cloned());
+        jobs.push(PlannedJob {
+            id: job_id(&["affinity", source]),
+            spec: JobSpec::Affinity(AffinitySpec {
+                checkpoint: ArtifactRef::Output(pre.clone()),
+                source: TrainData {
+                    dataset: ArtifactRef::Output(source_demos.clone()),
+                    demos: a.source_demos,
+                },
+                targets: demos
+                    .iter()
+                    .map(|d| TrainData {
+                        dataset: ArtifactRef::Output(d.clone()),
+                        demos: a.target_demos,
+                    })
+                    .collect(),
+                data: if a.trajectories == 0 {
+                    LookaheadData::Full
+                } else {
+                    LookaheadData::Sampled {
+                        trajectories: a.trajectories,
+                    }
+                },
+                steps: a.steps,
+                step_size: a.step_size,
+                optimizer: a.optimizer,
+                batch_size: a.batch_size,
+                seed: derive_seed(seed, &["affinity", source]),
+            }),
+            deps,
+            needs,
+        });
+    }
+    jobs
 }
 
 fn job_id(parts: &[&str]) -> JobId {
@@ -72,20 +161,7 @@ fn transfer(t: &TransferConfig, seed: u64) -> Vec<PlannedJob> {
         backend: t.backend,
         slots: 1,
     };
-    let demos_per_task = t.source_demos.max(t.target_demos);
-    let mut jobs = Vec::new();
-    for task in &t.tasks {
-        jobs.push(PlannedJob {
-            id: job_id(&["demos", task]),
-            spec: JobSpec::Demos(DemosSpec {
-                task: TaskId::new(task.as_str()),
-                count: demos_per_task,
-                seed: derive_seed(seed, &["demos", task]),
-            }),
-            deps: Vec::new(),
-            needs: Needs::default(),
-        });
-    }
+    let mut jobs = demos_jobs(&t.tasks, t.source_demos.max(t.target_demos), seed);
     for source in &t.tasks {
         let demos = job_id(&["demos", source]);
         jobs.push(PlannedJob {
@@ -191,6 +267,38 @@ mod tests {
             jobs,
             plan(&transfer_experiment(&["milk", "butter", "ketchup"]))
         );
+    }
+
+    #[test]
+    fn affinity_plan_is_one_pretraining_and_a_row_per_source() {
+        let e = Experiment::parse(
+            "name = \"a\"\nseed = 2\n[affinity]\ntasks = [\"milk\", \"butter\", \"ketchup\"]\nsource_demos = 5\ntarget_demos = 2\npretrain_epochs = 1\nstep_size = 0.01\n",
+        )
+        .unwrap();
+        let jobs = plan(&e);
+        let ids: Vec<&str> = jobs.iter().map(|j| j.id.as_str()).collect();
+        assert_eq!(
+            ids,
+            [
+                "demos.milk",
+                "demos.butter",
+                "demos.ketchup",
+                "pretrain.all",
+                "affinity.milk",
+                "affinity.butter",
+                "affinity.ketchup"
+            ]
+        );
+        let JobSpec::Affinity(row) = &jobs[5].spec else {
+            panic!("{:?}", jobs[5].spec)
+        };
+        assert_eq!(row.targets.len(), 3);
+        assert_eq!(
+            row.source.dataset,
+            ArtifactRef::Output(JobId::from_parts(&["demos", "butter"]).unwrap())
+        );
+        assert_eq!(row.data, LookaheadData::Sampled { trajectories: 2 });
+        Scheduler::new(SchedulerConfig::default(), jobs).unwrap();
     }
 
     #[test]

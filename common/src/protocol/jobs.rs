@@ -63,6 +63,8 @@ pub enum JobSpec {
     Train(TrainSpec),
     /// Closed-loop rollouts of a checkpoint on one task.
     Evaluate(EvaluateSpec),
+    /// One row of the TAG look-ahead affinity matrix.
+    Affinity(AffinitySpec),
     /// A synthetic job of fixed duration: for the dispatch benchmark and
     /// the orchestrator's tests, which must not wait for real training.
     Sleep(SleepSpec),
@@ -112,6 +114,52 @@ pub struct EvaluateSpec {
     pub seed: u64,
 }
 
+/// Which source data the look-ahead steps on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LookaheadData {
+    /// This many trajectories drawn by the job's seed (the paper: 2).
+    Sampled { trajectories: u32 },
+    /// Every demonstration of the source.
+    Full,
+}
+
+/// The look-ahead's optimiser (fresh state per job).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LookaheadOptimizer {
+    Sgd,
+    Adam,
+}
+
+/// From `checkpoint`, `steps` steps of size `step_size` on `source`, then
+/// every target's loss before and after.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AffinitySpec {
+    pub checkpoint: ArtifactRef,
+    pub source: TrainData,
+    pub targets: Vec<TrainData>,
+    pub data: LookaheadData,
+    pub steps: u32,
+    pub step_size: f64,
+    pub optimizer: LookaheadOptimizer,
+    /// Windows per look-ahead step.
+    pub batch_size: u32,
+    pub seed: u64,
+}
+
+/// One cell of an affinity row.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AffinityEntry {
+    pub target: TaskId,
+    pub loss_before: f64,
+    pub loss_after: f64,
+    /// The paper's `1 - L_after / L_before`.
+    pub paper: f64,
+    /// `(L_before - L_after) / |L_before|`.
+    pub sign_safe: f64,
+}
+
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct SleepSpec {
     /// How long the job takes.
@@ -137,6 +185,10 @@ impl JobSpec {
                 .chain(t.data.iter().map(|d| &d.dataset))
                 .collect(),
             Self::Evaluate(e) => vec![&e.checkpoint],
+            Self::Affinity(a) => std::iter::once(&a.checkpoint)
+                .chain(std::iter::once(&a.source.dataset))
+                .chain(a.targets.iter().map(|t| &t.dataset))
+                .collect(),
             Self::Sleep(s) => s.inputs.iter().collect(),
         }
     }
@@ -151,6 +203,10 @@ impl JobSpec {
                 .chain(t.data.iter_mut().map(|d| &mut d.dataset))
                 .collect(),
             Self::Evaluate(e) => vec![&mut e.checkpoint],
+            Self::Affinity(a) => std::iter::once(&mut a.checkpoint)
+                .chain(std::iter::once(&mut a.source.dataset))
+                .chain(a.targets.iter_mut().map(|t| &mut t.dataset))
+                .collect(),
             Self::Sleep(s) => s.inputs.iter_mut().collect(),
         }
     }
@@ -161,6 +217,7 @@ impl JobSpec {
             Self::Demos(_) => "demos",
             Self::Train(_) => "train",
             Self::Evaluate(_) => "evaluate",
+            Self::Affinity(_) => "affinity",
             Self::Sleep(_) => "sleep",
         }
     }
@@ -198,6 +255,10 @@ pub enum JobOutput {
         trials: u32,
         mean_steps: f64,
     },
+    Affinity {
+        source: TaskId,
+        row: Vec<AffinityEntry>,
+    },
     Sleep {
         artifact: Option<ArtifactHash>,
     },
@@ -209,7 +270,7 @@ impl JobOutput {
         match self {
             Self::Demos { dataset, .. } => Some(dataset),
             Self::Train { checkpoint, .. } => Some(checkpoint),
-            Self::Evaluate { .. } => None,
+            Self::Evaluate { .. } | Self::Affinity { .. } => None,
             Self::Sleep { artifact } => artifact.as_ref(),
         }
     }

@@ -324,3 +324,150 @@ fn rollouts_render_what_an_image_model_reads() {
     let report = evaluate(&model, &cfg, &device, &suite, &suite_config, task, &spec).unwrap();
     assert_eq!(report.lengths, vec![3, 3]);
 }
+
+/// Sum over parameters of the element-wise product of two gradients.
+struct GradDot<'a> {
+    a: &'a burn::optim::GradientsParams,
+    b: &'a burn::optim::GradientsParams,
+    total: f64,
+}
+
+impl burn::module::ModuleVisitor for GradDot<'_> {
+    fn visit_float<const D: usize>(&mut self, param: &burn::module::Param<Tensor<D>>) {
+        if let (Some(x), Some(y)) = (self.a.get::<D>(param.id), self.b.get::<D>(param.id)) {
+            self.total += f64::from(to_vec((x * y).sum()).unwrap()[0]);
+        }
+    }
+}
+
+fn all_window_grads(
+    model: &super::model::BcTransformer,
+    set: &TrainingSet,
+    window: usize,
+    device: &Device,
+) -> burn::optim::GradientsParams {
+    let (input, actions) = batch_input(set, &set.windows(), window, device);
+    let loss = model.forward(input).nll(actions);
+    burn::optim::GradientsParams::from_grads(loss.backward(), model)
+}
+
+#[test]
+fn lookahead_matches_the_hand_computed_first_order_step() {
+    use super::affinity::{
+        LookaheadData, LookaheadOptimizer, LookaheadParams, affinity_row, mean_nll,
+    };
+    // One SGD step of size alpha on the source moves the target's loss by
+    // -alpha * (g_source . g_target) to first order: computed here by hand
+    // from the two gradients, and compared with the look-ahead's L_after.
+    let cfg = tiny();
+    let device = Device::flex();
+    let ad = device.clone().autodiff();
+    let ckpt = Checkpoint::from_model(&init_model(&cfg, 3, &ad), &cfg).unwrap();
+    let source = synthetic_set(2, 6);
+    let target = synthetic_set(3, 5);
+    let model = ckpt.build(&ad).unwrap();
+    let g_source = all_window_grads(&model, &source, cfg.window, &ad);
+    let g_target = all_window_grads(&model, &target, cfg.window, &ad);
+    let mut dot = GradDot {
+        a: &g_source,
+        b: &g_target,
+        total: 0.0,
+    };
+    model.visit(&mut dot);
+    assert!(
+        dot.total.abs() > 1e-6,
+        "gradients are not orthogonal: {}",
+        dot.total
+    );
+    // A step that moves the loss by about 0.01.
+    let alpha = 0.01 / dot.total.abs();
+    let params = LookaheadParams {
+        data: LookaheadData::Full,
+        steps: 1,
+        step_size: alpha,
+        optimizer: LookaheadOptimizer::Sgd,
+        batch: 10_000,
+        seed: 0,
+    };
+    let row = affinity_row(
+        &ckpt,
+        &source,
+        std::slice::from_ref(&target),
+        &params,
+        &device,
+    )
+    .unwrap();
+    let cell = &row[0];
+    let before = mean_nll(&ckpt.build(&device).unwrap(), cfg.window, &target, &device).unwrap();
+    assert!((cell.loss_before - before).abs() < 1e-6);
+    let predicted = cell.loss_before - alpha * dot.total;
+    let moved = cell.loss_before - cell.loss_after;
+    let expected = alpha * dot.total;
+    assert!(
+        (moved - expected).abs() < 0.1 * expected.abs(),
+        "look-ahead moved the loss by {moved}, the first-order prediction is {expected} (L_after {} vs {predicted})",
+        cell.loss_after
+    );
+    // Same inputs, same row; sampled trajectories follow the seed.
+    let again = affinity_row(
+        &ckpt,
+        &source,
+        std::slice::from_ref(&target),
+        &params,
+        &device,
+    )
+    .unwrap();
+    assert_eq!(row, again);
+    let sampled = LookaheadParams {
+        data: LookaheadData::Sampled(1),
+        optimizer: LookaheadOptimizer::Adam,
+        step_size: 1e-3,
+        steps: 2,
+        ..params
+    };
+    let a = affinity_row(
+        &ckpt,
+        &source,
+        std::slice::from_ref(&target),
+        &sampled,
+        &device,
+    )
+    .unwrap();
+    let b = affinity_row(
+        &ckpt,
+        &source,
+        std::slice::from_ref(&target),
+        &sampled,
+        &device,
+    )
+    .unwrap();
+    assert_eq!(a, b);
+    assert!(a[0].loss_after.is_finite());
+}
+
+#[test]
+fn affinity_scores_and_the_sign_of_the_loss() {
+    use super::affinity::AffinityCell;
+    let cell = |before: f64, after: f64| AffinityCell {
+        target: "t".into(),
+        loss_before: before,
+        loss_after: after,
+    };
+    // A helpful source lowers the loss: both scores positive for a positive loss.
+    assert!((cell(2.0, 1.5).paper() - 0.25).abs() < 1e-12);
+    assert!((cell(2.0, 1.5).sign_safe() - 0.25).abs() < 1e-12);
+    // A negative NLL flips the paper's ratio; the sign-safe score does not flip.
+    assert!(cell(-2.0, -2.5).paper() < 0.0);
+    assert!((cell(-2.0, -2.5).sign_safe() - 0.25).abs() < 1e-12);
+}
+
+#[test]
+fn sampled_demos_are_k_distinct_and_follow_the_seed() {
+    use super::affinity::sample_demos;
+    let set = synthetic_set(5, 3);
+    let a = sample_demos(&set, 2, 7);
+    assert_eq!(a.demos.len(), 2);
+    assert_ne!(a.demos[0], a.demos[1]);
+    assert_eq!(a, sample_demos(&set, 2, 7));
+    assert_eq!(sample_demos(&set, 9, 7).demos.len(), 5);
+}

@@ -4,9 +4,11 @@
 use std::sync::Arc;
 
 use ata_common::dataset::DemoDataset;
+use ata_common::ids::TaskId;
 use ata_common::ids::{ArtifactHash, Attempt};
 use ata_common::protocol::jobs::{
-    CurvePoint, DemosSpec, EvaluateSpec, ModelSize, SleepSpec, TrainSpec,
+    AffinityEntry, AffinitySpec, CurvePoint, DemosSpec, EvaluateSpec, LookaheadData,
+    LookaheadOptimizer, ModelSize, SleepSpec, TrainData, TrainSpec,
 };
 use ata_common::protocol::{ArtifactRef, Backend, FailureKind, JobFailure, JobOutput, JobSpec};
 use ata_common::rng::Rng;
@@ -85,6 +87,7 @@ pub fn execute(spec: &JobSpec, ctx: &JobContext<'_>) -> Result<Produced, JobFail
         JobSpec::Demos(d) => demos(d, ctx),
         JobSpec::Train(t) => train_job(t, ctx),
         JobSpec::Evaluate(e) => evaluate_job(e, ctx),
+        JobSpec::Affinity(a) => affinity_job(a, ctx),
         JobSpec::Sleep(s) => sleep(s, ctx),
     }
 }
@@ -152,6 +155,94 @@ fn demos(spec: &DemosSpec, ctx: &JobContext<'_>) -> Result<Produced, JobFailure>
     })
 }
 
+/// A dataset input, hash-checked, with at least the demos the job uses.
+fn load_dataset(ctx: &JobContext<'_>, data: &TrainData) -> Result<DemoDataset, JobFailure> {
+    // Checks the hash, then reads the verified file.
+    input_bytes(ctx.cache, &data.dataset)?;
+    let path = data
+        .dataset
+        .hash()
+        .map(|h| ctx.cache.path(h))
+        .ok_or_else(|| job_error("unresolved dataset input", false))?;
+    let ds = DemoDataset::read(&path).map_err(|e| job_error(chain(&e), false))?;
+    if ds.demos.len() < data.demos as usize {
+        return Err(job_error(
+            format!(
+                "dataset of {} has {} demos, the job asks for {}",
+                ds.manifest.task,
+                ds.demos.len(),
+                data.demos
+            ),
+            false,
+        ));
+    }
+    Ok(ds)
+}
+
+fn affinity_job(spec: &AffinitySpec, ctx: &JobContext<'_>) -> Result<Produced, JobFailure> {
+    use crate::policy::affinity::{self, LookaheadParams};
+    let device = device::device(ctx.backend).map_err(|e| infra_error(chain(&e)))?;
+    let ckpt = Checkpoint::from_bytes(&input_bytes(ctx.cache, &spec.checkpoint)?)
+        .map_err(|e| job_error(chain(&e), false))?;
+    let words = HashedWords {
+        dim: ckpt.model.instruction_dim,
+    };
+    let set_of = |data: &TrainData| -> Result<TrainingSet, JobFailure> {
+        let ds = load_dataset(ctx, data)?;
+        TrainingSet::from_datasets(
+            &[(&ds, Some(data.demos as usize))],
+            &words,
+            ckpt.model.images,
+        )
+        .map_err(|e| job_error(chain(&e), false))
+    };
+    let source = set_of(&spec.source)?;
+    let targets = spec
+        .targets
+        .iter()
+        .map(set_of)
+        .collect::<Result<Vec<_>, _>>()?;
+    let params = LookaheadParams {
+        data: match spec.data {
+            LookaheadData::Sampled { trajectories } => {
+                affinity::LookaheadData::Sampled(trajectories as usize)
+            }
+            LookaheadData::Full => affinity::LookaheadData::Full,
+        },
+        steps: spec.steps as usize,
+        step_size: spec.step_size,
+        optimizer: match spec.optimizer {
+            LookaheadOptimizer::Sgd => affinity::LookaheadOptimizer::Sgd,
+            LookaheadOptimizer::Adam => affinity::LookaheadOptimizer::Adam,
+        },
+        batch: spec.batch_size as usize,
+        seed: spec.seed,
+    };
+    let source_task = source.tasks.first().cloned().unwrap_or_default();
+    let cells = affinity::affinity_row(&ckpt, &source, &targets, &params, &device)
+        .map_err(|e| job_error(chain(&e), true))?;
+    let row: Vec<AffinityEntry> = cells
+        .iter()
+        .map(|c| AffinityEntry {
+            target: TaskId::new(c.target.as_str()),
+            loss_before: c.loss_before,
+            loss_after: c.loss_after,
+            paper: c.paper(),
+            sign_safe: c.sign_safe(),
+        })
+        .collect();
+    for e in &row {
+        tracing::info!(source = %source_task, target = %e.target, before = e.loss_before, after = e.loss_after, paper = e.paper, sign_safe = e.sign_safe, "affinity");
+    }
+    Ok(Produced {
+        output: JobOutput::Affinity {
+            source: TaskId::new(source_task),
+            row,
+        },
+        artifacts: Vec::new(),
+    })
+}
+
 fn model_config(size: ModelSize) -> ModelConfig {
     match size {
         ModelSize::Small => ModelConfig::small(),
@@ -163,26 +254,7 @@ fn train_job(spec: &TrainSpec, ctx: &JobContext<'_>) -> Result<Produced, JobFail
     let device = device::device(ctx.backend).map_err(|e| infra_error(chain(&e)))?;
     let mut datasets = Vec::new();
     for data in &spec.data {
-        // Checks the hash, then reads the verified file.
-        input_bytes(ctx.cache, &data.dataset)?;
-        let path = data
-            .dataset
-            .hash()
-            .map(|h| ctx.cache.path(h))
-            .ok_or_else(|| job_error("unresolved dataset input", false))?;
-        let ds = DemoDataset::read(&path).map_err(|e| job_error(chain(&e), false))?;
-        if ds.demos.len() < data.demos as usize {
-            return Err(job_error(
-                format!(
-                    "dataset of {} has {} demos, the job asks for {}",
-                    ds.manifest.task,
-                    ds.demos.len(),
-                    data.demos
-                ),
-                false,
-            ));
-        }
-        datasets.push((ds, Some(data.demos as usize)));
+        datasets.push((load_dataset(ctx, data)?, Some(data.demos as usize)));
     }
     let mut model = model_config(spec.model);
     let init = match &spec.init {
