@@ -300,8 +300,16 @@ pub fn affinity_table(
             _ => None,
         })
         .collect();
+    let mut rows = rows;
     let first = rows.first()?;
     let targets: Vec<&str> = first.1.iter().map(|e| e.target.as_str()).collect();
+    // Rows in the columns' (the experiment's) order, so the diagonal is one.
+    rows.sort_by_key(|(source, _)| {
+        targets
+            .iter()
+            .position(|t| *t == source.as_str())
+            .unwrap_or(usize::MAX)
+    });
     let width = targets.iter().map(|t| t.len()).max().unwrap_or(0).max(9);
     let mut out = String::new();
     for (title, score) in [

@@ -17,7 +17,7 @@ use crate::sim::{Env, ExpertConfig, ImageObs, SuiteConfig, SuiteModel, Task};
 
 /// The ata worker. Without a command it joins a run: it connects to the
 /// coordinator (`--connect`), pulls jobs, runs them (demonstrations,
-/// training, evaluation) and returns their results. The commands run the
+/// training, evaluation, affinity look-aheads) and returns their results. The commands run the
 /// same work by hand on local files.
 #[derive(Debug, Parser)]
 #[command(name = "ata-worker", version)]
