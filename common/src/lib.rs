@@ -16,6 +16,7 @@ pub mod bus;
 pub mod dataset;
 pub mod foxglove;
 pub mod ids;
+pub mod logging;
 pub mod mcap_io;
 pub mod protocol;
 pub mod rng;

@@ -93,14 +93,7 @@ pub struct StatusArgs {
 /// by default, so that log lines do not tear the status line.
 pub fn init_tracing(args: &Args) {
     let live = matches!(args.command, Command::Run(_)) && std::io::stderr().is_terminal();
-    let default = if live { "warn" } else { "info,zenoh=warn" };
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default));
-    tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr)
-        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
-        .init();
+    ata_common::logging::init(if live { "warn" } else { "info,zenoh=warn" });
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {

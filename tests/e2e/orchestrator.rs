@@ -118,6 +118,38 @@ fn exactly_once(log: &Log) -> BTreeMap<String, JobResult> {
     by_job
 }
 
+/// Runs `experiment` with two local workers as run `run_id`, checks that
+/// stdout says each of `expect`, and returns its log's results by job.
+fn run_locally(
+    dir: &Path,
+    experiment: &Path,
+    run_id: &str,
+    expect: &[&str],
+) -> BTreeMap<String, JobResult> {
+    let out = run(
+        ata()
+            .arg("run")
+            .arg(experiment)
+            .args([
+                "--local",
+                "2",
+                "--worker-threads",
+                "1",
+                "--run-id",
+                run_id,
+                "--out",
+            ])
+            .arg(dir.join("runs")),
+        LIMIT * 3,
+    );
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let stdout = text(&out.stdout);
+    for e in expect {
+        assert!(stdout.contains(e), "{e:?} not in:\n{stdout}");
+    }
+    exactly_once(&read_log(&dir.join(format!("runs/{run_id}/log-000.mcap"))))
+}
+
 fn python_check(path: &Path) {
     let out = run(
         Command::new(test_tool("venv/bin/python"))
@@ -342,35 +374,20 @@ fn a_transfer_experiment_gives_the_same_results_twice() {
         dir.path(),
         "name = \"tiny\"\nseed = 5\n[transfer]\ntasks = [\"milk\", \"butter\"]\nsource_demos = 3\ntarget_demos = 2\npretrain_epochs = 1\nfinetune_epochs = 2\nepoch_eval_trials = 2\neval_trials = 2\n",
     );
-    let mut outputs = Vec::new();
-    for run_id in ["a", "b"] {
-        let out = run(
-            ata()
-                .arg("run")
-                .arg(&exp)
-                .args([
-                    "--local",
-                    "2",
-                    "--worker-threads",
-                    "1",
-                    "--run-id",
-                    run_id,
-                    "--out",
-                ])
-                .arg(dir.path().join("runs")),
-            LIMIT * 3,
-        );
-        assert!(out.status.success(), "{}", text(&out.stderr));
-        let stdout = text(&out.stdout);
-        assert!(stdout.contains("12/12 jobs done"), "{stdout}");
-        assert!(stdout.contains("success after fine-tuning"), "{stdout}");
-        let log = read_log(&dir.path().join(format!("runs/{run_id}/log-000.mcap")));
-        let by_job: BTreeMap<String, String> = exactly_once(&log)
+    let outputs: Vec<BTreeMap<String, String>> = ["a", "b"]
+        .into_iter()
+        .map(|run_id| {
+            run_locally(
+                dir.path(),
+                &exp,
+                run_id,
+                &["12/12 jobs done", "success after fine-tuning"],
+            )
             .into_iter()
             .map(|(job, r)| (job, serde_json::to_string(&r.output).unwrap()))
-            .collect();
-        outputs.push(by_job);
-    }
+            .collect()
+        })
+        .collect();
     // Which worker ran what may differ; every output, checkpoint hashes
     // included, may not.
     assert_eq!(outputs[0], outputs[1]);
@@ -422,30 +439,7 @@ fn an_affinity_experiment_gives_a_row_per_source_and_the_same_rows_twice() {
     );
     let mut rows = Vec::new();
     for run_id in ["a", "b"] {
-        let out = run(
-            ata()
-                .arg("run")
-                .arg(&exp)
-                .args([
-                    "--local",
-                    "2",
-                    "--worker-threads",
-                    "1",
-                    "--run-id",
-                    run_id,
-                    "--out",
-                ])
-                .arg(dir.path().join("runs")),
-            LIMIT * 3,
-        );
-        assert!(out.status.success(), "{}", text(&out.stderr));
-        let stdout = text(&out.stdout);
-        assert!(
-            stdout.contains("5/5 jobs done") && stdout.contains("sign-safe"),
-            "{stdout}"
-        );
-        let log = read_log(&dir.path().join(format!("runs/{run_id}/log-000.mcap")));
-        let results = exactly_once(&log);
+        let results = run_locally(dir.path(), &exp, run_id, &["5/5 jobs done", "sign-safe"]);
         let mut by_source = BTreeMap::new();
         for source in ["milk", "butter"] {
             let output = &results[&format!("affinity.{source}")].output;

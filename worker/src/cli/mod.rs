@@ -121,13 +121,7 @@ pub enum BenchCommand {
 
 /// Installs the `RUST_LOG`-filtered tracing subscriber on stderr.
 pub fn init_tracing() {
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
-    tracing_subscriber::fmt()
-        .with_env_filter(filter)
-        .with_writer(std::io::stderr)
-        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
-        .init();
+    ata_common::logging::init("info,zenoh=warn");
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
