@@ -256,7 +256,7 @@ pub fn transfer_table(
     }
     let width = targets.iter().map(String::len).max().unwrap_or(0).max(9);
     let mut out = format!(
-        "success after fine-tuning (rows: pre-trained on; columns: target)\n{:<18}",
+        "success of the final evaluations (rows: the arm, e.g. the pre-training source; columns: target)\n{:<18}",
         ""
     );
     for t in &targets {

@@ -57,6 +57,49 @@ pub struct ExperimentConfig {
     pub transfer: Option<TransferConfig>,
     /// The TAG look-ahead affinity between every pair of tasks.
     pub affinity: Option<AffinityConfig>,
+    /// Learning from scratch with several demo counts (the paper's table 1).
+    pub lfs_demos: Option<LfsDemosConfig>,
+    /// Pre-training on every other task, then fine-tuning (table 2).
+    pub multitask_complement: Option<ComplementConfig>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LfsDemosConfig {
+    pub tasks: Vec<String>,
+    /// Demo counts to train on (the paper: 5, 10, 25, 50).
+    pub demos: Vec<u32>,
+    pub epochs: u32,
+    /// Rollouts after every epoch (best epoch kept); 0 keeps the last.
+    pub epoch_eval_trials: u32,
+    pub eval_trials: u32,
+    #[serde(default = "default_model")]
+    pub model: ModelSize,
+    #[serde(default = "default_batch")]
+    pub batch_size: u32,
+    #[serde(default = "default_lr")]
+    pub lr: f64,
+    pub backend: Option<Backend>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ComplementConfig {
+    /// Each task is a target once; its complement is every other one.
+    pub tasks: Vec<String>,
+    pub source_demos: u32,
+    pub target_demos: u32,
+    pub pretrain_epochs: u32,
+    pub finetune_epochs: u32,
+    pub epoch_eval_trials: u32,
+    pub eval_trials: u32,
+    #[serde(default = "default_model")]
+    pub model: ModelSize,
+    #[serde(default = "default_batch")]
+    pub batch_size: u32,
+    #[serde(default = "default_lr")]
+    pub lr: f64,
+    pub backend: Option<Backend>,
 }
 
 /// Scheduler knobs (defaults in [`SchedulerConfig`]).
@@ -175,6 +218,8 @@ pub enum ExperimentKind {
     Synthetic(SyntheticConfig),
     Transfer(TransferConfig),
     Affinity(AffinityConfig),
+    LfsDemos(LfsDemosConfig),
+    MultitaskComplement(ComplementConfig),
 }
 
 /// A checked experiment and its file's text (kept verbatim in the run log).
@@ -262,6 +307,10 @@ impl ExperimentConfig {
             self.synthetic.as_ref().map(|_| "synthetic"),
             self.transfer.as_ref().map(|_| "transfer"),
             self.affinity.as_ref().map(|_| "affinity"),
+            self.lfs_demos.as_ref().map(|_| "lfs_demos"),
+            self.multitask_complement
+                .as_ref()
+                .map(|_| "multitask_complement"),
         ]
         .into_iter()
         .flatten()
@@ -314,10 +363,61 @@ impl ExperimentConfig {
             }
             return Ok(ExperimentKind::Affinity(a.clone()));
         }
+        if let Some(l) = &self.lfs_demos {
+            check_tasks("lfs_demos.tasks", &l.tasks)?;
+            if l.demos.is_empty() || l.demos.contains(&0) {
+                return Err(invalid(
+                    "lfs_demos.demos",
+                    "needs demo counts of at least 1",
+                ));
+            }
+            for (field, value) in [
+                ("lfs_demos.epochs", l.epochs),
+                ("lfs_demos.eval_trials", l.eval_trials),
+                ("lfs_demos.batch_size", l.batch_size),
+            ] {
+                if value == 0 {
+                    return Err(invalid(field, "must be at least 1"));
+                }
+            }
+            check_rate("lfs_demos.lr", l.lr)?;
+            return Ok(ExperimentKind::LfsDemos(l.clone()));
+        }
+        if let Some(c) = &self.multitask_complement {
+            check_tasks("multitask_complement.tasks", &c.tasks)?;
+            if c.tasks.len() < 2 {
+                return Err(invalid(
+                    "multitask_complement.tasks",
+                    "needs at least two tasks (a target and its complement)",
+                ));
+            }
+            for (field, value) in [
+                ("multitask_complement.source_demos", c.source_demos),
+                ("multitask_complement.target_demos", c.target_demos),
+                ("multitask_complement.pretrain_epochs", c.pretrain_epochs),
+                ("multitask_complement.finetune_epochs", c.finetune_epochs),
+                ("multitask_complement.eval_trials", c.eval_trials),
+                ("multitask_complement.batch_size", c.batch_size),
+            ] {
+                if value == 0 {
+                    return Err(invalid(field, "must be at least 1"));
+                }
+            }
+            check_rate("multitask_complement.lr", c.lr)?;
+            return Ok(ExperimentKind::MultitaskComplement(c.clone()));
+        }
         Err(invalid(
             "synthetic",
-            "the file names no experiment kind: add a [synthetic], [transfer] or [affinity] section",
+            "the file names no experiment kind: add a [synthetic], [transfer], [affinity], [lfs_demos] or [multitask_complement] section",
         ))
+    }
+}
+
+fn check_rate(field: &'static str, value: f64) -> Result<(), ExperimentError> {
+    if value.is_finite() && value > 0.0 {
+        Ok(())
+    } else {
+        Err(invalid(field, format!("{value} is not a positive rate")))
     }
 }
 
@@ -429,6 +529,22 @@ step_size = 0.01
     }
 
     #[test]
+    fn every_shipped_experiment_file_is_valid() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../experiments");
+        let mut checked = 0;
+        for entry in std::fs::read_dir(&dir).unwrap() {
+            let path = entry.unwrap().path();
+            if path.extension().is_some_and(|e| e == "toml") {
+                let e = Experiment::read(&path)
+                    .unwrap_or_else(|err| panic!("{}: {err}", path.display()));
+                assert!(!crate::plan::plan(&e).is_empty());
+                checked += 1;
+            }
+        }
+        assert!(checked >= 5, "{checked} experiment files");
+    }
+
+    #[test]
     fn bad_input_names_the_field() {
         let unknown_field = TRANSFER.replace("eval_trials = 2", "eval_trials = 2\nrollouts = 3");
         assert!(error_of(&unknown_field).contains("rollouts"));
@@ -443,7 +559,8 @@ step_size = 0.01
         let bad_name = TRANSFER.replace("name = \"t\"", "name = \"a/b\"");
         assert!(error_of(&bad_name).starts_with("name:"));
         assert!(
-            error_of("name = \"x\"\nseed = 1\n").contains("[synthetic], [transfer] or [affinity]")
+            error_of("name = \"x\"\nseed = 1\n")
+                .contains("[affinity], [lfs_demos] or [multitask_complement]")
         );
         let wrong_type = TRANSFER.replace("seed = 1", "seed = \"one\"");
         assert!(error_of(&wrong_type).contains("seed"));

@@ -10,7 +10,8 @@ use ata_common::protocol::{ArtifactRef, JobSpec};
 use ata_common::seed::derive_seed;
 
 use crate::experiment::{
-    AffinityConfig, Experiment, ExperimentKind, SyntheticConfig, TransferConfig,
+    AffinityConfig, ComplementConfig, Experiment, ExperimentKind, LfsDemosConfig, SyntheticConfig,
+    TransferConfig,
 };
 use crate::scheduler::{Needs, PlannedJob};
 
@@ -21,7 +22,134 @@ pub fn plan(experiment: &Experiment) -> Vec<PlannedJob> {
         ExperimentKind::Synthetic(s) => synthetic(s, seed),
         ExperimentKind::Transfer(t) => transfer(t, seed),
         ExperimentKind::Affinity(a) => affinity(a, seed),
+        ExperimentKind::LfsDemos(l) => lfs_demos(l, seed),
+        ExperimentKind::MultitaskComplement(c) => complement(c, seed),
     }
+}
+
+/// Train from scratch on each task's first N demos, for every N, then
+/// evaluate: `train.lfs-N.TASK`, `eval.lfs-N.TASK`.
+fn lfs_demos(l: &LfsDemosConfig, seed: u64) -> Vec<PlannedJob> {
+    let needs = Needs {
+        backend: l.backend,
+        slots: 1,
+    };
+    let most = l.demos.iter().copied().max().unwrap_or(1);
+    let mut jobs = demos_jobs(&l.tasks, most, seed);
+    for task in &l.tasks {
+        let demos = job_id(&["demos", task]);
+        for &n in &l.demos {
+            let label = format!("lfs-{n}");
+            let train = job_id(&["train", &label, task]);
+            jobs.push(PlannedJob {
+                id: train.clone(),
+                spec: JobSpec::Train(TrainSpec {
+                    init: None,
+                    data: vec![TrainData {
+                        dataset: ArtifactRef::Output(demos.clone()),
+                        demos: n,
+                    }],
+                    model: l.model,
+                    epochs: l.epochs,
+                    batch_size: l.batch_size,
+                    lr: l.lr,
+                    seed: derive_seed(seed, &["train", &label, task]),
+                    epoch_eval: (l.epoch_eval_trials > 0).then(|| EpochEvalSpec {
+                        task: TaskId::new(task.as_str()),
+                        trials: l.epoch_eval_trials,
+                        seed: derive_seed(seed, &["select", &label, task]),
+                    }),
+                }),
+                deps: vec![demos.clone()],
+                needs,
+            });
+            jobs.push(evaluate_job(&label, task, &train, l.eval_trials, seed));
+        }
+    }
+    jobs
+}
+
+/// `eval.LABEL.TASK`: the final rollouts of `checkpoint` on `task`, seeded
+/// by the task alone so every arm of an experiment meets the same episodes.
+fn evaluate_job(label: &str, task: &str, checkpoint: &JobId, trials: u32, seed: u64) -> PlannedJob {
+    PlannedJob {
+        id: job_id(&["eval", label, task]),
+        spec: JobSpec::Evaluate(EvaluateSpec {
+            checkpoint: ArtifactRef::Output(checkpoint.clone()),
+            task: TaskId::new(task),
+            trials,
+            seed: derive_seed(seed, &["eval", task]),
+        }),
+        deps: vec![checkpoint.clone()],
+        needs: Needs::default(),
+    }
+}
+
+/// For each target: pre-train on every other task, fine-tune on the
+/// target, evaluate: `pretrain.not-T`, `finetune.not-T.T`, `eval.not-T.T`.
+fn complement(c: &ComplementConfig, seed: u64) -> Vec<PlannedJob> {
+    let needs = Needs {
+        backend: c.backend,
+        slots: 1,
+    };
+    let mut jobs = demos_jobs(&c.tasks, c.source_demos.max(c.target_demos), seed);
+    for target in &c.tasks {
+        let label = format!("not-{target}");
+        let others: Vec<JobId> = c
+            .tasks
+            .iter()
+            .filter(|t| *t != target)
+            .map(|t| job_id(&["demos", t]))
+            .collect();
+        let pre = job_id(&["pretrain", &label]);
+        jobs.push(PlannedJob {
+            id: pre.clone(),
+            spec: JobSpec::Train(TrainSpec {
+                init: None,
+                data: others
+                    .iter()
+                    .map(|d| TrainData {
+                        dataset: ArtifactRef::Output(d.clone()),
+                        demos: c.source_demos,
+                    })
+                    .collect(),
+                model: c.model,
+                epochs: c.pretrain_epochs,
+                batch_size: c.batch_size,
+                lr: c.lr,
+                seed: derive_seed(seed, &["pretrain", &label]),
+                epoch_eval: None,
+            }),
+            deps: others,
+            needs,
+        });
+        let demos = job_id(&["demos", target]);
+        let finetune = job_id(&["finetune", &label, target]);
+        jobs.push(PlannedJob {
+            id: finetune.clone(),
+            spec: JobSpec::Train(TrainSpec {
+                init: Some(ArtifactRef::Output(pre.clone())),
+                data: vec![TrainData {
+                    dataset: ArtifactRef::Output(demos.clone()),
+                    demos: c.target_demos,
+                }],
+                model: c.model,
+                epochs: c.finetune_epochs,
+                batch_size: c.batch_size,
+                lr: c.lr,
+                seed: derive_seed(seed, &["finetune", &label, target]),
+                epoch_eval: (c.epoch_eval_trials > 0).then(|| EpochEvalSpec {
+                    task: TaskId::new(target.as_str()),
+                    trials: c.epoch_eval_trials,
+                    seed: derive_seed(seed, &["select", &label, target]),
+                }),
+            }),
+            deps: vec![pre, demos],
+            needs,
+        });
+        jobs.push(evaluate_job(&label, target, &finetune, c.eval_trials, seed));
+    }
+    jobs
 }
 
 fn demos_jobs(tasks: &[String], count: u32, seed: u64) -> Vec<PlannedJob> {
@@ -299,6 +427,61 @@ mod tests {
         );
         assert_eq!(row.data, LookaheadData::Sampled { trajectories: 2 });
         Scheduler::new(SchedulerConfig::default(), jobs).unwrap();
+    }
+
+    #[test]
+    fn lfs_and_complement_plans() {
+        let lfs = Experiment::parse(
+            "name = \"l\"\nseed = 1\n[lfs_demos]\ntasks = [\"milk\", \"butter\"]\ndemos = [5, 10, 25, 50]\nepochs = 2\nepoch_eval_trials = 0\neval_trials = 5\n",
+        )
+        .unwrap();
+        let jobs = plan(&lfs);
+        // 2 datasets of 50 demos, then (train, eval) for 2 tasks x 4 counts.
+        assert_eq!(jobs.len(), 2 + 2 * 4 * 2);
+        let JobSpec::Demos(d) = &jobs[0].spec else {
+            panic!()
+        };
+        assert_eq!(d.count, 50);
+        let train = jobs
+            .iter()
+            .find(|j| j.id.as_str() == "train.lfs-10.butter")
+            .unwrap();
+        let JobSpec::Train(t) = &train.spec else {
+            panic!()
+        };
+        assert_eq!((t.init.is_none(), t.data[0].demos), (true, 10));
+        Scheduler::new(SchedulerConfig::default(), jobs).unwrap();
+
+        let comp = Experiment::parse(
+            "name = \"c\"\nseed = 1\n[multitask_complement]\ntasks = [\"milk\", \"butter\", \"ketchup\"]\nsource_demos = 50\ntarget_demos = 50\npretrain_epochs = 2\nfinetune_epochs = 1\nepoch_eval_trials = 0\neval_trials = 5\n",
+        )
+        .unwrap();
+        let jobs = plan(&comp);
+        assert_eq!(jobs.len(), 3 + 3 * 3);
+        let pre = jobs
+            .iter()
+            .find(|j| j.id.as_str() == "pretrain.not-milk")
+            .unwrap();
+        let deps: Vec<&str> = pre.deps.iter().map(JobId::as_str).collect();
+        assert_eq!(
+            deps,
+            ["demos.butter", "demos.ketchup"],
+            "the complement, not the target"
+        );
+        let ft = jobs
+            .iter()
+            .find(|j| j.id.as_str() == "finetune.not-milk.milk")
+            .unwrap();
+        let deps: Vec<&str> = ft.deps.iter().map(JobId::as_str).collect();
+        assert_eq!(deps, ["pretrain.not-milk", "demos.milk"]);
+        Scheduler::new(SchedulerConfig::default(), jobs).unwrap();
+        let one = "name = \"c\"\nseed = 1\n[multitask_complement]\ntasks = [\"milk\"]\nsource_demos = 5\ntarget_demos = 5\npretrain_epochs = 1\nfinetune_epochs = 1\nepoch_eval_trials = 0\neval_trials = 5\n";
+        assert!(
+            Experiment::parse(one)
+                .unwrap_err()
+                .to_string()
+                .contains("at least two tasks")
+        );
     }
 
     #[test]

@@ -381,7 +381,7 @@ fn a_transfer_experiment_gives_the_same_results_twice() {
                 dir.path(),
                 &exp,
                 run_id,
-                &["12/12 jobs done", "success after fine-tuning"],
+                &["12/12 jobs done", "success of the final evaluations"],
             )
             .into_iter()
             .map(|(job, r)| (job, serde_json::to_string(&r.output).unwrap()))
