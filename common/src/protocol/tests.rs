@@ -76,3 +76,35 @@ fn garbage_is_an_error_not_a_panic() {
     let bytes = encode(&LeaseReply::Done, &[]);
     assert!(decode::<Hello>(&bytes).is_err());
 }
+
+/// Random bytes and single-byte mutations of real messages: every decode
+/// returns (an error or a value), none panics. Seeded, so a failure repeats.
+#[test]
+fn random_and_mutated_messages_never_panic() {
+    use crate::rng::Rng;
+    let mut rng = Rng::new(0x5eed);
+    let valid = [
+        encode(&hello(), &[]),
+        encode(&LeaseReply::Wait { retry_ms: 5 }, &[]),
+        encode(&ReportAck::Recorded, b"tail"),
+    ];
+    for case in 0..20_000u32 {
+        let bytes: Vec<u8> = if case % 2 == 0 {
+            let len = rng.below(64);
+            (0..len).map(|_| rng.below(256) as u8).collect()
+        } else {
+            let mut b = valid[rng.below(valid.len())].clone();
+            let i = rng.below(b.len());
+            b[i] = rng.below(256) as u8;
+            if rng.below(4) == 0 {
+                b.truncate(rng.below(b.len() + 1));
+            }
+            b
+        };
+        let _ = decode::<Hello>(&bytes);
+        let _ = decode::<LeaseReply>(&bytes);
+        let _ = decode::<Report>(&bytes);
+        let _ = decode::<Upload>(&bytes);
+        let _ = version_of(&bytes);
+    }
+}
