@@ -463,3 +463,96 @@ fn an_affinity_experiment_gives_a_row_per_source_and_the_same_rows_twice() {
     }
     assert_eq!(rows[0], rows[1]);
 }
+
+#[test]
+fn mutual_tls_lets_certified_workers_in_and_keeps_others_out() {
+    let dir = tempfile::tempdir().unwrap();
+    let root = workspace_root();
+    // The shipped configs name certificates under deploy/certs, relative to
+    // where the processes start: make them there with the shipped script.
+    let out = run(
+        Command::new("bash")
+            .arg(root.join("deploy/make-certs.sh"))
+            .arg(dir.path().join("deploy/certs")),
+        LIMIT,
+    );
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let exp = write_experiment(
+        dir.path(),
+        "name = \"tls\"\nseed = 0\n[synthetic]\nsources = 2\ntargets = 2\npretrain_ms = 50\nfinetune_ms = 20\nartifact_bytes = 100000\n",
+    );
+    let mut coord = Proc::spawn(
+        ata()
+            .current_dir(dir.path())
+            .arg("run")
+            .arg(&exp)
+            .arg("--zenoh-config")
+            .arg(root.join("deploy/tls/coordinator.json5"))
+            .args([
+                "--listen",
+                "tls/127.0.0.1:0",
+                "--run-id",
+                "tls",
+                "--out",
+                "runs",
+            ]),
+        dir.path().join("coordinator.log"),
+    );
+    let bus = dir.path().join("runs/tls/bus.json");
+    wait_for_file(&bus, LIMIT);
+    coord.wait_for_output("coordinator listening", LIMIT);
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&bus).unwrap()).unwrap();
+    let endpoint = v["endpoints"][0].as_str().unwrap().to_owned();
+    assert!(endpoint.starts_with("tls/"), "{endpoint}");
+
+    let tls_worker = |id: &str, config: &Path| {
+        Proc::spawn(
+            Command::new(binary("ata-worker"))
+                .current_dir(dir.path())
+                .args([
+                    "--threads",
+                    "1",
+                    "--run",
+                    "tls",
+                    "--id",
+                    id,
+                    "--connect",
+                    &endpoint,
+                    "--zenoh-config",
+                ])
+                .arg(config)
+                .arg("--cache")
+                .arg(dir.path().join(format!("cache-{id}"))),
+            dir.path().join(format!("{id}.log")),
+        )
+    };
+    // Without a client certificate the TLS handshake is refused: the
+    // worker never gets to say hello.
+    let shipped = std::fs::read_to_string(root.join("deploy/tls/worker.json5")).unwrap();
+    let no_cert = dir.path().join("no-cert.json5");
+    std::fs::write(
+        &no_cert,
+        shipped
+            .lines()
+            .filter(|l| !l.contains("connect_private_key") && !l.contains("connect_certificate"))
+            .collect::<Vec<_>>()
+            .join("\n"),
+    )
+    .unwrap();
+    let mut stranger = tls_worker("stranger", &no_cert);
+    std::thread::sleep(Duration::from_secs(3));
+    assert!(
+        !coord.output().contains("worker=stranger"),
+        "{}",
+        coord.output()
+    );
+    stranger.signal("KILL");
+    stranger.wait(LIMIT);
+
+    let _member = tls_worker("member", &root.join("deploy/tls/worker.json5"));
+    assert!(coord.wait(LIMIT).success(), "{}", coord.output());
+    let log = read_log(&dir.path().join("runs/tls/log-000.mcap"));
+    let results = exactly_once(&log);
+    assert!(results.values().all(|r| r.worker.as_str() == "member"));
+}
