@@ -2,7 +2,8 @@
 # Tools the end-to-end tests use to check our files with other people's
 # readers: the `mcap` and `jsonschema` Python packages in .deps/venv, and
 # Foxglove's official SceneUpdate and CompressedImage JSON schemas from npm's
-# @foxglove/schemas; and Mesa's EGL for rendering image observations.
+# @foxglove/schemas; Mesa's EGL for rendering image observations; openssl
+# for the TLS test's certificates.
 # Idempotent.
 set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
@@ -15,17 +16,25 @@ if [ ! -f "$stamp" ]; then
   "$venv/bin/pip" install --quiet --disable-pip-version-check mcap==1.6.0 jsonschema==4.26.0
   touch "$stamp"
 fi
+# Debian packages the tests need, installed with apt-get when missing.
+apt_install() {
+  if command -v apt-get >/dev/null; then
+    echo "installing $* for the tests" >&2
+    sudo_=""; [ "$(id -u)" = 0 ] || sudo_="sudo"
+    $sudo_ apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive $sudo_ apt-get install -y -qq "$@" >/dev/null
+  else
+    echo "warning: $* missing and no apt-get: some tests will fail; install them" >&2
+  fi
+}
 # Offscreen rendering of image observations needs an EGL driver: Mesa's
 # software renderer where there is no GPU.
 if ! ldconfig -p | grep -q 'libEGL_mesa.so.0'; then
-  if command -v apt-get >/dev/null; then
-    echo "installing Mesa's EGL (libegl1 libegl-mesa0 libgl1-mesa-dri) for offscreen rendering" >&2
-    sudo_=""; [ "$(id -u)" = 0 ] || sudo_="sudo"
-    $sudo_ apt-get update -qq
-    DEBIAN_FRONTEND=noninteractive $sudo_ apt-get install -y -qq libegl1 libegl-mesa0 libgl1-mesa-dri >/dev/null
-  else
-    echo "warning: no Mesa EGL found and no apt-get: image tests will fail; install libEGL and a Mesa EGL driver" >&2
-  fi
+  apt_install libegl1 libegl-mesa0 libgl1-mesa-dri
+fi
+# The mutual-TLS test makes its certificates with deploy/make-certs.sh.
+if ! command -v openssl >/dev/null; then
+  apt_install openssl
 fi
 schemas="$deps/foxglove-schemas"
 if [ ! -f "$schemas/CompressedImage.json" ]; then
