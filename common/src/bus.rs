@@ -110,25 +110,19 @@ fn default_config(role: Role) -> Result<zenoh::Config, BusError> {
                 json_list(&[DEFAULT_ENDPOINT]),
             )?;
         }
-        Role::Worker => {
+        Role::Worker | Role::Probe => {
             set(&mut config, "mode", "\"client\"".into())?;
             set(
                 &mut config,
                 "connect/endpoints",
                 json_list(&[DEFAULT_ENDPOINT]),
             )?;
-            // Wait for the coordinator forever, and come back after it
-            // restarts: the session retries in the background.
-            set(&mut config, "connect/timeout_ms", "-1".into())?;
-            set(&mut config, "connect/exit_on_failure", "false".into())?;
-        }
-        Role::Probe => {
-            set(&mut config, "mode", "\"client\"".into())?;
-            set(
-                &mut config,
-                "connect/endpoints",
-                json_list(&[DEFAULT_ENDPOINT]),
-            )?;
+            if role == Role::Worker {
+                // Wait for the coordinator forever, and come back after it
+                // restarts: the session retries in the background.
+                set(&mut config, "connect/timeout_ms", "-1".into())?;
+                set(&mut config, "connect/exit_on_failure", "false".into())?;
+            }
         }
     }
     Ok(config)

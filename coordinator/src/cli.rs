@@ -254,27 +254,43 @@ pub fn transfer_table(
     if cells.is_empty() {
         return None;
     }
-    let width = targets.iter().map(String::len).max().unwrap_or(0).max(9);
-    let mut out = format!(
-        "success of the final evaluations (rows: the arm, e.g. the pre-training source; columns: target)\n{:<18}",
-        ""
-    );
-    for t in &targets {
-        out.push_str(&format!(" {t:>width$}"));
+    let rows: Vec<&str> = sources.iter().map(String::as_str).collect();
+    let cols: Vec<&str> = targets.iter().map(String::as_str).collect();
+    Some(matrix(
+        "success of the final evaluations (rows: the arm, e.g. the pre-training source; columns: target)",
+        &rows,
+        &cols,
+        |r, c| {
+            cells
+                .get(&(rows[r].to_owned(), cols[c].to_owned()))
+                .map(|(k, n)| format!("{k}/{n}"))
+                .unwrap_or_else(|| "-".into())
+        },
+    ))
+}
+
+/// A titled text matrix: row labels in 18 columns, each cell right-aligned
+/// to the widest column name (at least 9).
+fn matrix(
+    title: &str,
+    rows: &[&str],
+    cols: &[&str],
+    cell: impl Fn(usize, usize) -> String,
+) -> String {
+    let width = cols.iter().map(|c| c.len()).max().unwrap_or(0).max(9);
+    let mut out = format!("{title}\n{:<18}", "");
+    for c in cols {
+        out.push_str(&format!(" {c:>width$}"));
     }
     out.push('\n');
-    for s in &sources {
-        out.push_str(&format!("{s:<18}"));
-        for t in &targets {
-            let cell = cells
-                .get(&(s.clone(), t.clone()))
-                .map(|(k, n)| format!("{k}/{n}"))
-                .unwrap_or_else(|| "-".into());
-            out.push_str(&format!(" {cell:>width$}"));
+    for (r, label) in rows.iter().enumerate() {
+        out.push_str(&format!("{label:<18}"));
+        for c in 0..cols.len() {
+            out.push_str(&format!(" {:>width$}", cell(r, c)));
         }
         out.push('\n');
     }
-    Some(out)
+    out
 }
 
 /// The rows of `affinity.SOURCE` jobs as two matrices (sources as rows):
@@ -283,10 +299,8 @@ pub fn affinity_table(
     outputs: &std::collections::BTreeMap<ata_common::ids::JobId, ata_common::protocol::JobOutput>,
 ) -> Option<String> {
     use ata_common::protocol::JobOutput;
-    let rows: Vec<(
-        &ata_common::ids::TaskId,
-        &Vec<ata_common::protocol::jobs::AffinityEntry>,
-    )> = outputs
+    use ata_common::protocol::jobs::AffinityEntry;
+    let rows: Vec<(&ata_common::ids::TaskId, &Vec<AffinityEntry>)> = outputs
         .values()
         .filter_map(|o| match o {
             JobOutput::Affinity { source, row } => Some((source, row)),
@@ -303,28 +317,28 @@ pub fn affinity_table(
             .position(|t| *t == source.as_str())
             .unwrap_or(usize::MAX)
     });
-    let width = targets.iter().map(|t| t.len()).max().unwrap_or(0).max(9);
+    let labels: Vec<&str> = rows.iter().map(|(source, _)| source.as_str()).collect();
+    type Score = fn(&AffinityEntry) -> f64;
+    let scores: [(&str, Score); 2] = [
+        ("affinity, the paper's 1 - L_after/L_before", |e| e.paper),
+        ("affinity, sign-safe (L_before - L_after)/|L_before|", |e| {
+            e.sign_safe
+        }),
+    ];
     let mut out = String::new();
-    for (title, score) in [
-        ("affinity, the paper's 1 - L_after/L_before", 0),
-        ("affinity, sign-safe (L_before - L_after)/|L_before|", 1),
-    ] {
-        out.push_str(&format!(
-            "{title} (rows: look-ahead on; columns: target)\n{:<18}",
-            ""
+    for (title, score) in scores {
+        out.push_str(&matrix(
+            &format!("{title} (rows: look-ahead on; columns: target)"),
+            &labels,
+            &targets,
+            |r, c| {
+                rows[r]
+                    .1
+                    .get(c)
+                    .map(|e| format!("{:.5}", score(e)))
+                    .unwrap_or_else(|| "-".into())
+            },
         ));
-        for t in &targets {
-            out.push_str(&format!(" {t:>width$}"));
-        }
-        out.push('\n');
-        for (source, row) in &rows {
-            out.push_str(&format!("{:<18}", source.as_str()));
-            for e in row.iter() {
-                let v = if score == 0 { e.paper } else { e.sign_safe };
-                out.push_str(&format!(" {v:>width$.5}"));
-            }
-            out.push('\n');
-        }
     }
     Some(out)
 }

@@ -336,17 +336,13 @@ impl ExperimentConfig {
         }
         if let Some(a) = &self.affinity {
             check_tasks("affinity.tasks", &a.tasks)?;
-            for (field, value) in [
+            at_least_one(&[
                 ("affinity.source_demos", a.source_demos),
                 ("affinity.target_demos", a.target_demos),
                 ("affinity.pretrain_epochs", a.pretrain_epochs),
                 ("affinity.steps", a.steps),
                 ("affinity.batch_size", a.batch_size),
-            ] {
-                if value == 0 {
-                    return Err(invalid(field, "must be at least 1"));
-                }
-            }
+            ])?;
             if a.trajectories > a.source_demos {
                 return Err(invalid(
                     "affinity.trajectories",
@@ -356,11 +352,8 @@ impl ExperimentConfig {
                     ),
                 ));
             }
-            for (field, value) in [("affinity.step_size", a.step_size), ("affinity.lr", a.lr)] {
-                if !(value.is_finite() && value > 0.0) {
-                    return Err(invalid(field, format!("{value} is not a positive rate")));
-                }
-            }
+            check_rate("affinity.step_size", a.step_size)?;
+            check_rate("affinity.lr", a.lr)?;
             return Ok(ExperimentKind::Affinity(a.clone()));
         }
         if let Some(l) = &self.lfs_demos {
@@ -371,15 +364,11 @@ impl ExperimentConfig {
                     "needs demo counts of at least 1",
                 ));
             }
-            for (field, value) in [
+            at_least_one(&[
                 ("lfs_demos.epochs", l.epochs),
                 ("lfs_demos.eval_trials", l.eval_trials),
                 ("lfs_demos.batch_size", l.batch_size),
-            ] {
-                if value == 0 {
-                    return Err(invalid(field, "must be at least 1"));
-                }
-            }
+            ])?;
             check_rate("lfs_demos.lr", l.lr)?;
             return Ok(ExperimentKind::LfsDemos(l.clone()));
         }
@@ -391,18 +380,14 @@ impl ExperimentConfig {
                     "needs at least two tasks (a target and its complement)",
                 ));
             }
-            for (field, value) in [
+            at_least_one(&[
                 ("multitask_complement.source_demos", c.source_demos),
                 ("multitask_complement.target_demos", c.target_demos),
                 ("multitask_complement.pretrain_epochs", c.pretrain_epochs),
                 ("multitask_complement.finetune_epochs", c.finetune_epochs),
                 ("multitask_complement.eval_trials", c.eval_trials),
                 ("multitask_complement.batch_size", c.batch_size),
-            ] {
-                if value == 0 {
-                    return Err(invalid(field, "must be at least 1"));
-                }
-            }
+            ])?;
             check_rate("multitask_complement.lr", c.lr)?;
             return Ok(ExperimentKind::MultitaskComplement(c.clone()));
         }
@@ -410,6 +395,14 @@ impl ExperimentConfig {
             "synthetic",
             "the file names no experiment kind: add a [synthetic], [transfer], [affinity], [lfs_demos] or [multitask_complement] section",
         ))
+    }
+}
+
+/// Every `(field, value)` must be at least 1.
+fn at_least_one(fields: &[(&'static str, u32)]) -> Result<(), ExperimentError> {
+    match fields.iter().find(|(_, value)| *value == 0) {
+        Some((field, _)) => Err(invalid(field, "must be at least 1")),
+        None => Ok(()),
     }
 }
 
@@ -444,25 +437,15 @@ fn check_tasks(field: &'static str, tasks: &[String]) -> Result<(), ExperimentEr
 
 fn check_transfer(t: &TransferConfig) -> Result<(), ExperimentError> {
     check_tasks("transfer.tasks", &t.tasks)?;
-    for (field, value) in [
+    at_least_one(&[
         ("transfer.source_demos", t.source_demos),
         ("transfer.target_demos", t.target_demos),
         ("transfer.pretrain_epochs", t.pretrain_epochs),
         ("transfer.finetune_epochs", t.finetune_epochs),
         ("transfer.eval_trials", t.eval_trials),
         ("transfer.batch_size", t.batch_size),
-    ] {
-        if value == 0 {
-            return Err(invalid(field, "must be at least 1"));
-        }
-    }
-    if !(t.lr.is_finite() && t.lr > 0.0) {
-        return Err(invalid(
-            "transfer.lr",
-            format!("{} is not a positive rate", t.lr),
-        ));
-    }
-    Ok(())
+    ])?;
+    check_rate("transfer.lr", t.lr)
 }
 
 #[cfg(test)]

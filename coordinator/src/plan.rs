@@ -3,8 +3,8 @@
 
 use ata_common::ids::{JobId, TaskId};
 use ata_common::protocol::jobs::{
-    AffinitySpec, DemosSpec, EpochEvalSpec, EvaluateSpec, LookaheadData, SleepSpec, TrainData,
-    TrainSpec,
+    AffinitySpec, DemosSpec, EpochEvalSpec, EvaluateSpec, LookaheadData, ModelSize, SleepSpec,
+    TrainData, TrainSpec,
 };
 use ata_common::protocol::{ArtifactRef, JobSpec};
 use ata_common::seed::derive_seed;
@@ -30,9 +30,14 @@ pub fn plan(experiment: &Experiment) -> Vec<PlannedJob> {
 /// Train from scratch on each task's first N demos, for every N, then
 /// evaluate: `train.lfs-N.TASK`, `eval.lfs-N.TASK`.
 fn lfs_demos(l: &LfsDemosConfig, seed: u64) -> Vec<PlannedJob> {
-    let needs = Needs {
-        backend: l.backend,
-        slots: 1,
+    let training = Training {
+        model: l.model,
+        batch_size: l.batch_size,
+        lr: l.lr,
+        needs: Needs {
+            backend: l.backend,
+            slots: 1,
+        },
     };
     let most = l.demos.iter().copied().max().unwrap_or(1);
     let mut jobs = demos_jobs(&l.tasks, most, seed);
@@ -41,32 +46,78 @@ fn lfs_demos(l: &LfsDemosConfig, seed: u64) -> Vec<PlannedJob> {
         for &n in &l.demos {
             let label = format!("lfs-{n}");
             let train = job_id(&["train", &label, task]);
-            jobs.push(PlannedJob {
-                id: train.clone(),
-                spec: JobSpec::Train(TrainSpec {
-                    init: None,
-                    data: vec![TrainData {
-                        dataset: ArtifactRef::Output(demos.clone()),
-                        demos: n,
-                    }],
-                    model: l.model,
-                    epochs: l.epochs,
-                    batch_size: l.batch_size,
-                    lr: l.lr,
-                    seed: derive_seed(seed, &["train", &label, task]),
-                    epoch_eval: (l.epoch_eval_trials > 0).then(|| EpochEvalSpec {
-                        task: TaskId::new(task.as_str()),
-                        trials: l.epoch_eval_trials,
-                        seed: derive_seed(seed, &["select", &label, task]),
-                    }),
-                }),
-                deps: vec![demos.clone()],
-                needs,
-            });
+            jobs.push(training.job(
+                &train,
+                None,
+                &[(&demos, n)],
+                l.epochs,
+                Some((task, l.epoch_eval_trials)),
+                seed,
+            ));
             jobs.push(evaluate_job(&label, task, &train, l.eval_trials, seed));
         }
     }
     jobs
+}
+
+/// What every training job of an experiment shares.
+struct Training {
+    model: ModelSize,
+    batch_size: u32,
+    lr: f64,
+    needs: Needs,
+}
+
+impl Training {
+    /// Training job `id` on `data` (dataset job, demos used) from `init`'s
+    /// checkpoint or from scratch; with `select = (task, trials)` and
+    /// trials > 0, rollouts after every epoch keep the best one. Its seed
+    /// derives from the id's parts; the selection rollouts' from `select`
+    /// and the parts after the first, so they are never the final ones.
+    fn job(
+        &self,
+        id: &JobId,
+        init: Option<&JobId>,
+        data: &[(&JobId, u32)],
+        epochs: u32,
+        select: Option<(&str, u32)>,
+        seed: u64,
+    ) -> PlannedJob {
+        let parts: Vec<&str> = id.as_str().split('.').collect();
+        let mut select_labels = vec!["select"];
+        select_labels.extend(&parts[1..]);
+        PlannedJob {
+            id: id.clone(),
+            spec: JobSpec::Train(TrainSpec {
+                init: init.map(|i| ArtifactRef::Output(i.clone())),
+                data: data
+                    .iter()
+                    .map(|(dataset, demos)| TrainData {
+                        dataset: ArtifactRef::Output((*dataset).clone()),
+                        demos: *demos,
+                    })
+                    .collect(),
+                model: self.model,
+                epochs,
+                batch_size: self.batch_size,
+                lr: self.lr,
+                seed: derive_seed(seed, &parts),
+                epoch_eval: select
+                    .filter(|(_, trials)| *trials > 0)
+                    .map(|(task, trials)| EpochEvalSpec {
+                        task: TaskId::new(task),
+                        trials,
+                        seed: derive_seed(seed, &select_labels),
+                    }),
+            }),
+            deps: init
+                .into_iter()
+                .chain(data.iter().map(|(d, _)| *d))
+                .cloned()
+                .collect(),
+            needs: self.needs,
+        }
+    }
 }
 
 /// `eval.LABEL.TASK`: the final rollouts of `checkpoint` on `task`, seeded
@@ -88,9 +139,14 @@ fn evaluate_job(label: &str, task: &str, checkpoint: &JobId, trials: u32, seed: 
 /// For each target: pre-train on every other task, fine-tune on the
 /// target, evaluate: `pretrain.not-T`, `finetune.not-T.T`, `eval.not-T.T`.
 fn complement(c: &ComplementConfig, seed: u64) -> Vec<PlannedJob> {
-    let needs = Needs {
-        backend: c.backend,
-        slots: 1,
+    let training = Training {
+        model: c.model,
+        batch_size: c.batch_size,
+        lr: c.lr,
+        needs: Needs {
+            backend: c.backend,
+            slots: 1,
+        },
     };
     let mut jobs = demos_jobs(&c.tasks, c.source_demos.max(c.target_demos), seed);
     for target in &c.tasks {
@@ -101,52 +157,18 @@ fn complement(c: &ComplementConfig, seed: u64) -> Vec<PlannedJob> {
             .filter(|t| *t != target)
             .map(|t| job_id(&["demos", t]))
             .collect();
+        let data: Vec<(&JobId, u32)> = others.iter().map(|d| (d, c.source_demos)).collect();
         let pre = job_id(&["pretrain", &label]);
-        jobs.push(PlannedJob {
-            id: pre.clone(),
-            spec: JobSpec::Train(TrainSpec {
-                init: None,
-                data: others
-                    .iter()
-                    .map(|d| TrainData {
-                        dataset: ArtifactRef::Output(d.clone()),
-                        demos: c.source_demos,
-                    })
-                    .collect(),
-                model: c.model,
-                epochs: c.pretrain_epochs,
-                batch_size: c.batch_size,
-                lr: c.lr,
-                seed: derive_seed(seed, &["pretrain", &label]),
-                epoch_eval: None,
-            }),
-            deps: others,
-            needs,
-        });
-        let demos = job_id(&["demos", target]);
+        jobs.push(training.job(&pre, None, &data, c.pretrain_epochs, None, seed));
         let finetune = job_id(&["finetune", &label, target]);
-        jobs.push(PlannedJob {
-            id: finetune.clone(),
-            spec: JobSpec::Train(TrainSpec {
-                init: Some(ArtifactRef::Output(pre.clone())),
-                data: vec![TrainData {
-                    dataset: ArtifactRef::Output(demos.clone()),
-                    demos: c.target_demos,
-                }],
-                model: c.model,
-                epochs: c.finetune_epochs,
-                batch_size: c.batch_size,
-                lr: c.lr,
-                seed: derive_seed(seed, &["finetune", &label, target]),
-                epoch_eval: (c.epoch_eval_trials > 0).then(|| EpochEvalSpec {
-                    task: TaskId::new(target.as_str()),
-                    trials: c.epoch_eval_trials,
-                    seed: derive_seed(seed, &["select", &label, target]),
-                }),
-            }),
-            deps: vec![pre, demos],
-            needs,
-        });
+        jobs.push(training.job(
+            &finetune,
+            Some(&pre),
+            &[(&job_id(&["demos", target]), c.target_demos)],
+            c.finetune_epochs,
+            Some((target, c.epoch_eval_trials)),
+            seed,
+        ));
         jobs.push(evaluate_job(&label, target, &finetune, c.eval_trials, seed));
     }
     jobs
@@ -171,34 +193,20 @@ fn demos_jobs(tasks: &[String], count: u32, seed: u64) -> Vec<PlannedJob> {
 /// One multitask pre-training on every task (Algorithm 1's theta), then one
 /// look-ahead job per source row.
 fn affinity(a: &AffinityConfig, seed: u64) -> Vec<PlannedJob> {
-    let needs = Needs {
-        backend: a.backend,
-        slots: 1,
+    let training = Training {
+        model: a.model,
+        batch_size: a.batch_size,
+        lr: a.lr,
+        needs: Needs {
+            backend: a.backend,
+            slots: 1,
+        },
     };
     let mut jobs = demos_jobs(&a.tasks, a.source_demos.max(a.target_demos), seed);
     let demos: Vec<JobId> = a.tasks.iter().map(|t| job_id(&["demos", t])).collect();
     let pre = job_id(&["pretrain", "all"]);
-    jobs.push(PlannedJob {
-        id: pre.clone(),
-        spec: JobSpec::Train(TrainSpec {
-            init: None,
-            data: demos
-                .iter()
-                .map(|d| TrainData {
-                    dataset: ArtifactRef::Output(d.clone()),
-                    demos: a.source_demos,
-                })
-                .collect(),
-            model: a.model,
-            epochs: a.pretrain_epochs,
-            batch_size: a.batch_size,
-            lr: a.lr,
-            seed: derive_seed(seed, &["pretrain", "all"]),
-            epoch_eval: None,
-        }),
-        deps: demos.clone(),
-        needs,
-    });
+    let data: Vec<(&JobId, u32)> = demos.iter().map(|d| (d, a.source_demos)).collect();
+    jobs.push(training.job(&pre, None, &data, a.pretrain_epochs, None, seed));
     for (source, source_demos) in a.tasks.iter().zip(&demos) {
         let mut deps = vec![pre.clone()];
         deps.extend(demos.iter().cloned());
@@ -231,7 +239,7 @@ fn affinity(a: &AffinityConfig, seed: u64) -> Vec<PlannedJob> {
                 seed: derive_seed(seed, &["affinity", source]),
             }),
             deps,
-            needs,
+            needs: training.needs,
         });
     }
     jobs
@@ -285,71 +293,41 @@ fn synthetic(s: &SyntheticConfig, seed: u64) -> Vec<PlannedJob> {
 }
 
 fn transfer(t: &TransferConfig, seed: u64) -> Vec<PlannedJob> {
-    let needs = Needs {
-        backend: t.backend,
-        slots: 1,
+    let training = Training {
+        model: t.model,
+        batch_size: t.batch_size,
+        lr: t.lr,
+        needs: Needs {
+            backend: t.backend,
+            slots: 1,
+        },
     };
     let mut jobs = demos_jobs(&t.tasks, t.source_demos.max(t.target_demos), seed);
     for source in &t.tasks {
         let demos = job_id(&["demos", source]);
-        jobs.push(PlannedJob {
-            id: job_id(&["pretrain", source]),
-            spec: JobSpec::Train(TrainSpec {
-                init: None,
-                data: vec![TrainData {
-                    dataset: ArtifactRef::Output(demos.clone()),
-                    demos: t.source_demos,
-                }],
-                model: t.model,
-                epochs: t.pretrain_epochs,
-                batch_size: t.batch_size,
-                lr: t.lr,
-                seed: derive_seed(seed, &["pretrain", source]),
-                epoch_eval: None,
-            }),
-            deps: vec![demos],
-            needs,
-        });
+        let pre = job_id(&["pretrain", source]);
+        jobs.push(training.job(
+            &pre,
+            None,
+            &[(&demos, t.source_demos)],
+            t.pretrain_epochs,
+            None,
+            seed,
+        ));
     }
     for source in &t.tasks {
         let pre = job_id(&["pretrain", source]);
         for target in &t.tasks {
-            let demos = job_id(&["demos", target]);
             let finetune = job_id(&["finetune", source, target]);
-            jobs.push(PlannedJob {
-                id: finetune.clone(),
-                spec: JobSpec::Train(TrainSpec {
-                    init: Some(ArtifactRef::Output(pre.clone())),
-                    data: vec![TrainData {
-                        dataset: ArtifactRef::Output(demos.clone()),
-                        demos: t.target_demos,
-                    }],
-                    model: t.model,
-                    epochs: t.finetune_epochs,
-                    batch_size: t.batch_size,
-                    lr: t.lr,
-                    seed: derive_seed(seed, &["finetune", source, target]),
-                    epoch_eval: (t.epoch_eval_trials > 0).then(|| EpochEvalSpec {
-                        task: TaskId::new(target.as_str()),
-                        trials: t.epoch_eval_trials,
-                        // Selection rollouts must not be the final ones.
-                        seed: derive_seed(seed, &["select", source, target]),
-                    }),
-                }),
-                deps: vec![pre.clone(), demos],
-                needs,
-            });
-            jobs.push(PlannedJob {
-                id: job_id(&["eval", source, target]),
-                spec: JobSpec::Evaluate(EvaluateSpec {
-                    checkpoint: ArtifactRef::Output(finetune.clone()),
-                    task: TaskId::new(target.as_str()),
-                    trials: t.eval_trials,
-                    seed: derive_seed(seed, &["eval", target]),
-                }),
-                deps: vec![finetune],
-                needs: Needs::default(),
-            });
+            jobs.push(training.job(
+                &finetune,
+                Some(&pre),
+                &[(&job_id(&["demos", target]), t.target_demos)],
+                t.finetune_epochs,
+                Some((target, t.epoch_eval_trials)),
+                seed,
+            ));
+            jobs.push(evaluate_job(source, target, &finetune, t.eval_trials, seed));
         }
     }
     jobs

@@ -684,19 +684,12 @@ impl Scheduler {
         self.leased.remove(id);
         job.failures.push((attempt, failure.message.clone()));
         if failure.retryable && (job.failures.len() as u32) < max {
-            job.state = JobState::Ready;
-            self.ready.insert((job.order, id.clone()));
-            self.effects.push(Effect::Job {
-                job: id.clone(),
-                attempt,
-                event: JobEventKind::Requeued,
-                worker: None,
-                reason: Some(format!(
-                    "failed attempt {} of at most {max}: {}",
-                    job.failures.len(),
-                    failure.message
-                )),
-            });
+            let reason = format!(
+                "failed attempt {} of at most {max}: {}",
+                job.failures.len(),
+                failure.message
+            );
+            self.enqueue(id, attempt, JobEventKind::Requeued, Some(reason));
         } else {
             let reasons: Vec<String> = job
                 .failures
@@ -788,27 +781,31 @@ impl Scheduler {
             self.skip_dependents(id);
             return;
         }
-        job.state = JobState::Ready;
-        self.ready.insert((job.order, id.clone()));
-        self.effects.push(Effect::Job {
-            job: id.clone(),
-            attempt,
-            event: JobEventKind::Requeued,
-            worker: None,
-            reason: Some(reason),
-        });
+        self.enqueue(id, attempt, JobEventKind::Requeued, Some(reason));
     }
 
     fn make_ready(&mut self, id: &JobId) {
+        self.enqueue(id, Attempt(0), JobEventKind::Ready, None);
+    }
+
+    /// Puts a job in the ready queue and records why (`Ready` the first
+    /// time, `Requeued` after a failed or lost attempt).
+    fn enqueue(
+        &mut self,
+        id: &JobId,
+        attempt: Attempt,
+        event: JobEventKind,
+        reason: Option<String>,
+    ) {
         if let Some(job) = self.jobs.get_mut(id) {
             job.state = JobState::Ready;
             self.ready.insert((job.order, id.clone()));
             self.effects.push(Effect::Job {
                 job: id.clone(),
-                attempt: Attempt(0),
-                event: JobEventKind::Ready,
+                attempt,
+                event,
                 worker: None,
-                reason: None,
+                reason,
             });
         }
     }

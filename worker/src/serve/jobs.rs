@@ -1,8 +1,6 @@
 //! Running one leased job: its kind's work on this thread, inputs read
 //! from the artifact cache, outputs put into it.
 
-use std::sync::Arc;
-
 use ata_common::dataset::DemoDataset;
 use ata_common::ids::TaskId;
 use ata_common::ids::{ArtifactHash, Attempt};
@@ -436,6 +434,3 @@ fn sleep(spec: &SleepSpec, ctx: &JobContext<'_>) -> Result<Produced, JobFailure>
         artifacts: vec![hash],
     })
 }
-
-/// Shared, so the job thread and the bus loop can both reach it.
-pub type SharedCache = Arc<ArtifactCache>;
