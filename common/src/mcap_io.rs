@@ -211,6 +211,33 @@ pub fn read_all(path: &Path) -> Result<Vec<RawMessage>, McapIoError> {
     read_bytes(&bytes)
 }
 
+/// Reads an MCAP file that a crashed writer may have cut short: every
+/// message up to its last whole chunk, and, when it ended early, why.
+pub fn read_salvaged(path: &Path) -> Result<(Vec<RawMessage>, Option<String>), McapIoError> {
+    let bytes = std::fs::read(path).map_err(|source| McapIoError::Read {
+        path: path.to_owned(),
+        source,
+    })?;
+    let mut out = Vec::new();
+    let stream = match mcap::MessageStream::new(&bytes) {
+        Ok(stream) => stream,
+        Err(err) => return Ok((out, Some(err.to_string()))),
+    };
+    for message in stream {
+        match message {
+            Ok(message) => out.push(RawMessage {
+                topic: message.channel.topic.clone(),
+                schema_name: message.channel.schema.as_ref().map(|s| s.name.clone()),
+                sequence: message.sequence,
+                log_time_ns: message.log_time,
+                data: message.data.into_owned(),
+            }),
+            Err(err) => return Ok((out, Some(err.to_string()))),
+        }
+    }
+    Ok((out, None))
+}
+
 /// Reads every message of a complete MCAP file held in memory.
 pub fn read_bytes(bytes: &[u8]) -> Result<Vec<RawMessage>, McapIoError> {
     let mut out = Vec::new();
@@ -266,6 +293,42 @@ mod tests {
             messages[0].decode::<Value>(&OTHER),
             Err(McapIoError::WrongSchema { .. })
         ));
+    }
+
+    #[test]
+    fn a_cut_short_file_reads_up_to_its_last_whole_chunk() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("t.mcap");
+        let mut w = JsonWriter::create(&path, WriterParams { chunk_size: 1024 }).unwrap();
+        for i in 0..40 {
+            w.write(&TOPIC, i, &Value { x: i as f64 }).unwrap();
+            if i % 10 == 9 {
+                // Closes the chunk, as the run log does after each result.
+                w.flush().unwrap();
+            }
+        }
+        w.finish().unwrap();
+        let whole = std::fs::read(&path).unwrap();
+        let (all, cut) = read_salvaged(&path).unwrap();
+        assert_eq!((all.len(), cut), (40, None));
+        // Cut inside the last chunk: the first three chunks survive.
+        let mut shorter = 0;
+        for len in (whole.len() / 2..whole.len()).rev() {
+            std::fs::write(&path, &whole[..len]).unwrap();
+            let (messages, cut) = read_salvaged(&path).unwrap();
+            assert!(cut.is_some(), "{len} bytes read as whole");
+            assert!(
+                messages.len() <= 40 && messages.len() % 10 == 0,
+                "{}",
+                messages.len()
+            );
+            shorter = shorter.max(40 - messages.len());
+            if messages.len() < 40 {
+                break;
+            }
+        }
+        assert_eq!(shorter, 10, "only the chunk that was cut is lost");
+        assert!(read_all(&path).is_err(), "the strict reader refuses it");
     }
 
     #[test]

@@ -35,6 +35,12 @@ pub const CURVE: Topic = Topic {
     schema_name: "ata.CurvePoint",
     schema: include_str!("schemas/CurvePoint.json"),
 };
+/// Recorded evaluation rollouts, for Foxglove's 3D panel.
+pub const ROLLOUT_SCENE: Topic = Topic {
+    name: "/rollout/scene",
+    schema_name: "foxglove.SceneUpdate",
+    schema: include_str!("schemas/SceneUpdate.json"),
+};
 pub const WORKER_EVENT: Topic = Topic {
     name: "/worker/event",
     schema_name: "ata.WorkerEvent",

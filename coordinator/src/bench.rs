@@ -76,6 +76,7 @@ async fn synthetic_run(
             extra_args: Vec::new(),
         }),
         live: false,
+        resume: None,
     })
     .await?;
     anyhow::ensure!(

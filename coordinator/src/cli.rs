@@ -13,6 +13,7 @@ use clap::{Parser, Subcommand};
 
 use crate::experiment::Experiment;
 use crate::local::WorkerParams;
+use crate::report::RunRecord;
 use crate::server::{self, RunParams, RunSummary};
 
 /// ata: which of your tasks help a new one? Runs the experiments of
@@ -30,8 +31,18 @@ pub enum Command {
     /// Run an experiment: plan its jobs, lease them to workers, log
     /// everything into a new run directory.
     Run(RunArgs),
+    /// Go on with a run whose coordinator stopped (killed, crashed): its
+    /// state from the run log, finished jobs kept, the rest re-queued,
+    /// running workers' results accepted.
+    Resume(ResumeArgs),
     /// Ask a running coordinator how its run is going.
     Status(StatusArgs),
+    /// Write the paper's tables and figures of a run (Markdown and SVG)
+    /// from its run log.
+    Report(ReportArgs),
+    /// Rebuild a run's report from MCAP segments alone, and optionally
+    /// re-publish the logged messages on the bus at their original pace.
+    Replay(ReplayArgs),
     /// Benchmarks.
     Bench {
         #[command(subcommand)]
@@ -50,16 +61,37 @@ pub enum BenchCommand {
 pub struct RunArgs {
     /// Experiment file (see `experiments/`).
     pub experiment: PathBuf,
-    /// Start W workers on this machine (loopback only, no router needed).
-    /// Without it, the coordinator waits for workers to connect.
-    #[arg(long, value_name = "W")]
-    pub local: Option<u32>,
     /// Directory for run directories.
     #[arg(long, default_value = "runs")]
     pub out: PathBuf,
     /// Name of the run (default: the experiment name and the start time).
     #[arg(long)]
     pub run_id: Option<String>,
+    #[command(flatten)]
+    pub workers: LocalArgs,
+    #[command(flatten)]
+    pub bus: BusArgs,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct ResumeArgs {
+    /// The run directory of the stopped run.
+    pub run_dir: PathBuf,
+    #[command(flatten)]
+    pub workers: LocalArgs,
+    /// Where to listen (default: where the stopped coordinator listened,
+    /// from RUN_DIR/bus.json, so its workers reconnect by themselves).
+    #[command(flatten)]
+    pub bus: BusArgs,
+}
+
+/// Workers started on this machine.
+#[derive(Debug, Clone, clap::Args)]
+pub struct LocalArgs {
+    /// Start W workers on this machine (loopback only, no router needed).
+    /// Without it, the coordinator waits for workers to connect.
+    #[arg(long, value_name = "W")]
+    pub local: Option<u32>,
     /// Backend of the local workers.
     #[arg(long, value_enum, default_value = "cpu")]
     pub backend: Backend,
@@ -72,8 +104,27 @@ pub struct RunArgs {
     /// An extra argument for every local worker (repeatable).
     #[arg(long = "worker-arg", hide = true, allow_hyphen_values = true)]
     pub worker_args: Vec<String>,
-    #[command(flatten)]
-    pub bus: BusArgs,
+}
+
+impl LocalArgs {
+    fn params(&self) -> anyhow::Result<Option<WorkerParams>> {
+        Ok(match self.local {
+            Some(0) => bail!("--local needs at least one worker"),
+            Some(count) => Some(WorkerParams {
+                count,
+                binary: match &self.worker_bin {
+                    Some(path) => path.clone(),
+                    None => WorkerParams::default_binary()?,
+                },
+                backend: self.backend,
+                threads: self
+                    .worker_threads
+                    .unwrap_or_else(|| WorkerParams::threads_for(count)),
+                extra_args: self.worker_args.clone(),
+            }),
+            None => None,
+        })
+    }
 }
 
 #[derive(Debug, clap::Args)]
@@ -88,11 +139,41 @@ pub struct StatusArgs {
     pub bus: BusArgs,
 }
 
+#[derive(Debug, clap::Args)]
+pub struct ReportArgs {
+    /// A run directory (all its `log-*.mcap` segments are read) or one
+    /// MCAP segment.
+    pub run: PathBuf,
+    /// Where to write `report.md` and the figures (default: RUN_DIR/report).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+#[derive(Debug, clap::Args)]
+pub struct ReplayArgs {
+    /// MCAP segments of one run (no artifact store or run directory needed).
+    #[arg(required = true)]
+    pub logs: Vec<PathBuf>,
+    /// Where to write the report (default: `replay/` beside the first log).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Re-emit every logged message on the bus, under
+    /// `ata/RUN/replay/TOPIC`, spaced by their log times.
+    #[arg(long)]
+    pub publish: bool,
+    /// With --publish: play this many times faster (0: as fast as possible).
+    #[arg(long, default_value_t = 1.0)]
+    pub speed: f64,
+    #[command(flatten)]
+    pub bus: BusArgs,
+}
+
 /// Installs the `RUST_LOG`-filtered tracing subscriber on stderr. Under
 /// the live status line of `ata run` on a terminal only warnings are shown
 /// by default, so that log lines do not tear the status line.
 pub fn init_tracing(args: &Args) {
-    let live = matches!(args.command, Command::Run(_)) && std::io::stderr().is_terminal();
+    let live = matches!(args.command, Command::Run(_) | Command::Resume(_))
+        && std::io::stderr().is_terminal();
     ata_common::logging::init(if live { "warn" } else { "info,zenoh=warn" });
 }
 
@@ -103,15 +184,34 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .build()
         .context("while starting the async runtime")?;
     match args.command {
-        Command::Run(args) => {
-            let summary = runtime.block_on(run_experiment(&args))?;
-            print_summary(&summary);
-            if !summary.failed.is_empty() {
-                bail!("{} job(s) failed", summary.failed.len());
+        Command::Run(args) => finish(runtime.block_on(run_experiment(&args))?),
+        Command::Resume(args) => finish(runtime.block_on(resume_run(&args))?),
+        Command::Status(args) => runtime.block_on(status(&args)),
+        Command::Report(args) => {
+            let segments = if args.run.is_dir() {
+                RunRecord::segments(&args.run)?
+            } else {
+                vec![args.run.clone()]
+            };
+            let out = match &args.out {
+                Some(out) => out.clone(),
+                None if args.run.is_dir() => args.run.join("report"),
+                None => args.run.with_file_name("report"),
+            };
+            write_report(&RunRecord::from_logs(&segments)?, &out)
+        }
+        Command::Replay(args) => {
+            let record = RunRecord::from_logs(&args.logs)?;
+            let out = args
+                .out
+                .clone()
+                .unwrap_or_else(|| args.logs[0].with_file_name("replay"));
+            write_report(&record, &out)?;
+            if args.publish {
+                runtime.block_on(crate::replay::publish(&args.logs, args.speed, &args.bus))?;
             }
             Ok(())
         }
-        Command::Status(args) => runtime.block_on(status(&args)),
         Command::Bench {
             command: BenchCommand::Dispatch(args),
         } => runtime.block_on(crate::bench::dispatch(&args)),
@@ -140,7 +240,39 @@ pub fn timestamp(unix_s: u64) -> String {
     )
 }
 
-pub async fn run_experiment(args: &RunArgs) -> anyhow::Result<RunSummary> {
+/// The end of `ata run` and `ata resume`: the summary, the report, and a
+/// failure exit status when a job failed for good.
+fn finish((experiment, summary): (Experiment, RunSummary)) -> anyhow::Result<()> {
+    print_summary(&summary);
+    let record = RunRecord {
+        experiment,
+        planned: summary.total as usize,
+        outputs: summary.outputs.clone(),
+    };
+    write_report(&record, &summary.run_dir.join("report"))?;
+    if !summary.failed.is_empty() {
+        bail!("{} job(s) failed", summary.failed.len());
+    }
+    Ok(())
+}
+
+/// Writes the report of `record` into `out` and prints where; a synthetic
+/// experiment has none.
+fn write_report(record: &RunRecord, out: &std::path::Path) -> anyhow::Result<()> {
+    match crate::report::build(record) {
+        Some(report) => {
+            let path = report.write(out)?;
+            println!("report: {}", path.display());
+        }
+        None => println!(
+            "no report: {} is a synthetic experiment",
+            record.experiment.config.name
+        ),
+    }
+    Ok(())
+}
+
+pub async fn run_experiment(args: &RunArgs) -> anyhow::Result<(Experiment, RunSummary)> {
     let experiment = Experiment::read(&args.experiment)?;
     let plan = crate::plan::plan(&experiment);
     let run = match &args.run_id {
@@ -168,37 +300,65 @@ pub async fn run_experiment(args: &RunArgs) -> anyhow::Result<RunSummary> {
             run_dir.display()
         );
     }
-    let local = match args.local {
-        Some(0) => bail!("--local needs at least one worker"),
-        Some(count) => Some(WorkerParams {
-            count,
-            binary: match &args.worker_bin {
-                Some(path) => path.clone(),
-                None => WorkerParams::default_binary()?,
-            },
-            backend: args.backend,
-            threads: args
-                .worker_threads
-                .unwrap_or_else(|| WorkerParams::threads_for(count)),
-            extra_args: args.worker_args.clone(),
-        }),
-        None => None,
-    };
+    let local = args.workers.params()?;
     eprintln!(
         "run {run}: {} jobs, directory {}",
         plan.len(),
         run_dir.display()
     );
-    server::run(RunParams {
-        experiment,
+    let summary = server::run(RunParams {
+        experiment: experiment.clone(),
         plan,
         run,
         run_dir,
         bus: args.bus.clone(),
         local,
         live: std::io::stderr().is_terminal(),
+        resume: None,
     })
-    .await
+    .await?;
+    Ok((experiment, summary))
+}
+
+/// `ata resume`: a new coordinator for a stopped run, in a new segment of
+/// its log; finished jobs are not run again.
+pub async fn resume_run(args: &ResumeArgs) -> anyhow::Result<(Experiment, RunSummary)> {
+    let stopped = crate::resume::StoppedRun::read(&args.run_dir)?;
+    for (path, cut) in &stopped.segments {
+        if let Some(reason) = cut {
+            eprintln!(
+                "{} was cut short ({reason}): read up to its last whole chunk",
+                path.display()
+            );
+        }
+    }
+    let mut bus = args.bus.clone();
+    if bus.listen.is_empty() && bus.zenoh_config.is_none() {
+        match server::read_bus_file(&args.run_dir) {
+            Ok((_, endpoints)) if !endpoints.is_empty() => bus.listen = endpoints,
+            _ => {}
+        }
+    }
+    let plan = crate::plan::plan(&stopped.experiment);
+    eprintln!(
+        "resuming run {}: {} results already logged, writing segment {}",
+        stopped.run,
+        stopped.resume.results.len(),
+        stopped.resume.segment
+    );
+    let experiment = stopped.experiment.clone();
+    let summary = server::run(RunParams {
+        experiment: stopped.experiment,
+        plan,
+        run: stopped.run,
+        run_dir: args.run_dir.clone(),
+        bus,
+        local: args.workers.params()?,
+        live: std::io::stderr().is_terminal(),
+        resume: Some(stopped.resume),
+    })
+    .await?;
+    Ok((experiment, summary))
 }
 
 fn print_summary(s: &RunSummary) {
@@ -215,132 +375,9 @@ fn print_summary(s: &RunSummary) {
             .unwrap_or_default()
     );
     println!("run log: {}", s.log.display());
-    if let Some(table) = transfer_table(&s.outputs) {
-        print!("{table}");
-    }
-    if let Some(table) = affinity_table(&s.outputs) {
-        print!("{table}");
-    }
     for (job, reason) in &s.failed {
         println!("failed: {job}: {reason}");
     }
-}
-
-/// The success rates of `eval.SOURCE.TARGET` jobs as a matrix (sources as
-/// rows), with successes/trials in each cell; `None` without such jobs.
-pub fn transfer_table(
-    outputs: &std::collections::BTreeMap<ata_common::ids::JobId, ata_common::protocol::JobOutput>,
-) -> Option<String> {
-    use std::collections::{BTreeMap, BTreeSet};
-    let mut cells = BTreeMap::new();
-    let (mut sources, mut targets) = (BTreeSet::new(), BTreeSet::new());
-    for (job, output) in outputs {
-        let parts: Vec<&str> = job.as_str().split('.').collect();
-        if let (
-            ["eval", source, target],
-            ata_common::protocol::JobOutput::Evaluate {
-                successes, trials, ..
-            },
-        ) = (parts.as_slice(), output)
-        {
-            sources.insert(source.to_string());
-            targets.insert(target.to_string());
-            cells.insert(
-                (source.to_string(), target.to_string()),
-                (*successes, *trials),
-            );
-        }
-    }
-    if cells.is_empty() {
-        return None;
-    }
-    let rows: Vec<&str> = sources.iter().map(String::as_str).collect();
-    let cols: Vec<&str> = targets.iter().map(String::as_str).collect();
-    Some(matrix(
-        "success of the final evaluations (rows: the arm, e.g. the pre-training source; columns: target)",
-        &rows,
-        &cols,
-        |r, c| {
-            cells
-                .get(&(rows[r].to_owned(), cols[c].to_owned()))
-                .map(|(k, n)| format!("{k}/{n}"))
-                .unwrap_or_else(|| "-".into())
-        },
-    ))
-}
-
-/// A titled text matrix: row labels in 18 columns, each cell right-aligned
-/// to the widest column name (at least 9).
-fn matrix(
-    title: &str,
-    rows: &[&str],
-    cols: &[&str],
-    cell: impl Fn(usize, usize) -> String,
-) -> String {
-    let width = cols.iter().map(|c| c.len()).max().unwrap_or(0).max(9);
-    let mut out = format!("{title}\n{:<18}", "");
-    for c in cols {
-        out.push_str(&format!(" {c:>width$}"));
-    }
-    out.push('\n');
-    for (r, label) in rows.iter().enumerate() {
-        out.push_str(&format!("{label:<18}"));
-        for c in 0..cols.len() {
-            out.push_str(&format!(" {:>width$}", cell(r, c)));
-        }
-        out.push('\n');
-    }
-    out
-}
-
-/// The rows of `affinity.SOURCE` jobs as two matrices (sources as rows):
-/// the paper's score and the sign-safe one; `None` without such jobs.
-pub fn affinity_table(
-    outputs: &std::collections::BTreeMap<ata_common::ids::JobId, ata_common::protocol::JobOutput>,
-) -> Option<String> {
-    use ata_common::protocol::JobOutput;
-    use ata_common::protocol::jobs::AffinityEntry;
-    let rows: Vec<(&ata_common::ids::TaskId, &Vec<AffinityEntry>)> = outputs
-        .values()
-        .filter_map(|o| match o {
-            JobOutput::Affinity { source, row } => Some((source, row)),
-            _ => None,
-        })
-        .collect();
-    let mut rows = rows;
-    let first = rows.first()?;
-    let targets: Vec<&str> = first.1.iter().map(|e| e.target.as_str()).collect();
-    // Rows in the columns' (the experiment's) order, so the diagonal is one.
-    rows.sort_by_key(|(source, _)| {
-        targets
-            .iter()
-            .position(|t| *t == source.as_str())
-            .unwrap_or(usize::MAX)
-    });
-    let labels: Vec<&str> = rows.iter().map(|(source, _)| source.as_str()).collect();
-    type Score = fn(&AffinityEntry) -> f64;
-    let scores: [(&str, Score); 2] = [
-        ("affinity, the paper's 1 - L_after/L_before", |e| e.paper),
-        ("affinity, sign-safe (L_before - L_after)/|L_before|", |e| {
-            e.sign_safe
-        }),
-    ];
-    let mut out = String::new();
-    for (title, score) in scores {
-        out.push_str(&matrix(
-            &format!("{title} (rows: look-ahead on; columns: target)"),
-            &labels,
-            &targets,
-            |r, c| {
-                rows[r]
-                    .1
-                    .get(c)
-                    .map(|e| format!("{:.5}", score(e)))
-                    .unwrap_or_else(|| "-".into())
-            },
-        ));
-    }
-    Some(out)
 }
 
 async fn status(args: &StatusArgs) -> anyhow::Result<()> {
@@ -431,39 +468,6 @@ mod tests {
     }
 
     #[test]
-    fn transfer_table_lays_out_sources_by_targets() {
-        use ata_common::ids::JobId;
-        use ata_common::protocol::JobOutput;
-        let mut outputs = std::collections::BTreeMap::new();
-        for (s, t, k) in [
-            ("milk", "milk", 9),
-            ("milk", "butter", 3),
-            ("butter", "milk", 1),
-        ] {
-            outputs.insert(
-                JobId::from_parts(&["eval", s, t]).unwrap(),
-                JobOutput::Evaluate {
-                    successes: k,
-                    trials: 10,
-                    mean_steps: 50.0,
-                },
-            );
-        }
-        let table = transfer_table(&outputs).unwrap();
-        let lines: Vec<&str> = table.lines().collect();
-        assert_eq!(lines.len(), 4, "{table}");
-        assert!(
-            lines[2].starts_with("butter") && lines[2].contains(" -") && lines[2].ends_with("1/10"),
-            "{table}"
-        );
-        assert!(
-            lines[3].contains("3/10") && lines[3].ends_with("9/10"),
-            "{table}"
-        );
-        assert_eq!(transfer_table(&std::collections::BTreeMap::new()), None);
-    }
-
-    #[test]
     fn run_args_parse() {
         let args = Args::try_parse_from([
             "ata",
@@ -478,7 +482,7 @@ mod tests {
         let Command::Run(run) = args.command else {
             panic!()
         };
-        assert_eq!(run.local, Some(2));
+        assert_eq!(run.workers.local, Some(2));
         assert_eq!(run.bus.listen, vec!["tcp/127.0.0.1:0".to_owned()]);
         assert!(Args::try_parse_from(["ata", "run"]).is_err());
         assert!(Args::try_parse_from(["ata", "run", "e.toml", "--local", "x"]).is_err());

@@ -1,21 +1,34 @@
-//! Experiment files: TOML under `experiments/`, one section per kind.
+//! Experiment files: TOML under `experiments/`. A file is either a synthetic
+//! benchmark (`[synthetic]`) or a selection of the paper's parts, all on the
+//! tasks and scales of one `[scale]` section:
 //!
 //! ```toml
-//! name = "smoke"
-//! seed = 7
+//! name = "quick"
+//! seeds = [1, 2]            # or `seed = 1`; several seeds replicate every cell
 //!
-//! [synthetic]        # or [transfer]
-//! sources = 2
-//! targets = 2
-//! pretrain_ms = 200
-//! finetune_ms = 100
+//! [scale]
+//! tasks = ["alphabet_soup", "milk", "cream_cheese"]
+//! source_demos = 50
+//! target_demos = 10
+//! pretrain_epochs = 50
+//! finetune_epochs = 5
+//! epoch_eval_trials = 20
+//! eval_trials = 50
+//!
+//! [transfer_matrix]         # pre-train on i, fine-tune on j, evaluate
+//! [affinity_matrix]         # the TAG look-ahead
+//! step_size = 1e-6
+//! [ata]                     # ATA and its baselines (needs [affinity_matrix])
+//! [lfs_demos]               # learning from scratch with several demo counts
+//! demos = [5, 10, 25, 50]
+//! [multitask_complement]    # every other task, then the target's full data
 //! ```
 
 use std::path::{Path, PathBuf};
 
 use ata_common::ids::{RunId, TASK_NAMES, is_key_chunk};
 use ata_common::protocol::Backend;
-use ata_common::protocol::jobs::{LookaheadOptimizer, ModelSize};
+use ata_common::protocol::jobs::{AffinityEntry, LookaheadOptimizer, ModelSize};
 use serde::{Deserialize, Serialize};
 
 use crate::scheduler::SchedulerConfig;
@@ -48,58 +61,187 @@ pub struct ExperimentConfig {
     /// Names the run directory and the bus keys: letters, digits, `_`, `-`.
     pub name: String,
     /// Every job's seed derives from this and the job's id.
-    pub seed: u64,
+    pub seed: Option<u64>,
+    /// Replicates: the whole experiment once per seed, every cell reported
+    /// as a mean and interval over them. Exclusive with `seed`.
+    pub seeds: Option<Vec<u64>>,
     #[serde(default)]
     pub scheduler: SchedulerSection,
     /// Fixed-duration jobs: the orchestrator's benchmark and tests.
     pub synthetic: Option<SyntheticConfig>,
-    /// Pre-train on each source, fine-tune on each target, evaluate.
-    pub transfer: Option<TransferConfig>,
-    /// The TAG look-ahead affinity between every pair of tasks.
-    pub affinity: Option<AffinityConfig>,
-    /// Learning from scratch with several demo counts (the paper's table 1).
-    pub lfs_demos: Option<LfsDemosConfig>,
-    /// Pre-training on every other task, then fine-tuning (table 2).
-    pub multitask_complement: Option<ComplementConfig>,
+    /// Tasks and scales shared by every part of the paper below.
+    pub scale: Option<Scale>,
+    /// Pre-train on each source, fine-tune on each target, evaluate (the
+    /// paper's figure 4b).
+    pub transfer_matrix: Option<TransferMatrix>,
+    /// The TAG look-ahead affinity between every pair of tasks (figure 4a).
+    pub affinity_matrix: Option<AffinityMatrix>,
+    /// ATA and its baselines for every target (tables 3 and 4).
+    pub ata: Option<AtaConfig>,
+    /// Learning from scratch with several demo counts (table 2).
+    pub lfs_demos: Option<LfsDemos>,
+    /// Every other task, then the target's full data (table 1).
+    pub multitask_complement: Option<MultitaskComplement>,
 }
 
+/// What every part of a paper experiment shares.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct LfsDemosConfig {
+pub struct Scale {
+    /// Task names (see `ata-worker suite list`); each is a source and a
+    /// target. Their order is the order of every table.
     pub tasks: Vec<String>,
-    /// Demo counts to train on (the paper: 5, 10, 25, 50).
-    pub demos: Vec<u32>,
-    pub epochs: u32,
-    /// Rollouts after every epoch (best epoch kept); 0 keeps the last.
-    pub epoch_eval_trials: u32,
-    pub eval_trials: u32,
-    #[serde(default = "default_model")]
-    pub model: ModelSize,
-    #[serde(default = "default_batch")]
-    pub batch_size: u32,
-    #[serde(default = "default_lr")]
-    pub lr: f64,
-    pub backend: Option<Backend>,
-}
-
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct ComplementConfig {
-    /// Each task is a target once; its complement is every other one.
-    pub tasks: Vec<String>,
+    /// Demonstrations of a task when it is pre-trained on.
     pub source_demos: u32,
+    /// Demonstrations of a few-shot target.
     pub target_demos: u32,
     pub pretrain_epochs: u32,
     pub finetune_epochs: u32,
+    /// Rollouts after every fine-tuning epoch (the best epoch is kept); 0
+    /// keeps the last epoch.
     pub epoch_eval_trials: u32,
+    /// Rollouts of every final evaluation.
     pub eval_trials: u32,
+    /// Rollouts of each evaluation recorded into the run log as
+    /// `foxglove.SceneUpdate`.
+    #[serde(default = "default_record")]
+    pub record_rollouts: u32,
     #[serde(default = "default_model")]
     pub model: ModelSize,
     #[serde(default = "default_batch")]
     pub batch_size: u32,
     #[serde(default = "default_lr")]
     pub lr: f64,
+    /// Run training and look-aheads only on workers of this backend.
     pub backend: Option<Backend>,
+}
+
+/// `[transfer_matrix]` takes no fields: everything is in `[scale]`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TransferMatrix {}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AffinityMatrix {
+    /// Trajectories per look-ahead (the paper: k = 2); 0 steps on every
+    /// source demonstration.
+    #[serde(default = "default_trajectories")]
+    pub trajectories: u32,
+    /// Look-ahead steps (the paper: n = 5).
+    #[serde(default = "default_steps")]
+    pub steps: u32,
+    /// Look-ahead step size alpha (no default: it sets the scale of every
+    /// score).
+    pub step_size: f64,
+    #[serde(default = "default_optimizer")]
+    pub optimizer: LookaheadOptimizer,
+    /// Algorithm 1: one theta per target, pre-trained on every task with the
+    /// target at only `target_demos`. `false`: one theta on every task at
+    /// `source_demos`, shared by all targets (N times less pre-training).
+    #[serde(default = "yes")]
+    pub few_shot_target: bool,
+}
+
+/// Which affinity formula ranks sources.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Score {
+    /// `1 - L_after / L_before`, as the paper writes it.
+    Paper,
+    /// `(L_before - L_after) / |L_before|`: right for negative losses too.
+    SignSafe,
+}
+
+impl Score {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Paper => "paper",
+            Self::SignSafe => "sign_safe",
+        }
+    }
+
+    pub fn of(self, entry: &AffinityEntry) -> f64 {
+        match self {
+            Self::Paper => entry.paper,
+            Self::SignSafe => entry.sign_safe,
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AtaConfig {
+    /// ATA pre-trains on the target's `k` most similar sources (the paper's
+    /// table 3 used 1).
+    #[serde(default = "default_k")]
+    pub k: u32,
+    /// The Top-k arms of table 4 (the paper: 1, 3, 5).
+    #[serde(default = "default_top")]
+    pub top: Vec<u32>,
+    /// Sources of the Random arm, drawn by the seed (the paper: 3).
+    #[serde(default = "default_random")]
+    pub random: u32,
+    /// The formula that ranks sources.
+    #[serde(default = "default_score")]
+    pub score: Score,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct LfsDemos {
+    /// Demo counts to train on (the paper: 5, 10, 25, 50).
+    pub demos: Vec<u32>,
+    /// Default: `scale.pretrain_epochs`.
+    pub epochs: Option<u32>,
+    /// Rollouts after every epoch (best kept); default 0 keeps the last.
+    #[serde(default)]
+    pub epoch_eval_trials: u32,
+}
+
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MultitaskComplement {
+    /// The target's demos in the fine-tuning (and in the LFS arm it is
+    /// compared with); default `scale.source_demos` (the paper: 50).
+    pub target_demos: Option<u32>,
+}
+
+fn default_record() -> u32 {
+    2
+}
+fn default_model() -> ModelSize {
+    ModelSize::Small
+}
+fn default_batch() -> u32 {
+    32
+}
+fn default_lr() -> f64 {
+    1e-3
+}
+fn default_trajectories() -> u32 {
+    2
+}
+fn default_steps() -> u32 {
+    5
+}
+fn default_optimizer() -> LookaheadOptimizer {
+    LookaheadOptimizer::Sgd
+}
+fn yes() -> bool {
+    true
+}
+fn default_k() -> u32 {
+    1
+}
+fn default_top() -> Vec<u32> {
+    vec![1, 3, 5]
+}
+fn default_random() -> u32 {
+    3
+}
+fn default_score() -> Score {
+    Score::SignSafe
 }
 
 /// Scheduler knobs (defaults in [`SchedulerConfig`]).
@@ -133,93 +275,52 @@ fn default_artifact_bytes() -> u64 {
     1024
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct TransferConfig {
-    /// Task names (see `ata-worker suite list`); each is a source and a target.
-    pub tasks: Vec<String>,
-    /// Demonstrations of a source for its pre-training.
-    pub source_demos: u32,
-    /// Demonstrations of a target for fine-tuning.
-    pub target_demos: u32,
-    pub pretrain_epochs: u32,
-    pub finetune_epochs: u32,
-    /// Rollouts after every fine-tuning epoch (the best epoch is kept); 0
-    /// keeps the last epoch.
+/// The paper's parts of an experiment, checked and with defaults filled in.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Paper {
+    pub scale: Scale,
+    pub transfer_matrix: bool,
+    pub affinity: Option<AffinityMatrix>,
+    pub ata: Option<AtaConfig>,
+    pub lfs: Option<Lfs>,
+    pub complement: Option<Complement>,
+}
+
+/// `[lfs_demos]` with defaults filled in.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Lfs {
+    pub demos: Vec<u32>,
+    pub epochs: u32,
     pub epoch_eval_trials: u32,
-    /// Rollouts of the final evaluation.
-    pub eval_trials: u32,
-    #[serde(default = "default_model")]
-    pub model: ModelSize,
-    #[serde(default = "default_batch")]
-    pub batch_size: u32,
-    #[serde(default = "default_lr")]
-    pub lr: f64,
-    /// Run training only on workers of this backend (default: any).
-    pub backend: Option<Backend>,
 }
 
-fn default_model() -> ModelSize {
-    ModelSize::Small
-}
-fn default_batch() -> u32 {
-    32
-}
-fn default_lr() -> f64 {
-    1e-3
-}
-
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct AffinityConfig {
-    /// Task names; each is a source row and a target column.
-    pub tasks: Vec<String>,
-    /// Demonstrations per task for the multitask pre-training, and the
-    /// pool the look-ahead draws source trajectories from.
-    pub source_demos: u32,
-    /// Demonstrations of each target whose loss is measured.
+/// `[multitask_complement]` with defaults filled in.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Complement {
     pub target_demos: u32,
-    pub pretrain_epochs: u32,
-    /// Trajectories per look-ahead (the paper: k = 2); 0 steps on every
-    /// source demonstration.
-    #[serde(default = "default_trajectories")]
-    pub trajectories: u32,
-    /// Look-ahead steps (the paper: n = 5).
-    #[serde(default = "default_steps")]
-    pub steps: u32,
-    /// Look-ahead step size alpha (no default: it sets the scale of every
-    /// score).
-    pub step_size: f64,
-    #[serde(default = "default_optimizer")]
-    pub optimizer: LookaheadOptimizer,
-    #[serde(default = "default_model")]
-    pub model: ModelSize,
-    #[serde(default = "default_batch")]
-    pub batch_size: u32,
-    #[serde(default = "default_lr")]
-    pub lr: f64,
-    /// Run training and look-aheads only on workers of this backend.
-    pub backend: Option<Backend>,
 }
 
-fn default_trajectories() -> u32 {
-    2
-}
-fn default_steps() -> u32 {
-    5
-}
-fn default_optimizer() -> LookaheadOptimizer {
-    LookaheadOptimizer::Sgd
+impl Paper {
+    /// Demonstrations each task's dataset job generates: the most any part
+    /// reads (training takes a prefix).
+    pub fn dataset_demos(&self) -> u32 {
+        let s = &self.scale;
+        let mut most = s.source_demos.max(s.target_demos);
+        if let Some(l) = &self.lfs {
+            most = most.max(l.demos.iter().copied().max().unwrap_or(0));
+        }
+        if let Some(c) = &self.complement {
+            most = most.max(c.target_demos);
+        }
+        most
+    }
 }
 
 /// What an experiment is, once checked.
 #[derive(Debug, Clone, PartialEq)]
 pub enum ExperimentKind {
     Synthetic(SyntheticConfig),
-    Transfer(TransferConfig),
-    Affinity(AffinityConfig),
-    LfsDemos(LfsDemosConfig),
-    MultitaskComplement(ComplementConfig),
+    Paper(Box<Paper>),
 }
 
 /// A checked experiment and its file's text (kept verbatim in the run log).
@@ -227,6 +328,8 @@ pub enum ExperimentKind {
 pub struct Experiment {
     pub config: ExperimentConfig,
     pub kind: ExperimentKind,
+    /// `seed`, or `seeds`: never empty.
+    pub seeds: Vec<u64>,
     pub text: String,
 }
 
@@ -248,10 +351,11 @@ impl Experiment {
     /// Parses and checks an experiment's text.
     pub fn parse(text: &str) -> Result<Self, ParseError> {
         let config: ExperimentConfig = toml::from_str(text).map_err(ParseError::Toml)?;
-        let kind = config.check().map_err(ParseError::Invalid)?;
+        let (kind, seeds) = config.check().map_err(ParseError::Invalid)?;
         Ok(Self {
             config,
             kind,
+            seeds,
             text: text.to_owned(),
         })
     }
@@ -264,6 +368,14 @@ impl Experiment {
             grace_ms: s.grace_ms.unwrap_or(d.grace_ms),
             progress_timeout_ms: s.progress_timeout_ms.unwrap_or(d.progress_timeout_ms),
             ..d
+        }
+    }
+
+    /// The paper's parts, unless this is a synthetic experiment.
+    pub fn paper(&self) -> Option<&Paper> {
+        match &self.kind {
+            ExperimentKind::Paper(p) => Some(p),
+            ExperimentKind::Synthetic(_) => None,
         }
     }
 
@@ -290,7 +402,7 @@ fn invalid(field: &'static str, message: impl Into<String>) -> ExperimentError {
 }
 
 impl ExperimentConfig {
-    fn check(&self) -> Result<ExperimentKind, ExperimentError> {
+    fn check(&self) -> Result<(ExperimentKind, Vec<u64>), ExperimentError> {
         if !is_key_chunk(&self.name) || self.name.contains('.') {
             return Err(invalid(
                 "name",
@@ -303,10 +415,29 @@ impl ExperimentConfig {
         if self.scheduler.max_attempts == Some(0) {
             return Err(invalid("scheduler.max_attempts", "must be at least 1"));
         }
-        let given: Vec<&'static str> = [
-            self.synthetic.as_ref().map(|_| "synthetic"),
-            self.transfer.as_ref().map(|_| "transfer"),
-            self.affinity.as_ref().map(|_| "affinity"),
+        let seeds = match (self.seed, &self.seeds) {
+            (Some(seed), None) => vec![seed],
+            (None, Some(seeds)) => {
+                if seeds.is_empty() {
+                    return Err(invalid("seeds", "needs at least one seed"));
+                }
+                if let Some(i) = (1..seeds.len()).find(|&i| seeds[..i].contains(&seeds[i])) {
+                    return Err(invalid("seeds", format!("{} is listed twice", seeds[i])));
+                }
+                seeds.clone()
+            }
+            (Some(_), Some(_)) => return Err(invalid("seeds", "give `seed` or `seeds`, not both")),
+            (None, None) => {
+                return Err(invalid(
+                    "seed",
+                    "missing: give `seed = N` or `seeds = [..]`",
+                ));
+            }
+        };
+        let parts: Vec<&'static str> = [
+            self.transfer_matrix.as_ref().map(|_| "transfer_matrix"),
+            self.affinity_matrix.as_ref().map(|_| "affinity_matrix"),
+            self.ata.as_ref().map(|_| "ata"),
             self.lfs_demos.as_ref().map(|_| "lfs_demos"),
             self.multitask_complement
                 .as_ref()
@@ -315,86 +446,122 @@ impl ExperimentConfig {
         .into_iter()
         .flatten()
         .collect();
-        if given.len() > 1 {
-            return Err(invalid(
-                given[1],
-                format!(
-                    "one experiment kind per file: [{}] are given",
-                    given.join("] and [")
-                ),
-            ));
-        }
         if let Some(s) = &self.synthetic {
+            if let Some(other) = parts
+                .first()
+                .copied()
+                .or(self.scale.as_ref().map(|_| "scale"))
+            {
+                return Err(invalid(
+                    other,
+                    "a [synthetic] experiment has no other sections",
+                ));
+            }
             if s.sources == 0 {
                 return Err(invalid("synthetic.sources", "must be at least 1"));
             }
-            return Ok(ExperimentKind::Synthetic(s.clone()));
+            return Ok((ExperimentKind::Synthetic(s.clone()), seeds));
         }
-        if let Some(t) = &self.transfer {
-            check_transfer(t)?;
-            return Ok(ExperimentKind::Transfer(t.clone()));
+        let Some(scale) = &self.scale else {
+            return Err(match parts.first() {
+                Some(part) => invalid(
+                    "scale",
+                    format!("[{part}] needs a [scale] section (tasks and scales)"),
+                ),
+                None => invalid(
+                    "scale",
+                    "the file names no experiment: add [synthetic], or [scale] and at least one of [transfer_matrix], [affinity_matrix], [ata], [lfs_demos], [multitask_complement]",
+                ),
+            });
+        };
+        if parts.is_empty() {
+            return Err(invalid(
+                "scale",
+                "[scale] alone runs nothing: add at least one of [transfer_matrix], [affinity_matrix], [ata], [lfs_demos], [multitask_complement]",
+            ));
         }
-        if let Some(a) = &self.affinity {
-            check_tasks("affinity.tasks", &a.tasks)?;
-            at_least_one(&[
-                ("affinity.source_demos", a.source_demos),
-                ("affinity.target_demos", a.target_demos),
-                ("affinity.pretrain_epochs", a.pretrain_epochs),
-                ("affinity.steps", a.steps),
-                ("affinity.batch_size", a.batch_size),
-            ])?;
-            if a.trajectories > a.source_demos {
+        check_scale(scale)?;
+        let n = scale.tasks.len() as u32;
+        if let Some(a) = &self.affinity_matrix {
+            at_least_one(&[("affinity_matrix.steps", a.steps)])?;
+            if a.trajectories > scale.source_demos {
                 return Err(invalid(
-                    "affinity.trajectories",
+                    "affinity_matrix.trajectories",
                     format!(
-                        "{} is more than source_demos = {}",
-                        a.trajectories, a.source_demos
+                        "{} is more than scale.source_demos = {}",
+                        a.trajectories, scale.source_demos
                     ),
                 ));
             }
-            check_rate("affinity.step_size", a.step_size)?;
-            check_rate("affinity.lr", a.lr)?;
-            return Ok(ExperimentKind::Affinity(a.clone()));
+            check_rate("affinity_matrix.step_size", a.step_size)?;
         }
-        if let Some(l) = &self.lfs_demos {
-            check_tasks("lfs_demos.tasks", &l.tasks)?;
-            if l.demos.is_empty() || l.demos.contains(&0) {
+        if let Some(ata) = &self.ata {
+            if self.affinity_matrix.is_none() {
                 return Err(invalid(
-                    "lfs_demos.demos",
-                    "needs demo counts of at least 1",
+                    "ata",
+                    "needs [affinity_matrix]: its arms pick sources by affinity",
                 ));
             }
-            at_least_one(&[
-                ("lfs_demos.epochs", l.epochs),
-                ("lfs_demos.eval_trials", l.eval_trials),
-                ("lfs_demos.batch_size", l.batch_size),
-            ])?;
-            check_rate("lfs_demos.lr", l.lr)?;
-            return Ok(ExperimentKind::LfsDemos(l.clone()));
-        }
-        if let Some(c) = &self.multitask_complement {
-            check_tasks("multitask_complement.tasks", &c.tasks)?;
-            if c.tasks.len() < 2 {
-                return Err(invalid(
-                    "multitask_complement.tasks",
-                    "needs at least two tasks (a target and its complement)",
-                ));
+            if n < 2 {
+                return Err(invalid("scale.tasks", "[ata] needs at least two tasks"));
             }
-            at_least_one(&[
-                ("multitask_complement.source_demos", c.source_demos),
-                ("multitask_complement.target_demos", c.target_demos),
-                ("multitask_complement.pretrain_epochs", c.pretrain_epochs),
-                ("multitask_complement.finetune_epochs", c.finetune_epochs),
-                ("multitask_complement.eval_trials", c.eval_trials),
-                ("multitask_complement.batch_size", c.batch_size),
-            ])?;
-            check_rate("multitask_complement.lr", c.lr)?;
-            return Ok(ExperimentKind::MultitaskComplement(c.clone()));
+            let sources = |field: &'static str, k: u32| {
+                if (1..n).contains(&k) {
+                    Ok(())
+                } else {
+                    Err(invalid(
+                        field,
+                        format!("{k} sources: a target has 1 to {} other tasks", n - 1),
+                    ))
+                }
+            };
+            sources("ata.k", ata.k)?;
+            sources("ata.random", ata.random)?;
+            for &k in &ata.top {
+                sources("ata.top", k)?;
+            }
         }
-        Err(invalid(
-            "synthetic",
-            "the file names no experiment kind: add a [synthetic], [transfer], [affinity], [lfs_demos] or [multitask_complement] section",
-        ))
+        let lfs = match &self.lfs_demos {
+            Some(l) => {
+                if l.demos.is_empty() || l.demos.contains(&0) {
+                    return Err(invalid(
+                        "lfs_demos.demos",
+                        "needs demo counts of at least 1",
+                    ));
+                }
+                let epochs = l.epochs.unwrap_or(scale.pretrain_epochs);
+                at_least_one(&[("lfs_demos.epochs", epochs)])?;
+                Some(Lfs {
+                    demos: l.demos.clone(),
+                    epochs,
+                    epoch_eval_trials: l.epoch_eval_trials,
+                })
+            }
+            None => None,
+        };
+        let complement = match &self.multitask_complement {
+            Some(c) => {
+                if n < 2 {
+                    return Err(invalid(
+                        "scale.tasks",
+                        "[multitask_complement] needs at least two tasks (a target and its complement)",
+                    ));
+                }
+                let target_demos = c.target_demos.unwrap_or(scale.source_demos);
+                at_least_one(&[("multitask_complement.target_demos", target_demos)])?;
+                Some(Complement { target_demos })
+            }
+            None => None,
+        };
+        let paper = Paper {
+            scale: scale.clone(),
+            transfer_matrix: self.transfer_matrix.is_some(),
+            affinity: self.affinity_matrix.clone(),
+            ata: self.ata.clone(),
+            lfs,
+            complement,
+        };
+        Ok((ExperimentKind::Paper(Box::new(paper)), seeds))
     }
 }
 
@@ -435,73 +602,53 @@ fn check_tasks(field: &'static str, tasks: &[String]) -> Result<(), ExperimentEr
     Ok(())
 }
 
-fn check_transfer(t: &TransferConfig) -> Result<(), ExperimentError> {
-    check_tasks("transfer.tasks", &t.tasks)?;
+fn check_scale(s: &Scale) -> Result<(), ExperimentError> {
+    check_tasks("scale.tasks", &s.tasks)?;
     at_least_one(&[
-        ("transfer.source_demos", t.source_demos),
-        ("transfer.target_demos", t.target_demos),
-        ("transfer.pretrain_epochs", t.pretrain_epochs),
-        ("transfer.finetune_epochs", t.finetune_epochs),
-        ("transfer.eval_trials", t.eval_trials),
-        ("transfer.batch_size", t.batch_size),
+        ("scale.source_demos", s.source_demos),
+        ("scale.target_demos", s.target_demos),
+        ("scale.pretrain_epochs", s.pretrain_epochs),
+        ("scale.finetune_epochs", s.finetune_epochs),
+        ("scale.eval_trials", s.eval_trials),
+        ("scale.batch_size", s.batch_size),
     ])?;
-    check_rate("transfer.lr", t.lr)
+    if s.record_rollouts > s.eval_trials {
+        return Err(invalid(
+            "scale.record_rollouts",
+            format!(
+                "{} is more than eval_trials = {}",
+                s.record_rollouts, s.eval_trials
+            ),
+        ));
+    }
+    check_rate("scale.lr", s.lr)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    const TRANSFER: &str = r#"
+    /// A small paper experiment with every part.
+    pub(crate) const ALL: &str = r#"
 name = "t"
 seed = 1
-[transfer]
-tasks = ["milk", "butter"]
+[scale]
+tasks = ["milk", "butter", "ketchup"]
 source_demos = 5
 target_demos = 2
 pretrain_epochs = 1
 finetune_epochs = 1
 epoch_eval_trials = 0
 eval_trials = 2
-"#;
-
-    #[test]
-    fn parses_every_kind() {
-        let e = Experiment::parse(TRANSFER).unwrap();
-        assert!(matches!(e.kind, ExperimentKind::Transfer(_)));
-        let s = Experiment::parse(
-            "name = \"s\"\nseed = 0\n[synthetic]\nsources = 2\ntargets = 3\npretrain_ms = 1\nfinetune_ms = 1\n",
-        )
-        .unwrap();
-        assert!(matches!(s.kind, ExperimentKind::Synthetic(_)));
-        let a = Experiment::parse(AFFINITY).unwrap();
-        let ExperimentKind::Affinity(cfg) = &a.kind else {
-            panic!("{:?}", a.kind)
-        };
-        assert_eq!(
-            (cfg.trajectories, cfg.steps),
-            (2, 5),
-            "the paper's k and n by default"
-        );
-        let both = format!(
-            "{TRANSFER}\n[affinity]\ntasks = [\"milk\"]\nsource_demos = 2\ntarget_demos = 1\npretrain_epochs = 1\nstep_size = 0.1\n"
-        );
-        assert!(error_of(&both).contains("one experiment kind per file"));
-        let no_alpha = AFFINITY.replace("step_size = 0.01\n", "");
-        assert!(error_of(&no_alpha).contains("step_size"));
-        let too_many = AFFINITY.replace("source_demos = 5", "source_demos = 1");
-        assert!(error_of(&too_many).starts_with("affinity.trajectories"));
-    }
-
-    const AFFINITY: &str = r#"
-name = "a"
-seed = 1
-[affinity]
-tasks = ["milk", "butter"]
-source_demos = 5
-target_demos = 2
-pretrain_epochs = 1
+[transfer_matrix]
+[affinity_matrix]
 step_size = 0.01
+[ata]
+top = [1, 2]
+random = 2
+[lfs_demos]
+demos = [2, 5]
+[multitask_complement]
 "#;
 
     fn error_of(text: &str) -> String {
@@ -509,6 +656,60 @@ step_size = 0.01
             Ok(_) => panic!("accepted:\n{text}"),
             Err(err) => err.to_string(),
         }
+    }
+
+    #[test]
+    fn parses_every_part_with_defaults() {
+        let e = Experiment::parse(ALL).unwrap();
+        assert_eq!(e.seeds, [1]);
+        let p = e.paper().unwrap();
+        assert!(p.transfer_matrix);
+        let a = p.affinity.as_ref().unwrap();
+        assert_eq!((a.trajectories, a.steps), (2, 5), "the paper's k and n");
+        assert!(a.few_shot_target, "Algorithm 1 by default");
+        let ata = p.ata.as_ref().unwrap();
+        assert_eq!((ata.k, ata.score), (1, Score::SignSafe));
+        assert_eq!(p.lfs.as_ref().unwrap().epochs, 1, "scale.pretrain_epochs");
+        assert_eq!(p.complement.as_ref().unwrap().target_demos, 5);
+        assert_eq!(p.dataset_demos(), 5);
+        let s = Experiment::parse(
+            "name = \"s\"\nseeds = [3, 4]\n[synthetic]\nsources = 2\ntargets = 3\npretrain_ms = 1\nfinetune_ms = 1\n",
+        )
+        .unwrap();
+        assert!(matches!(s.kind, ExperimentKind::Synthetic(_)));
+        assert_eq!(s.seeds, [3, 4]);
+    }
+
+    #[test]
+    fn bad_input_names_the_field() {
+        let cases = [
+            (ALL.replace("eval_trials = 2", "eval_trials = 2\nrollouts = 3"), "rollouts"),
+            (ALL.replace("\"butter\"", "\"buter\""), "scale.tasks"),
+            (ALL.replace("eval_trials = 2", "eval_trials = 0"), "scale.eval_trials"),
+            (ALL.replace("name = \"t\"", "name = \"a/b\""), "name:"),
+            (ALL.replace("seed = 1", "seed = \"one\""), "seed"),
+            (ALL.replace("seed = 1", "seed = 1\nseeds = [2]"), "seeds:"),
+            (ALL.replace("seed = 1", "seeds = [2, 2]"), "seeds:"),
+            (ALL.replace("seed = 1", ""), "seed:"),
+            (ALL.replace("step_size = 0.01\n", ""), "step_size"),
+            (ALL.replace("top = [1, 2]", "top = [1, 3]"), "ata.top:"),
+            (ALL.replace("random = 2", "random = 0"), "ata.random:"),
+            (ALL.replace("[affinity_matrix]\nstep_size = 0.01\n", ""), "ata:"),
+            (ALL.replace("demos = [2, 5]", "demos = [0]"), "lfs_demos.demos:"),
+            (ALL.replace("source_demos = 5", "source_demos = 1"), "affinity_matrix.trajectories:"),
+            (ALL.replace("[transfer_matrix]", "[transfer_matrix]\ntasks = []"), "tasks"),
+            ("name = \"x\"\nseed = 1\n".to_owned(), "[synthetic], or [scale]"),
+            (ALL.replace("[scale]", "[synthetic]\nsources = 1\ntargets = 0\npretrain_ms = 0\nfinetune_ms = 0\n[scale]"), "no other sections"),
+        ];
+        for (text, expected) in cases {
+            let msg = error_of(&text);
+            assert!(msg.contains(expected), "{expected:?} not in {msg:?}");
+        }
+        let unknown = error_of(&ALL.replace("\"butter\"", "\"buter\""));
+        assert!(
+            unknown.contains("buter") && unknown.contains("ketchup"),
+            "{unknown}"
+        );
     }
 
     #[test]
@@ -524,28 +725,6 @@ step_size = 0.01
                 checked += 1;
             }
         }
-        assert!(checked >= 5, "{checked} experiment files");
-    }
-
-    #[test]
-    fn bad_input_names_the_field() {
-        let unknown_field = TRANSFER.replace("eval_trials = 2", "eval_trials = 2\nrollouts = 3");
-        assert!(error_of(&unknown_field).contains("rollouts"));
-        let unknown_task = TRANSFER.replace("\"butter\"", "\"buter\"");
-        let msg = error_of(&unknown_task);
-        assert!(
-            msg.contains("transfer.tasks") && msg.contains("buter") && msg.contains("ketchup"),
-            "{msg}"
-        );
-        let zero = TRANSFER.replace("eval_trials = 2", "eval_trials = 0");
-        assert!(error_of(&zero).contains("transfer.eval_trials"));
-        let bad_name = TRANSFER.replace("name = \"t\"", "name = \"a/b\"");
-        assert!(error_of(&bad_name).starts_with("name:"));
-        assert!(
-            error_of("name = \"x\"\nseed = 1\n")
-                .contains("[affinity], [lfs_demos] or [multitask_complement]")
-        );
-        let wrong_type = TRANSFER.replace("seed = 1", "seed = \"one\"");
-        assert!(error_of(&wrong_type).contains("seed"));
+        assert!(checked >= 3, "{checked} experiment files");
     }
 }

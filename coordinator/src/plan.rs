@@ -1,71 +1,500 @@
 //! Experiments expanded into job graphs. Shared work is planned once: one
-//! dataset per task, one pre-training per source, read by every fine-tune.
+//! dataset per task, one pre-training per source set, read by every
+//! fine-tune of it, whichever part of the paper asked for it (a Top-1 arm
+//! is the transfer matrix's cell, Multi is the complement's pre-training).
+//!
+//! Job ids name what a job is (`pretrain.A-B`, `eval.A-B.T`,
+//! `eval.lfs-N.T`, `affinity.S.T`, ...; the table is in
+//! docs/experiments.md), so the report finds every cell by the same
+//! functions that planned it ([`Replicate`]). With several seeds every id
+//! starts with `seed-N.`.
+//!
+//! The ATA and Top-k arms depend on the affinity matrix: [`follow_up`]
+//! plans them once a replicate's look-aheads are all done.
+
+use std::collections::{BTreeMap, BTreeSet};
 
 use ata_common::ids::{JobId, TaskId};
 use ata_common::protocol::jobs::{
-    AffinitySpec, DemosSpec, EpochEvalSpec, EvaluateSpec, LookaheadData, ModelSize, SleepSpec,
+    AffinityEntry, AffinitySpec, DemosSpec, EpochEvalSpec, EvaluateSpec, LookaheadData, SleepSpec,
     TrainData, TrainSpec,
 };
-use ata_common::protocol::{ArtifactRef, JobSpec};
+use ata_common::protocol::{ArtifactRef, JobOutput, JobSpec};
+use ata_common::rng::Rng;
 use ata_common::seed::derive_seed;
 
-use crate::experiment::{
-    AffinityConfig, ComplementConfig, Experiment, ExperimentKind, LfsDemosConfig, SyntheticConfig,
-    TransferConfig,
-};
+use crate::experiment::{Experiment, ExperimentKind, Paper, Score, SyntheticConfig};
 use crate::scheduler::{Needs, PlannedJob};
 
-/// The job graph of an experiment, in a fixed order.
+/// The job graph of an experiment that needs no results, in a fixed order.
 pub fn plan(experiment: &Experiment) -> Vec<PlannedJob> {
-    let seed = experiment.config.seed;
     match &experiment.kind {
-        ExperimentKind::Synthetic(s) => synthetic(s, seed),
-        ExperimentKind::Transfer(t) => transfer(t, seed),
-        ExperimentKind::Affinity(a) => affinity(a, seed),
-        ExperimentKind::LfsDemos(l) => lfs_demos(l, seed),
-        ExperimentKind::MultitaskComplement(c) => complement(c, seed),
-    }
-}
-
-/// Train from scratch on each task's first N demos, for every N, then
-/// evaluate: `train.lfs-N.TASK`, `eval.lfs-N.TASK`.
-fn lfs_demos(l: &LfsDemosConfig, seed: u64) -> Vec<PlannedJob> {
-    let training = Training {
-        model: l.model,
-        batch_size: l.batch_size,
-        lr: l.lr,
-        needs: Needs {
-            backend: l.backend,
-            slots: 1,
-        },
-    };
-    let most = l.demos.iter().copied().max().unwrap_or(1);
-    let mut jobs = demos_jobs(&l.tasks, most, seed);
-    for task in &l.tasks {
-        let demos = job_id(&["demos", task]);
-        for &n in &l.demos {
-            let label = format!("lfs-{n}");
-            let train = job_id(&["train", &label, task]);
-            jobs.push(training.job(
-                &train,
-                None,
-                &[(&demos, n)],
-                l.epochs,
-                Some((task, l.epoch_eval_trials)),
-                seed,
-            ));
-            jobs.push(evaluate_job(&label, task, &train, l.eval_trials, seed));
+        ExperimentKind::Synthetic(s) => synthetic(s, experiment.seeds[0]),
+        ExperimentKind::Paper(paper) => {
+            let mut jobs = Jobs::default();
+            for rep in Replicate::all(experiment) {
+                rep.plan(paper, &mut jobs);
+            }
+            jobs.list
         }
     }
-    jobs
 }
 
-/// What every training job of an experiment shares.
+/// Jobs that the results so far make possible and [`plan`] could not: the
+/// ATA and Top-k arms of every replicate whose affinity matrix is complete.
+/// Pure and idempotent: the caller adds the ids it does not have yet.
+pub fn follow_up(experiment: &Experiment, outputs: &BTreeMap<JobId, JobOutput>) -> Vec<PlannedJob> {
+    let Some(paper) = experiment.paper() else {
+        return Vec::new();
+    };
+    let Some(ata) = &paper.ata else {
+        return Vec::new();
+    };
+    let mut jobs = Jobs::default();
+    for rep in Replicate::all(experiment) {
+        let Some(ranked) = rep.ranked_sources(paper, ata.score, outputs) else {
+            continue;
+        };
+        for (target, sources) in paper.scale.tasks.iter().zip(&ranked) {
+            let mut ks = vec![ata.k];
+            ks.extend(&ata.top);
+            for k in ks {
+                let chosen = &sources[..(k as usize).min(sources.len())];
+                rep.few_shot_arm(paper, chosen, target, &mut jobs);
+            }
+        }
+    }
+    jobs.list
+}
+
+/// Planned jobs in order, each id once.
+#[derive(Default)]
+struct Jobs {
+    list: Vec<PlannedJob>,
+    ids: BTreeSet<JobId>,
+}
+
+impl Jobs {
+    fn push(&mut self, job: PlannedJob) {
+        if self.ids.insert(job.id.clone()) {
+            self.list.push(job);
+        } else {
+            debug_assert!(
+                self.list.contains(&job),
+                "{} planned twice with different specs",
+                job.id
+            );
+        }
+    }
+}
+
+/// One replicate of a paper experiment: every job of one seed.
+#[derive(Debug, Clone)]
+pub struct Replicate {
+    pub seed: u64,
+    /// `seed-N` when the experiment has several seeds.
+    prefix: Option<String>,
+}
+
+impl Replicate {
+    pub fn all(experiment: &Experiment) -> Vec<Self> {
+        let several = experiment.seeds.len() > 1;
+        experiment
+            .seeds
+            .iter()
+            .map(|&seed| Self {
+                seed,
+                prefix: several.then(|| format!("seed-{seed}")),
+            })
+            .collect()
+    }
+
+    pub fn id(&self, parts: &[&str]) -> JobId {
+        let mut all: Vec<&str> = self.prefix.as_deref().into_iter().collect();
+        all.extend(parts);
+        job_id(&all)
+    }
+
+    pub fn demos(&self, task: &str) -> JobId {
+        self.id(&["demos", task])
+    }
+
+    pub fn pretrain(&self, paper: &Paper, sources: &[String]) -> JobId {
+        self.id(&["pretrain", &set_label(paper, sources)])
+    }
+
+    /// The final evaluation of a pre-trained arm fine-tuned on `target`'s
+    /// few demos.
+    pub fn few_shot_eval(&self, paper: &Paper, sources: &[String], target: &str) -> JobId {
+        self.id(&["eval", &set_label(paper, sources), target])
+    }
+
+    /// The final evaluation of the complement arm (full target data).
+    pub fn complement_eval(&self, paper: &Paper, target: &str) -> JobId {
+        let label = format!("full-{}", set_label(paper, &others(paper, target)));
+        self.id(&["eval", &label, target])
+    }
+
+    pub fn lfs_eval(&self, demos: u32, target: &str) -> JobId {
+        self.id(&["eval", &format!("lfs-{demos}"), target])
+    }
+
+    /// The look-ahead job that measures source -> target.
+    pub fn affinity_job(&self, paper: &Paper, source: &str, target: &str) -> JobId {
+        match &paper.affinity {
+            Some(a) if a.few_shot_target => self.id(&["affinity", source, target]),
+            _ => self.id(&["affinity", source]),
+        }
+    }
+
+    /// `matrix[source][target]`, in task order; `None` where not measured.
+    pub fn affinity_matrix(
+        &self,
+        paper: &Paper,
+        outputs: &BTreeMap<JobId, JobOutput>,
+    ) -> Vec<Vec<Option<AffinityEntry>>> {
+        let tasks = &paper.scale.tasks;
+        tasks
+            .iter()
+            .map(|source| {
+                tasks
+                    .iter()
+                    .map(
+                        |target| match outputs.get(&self.affinity_job(paper, source, target)) {
+                            Some(JobOutput::Affinity { row, .. }) => {
+                                row.iter().find(|e| e.target.as_str() == target).cloned()
+                            }
+                            _ => None,
+                        },
+                    )
+                    .collect()
+            })
+            .collect()
+    }
+
+    /// For every target (task order), the other tasks by `score`, most
+    /// similar first (ties by task order); `None` until every off-diagonal
+    /// entry is measured.
+    pub fn ranked_sources(
+        &self,
+        paper: &Paper,
+        score: Score,
+        outputs: &BTreeMap<JobId, JobOutput>,
+    ) -> Option<Vec<Vec<String>>> {
+        paper.affinity.as_ref()?;
+        let matrix = self.affinity_matrix(paper, outputs);
+        let tasks = &paper.scale.tasks;
+        let mut ranked = Vec::new();
+        for (j, _) in tasks.iter().enumerate() {
+            let mut scored = Vec::new();
+            for (i, source) in tasks.iter().enumerate() {
+                if i != j {
+                    let value = score.of(matrix[i][j].as_ref()?);
+                    scored.push((value, i, source.clone()));
+                }
+            }
+            // Highest first; NaN (a zero loss before) last.
+            scored.sort_by(|a, b| {
+                let key = |v: f64| if v.is_nan() { f64::NEG_INFINITY } else { v };
+                key(b.0).total_cmp(&key(a.0)).then(a.1.cmp(&b.1))
+            });
+            ranked.push(scored.into_iter().map(|(_, _, s)| s).collect());
+        }
+        Some(ranked)
+    }
+
+    /// The Random arm's sources for `target`: `k` other tasks drawn by the
+    /// replicate's seed and the target.
+    pub fn random_sources(&self, paper: &Paper, k: u32, target: &str) -> Vec<String> {
+        let mut pool = others(paper, target);
+        let mut rng = Rng::new(derive_seed(self.seed, &["random", target]));
+        rng.shuffle(&mut pool);
+        pool.truncate(k as usize);
+        pool
+    }
+
+    fn training(&self, paper: &Paper) -> Training {
+        let s = &paper.scale;
+        Training {
+            model: s.model,
+            batch_size: s.batch_size,
+            lr: s.lr,
+            needs: Needs {
+                backend: s.backend,
+                slots: 1,
+            },
+            seed: self.seed,
+        }
+    }
+
+    fn evaluate(&self, paper: &Paper, id: JobId, checkpoint: &JobId, task: &str) -> PlannedJob {
+        PlannedJob {
+            id,
+            spec: JobSpec::Evaluate(EvaluateSpec {
+                checkpoint: ArtifactRef::Output(checkpoint.clone()),
+                task: TaskId::new(task),
+                trials: paper.scale.eval_trials,
+                // By the task alone, so every arm meets the same episodes.
+                seed: derive_seed(self.seed, &["eval", task]),
+                record: paper.scale.record_rollouts,
+            }),
+            deps: vec![checkpoint.clone()],
+            needs: Needs::default(),
+        }
+    }
+
+    fn plan(&self, paper: &Paper, jobs: &mut Jobs) {
+        let s = &paper.scale;
+        for task in &s.tasks {
+            jobs.push(PlannedJob {
+                id: self.demos(task),
+                spec: JobSpec::Demos(DemosSpec {
+                    task: TaskId::new(task.as_str()),
+                    count: paper.dataset_demos(),
+                    seed: derive_seed(self.seed, &["demos", task]),
+                }),
+                deps: Vec::new(),
+                needs: Needs::default(),
+            });
+        }
+        // The affinity first: the ATA arms wait for it.
+        if paper.affinity.is_some() {
+            self.affinity(paper, jobs);
+        }
+        if paper.transfer_matrix {
+            for target in &s.tasks {
+                for source in &s.tasks {
+                    self.few_shot_arm(paper, std::slice::from_ref(source), target, jobs);
+                }
+            }
+        }
+        if let Some(ata) = &paper.ata {
+            for target in &s.tasks {
+                self.lfs_arm(paper, s.target_demos, target, jobs);
+                self.few_shot_arm(paper, &others(paper, target), target, jobs);
+                let random = self.random_sources(paper, ata.random, target);
+                self.few_shot_arm(paper, &random, target, jobs);
+            }
+        }
+        if let Some(lfs) = &paper.lfs {
+            for target in &s.tasks {
+                for &n in &lfs.demos {
+                    self.lfs_arm(paper, n, target, jobs);
+                }
+            }
+        }
+        if let Some(c) = &paper.complement {
+            for target in &s.tasks {
+                self.lfs_arm(paper, c.target_demos, target, jobs);
+                self.complement_arm(paper, c.target_demos, target, jobs);
+            }
+        }
+    }
+
+    /// Pre-train on `sources`, fine-tune on `target`'s few demos, evaluate.
+    fn few_shot_arm(&self, paper: &Paper, sources: &[String], target: &str, jobs: &mut Jobs) {
+        let s = &paper.scale;
+        // One set, one job: its data in task order, whoever chose it.
+        let sources = &in_order(paper, sources);
+        let training = self.training(paper);
+        let label = set_label(paper, sources);
+        let pre = self.pretrain(paper, sources);
+        let data: Vec<(JobId, u32)> = sources
+            .iter()
+            .map(|t| (self.demos(t), s.source_demos))
+            .collect();
+        jobs.push(training.job(&pre, None, &data, s.pretrain_epochs, None));
+        let finetune = self.id(&["finetune", &label, target]);
+        jobs.push(training.job(
+            &finetune,
+            Some(&pre),
+            &[(self.demos(target), s.target_demos)],
+            s.finetune_epochs,
+            Some((target, s.epoch_eval_trials)),
+        ));
+        jobs.push(self.evaluate(
+            paper,
+            self.few_shot_eval(paper, sources, target),
+            &finetune,
+            target,
+        ));
+    }
+
+    /// Pre-train on every other task, fine-tune on `demos` of the target.
+    fn complement_arm(&self, paper: &Paper, demos: u32, target: &str, jobs: &mut Jobs) {
+        let s = &paper.scale;
+        let training = self.training(paper);
+        let sources = others(paper, target);
+        let pre = self.pretrain(paper, &sources);
+        let data: Vec<(JobId, u32)> = sources
+            .iter()
+            .map(|t| (self.demos(t), s.source_demos))
+            .collect();
+        jobs.push(training.job(&pre, None, &data, s.pretrain_epochs, None));
+        let label = format!("full-{}", set_label(paper, &sources));
+        let finetune = self.id(&["finetune", &label, target]);
+        jobs.push(training.job(
+            &finetune,
+            Some(&pre),
+            &[(self.demos(target), demos)],
+            s.finetune_epochs,
+            Some((target, s.epoch_eval_trials)),
+        ));
+        jobs.push(self.evaluate(
+            paper,
+            self.complement_eval(paper, target),
+            &finetune,
+            target,
+        ));
+    }
+
+    /// From scratch on the target's first `demos` demos. Epochs and
+    /// selection from `[lfs_demos]`, else the pre-training's epochs and the
+    /// last epoch, so every part that asks for LFS-N gets the same job.
+    fn lfs_arm(&self, paper: &Paper, demos: u32, target: &str, jobs: &mut Jobs) {
+        let (epochs, select) = match &paper.lfs {
+            Some(l) => (l.epochs, l.epoch_eval_trials),
+            None => (paper.scale.pretrain_epochs, 0),
+        };
+        let train = self.id(&["train", &format!("lfs-{demos}"), target]);
+        jobs.push(self.training(paper).job(
+            &train,
+            None,
+            &[(self.demos(target), demos)],
+            epochs,
+            Some((target, select)),
+        ));
+        jobs.push(self.evaluate(paper, self.lfs_eval(demos, target), &train, target));
+    }
+
+    /// Algorithm 1's thetas (or one shared theta) and the look-aheads.
+    fn affinity(&self, paper: &Paper, jobs: &mut Jobs) {
+        let Some(a) = &paper.affinity else {
+            return;
+        };
+        let s = &paper.scale;
+        let training = self.training(paper);
+        let lookahead = |id: JobId, theta: &JobId, source: &str, targets: &[&String]| {
+            let mut deps = vec![theta.clone(), self.demos(source)];
+            for t in targets {
+                let d = self.demos(t);
+                if !deps.contains(&d) {
+                    deps.push(d);
+                }
+            }
+            PlannedJob {
+                spec: JobSpec::Affinity(AffinitySpec {
+                    checkpoint: ArtifactRef::Output(theta.clone()),
+                    source: TrainData {
+                        dataset: ArtifactRef::Output(self.demos(source)),
+                        demos: s.source_demos,
+                    },
+                    targets: targets
+                        .iter()
+                        .map(|t| TrainData {
+                            dataset: ArtifactRef::Output(self.demos(t)),
+                            demos: s.target_demos,
+                        })
+                        .collect(),
+                    data: if a.trajectories == 0 {
+                        LookaheadData::Full
+                    } else {
+                        LookaheadData::Sampled {
+                            trajectories: a.trajectories,
+                        }
+                    },
+                    steps: a.steps,
+                    step_size: a.step_size,
+                    optimizer: a.optimizer,
+                    batch_size: s.batch_size,
+                    seed: derive_seed(self.seed, &id.as_str().split('.').collect::<Vec<_>>()),
+                }),
+                id,
+                deps,
+                needs: training.needs,
+            }
+        };
+        if a.few_shot_target {
+            for target in &s.tasks {
+                let theta = self.id(&["pretrain", &format!("fewshot-{target}")]);
+                let data: Vec<(JobId, u32)> = s
+                    .tasks
+                    .iter()
+                    .map(|t| {
+                        let n = if t == target {
+                            s.target_demos
+                        } else {
+                            s.source_demos
+                        };
+                        (self.demos(t), n)
+                    })
+                    .collect();
+                jobs.push(training.job(&theta, None, &data, s.pretrain_epochs, None));
+                for source in &s.tasks {
+                    jobs.push(lookahead(
+                        self.affinity_job(paper, source, target),
+                        &theta,
+                        source,
+                        &[target],
+                    ));
+                }
+            }
+        } else {
+            let theta = self.pretrain(paper, &s.tasks);
+            let data: Vec<(JobId, u32)> = s
+                .tasks
+                .iter()
+                .map(|t| (self.demos(t), s.source_demos))
+                .collect();
+            jobs.push(training.job(&theta, None, &data, s.pretrain_epochs, None));
+            let targets: Vec<&String> = s.tasks.iter().collect();
+            for source in &s.tasks {
+                jobs.push(lookahead(
+                    self.affinity_job(paper, source, source),
+                    &theta,
+                    source,
+                    &targets,
+                ));
+            }
+        }
+    }
+}
+
+/// Every task but `target`, in task order.
+pub fn others(paper: &Paper, target: &str) -> Vec<String> {
+    paper
+        .scale
+        .tasks
+        .iter()
+        .filter(|t| *t != target)
+        .cloned()
+        .collect()
+}
+
+/// `sources` in the experiment's task order.
+pub fn in_order(paper: &Paper, sources: &[String]) -> Vec<String> {
+    paper
+        .scale
+        .tasks
+        .iter()
+        .filter(|t| sources.contains(t))
+        .cloned()
+        .collect()
+}
+
+/// A source set's name: its tasks in the experiment's task order, joined
+/// by `-` (task names have none).
+pub fn set_label(paper: &Paper, sources: &[String]) -> String {
+    in_order(paper, sources).join("-")
+}
+
+/// What every training job of a replicate shares.
 struct Training {
-    model: ModelSize,
+    model: ata_common::protocol::jobs::ModelSize,
     batch_size: u32,
     lr: f64,
     needs: Needs,
+    seed: u64,
 }
 
 impl Training {
@@ -73,19 +502,18 @@ impl Training {
     /// checkpoint or from scratch; with `select = (task, trials)` and
     /// trials > 0, rollouts after every epoch keep the best one. Its seed
     /// derives from the id's parts; the selection rollouts' from `select`
-    /// and the parts after the first, so they are never the final ones.
+    /// and the id, so they are never the final ones.
     fn job(
         &self,
         id: &JobId,
         init: Option<&JobId>,
-        data: &[(&JobId, u32)],
+        data: &[(JobId, u32)],
         epochs: u32,
         select: Option<(&str, u32)>,
-        seed: u64,
     ) -> PlannedJob {
         let parts: Vec<&str> = id.as_str().split('.').collect();
         let mut select_labels = vec!["select"];
-        select_labels.extend(&parts[1..]);
+        select_labels.extend(&parts);
         PlannedJob {
             id: id.clone(),
             spec: JobSpec::Train(TrainSpec {
@@ -93,7 +521,7 @@ impl Training {
                 data: data
                     .iter()
                     .map(|(dataset, demos)| TrainData {
-                        dataset: ArtifactRef::Output((*dataset).clone()),
+                        dataset: ArtifactRef::Output(dataset.clone()),
                         demos: *demos,
                     })
                     .collect(),
@@ -101,18 +529,18 @@ impl Training {
                 epochs,
                 batch_size: self.batch_size,
                 lr: self.lr,
-                seed: derive_seed(seed, &parts),
+                seed: derive_seed(self.seed, &parts),
                 epoch_eval: select
                     .filter(|(_, trials)| *trials > 0)
                     .map(|(task, trials)| EpochEvalSpec {
                         task: TaskId::new(task),
                         trials,
-                        seed: derive_seed(seed, &select_labels),
+                        seed: derive_seed(self.seed, &select_labels),
                     }),
             }),
             deps: init
                 .into_iter()
-                .chain(data.iter().map(|(d, _)| *d))
+                .chain(data.iter().map(|(d, _)| d))
                 .cloned()
                 .collect(),
             needs: self.needs,
@@ -120,134 +548,9 @@ impl Training {
     }
 }
 
-/// `eval.LABEL.TASK`: the final rollouts of `checkpoint` on `task`, seeded
-/// by the task alone so every arm of an experiment meets the same episodes.
-fn evaluate_job(label: &str, task: &str, checkpoint: &JobId, trials: u32, seed: u64) -> PlannedJob {
-    PlannedJob {
-        id: job_id(&["eval", label, task]),
-        spec: JobSpec::Evaluate(EvaluateSpec {
-            checkpoint: ArtifactRef::Output(checkpoint.clone()),
-            task: TaskId::new(task),
-            trials,
-            seed: derive_seed(seed, &["eval", task]),
-        }),
-        deps: vec![checkpoint.clone()],
-        needs: Needs::default(),
-    }
-}
-
-/// For each target: pre-train on every other task, fine-tune on the
-/// target, evaluate: `pretrain.not-T`, `finetune.not-T.T`, `eval.not-T.T`.
-fn complement(c: &ComplementConfig, seed: u64) -> Vec<PlannedJob> {
-    let training = Training {
-        model: c.model,
-        batch_size: c.batch_size,
-        lr: c.lr,
-        needs: Needs {
-            backend: c.backend,
-            slots: 1,
-        },
-    };
-    let mut jobs = demos_jobs(&c.tasks, c.source_demos.max(c.target_demos), seed);
-    for target in &c.tasks {
-        let label = format!("not-{target}");
-        let others: Vec<JobId> = c
-            .tasks
-            .iter()
-            .filter(|t| *t != target)
-            .map(|t| job_id(&["demos", t]))
-            .collect();
-        let data: Vec<(&JobId, u32)> = others.iter().map(|d| (d, c.source_demos)).collect();
-        let pre = job_id(&["pretrain", &label]);
-        jobs.push(training.job(&pre, None, &data, c.pretrain_epochs, None, seed));
-        let finetune = job_id(&["finetune", &label, target]);
-        jobs.push(training.job(
-            &finetune,
-            Some(&pre),
-            &[(&job_id(&["demos", target]), c.target_demos)],
-            c.finetune_epochs,
-            Some((target, c.epoch_eval_trials)),
-            seed,
-        ));
-        jobs.push(evaluate_job(&label, target, &finetune, c.eval_trials, seed));
-    }
-    jobs
-}
-
-fn demos_jobs(tasks: &[String], count: u32, seed: u64) -> Vec<PlannedJob> {
-    tasks
-        .iter()
-        .map(|task| PlannedJob {
-            id: job_id(&["demos", task]),
-            spec: JobSpec::Demos(DemosSpec {
-                task: TaskId::new(task.as_str()),
-                count,
-                seed: derive_seed(seed, &["demos", task]),
-            }),
-            deps: Vec::new(),
-            needs: Needs::default(),
-        })
-        .collect()
-}
-
-/// One multitask pre-training on every task (Algorithm 1's theta), then one
-/// look-ahead job per source row.
-fn affinity(a: &AffinityConfig, seed: u64) -> Vec<PlannedJob> {
-    let training = Training {
-        model: a.model,
-        batch_size: a.batch_size,
-        lr: a.lr,
-        needs: Needs {
-            backend: a.backend,
-            slots: 1,
-        },
-    };
-    let mut jobs = demos_jobs(&a.tasks, a.source_demos.max(a.target_demos), seed);
-    let demos: Vec<JobId> = a.tasks.iter().map(|t| job_id(&["demos", t])).collect();
-    let pre = job_id(&["pretrain", "all"]);
-    let data: Vec<(&JobId, u32)> = demos.iter().map(|d| (d, a.source_demos)).collect();
-    jobs.push(training.job(&pre, None, &data, a.pretrain_epochs, None, seed));
-    for (source, source_demos) in a.tasks.iter().zip(&demos) {
-        let mut deps = vec![pre.clone()];
-        deps.extend(demos.iter().cloned());
-        jobs.push(PlannedJob {
-            id: job_id(&["affinity", source]),
-            spec: JobSpec::Affinity(AffinitySpec {
-                checkpoint: ArtifactRef::Output(pre.clone()),
-                source: TrainData {
-                    dataset: ArtifactRef::Output(source_demos.clone()),
-                    demos: a.source_demos,
-                },
-                targets: demos
-                    .iter()
-                    .map(|d| TrainData {
-                        dataset: ArtifactRef::Output(d.clone()),
-                        demos: a.target_demos,
-                    })
-                    .collect(),
-                data: if a.trajectories == 0 {
-                    LookaheadData::Full
-                } else {
-                    LookaheadData::Sampled {
-                        trajectories: a.trajectories,
-                    }
-                },
-                steps: a.steps,
-                step_size: a.step_size,
-                optimizer: a.optimizer,
-                batch_size: a.batch_size,
-                seed: derive_seed(seed, &["affinity", source]),
-            }),
-            deps,
-            needs: training.needs,
-        });
-    }
-    jobs
-}
-
 fn job_id(parts: &[&str]) -> JobId {
-    // Every part is a task name or a fixed word, all key chunks; the
-    // fallback only guards against a future caller.
+    // Every part is a task name, a seed label or a fixed word, all key
+    // chunks; the fallback only guards against a future caller.
     JobId::from_parts(parts).unwrap_or_else(|| {
         JobId::from_parts(&["invalid"]).unwrap_or_else(|| unreachable!("a valid literal"))
     })
@@ -292,185 +595,5 @@ fn synthetic(s: &SyntheticConfig, seed: u64) -> Vec<PlannedJob> {
     jobs
 }
 
-fn transfer(t: &TransferConfig, seed: u64) -> Vec<PlannedJob> {
-    let training = Training {
-        model: t.model,
-        batch_size: t.batch_size,
-        lr: t.lr,
-        needs: Needs {
-            backend: t.backend,
-            slots: 1,
-        },
-    };
-    let mut jobs = demos_jobs(&t.tasks, t.source_demos.max(t.target_demos), seed);
-    for source in &t.tasks {
-        let demos = job_id(&["demos", source]);
-        let pre = job_id(&["pretrain", source]);
-        jobs.push(training.job(
-            &pre,
-            None,
-            &[(&demos, t.source_demos)],
-            t.pretrain_epochs,
-            None,
-            seed,
-        ));
-    }
-    for source in &t.tasks {
-        let pre = job_id(&["pretrain", source]);
-        for target in &t.tasks {
-            let finetune = job_id(&["finetune", source, target]);
-            jobs.push(training.job(
-                &finetune,
-                Some(&pre),
-                &[(&job_id(&["demos", target]), t.target_demos)],
-                t.finetune_epochs,
-                Some((target, t.epoch_eval_trials)),
-                seed,
-            ));
-            jobs.push(evaluate_job(source, target, &finetune, t.eval_trials, seed));
-        }
-    }
-    jobs
-}
-
 #[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::scheduler::{Scheduler, SchedulerConfig};
-
-    fn transfer_experiment(tasks: &[&str]) -> Experiment {
-        let list: Vec<String> = tasks.iter().map(|t| format!("{t:?}")).collect();
-        Experiment::parse(&format!(
-            "name = \"t\"\nseed = 3\n[transfer]\ntasks = [{}]\nsource_demos = 5\ntarget_demos = 2\npretrain_epochs = 1\nfinetune_epochs = 1\nepoch_eval_trials = 2\neval_trials = 2\n",
-            list.join(", ")
-        ))
-        .unwrap()
-    }
-
-    #[test]
-    fn transfer_plan_shares_datasets_and_pretraining() {
-        let jobs = plan(&transfer_experiment(&["milk", "butter", "ketchup"]));
-        let n = 3;
-        let count = |prefix: &str| {
-            jobs.iter()
-                .filter(|j| j.id.as_str().starts_with(prefix))
-                .count()
-        };
-        assert_eq!(count("demos."), n);
-        assert_eq!(count("pretrain."), n);
-        assert_eq!(count("finetune."), n * n);
-        assert_eq!(count("eval."), n * n);
-        let ft = jobs
-            .iter()
-            .find(|j| j.id.as_str() == "finetune.milk.butter")
-            .unwrap();
-        let deps: Vec<&str> = ft.deps.iter().map(JobId::as_str).collect();
-        assert_eq!(deps, ["pretrain.milk", "demos.butter"]);
-        // The plan is a valid graph.
-        Scheduler::new(SchedulerConfig::default(), jobs.clone()).unwrap();
-        // Same experiment, same plan.
-        assert_eq!(
-            jobs,
-            plan(&transfer_experiment(&["milk", "butter", "ketchup"]))
-        );
-    }
-
-    #[test]
-    fn affinity_plan_is_one_pretraining_and_a_row_per_source() {
-        let e = Experiment::parse(
-            "name = \"a\"\nseed = 2\n[affinity]\ntasks = [\"milk\", \"butter\", \"ketchup\"]\nsource_demos = 5\ntarget_demos = 2\npretrain_epochs = 1\nstep_size = 0.01\n",
-        )
-        .unwrap();
-        let jobs = plan(&e);
-        let ids: Vec<&str> = jobs.iter().map(|j| j.id.as_str()).collect();
-        assert_eq!(
-            ids,
-            [
-                "demos.milk",
-                "demos.butter",
-                "demos.ketchup",
-                "pretrain.all",
-                "affinity.milk",
-                "affinity.butter",
-                "affinity.ketchup"
-            ]
-        );
-        let JobSpec::Affinity(row) = &jobs[5].spec else {
-            panic!("{:?}", jobs[5].spec)
-        };
-        assert_eq!(row.targets.len(), 3);
-        assert_eq!(
-            row.source.dataset,
-            ArtifactRef::Output(JobId::from_parts(&["demos", "butter"]).unwrap())
-        );
-        assert_eq!(row.data, LookaheadData::Sampled { trajectories: 2 });
-        Scheduler::new(SchedulerConfig::default(), jobs).unwrap();
-    }
-
-    #[test]
-    fn lfs_and_complement_plans() {
-        let lfs = Experiment::parse(
-            "name = \"l\"\nseed = 1\n[lfs_demos]\ntasks = [\"milk\", \"butter\"]\ndemos = [5, 10, 25, 50]\nepochs = 2\nepoch_eval_trials = 0\neval_trials = 5\n",
-        )
-        .unwrap();
-        let jobs = plan(&lfs);
-        // 2 datasets of 50 demos, then (train, eval) for 2 tasks x 4 counts.
-        assert_eq!(jobs.len(), 2 + 2 * 4 * 2);
-        let JobSpec::Demos(d) = &jobs[0].spec else {
-            panic!()
-        };
-        assert_eq!(d.count, 50);
-        let train = jobs
-            .iter()
-            .find(|j| j.id.as_str() == "train.lfs-10.butter")
-            .unwrap();
-        let JobSpec::Train(t) = &train.spec else {
-            panic!()
-        };
-        assert_eq!((t.init.is_none(), t.data[0].demos), (true, 10));
-        Scheduler::new(SchedulerConfig::default(), jobs).unwrap();
-
-        let comp = Experiment::parse(
-            "name = \"c\"\nseed = 1\n[multitask_complement]\ntasks = [\"milk\", \"butter\", \"ketchup\"]\nsource_demos = 50\ntarget_demos = 50\npretrain_epochs = 2\nfinetune_epochs = 1\nepoch_eval_trials = 0\neval_trials = 5\n",
-        )
-        .unwrap();
-        let jobs = plan(&comp);
-        assert_eq!(jobs.len(), 3 + 3 * 3);
-        let pre = jobs
-            .iter()
-            .find(|j| j.id.as_str() == "pretrain.not-milk")
-            .unwrap();
-        let deps: Vec<&str> = pre.deps.iter().map(JobId::as_str).collect();
-        assert_eq!(
-            deps,
-            ["demos.butter", "demos.ketchup"],
-            "the complement, not the target"
-        );
-        let ft = jobs
-            .iter()
-            .find(|j| j.id.as_str() == "finetune.not-milk.milk")
-            .unwrap();
-        let deps: Vec<&str> = ft.deps.iter().map(JobId::as_str).collect();
-        assert_eq!(deps, ["pretrain.not-milk", "demos.milk"]);
-        Scheduler::new(SchedulerConfig::default(), jobs).unwrap();
-        let one = "name = \"c\"\nseed = 1\n[multitask_complement]\ntasks = [\"milk\"]\nsource_demos = 5\ntarget_demos = 5\npretrain_epochs = 1\nfinetune_epochs = 1\nepoch_eval_trials = 0\neval_trials = 5\n";
-        assert!(
-            Experiment::parse(one)
-                .unwrap_err()
-                .to_string()
-                .contains("at least two tasks")
-        );
-    }
-
-    #[test]
-    fn synthetic_plan_shape() {
-        let e = Experiment::parse(
-            "name = \"s\"\nseed = 0\n[synthetic]\nsources = 10\ntargets = 10\npretrain_ms = 1\nfinetune_ms = 1\n",
-        )
-        .unwrap();
-        let jobs = plan(&e);
-        assert_eq!(jobs.len(), 110);
-        assert!(jobs[10..].iter().all(|j| j.deps.len() == 1));
-        Scheduler::new(SchedulerConfig::default(), jobs).unwrap();
-    }
-}
+mod tests;

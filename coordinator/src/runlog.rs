@@ -18,7 +18,7 @@ use ata_common::ids::{Attempt, JobId};
 use ata_common::mcap_io::{JsonWriter, McapIoError, WriterParams};
 use ata_common::runlog::{
     CURVE, CurveRecord, JOB_EVENT, JOB_RESULT, JobEvent, JobEventKind, JobPlanned, JobResult,
-    MANIFEST, PLAN, RunManifest, WORKER_EVENT, WorkerEvent,
+    MANIFEST, PLAN, ROLLOUT_SCENE, RunManifest, WORKER_EVENT, WorkerEvent,
 };
 
 use crate::scheduler::Effect;
@@ -125,6 +125,21 @@ impl RunLog {
 
     pub fn result(&mut self, result: &JobResult) -> Result<(), RunLogError> {
         self.write(&JOB_RESULT, result)
+    }
+
+    /// One step of a recorded rollout, at its own log time.
+    pub fn scene(&mut self, log_time: u64, update: &serde_json::Value) -> Result<(), RunLogError> {
+        let path = &self.path;
+        match self.writer.as_mut() {
+            Some(w) => {
+                w.write(&ROLLOUT_SCENE, log_time, update)
+                    .map_err(|source| RunLogError::Mcap {
+                        path: path.clone(),
+                        source,
+                    })
+            }
+            None => Ok(()),
+        }
     }
 
     pub fn curve(&mut self, point: &CurveRecord) -> Result<(), RunLogError> {

@@ -8,8 +8,9 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
 use ata_common::bus::{self, BusArgs, Role};
-use ata_common::ids::{JobId, RunId, WorkerId};
+use ata_common::ids::{ArtifactHash, JobId, RunId, WorkerId};
 use ata_common::protocol::coordinator_to_worker::{FailureStatus, StatusReport, WorkerStatus};
+use ata_common::protocol::jobs::{JobOutput, RolloutRecording};
 use ata_common::protocol::{
     Fetch, Hello, LeaseReply, Outcome, PROTOCOL_VERSION, ProtocolError, Report, ReportAck,
     StatusQuery, Upload, UploadAck, decode, encode, keys, version_of,
@@ -25,6 +26,7 @@ use zenoh::sample::SampleKind;
 use crate::display::Display;
 use crate::experiment::Experiment;
 use crate::local::{LocalWorkers, WorkerParams};
+use crate::plan;
 use crate::runlog::{RunLog, job_log_path};
 use crate::scheduler::{Effect, JobState, Millis, PlannedJob, ReportDecision, Scheduler};
 use crate::store::{ArtifactStore, read_chunk};
@@ -50,6 +52,17 @@ pub struct RunParams {
     pub local: Option<WorkerParams>,
     /// Draw a live status line on the terminal.
     pub live: bool,
+    /// Going on with a run whose coordinator stopped (`ata resume`).
+    pub resume: Option<Resume>,
+}
+
+/// What a resumed coordinator starts from: the old segments' results and
+/// last lease numbers, and the number of its own new segment.
+#[derive(Debug, Clone, Default)]
+pub struct Resume {
+    pub segment: u32,
+    pub results: Vec<JobResult>,
+    pub last_leases: std::collections::BTreeMap<JobId, u32>,
 }
 
 /// How a run ended.
@@ -78,6 +91,7 @@ struct Coordinator {
     run: RunId,
     run_dir: PathBuf,
     experiment_name: String,
+    experiment: Experiment,
     scheduler: Scheduler,
     log: RunLog,
     store: ArtifactStore,
@@ -85,6 +99,33 @@ struct Coordinator {
     parked: Vec<Parked>,
     first_lease: Option<Instant>,
     last_result: Option<Instant>,
+}
+
+/// Marks the finished jobs of a stopped run done, adds the arms their
+/// results made possible, and marks those done too where they finished.
+fn restore(scheduler: &mut Scheduler, experiment: &Experiment, r: &Resume) -> anyhow::Result<()> {
+    let results: Vec<_> = r
+        .results
+        .iter()
+        .map(|x| (x.job.clone(), x.attempt, x.worker.clone(), x.output.clone()))
+        .collect();
+    let mut restored = scheduler.restore(&results, &r.last_leases);
+    loop {
+        let more = plan::follow_up(experiment, &scheduler.outputs());
+        let added = scheduler
+            .extend(more)
+            .context("while planning the jobs that follow the affinity")?;
+        if added.is_empty() {
+            break;
+        }
+        restored += scheduler.restore(&results, &r.last_leases);
+    }
+    tracing::info!(
+        restored,
+        planned = scheduler.counts().total,
+        "resumed: finished jobs are not run again"
+    );
+    Ok(())
 }
 
 pub async fn run(params: RunParams) -> anyhow::Result<RunSummary> {
@@ -96,24 +137,32 @@ pub async fn run(params: RunParams) -> anyhow::Result<RunSummary> {
         bus: bus_args,
         local,
         live,
+        resume,
     } = params;
-    std::fs::create_dir_all(&run_dir)
-        .with_context(|| format!("while creating the run directory {}", run_dir.display()))?;
-    std::fs::write(run_dir.join("experiment.toml"), &experiment.text).with_context(|| {
-        format!(
-            "while writing {}",
-            run_dir.join("experiment.toml").display()
-        )
-    })?;
-    let scheduler = Scheduler::new(experiment.scheduler_config(), plan.clone())
+    let segment = resume.as_ref().map_or(0, |r| r.segment);
+    if resume.is_none() {
+        std::fs::create_dir_all(&run_dir)
+            .with_context(|| format!("while creating the run directory {}", run_dir.display()))?;
+        std::fs::write(run_dir.join("experiment.toml"), &experiment.text).with_context(|| {
+            format!(
+                "while writing {}",
+                run_dir.join("experiment.toml").display()
+            )
+        })?;
+    }
+    let mut scheduler = Scheduler::new(experiment.scheduler_config(), plan)
         .context("while planning the experiment")?;
-    let mut log = RunLog::create(&run_dir, 0)?;
+    if let Some(r) = &resume {
+        restore(&mut scheduler, &experiment, r)?;
+    }
+    let plan: Vec<PlannedJob> = scheduler.planned().into_iter().cloned().collect();
+    let mut log = RunLog::create(&run_dir, segment)?;
     log.manifest(&RunManifest {
         run: run.to_string(),
-        segment: 0,
+        segment,
         experiment: experiment.config.name.clone(),
         experiment_toml: experiment.text.clone(),
-        seed: experiment.config.seed,
+        seed: experiment.seeds[0],
         ata_version: env!("CARGO_PKG_VERSION").to_owned(),
         protocol: PROTOCOL_VERSION,
         git_revision: option_env!("ATA_GIT_REVISION").map(str::to_owned),
@@ -211,6 +260,7 @@ pub async fn run(params: RunParams) -> anyhow::Result<RunSummary> {
         run: run.clone(),
         run_dir: run_dir.clone(),
         experiment_name: experiment.config.name.clone(),
+        experiment: experiment.clone(),
         scheduler,
         log,
         store,
@@ -505,6 +555,10 @@ impl Coordinator {
                 return Ok(());
             }
         };
+        // The report of a lease this coordinator never gave (it restarted)
+        // counts when the job waits for exactly that attempt.
+        self.scheduler
+            .adopt(self.now(), &report.worker, &report.job, report.attempt);
         let ack = match self.scheduler.classify_report(&report.job, report.attempt) {
             ReportDecision::Record => self.record_report(report)?,
             ReportDecision::Duplicate => ReportAck::Duplicate,
@@ -544,14 +598,102 @@ impl Coordinator {
                 output: output.clone(),
             })?;
             self.last_result = Some(Instant::now());
+            if let JobOutput::Evaluate {
+                recording: Some(hash),
+                ..
+            } = output
+            {
+                self.log_recording(&report.job, hash)?;
+            }
         } else if let Outcome::Failed(f) = &report.outcome {
             tracing::warn!(job = %report.job, attempt = %report.attempt, worker = %report.worker, error = %f.message, log = %self.run_dir.join(job_log_path(&report.job, report.attempt)).display(), "job failed");
         }
+        let affinity = matches!(
+            report.outcome,
+            Outcome::Finished(JobOutput::Affinity { .. })
+        );
         self.scheduler
             .apply_report(&report.job, report.attempt, report.outcome);
         self.record_effects()?;
+        if affinity {
+            self.plan_follow_up()?;
+        }
         self.log.flush()?;
         Ok(ReportAck::Recorded)
+    }
+
+    /// Adds the jobs the results so far made possible (the ATA arms once a
+    /// replicate's affinity matrix is complete) and logs their plans.
+    fn plan_follow_up(&mut self) -> anyhow::Result<()> {
+        let jobs = plan::follow_up(&self.experiment, &self.scheduler.outputs());
+        let added = self
+            .scheduler
+            .extend(jobs.clone())
+            .context("while planning the jobs that follow the affinity")?;
+        for job in jobs.iter().filter(|j| added.contains(&j.id)) {
+            self.log.planned(&JobPlanned {
+                job: job.id.clone(),
+                kind: job.spec.kind().to_owned(),
+                deps: job.deps.clone(),
+                spec: job.spec.clone(),
+            })?;
+        }
+        if !added.is_empty() {
+            tracing::info!(
+                jobs = added.len(),
+                "planned the arms that follow the affinity"
+            );
+        }
+        self.record_effects()
+    }
+
+    /// Writes an evaluation's recorded rollouts into the log as
+    /// `foxglove.SceneUpdate`s on one timeline starting now, each entity
+    /// tagged with the job, trial and outcome. A recording that cannot be
+    /// read is logged and skipped: the result itself is already recorded.
+    fn log_recording(&mut self, job: &JobId, hash: &ArtifactHash) -> anyhow::Result<()> {
+        let path = self.store.path(hash);
+        let recording: RolloutRecording = match std::fs::read(&path)
+            .map_err(anyhow::Error::from)
+            .and_then(|b| serde_json::from_slice(&b).map_err(anyhow::Error::from))
+        {
+            Ok(r) => r,
+            Err(err) => {
+                tracing::warn!(job = %job, error = %err, path = %path.display(), "unreadable rollout recording");
+                return Ok(());
+            }
+        };
+        let mut clock = crate::runlog::unix_ns();
+        for rollout in recording.rollouts {
+            let tag = format!(
+                "{job} trial {} ({})",
+                rollout.trial,
+                if rollout.success {
+                    "success"
+                } else {
+                    "failure"
+                }
+            );
+            for mut update in rollout.scene {
+                if let Some(entities) = update.get_mut("entities").and_then(|e| e.as_array_mut()) {
+                    for entity in entities {
+                        entity["timestamp"] = serde_json::json!({
+                            "sec": clock / 1_000_000_000,
+                            "nsec": clock % 1_000_000_000,
+                        });
+                        if let Some(meta) =
+                            entity.get_mut("metadata").and_then(|m| m.as_array_mut())
+                        {
+                            meta.push(serde_json::json!({"key": "rollout", "value": tag}));
+                        }
+                    }
+                }
+                self.log.scene(clock, &update)?;
+                clock += recording.step_ns;
+            }
+            clock += 1_000_000_000;
+        }
+        Ok(())
     }
 
     async fn on_upload(&mut self, query: Query) -> anyhow::Result<()> {

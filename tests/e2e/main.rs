@@ -5,6 +5,9 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 mod demos_cli;
+mod faults;
 mod harness;
 mod orchestrator;
+mod pipeline;
 mod policy_cli;
+mod runs;

@@ -3,167 +3,18 @@
 //! or duplicate anything.
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
 use std::time::Duration;
 
-use ata_common::mcap_io::read_all;
-use ata_common::runlog::{self, JobEvent, JobEventKind, JobPlanned, JobResult, WorkerEvent};
+use ata_common::protocol::PROTOCOL_VERSION;
+use ata_common::runlog::{self, JobEvent, JobEventKind, WorkerEvent};
 
-use crate::harness::{Proc, binary, run, test_tool, text, wait_for_file, workspace_root};
-
-const LIMIT: Duration = Duration::from_secs(120);
-
-fn write_experiment(dir: &Path, body: &str) -> PathBuf {
-    let path = dir.join("experiment.toml");
-    std::fs::write(&path, body).unwrap();
-    path
-}
-
-fn ata() -> Command {
-    Command::new(binary("ata"))
-}
-
-/// A coordinator that waits for workers, listening on an OS-chosen port.
-fn coordinator(dir: &Path, experiment: &Path, run_id: &str) -> (Proc, String) {
-    let mut proc = Proc::spawn(
-        ata()
-            .arg("run")
-            .arg(experiment)
-            .args(["--listen", "tcp/127.0.0.1:0", "--run-id", run_id, "--out"])
-            .arg(dir.join("runs")),
-        dir.join(format!("{run_id}.coordinator.log")),
-    );
-    let bus = dir.join("runs").join(run_id).join("bus.json");
-    wait_for_file(&bus, LIMIT);
-    // The file is written whole in one call; read until it parses.
-    let endpoint = loop {
-        if let Ok(v) = serde_json::from_str::<serde_json::Value>(
-            &std::fs::read_to_string(&bus).unwrap_or_default(),
-        ) {
-            break v["endpoints"][0].as_str().unwrap().to_owned();
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    };
-    proc.wait_for_output("coordinator listening", LIMIT);
-    (proc, endpoint)
-}
-
-fn worker(dir: &Path, endpoint: &str, id: &str, extra: &[&str]) -> Proc {
-    Proc::spawn(
-        Command::new(binary("ata-worker"))
-            .args([
-                "--threads",
-                "1",
-                "--connect",
-                endpoint,
-                "--id",
-                id,
-                "--cache",
-            ])
-            .arg(dir.join(format!("cache-{id}")))
-            .args(extra),
-        dir.join(format!("{id}.log")),
-    )
-}
-
-/// What a run log holds, decoded.
-struct Log {
-    planned: Vec<JobPlanned>,
-    results: Vec<JobResult>,
-    events: Vec<JobEvent>,
-    workers: Vec<WorkerEvent>,
-}
-
-fn read_log(path: &Path) -> Log {
-    let mut log = Log {
-        planned: Vec::new(),
-        results: Vec::new(),
-        events: Vec::new(),
-        workers: Vec::new(),
-    };
-    for m in read_all(path).unwrap() {
-        match m.topic.as_str() {
-            t if t == runlog::PLAN.name => log.planned.push(m.decode(&runlog::PLAN).unwrap()),
-            t if t == runlog::JOB_RESULT.name => {
-                log.results.push(m.decode(&runlog::JOB_RESULT).unwrap())
-            }
-            t if t == runlog::JOB_EVENT.name => {
-                log.events.push(m.decode(&runlog::JOB_EVENT).unwrap())
-            }
-            t if t == runlog::WORKER_EVENT.name => {
-                log.workers.push(m.decode(&runlog::WORKER_EVENT).unwrap())
-            }
-            _ => {}
-        }
-    }
-    log
-}
-
-/// Every planned job has exactly one result; returns them by job.
-fn exactly_once(log: &Log) -> BTreeMap<String, JobResult> {
-    let mut by_job = BTreeMap::new();
-    for r in &log.results {
-        assert!(
-            by_job.insert(r.job.to_string(), r.clone()).is_none(),
-            "two results for {}",
-            r.job
-        );
-    }
-    let planned: Vec<String> = log.planned.iter().map(|p| p.job.to_string()).collect();
-    let got: Vec<String> = by_job.keys().cloned().collect();
-    let mut planned_sorted = planned.clone();
-    planned_sorted.sort();
-    assert_eq!(got, planned_sorted, "results for exactly the planned jobs");
-    by_job
-}
-
-/// Runs `experiment` with two local workers as run `run_id`, checks that
-/// stdout says each of `expect`, and returns its log's results by job.
-fn run_locally(
-    dir: &Path,
-    experiment: &Path,
-    run_id: &str,
-    expect: &[&str],
-) -> BTreeMap<String, JobResult> {
-    let out = run(
-        ata()
-            .arg("run")
-            .arg(experiment)
-            .args([
-                "--local",
-                "2",
-                "--worker-threads",
-                "1",
-                "--run-id",
-                run_id,
-                "--out",
-            ])
-            .arg(dir.join("runs")),
-        LIMIT * 3,
-    );
-    assert!(out.status.success(), "{}", text(&out.stderr));
-    let stdout = text(&out.stdout);
-    for e in expect {
-        assert!(stdout.contains(e), "{e:?} not in:\n{stdout}");
-    }
-    exactly_once(&read_log(&dir.join(format!("runs/{run_id}/log-000.mcap"))))
-}
-
-fn python_check(path: &Path) {
-    let out = run(
-        Command::new(test_tool("venv/bin/python"))
-            .arg(workspace_root().join("tests/python/check_mcap.py"))
-            .arg(path),
-        LIMIT,
-    );
-    assert!(
-        out.status.success(),
-        "{}{}",
-        text(&out.stdout),
-        text(&out.stderr)
-    );
-}
+use crate::harness::{Proc, binary, run, text, wait_for_file, workspace_root};
+use crate::runs::{
+    LIMIT, ata, coordinator, exactly_once, python_check, read_log, run_locally, worker,
+    write_experiment,
+};
 
 #[test]
 fn local_run_logs_every_result_exactly_once_with_retries_and_big_artifacts() {
@@ -319,7 +170,9 @@ fn a_worker_of_another_protocol_version_is_refused_clearly() {
     assert!(!status.success());
     let said = old.output();
     assert!(
-        said.contains("protocol version 1, this worker 99"),
+        said.contains(&format!(
+            "protocol version {PROTOCOL_VERSION}, this worker 99"
+        )),
         "the worker names both versions:\n{said}"
     );
     coord.wait_for_output("refused a worker", LIMIT);
@@ -343,7 +196,7 @@ fn a_bad_experiment_is_refused_naming_the_field_and_leaves_nothing() {
     let dir = tempfile::tempdir().unwrap();
     let exp = write_experiment(
         dir.path(),
-        "name = \"bad\"\nseed = 0\n[transfer]\ntasks = [\"milk\", \"buter\"]\nsource_demos = 5\ntarget_demos = 2\npretrain_epochs = 1\nfinetune_epochs = 1\nepoch_eval_trials = 0\neval_trials = 2\n",
+        "name = \"bad\"\nseed = 0\n[scale]\ntasks = [\"milk\", \"buter\"]\nsource_demos = 5\ntarget_demos = 2\npretrain_epochs = 1\nfinetune_epochs = 1\nepoch_eval_trials = 0\neval_trials = 2\n[transfer_matrix]\n",
     );
     let out = run(
         ata()
@@ -356,41 +209,13 @@ fn a_bad_experiment_is_refused_naming_the_field_and_leaves_nothing() {
     assert!(!out.status.success());
     let err = text(&out.stderr);
     assert!(
-        err.contains("transfer.tasks") && err.contains("\"buter\""),
+        err.contains("scale.tasks") && err.contains("\"buter\""),
         "{err}"
     );
     assert!(
         !dir.path().join("runs").exists(),
         "no run directory for a refused file"
     );
-}
-
-#[test]
-fn a_transfer_experiment_gives_the_same_results_twice() {
-    let dir = tempfile::tempdir().unwrap();
-    // Real datasets, training, fine-tuning with per-epoch selection and
-    // evaluation, at the smallest scale.
-    let exp = write_experiment(
-        dir.path(),
-        "name = \"tiny\"\nseed = 5\n[transfer]\ntasks = [\"milk\", \"butter\"]\nsource_demos = 3\ntarget_demos = 2\npretrain_epochs = 1\nfinetune_epochs = 2\nepoch_eval_trials = 2\neval_trials = 2\n",
-    );
-    let outputs: Vec<BTreeMap<String, String>> = ["a", "b"]
-        .into_iter()
-        .map(|run_id| {
-            run_locally(
-                dir.path(),
-                &exp,
-                run_id,
-                &["12/12 jobs done", "success of the final evaluations"],
-            )
-            .into_iter()
-            .map(|(job, r)| (job, serde_json::to_string(&r.output).unwrap()))
-            .collect()
-        })
-        .collect();
-    // Which worker ran what may differ; every output, checkpoint hashes
-    // included, may not.
-    assert_eq!(outputs[0], outputs[1]);
 }
 
 #[test]
@@ -435,11 +260,11 @@ fn an_affinity_experiment_gives_a_row_per_source_and_the_same_rows_twice() {
     let dir = tempfile::tempdir().unwrap();
     let exp = write_experiment(
         dir.path(),
-        "name = \"aff\"\nseed = 2\n[affinity]\ntasks = [\"milk\", \"butter\"]\nsource_demos = 3\ntarget_demos = 2\npretrain_epochs = 1\ntrajectories = 2\nsteps = 2\nstep_size = 0.001\n",
+        "name = \"aff\"\nseed = 2\n[scale]\ntasks = [\"milk\", \"butter\"]\nsource_demos = 3\ntarget_demos = 2\npretrain_epochs = 1\nfinetune_epochs = 1\nepoch_eval_trials = 0\neval_trials = 1\nrecord_rollouts = 0\n[affinity_matrix]\ntrajectories = 2\nsteps = 2\nstep_size = 0.001\nfew_shot_target = false\n",
     );
     let mut rows = Vec::new();
     for run_id in ["a", "b"] {
-        let results = run_locally(dir.path(), &exp, run_id, &["5/5 jobs done", "sign-safe"]);
+        let results = run_locally(dir.path(), &exp, run_id, &["5/5 jobs done", "report: "]);
         let mut by_source = BTreeMap::new();
         for source in ["milk", "butter"] {
             let output = &results[&format!("affinity.{source}")].output;

@@ -2,6 +2,7 @@
 and checks what a consumer relies on.
 
 Usage: check_mcap.py FILE [--foxglove-schemas DIR] [--expect-demos N] [--expect-images]
+                       [--expect-rollouts N]
 
 - every channel is JSON-encoded with a jsonschema schema, and every message
   validates against its channel's schema;
@@ -10,7 +11,9 @@ Usage: check_mcap.py FILE [--foxglove-schemas DIR] [--expect-demos N] [--expect-
   and every foxglove.CompressedImage decodes as a 128x128 PNG;
 - a demonstration dataset has a manifest, steps numbered 0.. per demo, and a
   summary per demo; with --expect-demos, exactly N of them;
-- a run log has one manifest and exactly one result per planned job.
+- a run log has one manifest and exactly one result per planned job; with
+  --expect-rollouts, its /rollout/scene holds exactly N recorded rollouts
+  (each entity tagged with its job, trial and outcome).
 Prints a one-line summary; exits non-zero with the reason on any failure.
 """
 
@@ -32,6 +35,7 @@ def main() -> int:
     ap.add_argument("--foxglove-schemas")
     ap.add_argument("--expect-demos", type=int)
     ap.add_argument("--expect-images", action="store_true")
+    ap.add_argument("--expect-rollouts", type=int)
     args = ap.parse_args()
 
     official = {}
@@ -46,6 +50,7 @@ def main() -> int:
     summaries = {}
     manifest = None
     planned, results = [], []
+    rollouts = Counter()
     with open(args.file, "rb") as f:
         reader = make_reader(f)
         for schema, channel, message in reader.iter_messages(log_time_order=False):
@@ -73,6 +78,12 @@ def main() -> int:
                 planned.append(doc["job"])
             elif channel.topic == "/job/result":
                 results.append(doc["job"])
+            elif channel.topic == "/rollout/scene":
+                for entity in doc["entities"]:
+                    tags = [kv["value"] for kv in entity["metadata"] if kv["key"] == "rollout"]
+                    if len(tags) != 1:
+                        raise SystemExit(f"/rollout/scene entity {entity['id']} has rollout tags {tags}")
+                    rollouts[tags[0]] += 1
 
     if "/demo/step" in topics or "/dataset/manifest" in topics:
         if manifest is None:
@@ -95,6 +106,8 @@ def main() -> int:
             raise SystemExit(f"{topics['/run/manifest']} run manifests")
         if sorted(results) != sorted(planned) or len(set(results)) != len(results):
             raise SystemExit(f"results {sorted(results)} for planned jobs {sorted(planned)}")
+    if args.expect_rollouts is not None and len(rollouts) != args.expect_rollouts:
+        raise SystemExit(f"{len(rollouts)} recorded rollouts, expected {args.expect_rollouts}: {sorted(rollouts)}")
     print("ok", json.dumps(dict(sorted(topics.items()))))
     return 0
 

@@ -112,6 +112,26 @@ pub struct EvaluateSpec {
     pub task: TaskId,
     pub trials: u32,
     pub seed: u64,
+    /// The first this-many rollouts come back as a [`RolloutRecording`]
+    /// artifact, for the run log.
+    #[serde(default)]
+    pub record: u32,
+}
+
+/// Recorded rollouts of an evaluation (an artifact: JSON), one
+/// `foxglove.SceneUpdate` per control step, timestamps from 0.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RolloutRecording {
+    /// Control period, so a reader can lay the steps on a timeline.
+    pub step_ns: u64,
+    pub rollouts: Vec<RecordedScene>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RecordedScene {
+    pub trial: u32,
+    pub success: bool,
+    pub scene: Vec<serde_json::Value>,
 }
 
 /// Which source data the look-ahead steps on.
@@ -254,6 +274,9 @@ pub enum JobOutput {
         successes: u32,
         trials: u32,
         mean_steps: f64,
+        /// The [`RolloutRecording`] of `EvaluateSpec::record` rollouts.
+        #[serde(default, skip_serializing_if = "Option::is_none")]
+        recording: Option<ArtifactHash>,
     },
     Affinity {
         source: TaskId,
@@ -270,7 +293,8 @@ impl JobOutput {
         match self {
             Self::Demos { dataset, .. } => Some(dataset),
             Self::Train { checkpoint, .. } => Some(checkpoint),
-            Self::Evaluate { .. } | Self::Affinity { .. } => None,
+            Self::Evaluate { recording, .. } => recording.as_ref(),
+            Self::Affinity { .. } => None,
             Self::Sleep { artifact } => artifact.as_ref(),
         }
     }

@@ -94,6 +94,18 @@ pub fn status(run: &RunId) -> String {
     format!("{ROOT}/{run}/status")
 }
 
+/// A replayed run-log message (`ata replay --publish`), under the run it
+/// was logged by: `topic` without its leading `/` (`job/result`,
+/// `rollout/scene`). Payload: the logged JSON, unchanged.
+pub fn replay(run: &RunId, topic: &str) -> String {
+    format!("{ROOT}/{run}/replay/{}", topic.trim_start_matches('/'))
+}
+
+/// Every replayed message of a run.
+pub fn all_replay(run: &RunId) -> String {
+    format!("{ROOT}/{run}/replay/**")
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

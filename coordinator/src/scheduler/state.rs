@@ -293,6 +293,210 @@ impl Scheduler {
         Ok(scheduler)
     }
 
+    /// Adds jobs to a running plan (those the results so far made possible)
+    /// and returns the ids it added: a job whose id is already planned is
+    /// left alone. A new job may depend on any job, old or new; it is ready
+    /// at once when its dependencies are done, skipped when one failed.
+    pub fn extend(&mut self, plan: Vec<PlannedJob>) -> Result<Vec<JobId>, PlanError> {
+        let fresh: Vec<PlannedJob> = plan
+            .into_iter()
+            .filter(|p| !self.jobs.contains_key(&p.id))
+            .collect();
+        let mut seen = BTreeSet::new();
+        for planned in &fresh {
+            if !seen.insert(planned.id.clone()) {
+                return Err(PlanError::Duplicate(planned.id.clone()));
+            }
+        }
+        for planned in &fresh {
+            for dep in &planned.deps {
+                if !self.jobs.contains_key(dep) && !seen.contains(dep) {
+                    return Err(PlanError::MissingDep {
+                        job: planned.id.clone(),
+                        dep: dep.clone(),
+                    });
+                }
+            }
+            for input in planned.spec.inputs() {
+                if let ArtifactRef::Output(input) = input
+                    && !planned.deps.contains(input)
+                {
+                    return Err(PlanError::UndeclaredInput {
+                        job: planned.id.clone(),
+                        input: input.clone(),
+                    });
+                }
+            }
+        }
+        // New jobs only depend on earlier ones or each other: order them so
+        // that every dependency comes first (a cycle is an error).
+        let mut ordered: Vec<PlannedJob> = Vec::with_capacity(fresh.len());
+        let mut pending = fresh;
+        while !pending.is_empty() {
+            let placed: BTreeSet<JobId> = ordered.iter().map(|p| p.id.clone()).collect();
+            let (now, later): (Vec<_>, Vec<_>) = pending.into_iter().partition(|p| {
+                p.deps
+                    .iter()
+                    .all(|d| self.jobs.contains_key(d) || placed.contains(d))
+            });
+            if now.is_empty() {
+                return Err(PlanError::Cycle(later[0].id.clone()));
+            }
+            ordered.extend(now);
+            pending = later;
+        }
+        let mut added = Vec::new();
+        for planned in ordered {
+            let id = planned.id.clone();
+            let order = self.jobs.len();
+            for dep in &planned.deps {
+                if let Some(d) = self.jobs.get_mut(dep) {
+                    d.dependents.push(id.clone());
+                }
+            }
+            let failed_dep = planned.deps.iter().find(|d| {
+                matches!(
+                    self.jobs.get(*d).map(|j| &j.state),
+                    Some(JobState::Failed { .. } | JobState::Skipped { .. })
+                )
+            });
+            let all_done = planned
+                .deps
+                .iter()
+                .all(|d| matches!(self.jobs.get(d).map(|j| &j.state), Some(JobState::Done(_))));
+            let state = match failed_dep {
+                Some(dep) => JobState::Skipped {
+                    because: dep.clone(),
+                },
+                None => JobState::Blocked,
+            };
+            let skipped = matches!(state, JobState::Skipped { .. });
+            self.jobs.insert(
+                id.clone(),
+                Job {
+                    planned,
+                    order,
+                    state,
+                    leases: 0,
+                    failures: Vec::new(),
+                    infra_requeues: 0,
+                    dependents: Vec::new(),
+                },
+            );
+            if skipped {
+                self.effects.push(Effect::Job {
+                    job: id.clone(),
+                    attempt: Attempt(0),
+                    event: JobEventKind::Skipped,
+                    worker: None,
+                    reason: Some("a dependency failed".into()),
+                });
+            } else {
+                self.open += 1;
+                if all_done {
+                    self.make_ready(&id);
+                }
+            }
+            added.push(id);
+        }
+        Ok(added)
+    }
+
+    /// Rebuilds a run's state from its log (`ata resume`): every job with a
+    /// recorded result is done again (its dependents ready), and attempt
+    /// numbers go on after the last lease of the old coordinator, so a
+    /// worker still running one can deliver it ([`Self::adopt`]). Call it
+    /// before the first lease; returns how many jobs it marked done.
+    pub fn restore(
+        &mut self,
+        results: &[(JobId, Attempt, WorkerId, JobOutput)],
+        last_leases: &BTreeMap<JobId, u32>,
+    ) -> usize {
+        let mut restored = 0;
+        for (id, attempt, worker, output) in results {
+            let Some(job) = self.jobs.get_mut(id) else {
+                continue;
+            };
+            if matches!(job.state, JobState::Done(_)) {
+                continue;
+            }
+            if job.state.is_open() {
+                self.open -= 1;
+            }
+            self.ready.remove(&(job.order, id.clone()));
+            self.leased.remove(id);
+            job.state = JobState::Done(Done {
+                worker: worker.clone(),
+                attempt: *attempt,
+                output: output.clone(),
+            });
+            job.leases = job.leases.max(attempt.0);
+            restored += 1;
+        }
+        for (id, leases) in last_leases {
+            if let Some(job) = self.jobs.get_mut(id) {
+                job.leases = job.leases.max(*leases);
+            }
+        }
+        let unblocked: Vec<JobId> = self
+            .jobs
+            .iter()
+            .filter(|(_, j)| {
+                j.state == JobState::Blocked
+                    && j.planned.deps.iter().all(|d| {
+                        matches!(self.jobs.get(d).map(|x| &x.state), Some(JobState::Done(_)))
+                    })
+            })
+            .map(|(id, _)| id.clone())
+            .collect();
+        for id in unblocked {
+            self.make_ready(&id);
+        }
+        restored
+    }
+
+    /// A worker says it holds attempt `attempt` of a job that is ready
+    /// again: after a coordinator restart (or a lost worker come back before
+    /// anyone else took the job) the lease is its again, so its result
+    /// counts and nothing runs twice. Only the latest lease can be adopted,
+    /// and never an attempt whose failure is already recorded.
+    pub fn adopt(&mut self, now: Millis, worker: &WorkerId, id: &JobId, attempt: Attempt) -> bool {
+        let Some(job) = self.jobs.get_mut(id) else {
+            return false;
+        };
+        if job.state != JobState::Ready
+            || attempt.0 == 0
+            || job.leases != attempt.0
+            || job.failures.iter().any(|(a, _)| *a == attempt)
+        {
+            return false;
+        }
+        self.ready.remove(&(job.order, id.clone()));
+        self.leased.insert(id.clone());
+        job.state = JobState::Leased(Leased {
+            worker: worker.clone(),
+            attempt,
+            since: now,
+            last_heard: now,
+            started: true,
+        });
+        self.effects.push(Effect::Job {
+            job: id.clone(),
+            attempt,
+            event: JobEventKind::Leased,
+            worker: Some(worker.clone()),
+            reason: Some("re-announced by the worker that holds it".into()),
+        });
+        true
+    }
+
+    /// The plan as it stands, in plan order.
+    pub fn planned(&self) -> Vec<&PlannedJob> {
+        let mut jobs: Vec<&Job> = self.jobs.values().collect();
+        jobs.sort_by_key(|j| j.order);
+        jobs.into_iter().map(|j| &j.planned).collect()
+    }
+
     pub fn config(&self) -> &SchedulerConfig {
         &self.config
     }
@@ -448,6 +652,9 @@ impl Scheduler {
         }
         for id in lost {
             self.requeue_infra(&id, "the worker no longer holds the lease".into());
+        }
+        for h in &hello.holding {
+            self.adopt(now, &hello.worker, &h.job, h.attempt);
         }
 
         if self.finished() {

@@ -1,5 +1,7 @@
 //! The scheduler's rules, with fake workers and a fake clock.
 
+use std::collections::BTreeMap;
+
 use super::*;
 use ata_common::ids::{ArtifactHash, Attempt, JobId, WorkerId};
 use ata_common::protocol::jobs::SleepSpec;
@@ -378,4 +380,61 @@ fn the_same_events_give_the_same_leases() {
     };
     assert_eq!(run(), run());
     assert_eq!(run().len(), 4);
+}
+
+#[test]
+fn a_restored_run_keeps_finished_jobs_and_adopts_running_ones() {
+    // The old coordinator finished a (attempt 1) and had b leased as
+    // attempt 2 and c as attempt 1 when it died.
+    let mut s = diamond();
+    let results = vec![(
+        id("a"),
+        Attempt(1),
+        worker("w1"),
+        JobOutput::Sleep {
+            artifact: Some(ArtifactHash::of(b"a")),
+        },
+    )];
+    let last: BTreeMap<JobId, u32> = [(id("b"), 2), (id("c"), 1)].into_iter().collect();
+    assert_eq!(s.restore(&results, &last), 1);
+    s.assert_consistent();
+    assert!(matches!(s.state(&id("a")), Some(JobState::Done(_))));
+    assert_eq!(s.state(&id("b")), Some(&JobState::Ready));
+    // w1 still runs b's attempt 2: its lease is adopted, its result counts.
+    let reply = s.hello(
+        Millis(0),
+        &Hello {
+            free_slots: 0,
+            ..holding("w1", &[("b", 2)])
+        },
+    );
+    assert!(matches!(reply, LeaseReply::Wait { .. }));
+    assert!(matches!(s.state(&id("b")), Some(JobState::Leased(l)) if l.attempt == Attempt(2)));
+    finish(&mut s, &id("b"), Attempt(2), b"b");
+    // An older attempt of c is not adopted; a fresh lease goes on after
+    // the old coordinator's numbers.
+    assert!(!s.adopt(Millis(0), &worker("w2"), &id("c"), Attempt(0)));
+    let (job, attempt) = leased(&s.hello(Millis(0), &hello("w2")));
+    assert_eq!((job, attempt), (id("c"), Attempt(2)));
+    s.assert_consistent();
+}
+
+#[test]
+fn a_failed_attempt_is_never_adopted() {
+    let mut s = diamond();
+    let (a, att) = leased(&s.hello(Millis(0), &hello("w1")));
+    s.apply_report(
+        &a,
+        att,
+        Outcome::Failed(JobFailure {
+            kind: FailureKind::Job,
+            retryable: true,
+            message: "boom".into(),
+        }),
+    );
+    assert_eq!(s.state(&a), Some(&JobState::Ready));
+    // The worker's re-sent failure (its ack was lost) must not count twice.
+    assert!(!s.adopt(Millis(0), &worker("w1"), &a, att));
+    assert_eq!(s.classify_report(&a, att), ReportDecision::Stale);
+    s.assert_consistent();
 }

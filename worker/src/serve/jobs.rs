@@ -6,7 +6,8 @@ use ata_common::ids::TaskId;
 use ata_common::ids::{ArtifactHash, Attempt};
 use ata_common::protocol::jobs::{
     AffinityEntry, AffinitySpec, CurvePoint, DemosSpec, EvaluateSpec, LookaheadData,
-    LookaheadOptimizer, ModelSize, SleepSpec, TrainData, TrainSpec,
+    LookaheadOptimizer, ModelSize, RecordedScene, RolloutRecording, SleepSpec, TrainData,
+    TrainSpec,
 };
 use ata_common::protocol::{ArtifactRef, Backend, FailureKind, JobFailure, JobOutput, JobSpec};
 use ata_common::rng::Rng;
@@ -16,7 +17,7 @@ use crate::demos::{DatasetParams, write_dataset};
 use crate::policy::device;
 use crate::policy::features::TrainingSet;
 use crate::policy::language::HashedWords;
-use crate::policy::rollout::{EvalSpec, evaluate};
+use crate::policy::rollout::{EvalSpec, evaluate, evaluate_recorded};
 use crate::policy::training::{EpochEval, train};
 use crate::policy::{Checkpoint, ModelConfig, TrainConfig};
 use crate::sim::{Env, ExpertConfig, SuiteConfig, SuiteModel, Task};
@@ -372,9 +373,10 @@ fn evaluate_job(spec: &EvaluateSpec, ctx: &JobContext<'_>) -> Result<Produced, J
     let eval_spec = EvalSpec {
         trials: spec.trials,
         seed: spec.seed,
+        record: spec.record,
         ..EvalSpec::default()
     };
-    let report = evaluate(
+    let (report, recorded) = evaluate_recorded(
         &model,
         &ckpt.model,
         &device,
@@ -384,16 +386,48 @@ fn evaluate_job(spec: &EvaluateSpec, ctx: &JobContext<'_>) -> Result<Produced, J
         &eval_spec,
     )
     .map_err(|e| job_error(chain(&e), true))?;
-    tracing::info!(task = %spec.task, successes = report.successes, trials = report.trials, "evaluated");
+    tracing::info!(task = %spec.task, successes = report.successes, trials = report.trials, recorded = recorded.len(), "evaluated");
     let mean_steps = report.lengths.iter().map(|&l| f64::from(l)).sum::<f64>()
         / report.lengths.len().max(1) as f64;
+    let mut artifacts = Vec::new();
+    let recording = if recorded.is_empty() {
+        None
+    } else {
+        let recording = RolloutRecording {
+            step_ns: (crate::sim::scene::CONTROL_DT * 1e9).round() as u64,
+            rollouts: recorded
+                .into_iter()
+                .map(|r| {
+                    let scene = r
+                        .scene
+                        .iter()
+                        .map(serde_json::to_value)
+                        .collect::<Result<Vec<_>, _>>()
+                        .map_err(|e| job_error(e, false))?;
+                    Ok(RecordedScene {
+                        trial: r.trial,
+                        success: r.success,
+                        scene,
+                    })
+                })
+                .collect::<Result<Vec<_>, JobFailure>>()?,
+        };
+        let bytes = serde_json::to_vec(&recording).map_err(|e| job_error(e, false))?;
+        let hash = ctx
+            .cache
+            .insert(&bytes)
+            .map_err(|e| infra_error(chain(&e)))?;
+        artifacts.push(hash.clone());
+        Some(hash)
+    };
     Ok(Produced {
         output: JobOutput::Evaluate {
             successes: report.successes,
             trials: report.trials,
             mean_steps,
+            recording,
         },
-        artifacts: Vec::new(),
+        artifacts,
     })
 }
 

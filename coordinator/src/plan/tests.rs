@@ -1,0 +1,275 @@
+use super::*;
+use crate::scheduler::{Scheduler, SchedulerConfig};
+use ata_common::protocol::jobs::AffinityEntry;
+
+fn parse(text: &str) -> Experiment {
+    Experiment::parse(text).unwrap_or_else(|e| panic!("{e}\n{text}"))
+}
+
+fn experiment(tasks: &[&str], parts: &str) -> Experiment {
+    let list: Vec<String> = tasks.iter().map(|t| format!("{t:?}")).collect();
+    parse(&format!(
+        "name = \"t\"\nseed = 3\n[scale]\ntasks = [{}]\nsource_demos = 5\ntarget_demos = 2\npretrain_epochs = 1\nfinetune_epochs = 1\nepoch_eval_trials = 2\neval_trials = 4\n{parts}",
+        list.join(", ")
+    ))
+}
+
+fn count(jobs: &[PlannedJob], prefix: &str) -> usize {
+    jobs.iter()
+        .filter(|j| j.id.as_str().starts_with(prefix))
+        .count()
+}
+
+fn deps_of<'a>(jobs: &'a [PlannedJob], id: &str) -> Vec<&'a str> {
+    jobs.iter()
+        .find(|j| j.id.as_str() == id)
+        .unwrap_or_else(|| panic!("no job {id}"))
+        .deps
+        .iter()
+        .map(JobId::as_str)
+        .collect()
+}
+
+#[test]
+fn transfer_matrix_shares_datasets_and_pretraining() {
+    let e = experiment(&["milk", "butter", "ketchup"], "[transfer_matrix]\n");
+    let jobs = plan(&e);
+    let n = 3;
+    assert_eq!(count(&jobs, "demos."), n);
+    assert_eq!(count(&jobs, "pretrain."), n);
+    assert_eq!(count(&jobs, "finetune."), n * n);
+    assert_eq!(count(&jobs, "eval."), n * n);
+    assert_eq!(
+        deps_of(&jobs, "finetune.milk.butter"),
+        ["pretrain.milk", "demos.butter"]
+    );
+    Scheduler::new(SchedulerConfig::default(), jobs.clone()).unwrap();
+    assert_eq!(jobs, plan(&e), "same experiment, same plan");
+}
+
+#[test]
+fn affinity_plans_algorithm_one_or_a_shared_theta() {
+    let tasks = ["milk", "butter", "ketchup"];
+    let e = experiment(&tasks, "[affinity_matrix]\nstep_size = 0.01\n");
+    let jobs = plan(&e);
+    // Algorithm 1: a theta per target (the target at its few demos), and a
+    // look-ahead per (source, target).
+    assert_eq!(count(&jobs, "pretrain.fewshot-"), 3);
+    assert_eq!(count(&jobs, "affinity."), 9);
+    let theta = jobs
+        .iter()
+        .find(|j| j.id.as_str() == "pretrain.fewshot-butter")
+        .unwrap();
+    let JobSpec::Train(t) = &theta.spec else {
+        panic!()
+    };
+    let demos: Vec<u32> = t.data.iter().map(|d| d.demos).collect();
+    assert_eq!(demos, [5, 2, 5], "the target with only its few demos");
+    let look = jobs
+        .iter()
+        .find(|j| j.id.as_str() == "affinity.milk.butter")
+        .unwrap();
+    let JobSpec::Affinity(a) = &look.spec else {
+        panic!()
+    };
+    assert_eq!(
+        a.checkpoint,
+        ArtifactRef::Output(JobId::from_parts(&["pretrain", "fewshot-butter"]).unwrap())
+    );
+    assert_eq!(a.targets.len(), 1);
+    assert_eq!(a.data, LookaheadData::Sampled { trajectories: 2 });
+    Scheduler::new(SchedulerConfig::default(), jobs).unwrap();
+
+    let shared = experiment(
+        &tasks,
+        "[affinity_matrix]\nstep_size = 0.01\nfew_shot_target = false\n",
+    );
+    let jobs = plan(&shared);
+    let ids: Vec<&str> = jobs.iter().map(|j| j.id.as_str()).collect();
+    assert_eq!(
+        ids,
+        [
+            "demos.milk",
+            "demos.butter",
+            "demos.ketchup",
+            "pretrain.milk-butter-ketchup",
+            "affinity.milk",
+            "affinity.butter",
+            "affinity.ketchup"
+        ]
+    );
+    let JobSpec::Affinity(row) = &jobs[5].spec else {
+        panic!()
+    };
+    assert_eq!(row.targets.len(), 3);
+    Scheduler::new(SchedulerConfig::default(), jobs).unwrap();
+}
+
+/// Affinity outputs for a replicate where `score(source, target)` is the
+/// sign-safe score and the paper's is its negative (a negative loss).
+fn affinity_outputs(
+    e: &Experiment,
+    score: impl Fn(&str, &str) -> f64,
+) -> BTreeMap<JobId, JobOutput> {
+    let paper = e.paper().unwrap();
+    let mut outputs = BTreeMap::new();
+    for rep in Replicate::all(e) {
+        for s in &paper.scale.tasks {
+            for t in &paper.scale.tasks {
+                let id = rep.affinity_job(paper, s, t);
+                let entry = AffinityEntry {
+                    target: TaskId::new(t.as_str()),
+                    loss_before: -10.0,
+                    loss_after: -10.0 - 10.0 * score(s, t),
+                    paper: -score(s, t),
+                    sign_safe: score(s, t),
+                };
+                match outputs.entry(id).or_insert_with(|| JobOutput::Affinity {
+                    source: TaskId::new(s.as_str()),
+                    row: Vec::new(),
+                }) {
+                    JobOutput::Affinity { row, .. } => row.push(entry),
+                    _ => unreachable!(),
+                }
+            }
+        }
+    }
+    outputs
+}
+
+#[test]
+fn ata_arms_follow_the_affinity() {
+    let tasks = ["milk", "butter", "ketchup", "cream_cheese"];
+    let e = experiment(
+        &tasks,
+        "[affinity_matrix]\nstep_size = 0.01\n[ata]\nk = 1\ntop = [1, 2]\nrandom = 2\n",
+    );
+    let jobs = plan(&e);
+    // Static: datasets, 4 thetas + 16 look-aheads, and per target LFS
+    // (train, eval), Multi and Random-2 (fine-tune, eval each), with one
+    // pre-training per distinct source set.
+    let rep = &Replicate::all(&e)[0];
+    let paper = e.paper().unwrap();
+    let sets: BTreeSet<String> = tasks
+        .iter()
+        .flat_map(|t| {
+            [
+                set_label(paper, &others(paper, t)),
+                set_label(paper, &rep.random_sources(paper, 2, t)),
+            ]
+        })
+        .collect();
+    assert_eq!(count(&jobs, "eval."), 4 * 3);
+    assert_eq!(count(&jobs, "finetune."), 4 * 2);
+    assert_eq!(count(&jobs, "pretrain."), 4 + sets.len());
+    assert_eq!(jobs.len(), 4 + 4 + 16 + 4 * 6 + sets.len());
+    assert!(jobs.iter().any(|j| j.id.as_str() == "eval.lfs-2.milk"));
+    assert_eq!(
+        deps_of(&jobs, "pretrain.butter-ketchup-cream_cheese"),
+        ["demos.butter", "demos.ketchup", "demos.cream_cheese"],
+        "Multi: every other task"
+    );
+    assert!(
+        follow_up(&e, &BTreeMap::new()).is_empty(),
+        "no affinity yet"
+    );
+
+    // Similarity by a fixed order: cream_cheese > ketchup > butter > milk
+    // as sources, whatever the target.
+    let rank = |s: &str| tasks.iter().position(|t| *t == s).unwrap() as f64;
+    let outputs = affinity_outputs(&e, |s, _| rank(s));
+    let ranked = rep
+        .ranked_sources(paper, Score::SignSafe, &outputs)
+        .unwrap();
+    assert_eq!(ranked[0], ["cream_cheese", "ketchup", "butter"]);
+    assert_eq!(ranked[3], ["ketchup", "butter", "milk"]);
+    let by_paper = rep.ranked_sources(paper, Score::Paper, &outputs).unwrap();
+    assert_eq!(
+        by_paper[0],
+        ["butter", "ketchup", "cream_cheese"],
+        "the flipped order"
+    );
+
+    let more = follow_up(&e, &outputs);
+    let ids: BTreeSet<&str> = more.iter().map(|j| j.id.as_str()).collect();
+    // Top-1 of milk: cream_cheese, fine-tuned on milk; Top-2 of milk:
+    // ketchup and cream_cheese.
+    assert!(ids.contains("eval.cream_cheese.milk"), "{ids:?}");
+    assert!(ids.contains("eval.ketchup-cream_cheese.milk"), "{ids:?}");
+    assert_eq!(
+        deps_of(&more, "pretrain.ketchup-cream_cheese"),
+        ["demos.ketchup", "demos.cream_cheese"]
+    );
+    // Idempotent, and accepted by a running scheduler on top of the plan.
+    assert_eq!(more, follow_up(&e, &outputs));
+    let mut s = Scheduler::new(SchedulerConfig::default(), jobs.clone()).unwrap();
+    let added = s.extend(more.clone()).unwrap();
+    let already: BTreeSet<&JobId> = jobs.iter().map(|j| &j.id).collect();
+    assert_eq!(
+        added.len(),
+        more.iter().filter(|j| !already.contains(&j.id)).count()
+    );
+    assert!(s.extend(more).unwrap().is_empty(), "nothing twice");
+    s.assert_consistent();
+}
+
+#[test]
+fn a_top_one_arm_is_the_transfer_cell() {
+    let tasks = ["milk", "butter", "ketchup"];
+    let e = experiment(
+        &tasks,
+        "[transfer_matrix]\n[affinity_matrix]\nstep_size = 0.01\n[ata]\ntop = [1, 2]\nrandom = 1\n",
+    );
+    let jobs = plan(&e);
+    let ids: BTreeSet<&JobId> = jobs.iter().map(|j| &j.id).collect();
+    let outputs = affinity_outputs(&e, |s, t| if s == t { 1.0 } else { 0.5 });
+    // With three tasks, Top-1 is a transfer cell and Top-2 is Multi: the
+    // follow-up adds nothing new.
+    for job in follow_up(&e, &outputs) {
+        assert!(ids.contains(&job.id), "{} is new", job.id);
+    }
+}
+
+#[test]
+fn every_part_together_and_seeds() {
+    let parts = "[transfer_matrix]\n[affinity_matrix]\nstep_size = 0.01\n[ata]\ntop = [1, 2]\nrandom = 2\n[lfs_demos]\ndemos = [2, 5]\n[multitask_complement]\n";
+    let e = experiment(&["milk", "butter", "ketchup"], parts);
+    let jobs = plan(&e);
+    // 3 datasets; 3 thetas + 9 look-aheads; transfer 3 + 9 + 9; per
+    // target LFS-2 (2) and Multi (3; Random-2 is Multi with 3 tasks);
+    // LFS-5 (2); the complement's fine-tune and evaluation (2, with LFS-5
+    // and Multi's pre-training shared).
+    assert_eq!(jobs.len(), 3 + 12 + 21 + 3 * 5 + 3 * 2 + 3 * 2);
+    assert_eq!(
+        deps_of(&jobs, "finetune.full-butter-ketchup.milk"),
+        ["pretrain.butter-ketchup", "demos.milk"]
+    );
+    let JobSpec::Demos(d) = &jobs[0].spec else {
+        panic!()
+    };
+    assert_eq!(d.count, 5, "the most any part reads");
+    Scheduler::new(SchedulerConfig::default(), jobs.clone()).unwrap();
+
+    let two = parse(&e.text.replace("seed = 3", "seeds = [3, 4]"));
+    let both = plan(&two);
+    assert_eq!(both.len(), 2 * jobs.len());
+    assert!(both.iter().all(|j| j.id.as_str().starts_with("seed-")));
+    let first: Vec<&str> = both[..jobs.len()]
+        .iter()
+        .map(|j| j.id.as_str().strip_prefix("seed-3.").unwrap())
+        .collect();
+    let single: Vec<&str> = jobs.iter().map(|j| j.id.as_str()).collect();
+    assert_eq!(first, single, "the same graph per seed");
+    Scheduler::new(SchedulerConfig::default(), both).unwrap();
+}
+
+#[test]
+fn synthetic_plan_shape() {
+    let e = parse(
+        "name = \"s\"\nseed = 0\n[synthetic]\nsources = 10\ntargets = 10\npretrain_ms = 1\nfinetune_ms = 1\n",
+    );
+    let jobs = plan(&e);
+    assert_eq!(jobs.len(), 110);
+    assert!(jobs[10..].iter().all(|j| j.deps.len() == 1));
+    Scheduler::new(SchedulerConfig::default(), jobs).unwrap();
+}

@@ -1,0 +1,773 @@
+//! The paper's tables and figures from a run's results: a Markdown report
+//! and SVG figures. Built from the experiment text and the job results
+//! alone, so the live run (from the scheduler's state) and `ata replay`
+//! (from the MCAP log) give the same bytes. Every cell is found by the
+//! planner's own id functions ([`crate::plan::Replicate`]).
+
+pub mod svg;
+#[cfg(test)]
+mod tests;
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::fmt::Write;
+use std::path::{Path, PathBuf};
+
+use anyhow::Context;
+use ata_common::ids::JobId;
+use ata_common::mcap_io;
+use ata_common::protocol::JobOutput;
+use ata_common::runlog::{JOB_RESULT, JobPlanned, JobResult, MANIFEST, PLAN, RunManifest};
+use ata_common::stats::{kendall, permutation_p_value, spearman, wilson95};
+
+use crate::experiment::{Experiment, Paper, Score};
+use crate::plan::{Replicate, others};
+
+/// What a report is made of.
+#[derive(Debug, Clone)]
+pub struct RunRecord {
+    pub experiment: Experiment,
+    /// Jobs planned (including those planned after the affinity).
+    pub planned: usize,
+    pub outputs: BTreeMap<JobId, JobOutput>,
+}
+
+impl RunRecord {
+    /// Reads MCAP segments (a run's `log-*.mcap`, in any order): the
+    /// manifest's experiment, every planned job and every result.
+    pub fn from_logs(paths: &[PathBuf]) -> anyhow::Result<Self> {
+        let mut experiment = None;
+        let mut planned = BTreeSet::new();
+        let mut outputs = BTreeMap::new();
+        for path in paths {
+            let (messages, cut) = mcap_io::read_salvaged(path)
+                .with_context(|| format!("while reading the run log {}", path.display()))?;
+            if let Some(reason) = cut {
+                tracing::warn!(path = %path.display(), %reason, "run log cut short: read up to its last whole chunk");
+            }
+            for m in messages {
+                if m.topic == MANIFEST.name && experiment.is_none() {
+                    let manifest: RunManifest = m.decode(&MANIFEST)?;
+                    experiment = Some(Experiment::parse(&manifest.experiment_toml).with_context(
+                        || format!("the experiment in {} no longer parses", path.display()),
+                    )?);
+                } else if m.topic == PLAN.name {
+                    let job: JobPlanned = m.decode(&PLAN)?;
+                    planned.insert(job.job);
+                } else if m.topic == JOB_RESULT.name {
+                    let result: JobResult = m.decode(&JOB_RESULT)?;
+                    outputs.entry(result.job).or_insert(result.output);
+                }
+            }
+        }
+        let experiment = experiment.with_context(|| {
+            format!(
+                "no run manifest in {}",
+                paths
+                    .iter()
+                    .map(|p| p.display().to_string())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            )
+        })?;
+        Ok(Self {
+            experiment,
+            planned: planned.len(),
+            outputs,
+        })
+    }
+
+    /// The segments of a run directory, in order.
+    pub fn segments(run_dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
+        let mut segments: Vec<PathBuf> = std::fs::read_dir(run_dir)
+            .with_context(|| format!("while listing {}", run_dir.display()))?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|p| {
+                p.file_name()
+                    .and_then(|n| n.to_str())
+                    .is_some_and(|n| n.starts_with("log-") && n.ends_with(".mcap"))
+            })
+            .collect();
+        segments.sort();
+        if segments.is_empty() {
+            anyhow::bail!("{} holds no log-*.mcap segment", run_dir.display());
+        }
+        Ok(segments)
+    }
+}
+
+/// A written report: Markdown and figures (file name, SVG text).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Report {
+    pub markdown: String,
+    pub figures: Vec<(String, String)>,
+}
+
+impl Report {
+    /// Writes `report.md` and the figures into `dir`.
+    pub fn write(&self, dir: &Path) -> anyhow::Result<PathBuf> {
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("while creating {}", dir.display()))?;
+        let md = dir.join("report.md");
+        std::fs::write(&md, &self.markdown)
+            .with_context(|| format!("while writing {}", md.display()))?;
+        for (name, svg) in &self.figures {
+            let p = dir.join(name);
+            std::fs::write(&p, svg).with_context(|| format!("while writing {}", p.display()))?;
+        }
+        Ok(md)
+    }
+}
+
+/// A success rate over seeds: pooled counts, and the mean with its 95%
+/// interval (Wilson's for one seed, Student's t over per-seed rates for
+/// several).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Estimate {
+    pub mean: f64,
+    pub lo: f64,
+    pub hi: f64,
+    pub successes: u32,
+    pub trials: u32,
+    pub seeds: usize,
+}
+
+/// Two-sided 97.5% quantiles of Student's t for 1 to 30 degrees of freedom.
+const T975: [f64; 30] = [
+    12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160,
+    2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056,
+    2.052, 2.048, 2.045, 2.042,
+];
+
+impl Estimate {
+    /// From (successes, trials) per seed; `None` without any.
+    pub fn of(per_seed: &[(u32, u32)]) -> Option<Self> {
+        let per_seed: Vec<(u32, u32)> = per_seed.iter().copied().filter(|(_, n)| *n > 0).collect();
+        if per_seed.is_empty() {
+            return None;
+        }
+        let successes = per_seed.iter().map(|(k, _)| k).sum();
+        let trials = per_seed.iter().map(|(_, n)| n).sum();
+        let n = per_seed.len();
+        if n == 1 {
+            let (lo, hi) = wilson95(successes, trials);
+            return Some(Self {
+                mean: f64::from(successes) / f64::from(trials),
+                lo,
+                hi,
+                successes,
+                trials,
+                seeds: 1,
+            });
+        }
+        let rates: Vec<f64> = per_seed
+            .iter()
+            .map(|(k, t)| f64::from(*k) / f64::from(*t))
+            .collect();
+        let mean = rates.iter().sum::<f64>() / n as f64;
+        let var = rates.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / (n - 1) as f64;
+        let t = T975.get(n - 2).copied().unwrap_or(1.96);
+        let half = t * (var / n as f64).sqrt();
+        Some(Self {
+            mean,
+            lo: (mean - half).max(0.0),
+            hi: (mean + half).min(1.0),
+            successes,
+            trials,
+            seeds: n,
+        })
+    }
+
+    fn cells(&self) -> String {
+        format!(
+            "{:.3} | [{:.2}, {:.2}] | {}/{}",
+            self.mean, self.lo, self.hi, self.successes, self.trials
+        )
+    }
+}
+
+/// (successes, trials) of an evaluation job, if it finished.
+fn counts(outputs: &BTreeMap<JobId, JobOutput>, job: &JobId) -> Option<(u32, u32)> {
+    match outputs.get(job) {
+        Some(JobOutput::Evaluate {
+            successes, trials, ..
+        }) => Some((*successes, *trials)),
+        _ => None,
+    }
+}
+
+/// An arm of a table: per replicate and target, the evaluation job that
+/// measures it (`None` when it cannot be planned yet, e.g. before the
+/// affinity).
+struct Arm {
+    name: String,
+    paper: Option<f64>,
+    jobs: Vec<Vec<Option<JobId>>>,
+}
+
+struct Ctx<'a> {
+    paper: &'a Paper,
+    reps: Vec<Replicate>,
+    outputs: &'a BTreeMap<JobId, JobOutput>,
+}
+
+impl Ctx<'_> {
+    fn tasks(&self) -> &[String] {
+        &self.paper.scale.tasks
+    }
+
+    /// An arm whose job per (replicate, target) is `job`.
+    fn arm(
+        &self,
+        name: impl Into<String>,
+        paper: Option<f64>,
+        job: impl Fn(&Replicate, &str) -> Option<JobId>,
+    ) -> Arm {
+        Arm {
+            name: name.into(),
+            paper,
+            jobs: self
+                .reps
+                .iter()
+                .map(|rep| self.tasks().iter().map(|t| job(rep, t)).collect())
+                .collect(),
+        }
+    }
+
+    /// Pooled over targets per replicate; a replicate missing a target is
+    /// left out (and the row says how many targets it has).
+    fn pooled(&self, arm: &Arm) -> (Option<Estimate>, usize) {
+        let mut per_seed = Vec::new();
+        let mut complete_targets = usize::MAX;
+        for jobs in &arm.jobs {
+            let cells: Vec<(u32, u32)> = jobs
+                .iter()
+                .filter_map(|j| j.as_ref().and_then(|j| counts(self.outputs, j)))
+                .collect();
+            complete_targets = complete_targets.min(cells.len());
+            if cells.len() == jobs.len() {
+                per_seed.push((
+                    cells.iter().map(|c| c.0).sum(),
+                    cells.iter().map(|c| c.1).sum(),
+                ));
+            }
+        }
+        (
+            Estimate::of(&per_seed),
+            complete_targets.min(self.tasks().len()),
+        )
+    }
+
+    /// One target's estimate over replicates.
+    fn cell(&self, arm: &Arm, target: usize) -> Option<Estimate> {
+        let per_seed: Vec<(u32, u32)> = arm
+            .jobs
+            .iter()
+            .filter_map(|jobs| jobs[target].as_ref().and_then(|j| counts(self.outputs, j)))
+            .collect();
+        Estimate::of(&per_seed)
+    }
+
+    /// `rate[source][target]` of the transfer matrix, mean over replicates.
+    fn transfer_rates(&self) -> Vec<Vec<Option<f64>>> {
+        let tasks = self.tasks();
+        tasks
+            .iter()
+            .map(|source| {
+                tasks
+                    .iter()
+                    .map(|target| {
+                        let per_seed: Vec<(u32, u32)> = self
+                            .reps
+                            .iter()
+                            .filter_map(|rep| {
+                                counts(
+                                    self.outputs,
+                                    &rep.few_shot_eval(
+                                        self.paper,
+                                        std::slice::from_ref(source),
+                                        target,
+                                    ),
+                                )
+                            })
+                            .collect();
+                        Estimate::of(&per_seed).map(|e| e.mean)
+                    })
+                    .collect()
+            })
+            .collect()
+    }
+
+    /// `score[source][target]` of the affinity, mean over replicates.
+    fn affinity_scores(&self, score: Score) -> Vec<Vec<Option<f64>>> {
+        let n = self.tasks().len();
+        let matrices: Vec<_> = self
+            .reps
+            .iter()
+            .map(|rep| rep.affinity_matrix(self.paper, self.outputs))
+            .collect();
+        (0..n)
+            .map(|i| {
+                (0..n)
+                    .map(|j| {
+                        let values: Vec<f64> = matrices
+                            .iter()
+                            .filter_map(|m| m[i][j].as_ref().map(|e| score.of(e)))
+                            .collect();
+                        (!values.is_empty())
+                            .then(|| values.iter().sum::<f64>() / values.len() as f64)
+                    })
+                    .collect()
+            })
+            .collect()
+    }
+}
+
+/// The paper's numbers (LIBERO-Object, 10 tasks; see DESIGN.md).
+fn paper_lfs(demos: u32) -> Option<f64> {
+    match demos {
+        5 => Some(0.01),
+        10 => Some(0.15),
+        25 => Some(0.66),
+        50 => Some(0.81),
+        _ => None,
+    }
+}
+
+fn paper_top(k: u32) -> Option<f64> {
+    match k {
+        1 => Some(0.775),
+        3 => Some(0.740),
+        5 => Some(0.605),
+        _ => None,
+    }
+}
+
+const PERMUTATIONS: u32 = 10_000;
+
+/// The report of a run; `None` for synthetic experiments.
+pub fn build(run: &RunRecord) -> Option<Report> {
+    let paper = run.experiment.paper()?;
+    let ctx = Ctx {
+        paper,
+        reps: Replicate::all(&run.experiment),
+        outputs: &run.outputs,
+    };
+    let s = &paper.scale;
+    let mut md = String::new();
+    let mut figures = Vec::new();
+    let _ = writeln!(md, "# ata report: {}\n", run.experiment.config.name);
+    let _ = writeln!(
+        md,
+        "Tasks: {}. Seeds: {:?}. Scale: {} source demos, {} target demos, {} pre-training and {} fine-tuning epochs ({} selection rollouts per epoch), {} evaluation rollouts, model `{:?}`.\n",
+        s.tasks.join(", "),
+        run.experiment.seeds,
+        s.source_demos,
+        s.target_demos,
+        s.pretrain_epochs,
+        s.finetune_epochs,
+        s.epoch_eval_trials,
+        s.eval_trials,
+        s.model
+    );
+    let finished = run.outputs.len();
+    let _ = writeln!(
+        md,
+        "Jobs with a result: {finished} of {} planned.\n",
+        run.planned
+    );
+    let _ = writeln!(
+        md,
+        "Success rates pool every target's evaluation rollouts: with one seed the interval is Wilson's 95% interval of the pooled counts, with several it is Student's t interval of the per-seed rates. Paper numbers are LIBERO-Object with 10 tasks and 50 rollouts per target; a row without one has no counterpart in the paper.\n"
+    );
+
+    let table = |md: &mut String, title: &str, arms: &[Arm]| {
+        let _ = writeln!(md, "## {title}\n");
+        let _ = writeln!(
+            md,
+            "| arm | success | 95% interval | successes | paper | targets |"
+        );
+        let _ = writeln!(md, "| --- | --- | --- | --- | --- | --- |");
+        for arm in arms {
+            let (estimate, targets) = ctx.pooled(arm);
+            let paper = arm
+                .paper
+                .map(|p| format!("{p:.3}"))
+                .unwrap_or_else(|| "-".into());
+            let cells = estimate
+                .map(|e| e.cells())
+                .unwrap_or_else(|| "- | - | -".into());
+            let _ = writeln!(
+                md,
+                "| {} | {cells} | {paper} | {targets}/{} |",
+                arm.name,
+                ctx.tasks().len()
+            );
+        }
+        let _ = writeln!(md, "\nPer target (success rate, mean over seeds):\n");
+        let _ = writeln!(md, "| arm | {} |", ctx.tasks().join(" | "));
+        let _ = writeln!(md, "| --- |{}", " --- |".repeat(ctx.tasks().len()));
+        for arm in arms {
+            let cells: Vec<String> = (0..ctx.tasks().len())
+                .map(|t| {
+                    ctx.cell(arm, t)
+                        .map(|e| format!("{:.2}", e.mean))
+                        .unwrap_or_else(|| "-".into())
+                })
+                .collect();
+            let _ = writeln!(md, "| {} | {} |", arm.name, cells.join(" | "));
+        }
+        let _ = writeln!(md);
+    };
+
+    if let Some(c) = &paper.complement {
+        let arms = [
+            ctx.arm(
+                format!("LFS-{}", c.target_demos),
+                (c.target_demos == 50).then_some(0.81),
+                |rep, t| Some(rep.lfs_eval(c.target_demos, t)),
+            ),
+            ctx.arm(
+                "Multitask complement + fine-tune",
+                (c.target_demos == 50).then_some(0.70),
+                |rep, t| Some(rep.complement_eval(paper, t)),
+            ),
+        ];
+        table(
+            &mut md,
+            &format!("Table 1: training with {} target demos", c.target_demos),
+            &arms,
+        );
+    }
+    if let Some(l) = &paper.lfs {
+        let arms: Vec<Arm> = l
+            .demos
+            .iter()
+            .map(|&n| {
+                ctx.arm(format!("LFS-{n}"), paper_lfs(n), move |rep, t| {
+                    Some(rep.lfs_eval(n, t))
+                })
+            })
+            .collect();
+        table(
+            &mut md,
+            "Table 2: learning from scratch with N demos",
+            &arms,
+        );
+    }
+    if let Some(ata) = &paper.ata {
+        let outputs = ctx.outputs;
+        let tasks: &[String] = &paper.scale.tasks;
+        let top_k = |k: u32| {
+            move |rep: &Replicate, t: &str| {
+                let ranked = rep.ranked_sources(paper, ata.score, outputs)?;
+                let j = tasks.iter().position(|x| x == t)?;
+                let chosen = &ranked[j][..(k as usize).min(ranked[j].len())];
+                Some(rep.few_shot_eval(paper, chosen, t))
+            }
+        };
+        let random = |rep: &Replicate, t: &str| {
+            Some(rep.few_shot_eval(paper, &rep.random_sources(paper, ata.random, t), t))
+        };
+        let few = s.target_demos;
+        let arms = [
+            ctx.arm(
+                format!("LFS ({few} demos)"),
+                (few == 10).then_some(0.145),
+                |rep, t| Some(rep.lfs_eval(few, t)),
+            ),
+            ctx.arm("Multi", Some(0.625), |rep, t| {
+                Some(rep.few_shot_eval(paper, &others(paper, t), t))
+            }),
+            ctx.arm(
+                format!("Random-{}", ata.random),
+                (ata.random == 3).then_some(0.455),
+                random,
+            ),
+            ctx.arm(
+                format!("ATA (top {}, {})", ata.k, ata.score.name()),
+                (ata.k == 1).then_some(0.775),
+                top_k(ata.k),
+            ),
+        ];
+        table(
+            &mut md,
+            &format!("Table 3: few-shot adaptation ({few} target demos)"),
+            &arms,
+        );
+        let mut arms: Vec<Arm> = ata
+            .top
+            .iter()
+            .map(|&k| ctx.arm(format!("Top {k}"), paper_top(k), top_k(k)))
+            .collect();
+        arms.push(ctx.arm(
+            format!("Random {}", ata.random),
+            (ata.random == 3).then_some(0.455),
+            random,
+        ));
+        table(
+            &mut md,
+            "Table 4: how many similar tasks to pre-train on",
+            &arms,
+        );
+        let _ = writeln!(
+            md,
+            "Sources chosen by affinity ({}), most similar first:\n",
+            ata.score.name()
+        );
+        for rep in &ctx.reps {
+            if let Some(ranked) = rep.ranked_sources(paper, ata.score, ctx.outputs) {
+                for (t, sources) in ctx.tasks().iter().zip(ranked) {
+                    let _ = writeln!(md, "- seed {}, {t}: {}", rep.seed, sources.join(", "));
+                }
+            } else {
+                let _ = writeln!(md, "- seed {}: affinity incomplete", rep.seed);
+            }
+        }
+        let _ = writeln!(md);
+    }
+
+    let tasks: Vec<String> = ctx.tasks().to_vec();
+    let transfer = paper.transfer_matrix.then(|| ctx.transfer_rates());
+    if let Some(rates) = &transfer {
+        let _ = writeln!(md, "## Transfer matrix (figure 4b)\n");
+        let _ = writeln!(
+            md,
+            "Success on the target after pre-training on the source ({} demos) and fine-tuning on {} target demos; mean over seeds.\n",
+            s.source_demos, s.target_demos
+        );
+        matrix_table(&mut md, "source \\ target", &tasks, rates, 2);
+        let _ = writeln!(md, "![transfer](transfer.svg)\n");
+        figures.push((
+            "transfer.svg".to_owned(),
+            svg::heatmap(&svg::Heatmap {
+                title: "Transfer: success on target after pre-training on source",
+                row_title: "pre-trained on (source)",
+                col_title: "fine-tuned and evaluated on (target)",
+                rows: &tasks,
+                cols: &tasks,
+                values: rates,
+                scale: svg::ColorScale::Unit,
+                digits: 2,
+            }),
+        ));
+    }
+    if let Some(a) = &paper.affinity {
+        let _ = writeln!(md, "## Affinity matrix (figure 4a)\n");
+        let _ = writeln!(
+            md,
+            "Look-ahead: {} {:?} steps of size {} on {} of the source, from {}. Rows: the look-ahead's source; columns: the target whose loss is measured.\n",
+            a.steps,
+            a.optimizer,
+            a.step_size,
+            if a.trajectories == 0 {
+                "every demonstration".to_owned()
+            } else {
+                format!("{} sampled trajectories", a.trajectories)
+            },
+            if a.few_shot_target {
+                "a theta per target pre-trained on every task with the target at its few demos (Algorithm 1)"
+            } else {
+                "one theta pre-trained on every task"
+            }
+        );
+        for score in [Score::SignSafe, Score::Paper] {
+            let values = ctx.affinity_scores(score);
+            let _ = writeln!(md, "### {} score\n", score_title(score));
+            matrix_table(&mut md, "source \\ target", &tasks, &values, 5);
+            let name = format!("affinity_{}.svg", score.name());
+            let _ = writeln!(md, "![affinity {}]({name})\n", score.name());
+            figures.push((
+                name,
+                svg::heatmap(&svg::Heatmap {
+                    title: &format!("Affinity ({})", score_title(score)),
+                    row_title: "look-ahead on (source)",
+                    col_title: "loss measured on (target)",
+                    rows: &tasks,
+                    cols: &tasks,
+                    values: &values,
+                    scale: svg::ColorScale::Diverging,
+                    digits: 4,
+                }),
+            ));
+        }
+    }
+    if let (Some(rates), Some(_)) = (&transfer, &paper.affinity) {
+        rank_sections(&ctx, rates, &mut md, &mut figures);
+    }
+    Some(Report {
+        markdown: md,
+        figures,
+    })
+}
+
+fn score_title(score: Score) -> &'static str {
+    match score {
+        Score::SignSafe => "sign-safe (L_before - L_after) / |L_before|",
+        Score::Paper => "paper's 1 - L_after / L_before",
+    }
+}
+
+fn matrix_table(
+    md: &mut String,
+    corner: &str,
+    tasks: &[String],
+    values: &[Vec<Option<f64>>],
+    digits: usize,
+) {
+    let _ = writeln!(md, "| {corner} | {} |", tasks.join(" | "));
+    let _ = writeln!(md, "| --- |{}", " --- |".repeat(tasks.len()));
+    for (name, row) in tasks.iter().zip(values) {
+        let cells: Vec<String> = row
+            .iter()
+            .map(|v| {
+                v.map(|v| format!("{v:.digits$}"))
+                    .unwrap_or_else(|| "-".into())
+            })
+            .collect();
+        let _ = writeln!(md, "| {name} | {} |", cells.join(" | "));
+    }
+    let _ = writeln!(md);
+}
+
+/// Figure 5 and the rank correlations between affinity and transfer, for
+/// both formulas; the diagonal (a task with itself) is left out.
+// Columns of source-by-target matrices: indices read better than iterators.
+#[allow(clippy::needless_range_loop)]
+fn rank_sections(
+    ctx: &Ctx<'_>,
+    rates: &[Vec<Option<f64>>],
+    md: &mut String,
+    figures: &mut Vec<(String, String)>,
+) {
+    let tasks = ctx.tasks();
+    let n = tasks.len();
+    let _ = writeln!(md, "## Success against affinity rank (figure 5)\n");
+    let _ = writeln!(
+        md,
+        "Bar K: the transfer success of each target's K-th most similar source, averaged over targets. Best: each target's best source; random: the average source.\n"
+    );
+    // Best and random lines: over targets with every off-diagonal cell.
+    let mut best = Vec::new();
+    let mut mean = Vec::new();
+    for j in 0..n {
+        let column: Option<Vec<f64>> = (0..n).filter(|&i| i != j).map(|i| rates[i][j]).collect();
+        if let Some(column) = column
+            && !column.is_empty()
+        {
+            best.push(column.iter().copied().fold(f64::MIN, f64::max));
+            mean.push(column.iter().sum::<f64>() / column.len() as f64);
+        }
+    }
+    let avg = |v: &[f64]| (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64);
+    for score in [Score::SignSafe, Score::Paper] {
+        let scores = ctx.affinity_scores(score);
+        let mut by_rank: Vec<Vec<f64>> = vec![Vec::new(); n.saturating_sub(1)];
+        for j in 0..n {
+            let mut sources: Vec<(f64, usize)> = (0..n)
+                .filter(|&i| i != j)
+                .filter_map(|i| scores[i][j].map(|s| (s, i)))
+                .collect();
+            if sources.len() + 1 != n {
+                continue;
+            }
+            sources.sort_by(|a, b| {
+                let key = |v: f64| if v.is_nan() { f64::NEG_INFINITY } else { v };
+                key(b.0).total_cmp(&key(a.0)).then(a.1.cmp(&b.1))
+            });
+            for (rank, (_, i)) in sources.iter().enumerate() {
+                if let Some(r) = rates[*i][j] {
+                    by_rank[rank].push(r);
+                }
+            }
+        }
+        let bars: Vec<Option<f64>> = by_rank.iter().map(|v| avg(v)).collect();
+        let labels: Vec<String> = (1..n).map(|k| k.to_string()).collect();
+        let _ = writeln!(md, "### {}\n", score_title(score));
+        let _ = writeln!(md, "| rank | {} | best | random |", labels.join(" | "));
+        let _ = writeln!(md, "| --- |{} --- | --- |", " --- |".repeat(labels.len()));
+        let fmt = |v: Option<f64>| v.map(|v| format!("{v:.3}")).unwrap_or_else(|| "-".into());
+        let cells: Vec<String> = bars.iter().map(|b| fmt(*b)).collect();
+        let _ = writeln!(
+            md,
+            "| success | {} | {} | {} |\n",
+            cells.join(" | "),
+            fmt(avg(&best)),
+            fmt(avg(&mean))
+        );
+        let name = format!("rank_{}.svg", score.name());
+        let _ = writeln!(md, "![rank {}]({name})\n", score.name());
+        let mut lines = Vec::new();
+        if let Some(b) = avg(&best) {
+            lines.push(svg::Line {
+                label: "best source".into(),
+                value: b,
+                color: "#c0392b",
+            });
+        }
+        if let Some(r) = avg(&mean) {
+            lines.push(svg::Line {
+                label: "random source".into(),
+                value: r,
+                color: "#7f7f7f",
+            });
+        }
+        figures.push((
+            name,
+            svg::bars(
+                &format!("Success vs affinity rank ({})", score.name()),
+                "affinity rank of the source (1 = most similar)",
+                &labels,
+                &bars,
+                &lines,
+            ),
+        ));
+    }
+
+    let _ = writeln!(md, "## Does affinity rank-correlate with transfer?\n");
+    let _ = writeln!(
+        md,
+        "Spearman's rho and Kendall's tau-b between a source's affinity to a target and its transfer success on it (the diagonal left out), with two-sided permutation p-values ({PERMUTATIONS} seeded permutations). Per target over its sources, and overall over every pair.\n"
+    );
+    let _ = writeln!(
+        md,
+        "| formula | target | pairs | Spearman | p | Kendall | p |"
+    );
+    let _ = writeln!(md, "| --- | --- | --- | --- | --- | --- | --- |");
+    for score in [Score::SignSafe, Score::Paper] {
+        let scores = ctx.affinity_scores(score);
+        let mut all = (Vec::new(), Vec::new());
+        let mut rows = Vec::new();
+        for j in 0..n {
+            let (mut x, mut y) = (Vec::new(), Vec::new());
+            for i in (0..n).filter(|&i| i != j) {
+                if let (Some(a), Some(r)) = (scores[i][j], rates[i][j])
+                    && a.is_finite()
+                {
+                    x.push(a);
+                    y.push(r);
+                }
+            }
+            all.0.extend(&x);
+            all.1.extend(&y);
+            rows.push((tasks[j].clone(), x, y));
+        }
+        rows.push(("all pairs".to_owned(), all.0, all.1));
+        for (label, x, y) in rows {
+            let seed = ata_common::seed::derive_seed(0, &["report", score.name(), &label]);
+            let fmt = |v: Option<f64>, d: usize| {
+                v.map(|v| format!("{v:.d$}")).unwrap_or_else(|| "-".into())
+            };
+            let _ = writeln!(
+                md,
+                "| {} | {label} | {} | {} | {} | {} | {} |",
+                score.name(),
+                x.len(),
+                fmt(spearman(&x, &y), 3),
+                fmt(permutation_p_value(&x, &y, spearman, PERMUTATIONS, seed), 3),
+                fmt(kendall(&x, &y), 3),
+                fmt(permutation_p_value(&x, &y, kendall, PERMUTATIONS, seed), 3),
+            );
+        }
+    }
+    let _ = writeln!(md);
+}

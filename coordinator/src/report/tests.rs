@@ -1,0 +1,243 @@
+use super::*;
+use crate::plan::{follow_up, plan};
+use ata_common::ids::TaskId;
+use ata_common::protocol::jobs::AffinityEntry;
+
+const TASKS: [&str; 4] = ["milk", "butter", "ketchup", "cream_cheese"];
+
+/// Successes of 10 rollouts after pre-training on row, fine-tuning on
+/// column (the diagonal is never used by the rank figures).
+const TRANSFER: [[u32; 4]; 4] = [[9, 2, 5, 1], [4, 8, 3, 6], [6, 7, 9, 2], [1, 5, 8, 7]];
+
+fn experiment(seeds: &str) -> Experiment {
+    Experiment::parse(&format!(
+        "name = \"r\"\n{seeds}\n[scale]\ntasks = [\"milk\", \"butter\", \"ketchup\", \"cream_cheese\"]\nsource_demos = 5\ntarget_demos = 2\npretrain_epochs = 1\nfinetune_epochs = 1\nepoch_eval_trials = 0\neval_trials = 10\n[transfer_matrix]\n[affinity_matrix]\nstep_size = 0.01\n[ata]\nk = 1\ntop = [1, 2]\nrandom = 1\n[lfs_demos]\ndemos = [2, 5]\n[multitask_complement]\n"
+    ))
+    .unwrap()
+}
+
+fn eval(successes: u32) -> JobOutput {
+    JobOutput::Evaluate {
+        successes,
+        trials: 10,
+        mean_steps: 100.0,
+        recording: None,
+    }
+}
+
+/// A finished run: the affinity says exactly what the transfer matrix says
+/// (sign-safe score = successes / 10, the paper's its negative), every
+/// transfer cell is `TRANSFER`, every other evaluation `other`.
+fn finished_run(e: &Experiment, other: u32) -> RunRecord {
+    let paper = e.paper().unwrap();
+    let mut outputs = BTreeMap::new();
+    for rep in Replicate::all(e) {
+        for (i, s) in TASKS.iter().enumerate() {
+            for (j, t) in TASKS.iter().enumerate() {
+                let score = f64::from(TRANSFER[i][j]) / 10.0;
+                let entry = AffinityEntry {
+                    target: TaskId::new(*t),
+                    loss_before: -10.0,
+                    loss_after: -10.0 - 10.0 * score,
+                    paper: -score,
+                    sign_safe: score,
+                };
+                outputs.insert(
+                    rep.affinity_job(paper, s, t),
+                    JobOutput::Affinity {
+                        source: TaskId::new(*s),
+                        row: vec![entry],
+                    },
+                );
+            }
+        }
+    }
+    let mut jobs = plan(e);
+    jobs.extend(follow_up(e, &outputs));
+    for job in &jobs {
+        if job.id.as_str().contains("eval.") {
+            outputs.insert(job.id.clone(), eval(other));
+        }
+    }
+    for rep in Replicate::all(e) {
+        for (i, s) in TASKS.iter().enumerate() {
+            for (j, t) in TASKS.iter().enumerate() {
+                let id = rep.few_shot_eval(paper, &[s.to_string()], t);
+                outputs.insert(id, eval(TRANSFER[i][j]));
+            }
+        }
+    }
+    let planned = jobs.iter().map(|j| &j.id).collect::<BTreeSet<_>>().len();
+    RunRecord {
+        experiment: e.clone(),
+        planned,
+        outputs,
+    }
+}
+
+fn row<'a>(md: &'a str, starts: &str) -> &'a str {
+    md.lines()
+        .find(|l| l.starts_with(starts))
+        .unwrap_or_else(|| panic!("no row {starts:?} in\n{md}"))
+}
+
+#[test]
+fn tables_recompute_from_the_cells() {
+    let e = experiment("seed = 1");
+    let run = finished_run(&e, 4);
+    let report = build(&run).unwrap();
+    let md = &report.markdown;
+    // ATA (top 1 by sign-safe affinity = by transfer): each target's best
+    // other source: milk <- ketchup 6, butter <- ketchup 7, ketchup <-
+    // cream_cheese 8, cream_cheese <- butter 6: 27 of 40.
+    let (lo, hi) = wilson95(27, 40);
+    assert_eq!(
+        row(md, "| ATA (top 1, sign_safe)"),
+        format!("| ATA (top 1, sign_safe) | 0.675 | [{lo:.2}, {hi:.2}] | 27/40 | 0.775 | 4/4 |")
+    );
+    // Multi and LFS are the `other` cells: 16 of 40.
+    assert!(row(md, "| Multi |").starts_with("| Multi | 0.400 |"));
+    assert!(row(md, "| LFS (2 demos)").contains("16/40"));
+    let (lo, hi) = wilson95(16, 40);
+    let lfs5 = format!("| LFS-5 | 0.400 | [{lo:.2}, {hi:.2}] | 16/40 | 0.010 | 4/4 |");
+    assert!(
+        md.lines().any(|l| l == lfs5),
+        "table 2 with the paper's LFS-5:\n{md}"
+    );
+    // Top 2 of milk is {ketchup, butter}: a set of its own, `other`.
+    assert!(row(md, "| Top 2 |").contains("16/40"));
+    // Figure 5, sign-safe: rank 1 averages 6, 7, 8, 6 -> 0.675; the best
+    // line is the same; the random line the mean of each column's others.
+    let figure = md
+        .split("### sign-safe")
+        .nth(2)
+        .expect("figure 5's sign-safe section");
+    let bars = figure.lines().find(|l| l.starts_with("| success")).unwrap();
+    let random = [
+        (4 + 6 + 1) as f64,
+        (2 + 7 + 5) as f64,
+        (5 + 3 + 8) as f64,
+        (1 + 6 + 2) as f64,
+    ]
+    .iter()
+    .map(|s| s / 30.0)
+    .sum::<f64>()
+        / 4.0;
+    assert!(
+        bars.starts_with("| success | 0.675 |")
+            && bars.ends_with(&format!("| 0.675 | {random:.3} |")),
+        "{bars}"
+    );
+    // Affinity equals transfer, so sign-safe ranks perfectly and the
+    // paper's formula (its negative here) perfectly backwards.
+    row(
+        md,
+        "| sign_safe | all pairs | 12 | 1.000 | 0.000 | 1.000 | 0.000 |",
+    ); // panics without the row
+    row(
+        md,
+        "| paper | all pairs | 12 | -1.000 | 0.000 | -1.000 | 0.000 |",
+    ); // panics without the row
+    let names: Vec<&str> = report.figures.iter().map(|(n, _)| n.as_str()).collect();
+    assert_eq!(
+        names,
+        [
+            "transfer.svg",
+            "affinity_sign_safe.svg",
+            "affinity_paper.svg",
+            "rank_sign_safe.svg",
+            "rank_paper.svg"
+        ]
+    );
+    assert!(report.figures[0].1.contains(">0.90<"), "milk -> milk cell");
+    assert_eq!(build(&run), Some(report), "deterministic");
+}
+
+#[test]
+fn several_seeds_give_a_t_interval() {
+    let e = experiment("seeds = [1, 2, 3]");
+    let mut run = finished_run(&e, 4);
+    // LFS-5 on every target: 4, 5 and 6 of 10 per seed.
+    for (rep, k) in Replicate::all(&e).iter().zip([4, 5, 6]) {
+        for t in TASKS {
+            run.outputs.insert(rep.lfs_eval(5, t), eval(k));
+        }
+    }
+    let md = build(&run).unwrap().markdown;
+    // Mean 0.5, sd 0.1, t(2) = 4.303: 0.5 +- 0.248.
+    assert!(
+        row(md.as_str(), "| LFS-5 |").starts_with("| LFS-5 | 0.500 | [0.25, 0.75] | 60/120 |"),
+        "{}",
+        row(md.as_str(), "| LFS-5 |")
+    );
+    let e = Estimate::of(&[(4, 10), (6, 10)]).unwrap();
+    assert_eq!((e.lo, e.hi), (0.0, 1.0), "t(1) = 12.7 spans everything");
+}
+
+#[test]
+fn missing_cells_are_dashes_not_zeros() {
+    let e = experiment("seed = 1");
+    let mut run = finished_run(&e, 4);
+    let rep = &Replicate::all(&e)[0];
+    let paper = e.paper().unwrap();
+    run.outputs
+        .remove(&rep.few_shot_eval(paper, &["milk".to_owned()], "butter"));
+    run.outputs
+        .retain(|id, _| !id.as_str().starts_with("affinity."));
+    let md = build(&run).unwrap().markdown;
+    row(&md, "| milk | 0.90 | - |"); // panics without the row
+    assert!(
+        row(&md, "| ATA (top 1, sign_safe)").starts_with("| ATA (top 1, sign_safe) | - | - | - |")
+    );
+    assert!(md.contains("- seed 1: affinity incomplete"));
+}
+
+#[test]
+fn the_report_from_a_written_log_equals_the_one_from_memory() {
+    use crate::runlog::RunLog;
+    use ata_common::ids::{Attempt, WorkerId};
+    let e = experiment("seed = 1");
+    let run = finished_run(&e, 3);
+    let dir = tempfile::tempdir().unwrap();
+    let mut log = RunLog::create(dir.path(), 0).unwrap();
+    log.manifest(&RunManifest {
+        run: "r".into(),
+        segment: 0,
+        experiment: "r".into(),
+        experiment_toml: e.text.clone(),
+        seed: 1,
+        ata_version: "test".into(),
+        protocol: 0,
+        git_revision: None,
+        host: "here".into(),
+        started_unix_ms: 0,
+        jobs: 0,
+    })
+    .unwrap();
+    let mut jobs = plan(&e);
+    jobs.extend(follow_up(&e, &run.outputs));
+    for job in &jobs {
+        log.planned(&JobPlanned {
+            job: job.id.clone(),
+            kind: job.spec.kind().to_owned(),
+            deps: job.deps.clone(),
+            spec: job.spec.clone(),
+        })
+        .unwrap();
+    }
+    for (job, output) in &run.outputs {
+        log.result(&JobResult {
+            job: job.clone(),
+            attempt: Attempt(1),
+            worker: WorkerId::new("w").unwrap(),
+            elapsed_ms: 1,
+            output: output.clone(),
+        })
+        .unwrap();
+    }
+    log.finish().unwrap();
+    let read = RunRecord::from_logs(&RunRecord::segments(dir.path()).unwrap()).unwrap();
+    assert_eq!(read.planned, run.planned);
+    assert_eq!(read.outputs, run.outputs);
+    assert_eq!(build(&read), build(&run));
+}

@@ -1,0 +1,196 @@
+//! The whole pipeline of the paper at its smallest: every part planned,
+//! the ATA arms planned after the affinity, a report written by the live
+//! run, the same report from `ata replay` of the MCAP log alone and from a
+//! second run of the same seed; rollouts in the log as Foxglove scenes.
+
+use std::path::Path;
+use std::process::Command;
+use std::time::Duration;
+
+use crate::harness::{Proc, run, test_tool, text, workspace_root};
+use crate::runs::{LIMIT, ata, read_log, run_locally, write_experiment};
+
+/// Two tasks, every part, one epoch, two rollouts.
+pub const TINY: &str = r#"name = "tiny"
+seed = 5
+[scale]
+tasks = ["milk", "butter"]
+source_demos = 3
+target_demos = 2
+pretrain_epochs = 1
+finetune_epochs = 1
+epoch_eval_trials = 1
+eval_trials = 2
+record_rollouts = 1
+[transfer_matrix]
+[affinity_matrix]
+steps = 2
+step_size = 0.000001
+optimizer = "adam"
+[ata]
+k = 1
+top = [1]
+random = 1
+[lfs_demos]
+demos = [2]
+[multitask_complement]
+"#;
+
+pub fn files_of(dir: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut files: Vec<(String, Vec<u8>)> = std::fs::read_dir(dir)
+        .unwrap_or_else(|e| panic!("{}: {e}", dir.display()))
+        .map(|e| {
+            let p = e.unwrap().path();
+            (
+                p.file_name().unwrap().to_string_lossy().into_owned(),
+                std::fs::read(&p).unwrap(),
+            )
+        })
+        .collect();
+    files.sort();
+    files
+}
+
+#[test]
+fn the_pipeline_reports_the_same_live_replayed_and_rerun() {
+    let dir = tempfile::tempdir().unwrap();
+    let exp = write_experiment(dir.path(), TINY);
+    // 2 datasets, 2 thetas + 4 look-aheads, the 2 x 2 transfer matrix
+    // (Multi, Random-1 and Top-1 are its cells with two tasks), LFS-2,
+    // and the complement (LFS-3 and the fine-tune on 3 demos).
+    let results = run_locally(dir.path(), &exp, "a", &["30/30 jobs done", "report: "]);
+    assert_eq!(results.len(), 30);
+    let live = dir.path().join("runs/a/report");
+    let report = std::fs::read_to_string(live.join("report.md")).unwrap();
+    for section in [
+        "## Table 1",
+        "## Table 2",
+        "## Table 3",
+        "## Table 4",
+        "## Transfer matrix",
+        "## Affinity matrix",
+        "## Success against affinity rank",
+        "## Does affinity rank-correlate",
+    ] {
+        assert!(report.contains(section), "{section} missing:\n{report}");
+    }
+    assert!(report.contains("Jobs with a result: 30 of 30 planned."));
+    for figure in [
+        "transfer.svg",
+        "affinity_sign_safe.svg",
+        "affinity_paper.svg",
+        "rank_sign_safe.svg",
+        "rank_paper.svg",
+    ] {
+        let svg = std::fs::read_to_string(live.join(figure)).unwrap();
+        assert!(
+            svg.starts_with("<svg") && svg.ends_with("</svg>\n"),
+            "{figure}"
+        );
+    }
+
+    // The log alone, copied away from the run directory, gives the same
+    // files.
+    let alone = dir.path().join("alone");
+    std::fs::create_dir_all(&alone).unwrap();
+    std::fs::copy(
+        dir.path().join("runs/a/log-000.mcap"),
+        alone.join("log.mcap"),
+    )
+    .unwrap();
+    let out = run(ata().arg("replay").arg(alone.join("log.mcap")), LIMIT);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    assert_eq!(
+        files_of(&live),
+        files_of(&alone.join("replay")),
+        "replay equals live"
+    );
+
+    // Every evaluation recorded one rollout into the log as Foxglove
+    // scenes, which validate against Foxglove's own schema.
+    let log = dir.path().join("runs/a/log-000.mcap");
+    let evaluations = results.keys().filter(|j| j.starts_with("eval.")).count();
+    let out = run(
+        Command::new(test_tool("venv/bin/python"))
+            .arg(workspace_root().join("tests/python/check_mcap.py"))
+            .arg(&log)
+            .arg("--foxglove-schemas")
+            .arg(test_tool("foxglove-schemas"))
+            .arg("--expect-rollouts")
+            .arg(evaluations.to_string()),
+        LIMIT,
+    );
+    assert!(
+        out.status.success(),
+        "{}{}",
+        text(&out.stdout),
+        text(&out.stderr)
+    );
+
+    // The same seed again: the same report, byte for byte.
+    run_locally(dir.path(), &exp, "b", &["30/30 jobs done"]);
+    assert_eq!(files_of(&live), files_of(&dir.path().join("runs/b/report")));
+    // The ATA arms were planned after the affinity, in the log too.
+    let planned = read_log(&log).planned.len();
+    assert_eq!(planned, 30);
+}
+
+#[test]
+fn replay_publishes_the_log_on_the_bus() {
+    use ata_common::bus::{self, BusArgs, Role};
+    let dir = tempfile::tempdir().unwrap();
+    let exp = write_experiment(
+        dir.path(),
+        "name = \"pub\"\nseed = 0\n[synthetic]\nsources = 2\ntargets = 1\npretrain_ms = 50\nfinetune_ms = 50\n",
+    );
+    run_locally(dir.path(), &exp, "p", &["4/4 jobs done"]);
+    let log = dir.path().join("runs/p/log-000.mcap");
+    let total = ata_common::mcap_io::read_all(&log).unwrap().len();
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap();
+    let received = runtime.block_on(async {
+        // A live consumer: a router on a free port that the replay joins.
+        let args = BusArgs {
+            listen: vec!["tcp/127.0.0.1:0".into()],
+            ..BusArgs::default()
+        };
+        let session = bus::open(bus::config(&args, Role::Coordinator).unwrap())
+            .await
+            .unwrap();
+        let endpoint = session.info().locators().await[0].to_string();
+        let sub = session.declare_subscriber("ata/p/replay/**").await.unwrap();
+        let mut replay = Proc::spawn(
+            ata().arg("replay").arg(&log).args([
+                "--publish",
+                "--speed",
+                "0",
+                "--connect",
+                &endpoint,
+            ]),
+            dir.path().join("replay.log"),
+        );
+        let mut topics = std::collections::BTreeMap::<String, usize>::new();
+        let deadline = tokio::time::Instant::now() + Duration::from_secs(30);
+        while topics.values().sum::<usize>() < total {
+            match tokio::time::timeout_at(deadline, sub.recv_async()).await {
+                Ok(Ok(sample)) => {
+                    let json: serde_json::Value =
+                        serde_json::from_slice(&sample.payload().to_bytes()).unwrap();
+                    assert!(json.is_object());
+                    *topics
+                        .entry(sample.key_expr().as_str().to_owned())
+                        .or_default() += 1;
+                }
+                _ => break,
+            }
+        }
+        assert!(replay.wait(LIMIT).success(), "{}", replay.output());
+        topics
+    });
+    assert_eq!(received.values().sum::<usize>(), total, "{received:?}");
+    assert_eq!(received["ata/p/replay/job/result"], 4);
+    assert_eq!(received["ata/p/replay/run/manifest"], 1);
+}

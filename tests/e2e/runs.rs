@@ -1,0 +1,164 @@
+//! Running `ata` and its workers from tests, and reading what they logged.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::Duration;
+
+use ata_common::mcap_io::read_all;
+use ata_common::runlog::{self, JobEvent, JobPlanned, JobResult, WorkerEvent};
+
+use crate::harness::{Proc, binary, run, test_tool, text, wait_for_file, workspace_root};
+
+pub const LIMIT: Duration = Duration::from_secs(120);
+
+pub fn write_experiment(dir: &Path, body: &str) -> PathBuf {
+    let path = dir.join("experiment.toml");
+    std::fs::write(&path, body).unwrap();
+    path
+}
+
+pub fn ata() -> Command {
+    Command::new(binary("ata"))
+}
+
+/// A coordinator that waits for workers, listening on an OS-chosen port.
+pub fn coordinator(dir: &Path, experiment: &Path, run_id: &str) -> (Proc, String) {
+    let mut proc = Proc::spawn(
+        ata()
+            .arg("run")
+            .arg(experiment)
+            .args(["--listen", "tcp/127.0.0.1:0", "--run-id", run_id, "--out"])
+            .arg(dir.join("runs")),
+        dir.join(format!("{run_id}.coordinator.log")),
+    );
+    let bus = dir.join("runs").join(run_id).join("bus.json");
+    wait_for_file(&bus, LIMIT);
+    // The file is written whole in one call; read until it parses.
+    let endpoint = loop {
+        if let Ok(v) = serde_json::from_str::<serde_json::Value>(
+            &std::fs::read_to_string(&bus).unwrap_or_default(),
+        ) {
+            break v["endpoints"][0].as_str().unwrap().to_owned();
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    proc.wait_for_output("coordinator listening", LIMIT);
+    (proc, endpoint)
+}
+
+pub fn worker(dir: &Path, endpoint: &str, id: &str, extra: &[&str]) -> Proc {
+    Proc::spawn(
+        Command::new(binary("ata-worker"))
+            .args([
+                "--threads",
+                "1",
+                "--connect",
+                endpoint,
+                "--id",
+                id,
+                "--cache",
+            ])
+            .arg(dir.join(format!("cache-{id}")))
+            .args(extra),
+        dir.join(format!("{id}.log")),
+    )
+}
+
+/// What a run log holds, decoded.
+pub struct Log {
+    pub planned: Vec<JobPlanned>,
+    pub results: Vec<JobResult>,
+    pub events: Vec<JobEvent>,
+    pub workers: Vec<WorkerEvent>,
+}
+
+pub fn read_log(path: &Path) -> Log {
+    let mut log = Log {
+        planned: Vec::new(),
+        results: Vec::new(),
+        events: Vec::new(),
+        workers: Vec::new(),
+    };
+    for m in read_all(path).unwrap() {
+        match m.topic.as_str() {
+            t if t == runlog::PLAN.name => log.planned.push(m.decode(&runlog::PLAN).unwrap()),
+            t if t == runlog::JOB_RESULT.name => {
+                log.results.push(m.decode(&runlog::JOB_RESULT).unwrap())
+            }
+            t if t == runlog::JOB_EVENT.name => {
+                log.events.push(m.decode(&runlog::JOB_EVENT).unwrap())
+            }
+            t if t == runlog::WORKER_EVENT.name => {
+                log.workers.push(m.decode(&runlog::WORKER_EVENT).unwrap())
+            }
+            _ => {}
+        }
+    }
+    log
+}
+
+/// Every planned job has exactly one result; returns them by job.
+pub fn exactly_once(log: &Log) -> BTreeMap<String, JobResult> {
+    let mut by_job = BTreeMap::new();
+    for r in &log.results {
+        assert!(
+            by_job.insert(r.job.to_string(), r.clone()).is_none(),
+            "two results for {}",
+            r.job
+        );
+    }
+    let planned: Vec<String> = log.planned.iter().map(|p| p.job.to_string()).collect();
+    let got: Vec<String> = by_job.keys().cloned().collect();
+    let mut planned_sorted = planned.clone();
+    planned_sorted.sort();
+    assert_eq!(got, planned_sorted, "results for exactly the planned jobs");
+    by_job
+}
+
+/// Runs `experiment` with two local workers as run `run_id`, checks that
+/// stdout says each of `expect`, and returns its log's results by job.
+pub fn run_locally(
+    dir: &Path,
+    experiment: &Path,
+    run_id: &str,
+    expect: &[&str],
+) -> BTreeMap<String, JobResult> {
+    let out = run(
+        ata()
+            .arg("run")
+            .arg(experiment)
+            .args([
+                "--local",
+                "2",
+                "--worker-threads",
+                "1",
+                "--run-id",
+                run_id,
+                "--out",
+            ])
+            .arg(dir.join("runs")),
+        LIMIT * 3,
+    );
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let stdout = text(&out.stdout);
+    for e in expect {
+        assert!(stdout.contains(e), "{e:?} not in:\n{stdout}");
+    }
+    exactly_once(&read_log(&dir.join(format!("runs/{run_id}/log-000.mcap"))))
+}
+
+pub fn python_check(path: &Path) {
+    let out = run(
+        Command::new(test_tool("venv/bin/python"))
+            .arg(workspace_root().join("tests/python/check_mcap.py"))
+            .arg(path),
+        LIMIT,
+    );
+    assert!(
+        out.status.success(),
+        "{}{}",
+        text(&out.stdout),
+        text(&out.stderr)
+    );
+}
