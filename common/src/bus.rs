@@ -24,6 +24,11 @@ pub struct BusArgs {
     /// `--listen`, when given, still replace its endpoints).
     #[arg(long = "zenoh-config", value_name = "FILE")]
     pub zenoh_config: Option<PathBuf>,
+    /// User/password authentication: a file holding `user:password` (one
+    /// line; keep it readable by you alone), sent to the router this
+    /// process connects to. See deploy/README.md.
+    #[arg(long = "credentials", value_name = "FILE")]
+    pub credentials: Option<PathBuf>,
 }
 
 /// What a process is on the bus: it picks the default configuration.
@@ -60,6 +65,8 @@ pub enum BusError {
         #[source]
         source: zenoh::Error,
     },
+    #[error("cannot read credentials from {path}: {reason}")]
+    Credentials { path: PathBuf, reason: String },
     #[error("cannot open the zenoh session")]
     Open {
         #[source]
@@ -89,7 +96,40 @@ pub fn config(args: &BusArgs, role: Role) -> Result<zenoh::Config, BusError> {
     if !args.listen.is_empty() {
         set(&mut config, "listen/endpoints", json_list(&args.listen))?;
     }
+    if let Some(path) = &args.credentials {
+        let (user, password) = read_credentials(path)?;
+        set(
+            &mut config,
+            "transport/auth/usrpwd/user",
+            json_string(&user),
+        )?;
+        set(
+            &mut config,
+            "transport/auth/usrpwd/password",
+            json_string(&password),
+        )?;
+    }
     Ok(config)
+}
+
+/// `user:password` from the first line of `path`.
+fn read_credentials(path: &std::path::Path) -> Result<(String, String), BusError> {
+    let fail = |reason: String| BusError::Credentials {
+        path: path.to_owned(),
+        reason,
+    };
+    let text = std::fs::read_to_string(path).map_err(|e| fail(e.to_string()))?;
+    let line = text.lines().next().unwrap_or("").trim();
+    match line.split_once(':') {
+        Some((user, password)) if !user.is_empty() && !password.is_empty() => {
+            Ok((user.to_owned(), password.to_owned()))
+        }
+        _ => Err(fail("expected one line `user:password`".into())),
+    }
+}
+
+fn json_string(s: &str) -> String {
+    serde_json::to_string(s).unwrap_or_else(|_| "\"\"".into())
 }
 
 fn default_config(role: Role) -> Result<zenoh::Config, BusError> {
@@ -195,7 +235,7 @@ mod tests {
         let args = BusArgs {
             connect: vec!["tcp/10.0.0.1:7447".into()],
             listen: vec!["tcp/127.0.0.1:0".into()],
-            zenoh_config: None,
+            ..BusArgs::default()
         };
         let c = config(&args, Role::Coordinator).unwrap();
         let text = format!("{c}");
@@ -208,6 +248,39 @@ mod tests {
             ..BusArgs::default()
         };
         assert!(config(&bad, Role::Worker).is_err());
+    }
+
+    #[test]
+    fn credentials_come_from_a_file_and_bad_ones_are_named() {
+        let dir = tempfile::tempdir().unwrap();
+        let good = dir.path().join("worker.credentials");
+        std::fs::write(&good, "worker:s3cret\n").unwrap();
+        let c = config(
+            &BusArgs {
+                credentials: Some(good),
+                ..BusArgs::default()
+            },
+            Role::Worker,
+        )
+        .unwrap();
+        let text = format!("{c}");
+        assert!(text.contains("s3cret"), "{text}");
+        let bad = dir.path().join("bad");
+        std::fs::write(&bad, "no colon here\n").unwrap();
+        for path in [bad, dir.path().join("missing")] {
+            let err = config(
+                &BusArgs {
+                    credentials: Some(path.clone()),
+                    ..BusArgs::default()
+                },
+                Role::Worker,
+            )
+            .unwrap_err();
+            assert!(
+                err.to_string().contains(&path.display().to_string()),
+                "{err}"
+            );
+        }
     }
 
     #[test]

@@ -211,8 +211,9 @@ pub fn read_all(path: &Path) -> Result<Vec<RawMessage>, McapIoError> {
     read_bytes(&bytes)
 }
 
-/// Reads an MCAP file that a crashed writer may have cut short: every
-/// message up to its last whole chunk, and, when it ended early, why.
+/// Reads an MCAP file that a crashed writer may have cut short: every whole
+/// message before the cut (so at least every chunk closed before it), and,
+/// when it ended early, why.
 pub fn read_salvaged(path: &Path) -> Result<(Vec<RawMessage>, Option<String>), McapIoError> {
     let bytes = std::fs::read(path).map_err(|source| McapIoError::Read {
         path: path.to_owned(),
@@ -311,23 +312,25 @@ mod tests {
         let whole = std::fs::read(&path).unwrap();
         let (all, cut) = read_salvaged(&path).unwrap();
         assert_eq!((all.len(), cut), (40, None));
-        // Cut inside the last chunk: the first three chunks survive.
-        let mut shorter = 0;
-        for len in (whole.len() / 2..whole.len()).rev() {
+        // Cut anywhere in the last chunk: the first three chunks survive
+        // whole, and what is read is always a prefix of what was written.
+        for len in (whole.len() / 2..whole.len()).rev().step_by(7) {
             std::fs::write(&path, &whole[..len]).unwrap();
             let (messages, cut) = read_salvaged(&path).unwrap();
             assert!(cut.is_some(), "{len} bytes read as whole");
-            assert!(
-                messages.len() <= 40 && messages.len() % 10 == 0,
-                "{}",
-                messages.len()
-            );
-            shorter = shorter.max(40 - messages.len());
-            if messages.len() < 40 {
+            let xs: Vec<f64> = messages
+                .iter()
+                .map(|m| m.decode::<Value>(&TOPIC).unwrap().x)
+                .collect();
+            let prefix: Vec<f64> = (0..xs.len()).map(|i| i as f64).collect();
+            assert_eq!(xs, prefix, "{len} bytes");
+            if xs.len() < 30 {
                 break;
             }
         }
-        assert_eq!(shorter, 10, "only the chunk that was cut is lost");
+        std::fs::write(&path, &whole[..whole.len() - 30]).unwrap();
+        let (messages, _) = read_salvaged(&path).unwrap();
+        assert!(messages.len() >= 30, "{} of 40", messages.len());
         assert!(read_all(&path).is_err(), "the strict reader refuses it");
     }
 

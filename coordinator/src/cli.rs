@@ -174,7 +174,12 @@ pub struct ReplayArgs {
 pub fn init_tracing(args: &Args) {
     let live = matches!(args.command, Command::Run(_) | Command::Resume(_))
         && std::io::stderr().is_terminal();
-    ata_common::logging::init(if live { "warn" } else { "info,zenoh=warn" });
+    // Zenoh's own line for a client its access-control list denies stays.
+    ata_common::logging::init(if live {
+        "warn,zenoh::net::routing::interceptor::access_control=info"
+    } else {
+        "info,zenoh=warn,zenoh::net::routing::interceptor::access_control=info"
+    });
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {
@@ -327,7 +332,7 @@ pub async fn resume_run(args: &ResumeArgs) -> anyhow::Result<(Experiment, RunSum
     for (path, cut) in &stopped.segments {
         if let Some(reason) = cut {
             eprintln!(
-                "{} was cut short ({reason}): read up to its last whole chunk",
+                "{} was cut short ({reason}): read every whole message before the cut",
                 path.display()
             );
         }

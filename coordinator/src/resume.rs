@@ -1,6 +1,7 @@
 //! `ata resume RUN_DIR`: what a new coordinator needs to go on with a run
 //! whose coordinator stopped, read from the run log's segments alone (a
-//! segment cut short by the crash is read up to its last whole chunk).
+//! segment cut short by the crash is read up to the cut: every whole message
+//! before it, so every acknowledged result).
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};

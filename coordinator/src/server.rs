@@ -561,9 +561,13 @@ impl Coordinator {
             .adopt(self.now(), &report.worker, &report.job, report.attempt);
         let ack = match self.scheduler.classify_report(&report.job, report.attempt) {
             ReportDecision::Record => self.record_report(report)?,
-            ReportDecision::Duplicate => ReportAck::Duplicate,
+            // A late or repeated report counts for nothing, but keep its
+            // log: it may explain why a lease was lost.
+            ReportDecision::Duplicate => {
+                self.log.job_log(&report.job, report.attempt, &report.log)?;
+                ReportAck::Duplicate
+            }
             ReportDecision::Stale => {
-                // Keep its log: it may explain why a lease was lost.
                 self.log.job_log(&report.job, report.attempt, &report.log)?;
                 ReportAck::Stale
             }

@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 use ata_common::mcap_io::read_salvaged;
 use ata_common::runlog::{JOB_EVENT, JOB_RESULT, JobEvent, JobEventKind, JobResult};
 
-use crate::harness::{Proc, text};
+use crate::harness::{Proc, text, wait_for_file};
 use crate::pipeline::{TINY, files_of};
 use crate::runs::{LIMIT, ata, coordinator, run_locally, worker, write_experiment};
 
@@ -116,7 +116,7 @@ fn a_frozen_worker_loses_its_lease_and_its_late_result_is_ignored() {
     // re-queued long before it could finish.
     let exp = write_experiment(
         dir.path(),
-        "name = \"freeze\"\nseed = 0\n[scheduler]\nprogress_timeout_ms = 1500\n[synthetic]\nsources = 3\ntargets = 0\npretrain_ms = 3000\nfinetune_ms = 0\n",
+        "name = \"freeze\"\nseed = 0\n[scheduler]\nprogress_timeout_ms = 1500\n[synthetic]\nsources = 6\ntargets = 0\npretrain_ms = 3000\nfinetune_ms = 0\n",
     );
     let (mut coord, endpoint) = coordinator(dir.path(), &exp, "f");
     let log = dir.path().join("runs/f/log-000.mcap");
@@ -143,9 +143,13 @@ fn a_frozen_worker_loses_its_lease_and_its_late_result_is_ignored() {
         assert!(start.elapsed() < LIMIT, "{}", coord.output());
         std::thread::sleep(Duration::from_millis(50));
     };
-    // Thawed while the other worker runs it: the frozen worker finishes
-    // its stale attempt and reports it.
+    // Thawed while the other worker runs it (or just ran it): the frozen
+    // worker finishes its stale attempt and reports it; the report is
+    // refused (stale, or a duplicate once the other's result is in), and
+    // only its log is kept.
     frozen.signal("CONT");
+    frozen.wait_for_output(&format!("result not recorded job={job} attempt=1"), LIMIT);
+    wait_for_file(&dir.path().join(format!("runs/f/jobs/{job}.1.log")), LIMIT);
     assert!(coord.wait(LIMIT).success(), "{}", coord.output());
     assert!(other.wait(LIMIT).success(), "{}", other.output());
     frozen.wait(LIMIT);
@@ -154,7 +158,7 @@ fn a_frozen_worker_loses_its_lease_and_its_late_result_is_ignored() {
     for r in &results {
         per_job.entry(r.job.to_string()).or_default().push(r);
     }
-    assert_eq!(per_job.len(), 3);
+    assert_eq!(per_job.len(), 6);
     assert!(per_job.values().all(|r| r.len() == 1), "{per_job:?}");
     let kept = per_job[job.as_str()][0];
     assert_eq!(
@@ -167,14 +171,5 @@ fn a_frozen_worker_loses_its_lease_and_its_late_result_is_ignored() {
             .iter()
             .any(|e| e.job == job && e.event == JobEventKind::Requeued),
         "{events:?}"
-    );
-    // The late report of attempt 1 did arrive: its log is kept, its result
-    // is not.
-    let stale = dir.path().join(format!("runs/f/jobs/{job}.1.log"));
-    assert!(
-        stale.exists(),
-        "{} missing: {}",
-        stale.display(),
-        frozen.output()
     );
 }

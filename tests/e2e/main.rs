@@ -5,6 +5,7 @@
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 mod demos_cli;
+mod deploy;
 mod faults;
 mod harness;
 mod orchestrator;

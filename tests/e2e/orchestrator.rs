@@ -290,18 +290,25 @@ fn an_affinity_experiment_gives_a_row_per_source_and_the_same_rows_twice() {
 }
 
 #[test]
-fn mutual_tls_lets_certified_workers_in_and_keeps_others_out() {
+fn the_secure_config_lets_certified_allowed_workers_in_and_keeps_others_out() {
     let dir = tempfile::tempdir().unwrap();
     let root = workspace_root();
-    // The shipped configs name certificates under deploy/certs, relative to
-    // where the processes start: make them there with the shipped script.
-    let out = run(
-        Command::new("bash")
-            .arg(root.join("deploy/make-certs.sh"))
-            .arg(dir.path().join("deploy/certs")),
-        LIMIT,
-    );
-    assert!(out.status.success(), "{}", text(&out.stderr));
+    // The shipped configs name their files under deploy/certs, relative to
+    // where the processes start: make them there with the shipped scripts.
+    let certs = dir.path().join("deploy/certs");
+    for (script, args) in [
+        ("deploy/make-certs.sh", vec![]),
+        ("deploy/make-credentials.sh", vec!["worker", "guest"]),
+    ] {
+        let out = run(
+            Command::new("bash")
+                .arg(root.join(script))
+                .arg(&certs)
+                .args(args),
+            LIMIT,
+        );
+        assert!(out.status.success(), "{}", text(&out.stderr));
+    }
     let exp = write_experiment(
         dir.path(),
         "name = \"tls\"\nseed = 0\n[synthetic]\nsources = 2\ntargets = 2\npretrain_ms = 50\nfinetune_ms = 20\nartifact_bytes = 100000\n",
@@ -312,7 +319,7 @@ fn mutual_tls_lets_certified_workers_in_and_keeps_others_out() {
             .arg("run")
             .arg(&exp)
             .arg("--zenoh-config")
-            .arg(root.join("deploy/tls/coordinator.json5"))
+            .arg(root.join("deploy/secure/coordinator.json5"))
             .args([
                 "--listen",
                 "tls/127.0.0.1:0",
@@ -331,52 +338,76 @@ fn mutual_tls_lets_certified_workers_in_and_keeps_others_out() {
     let endpoint = v["endpoints"][0].as_str().unwrap().to_owned();
     assert!(endpoint.starts_with("tls/"), "{endpoint}");
 
-    let tls_worker = |id: &str, config: &Path| {
-        Proc::spawn(
-            Command::new(binary("ata-worker"))
-                .current_dir(dir.path())
-                .args([
-                    "--threads",
-                    "1",
-                    "--run",
-                    "tls",
-                    "--id",
-                    id,
-                    "--connect",
-                    &endpoint,
-                    "--zenoh-config",
-                ])
-                .arg(config)
-                .arg("--cache")
-                .arg(dir.path().join(format!("cache-{id}"))),
-            dir.path().join(format!("{id}.log")),
-        )
+    let shipped = root.join("deploy/secure/worker.json5");
+    let secure_worker = |id: &str, config: &Path, credentials: Option<&str>| {
+        let mut cmd = Command::new(binary("ata-worker"));
+        cmd.current_dir(dir.path())
+            .args([
+                "--threads",
+                "1",
+                "--run",
+                "tls",
+                "--id",
+                id,
+                "--connect",
+                &endpoint,
+            ])
+            .arg("--zenoh-config")
+            .arg(config)
+            .arg("--cache")
+            .arg(dir.path().join(format!("cache-{id}")));
+        if let Some(user) = credentials {
+            cmd.arg("--credentials")
+                .arg(certs.join(format!("{user}.credentials")));
+        }
+        Proc::spawn(&mut cmd, dir.path().join(format!("{id}.log")))
     };
-    // Without a client certificate the TLS handshake is refused: the
-    // worker never gets to say hello.
-    let shipped = std::fs::read_to_string(root.join("deploy/tls/worker.json5")).unwrap();
+    // Without a client certificate the TLS handshake is refused.
     let no_cert = dir.path().join("no-cert.json5");
     std::fs::write(
         &no_cert,
-        shipped
+        std::fs::read_to_string(&shipped)
+            .unwrap()
             .lines()
             .filter(|l| !l.contains("connect_private_key") && !l.contains("connect_certificate"))
             .collect::<Vec<_>>()
             .join("\n"),
     )
     .unwrap();
-    let mut stranger = tls_worker("stranger", &no_cert);
-    std::thread::sleep(Duration::from_secs(3));
+    let mut strangers = vec![
+        secure_worker("no-cert", &no_cert, Some("worker")),
+        // A certificate but no password: refused during the handshake.
+        secure_worker("no-password", &shipped, None),
+        // Logged in, but the access-control list allows `guest` nothing.
+        secure_worker("guest", &shipped, Some("guest")),
+    ];
+    std::thread::sleep(Duration::from_secs(4));
+    for name in ["no-cert", "no-password", "guest"] {
+        assert!(
+            !coord.output().contains(&format!("worker={name}")),
+            "{name} got in:\n{}",
+            coord.output()
+        );
+    }
     assert!(
-        !coord.output().contains("worker=stranger"),
-        "{}",
+        coord
+            .output()
+            .contains("did not match any configured ACL subject"),
+        "the denied login is logged:\n{}",
         coord.output()
     );
-    stranger.signal("KILL");
-    stranger.wait(LIMIT);
+    for s in &mut strangers {
+        s.signal("KILL");
+        s.wait(LIMIT);
+    }
 
-    let _member = tls_worker("member", &root.join("deploy/tls/worker.json5"));
-    assert!(coord.wait(LIMIT).success(), "{}", coord.output());
+    let member = secure_worker("member", &shipped, Some("worker"));
+    assert!(
+        coord.wait(LIMIT).success(),
+        "{}\n{}",
+        coord.output(),
+        member.output()
+    );
     let log = read_log(&dir.path().join("runs/tls/log-000.mcap"));
     let results = exactly_once(&log);
     assert!(results.values().all(|r| r.worker.as_str() == "member"));

@@ -42,7 +42,7 @@ impl RunRecord {
             let (messages, cut) = mcap_io::read_salvaged(path)
                 .with_context(|| format!("while reading the run log {}", path.display()))?;
             if let Some(reason) = cut {
-                tracing::warn!(path = %path.display(), %reason, "run log cut short: read up to its last whole chunk");
+                tracing::warn!(path = %path.display(), %reason, "run log cut short: read every whole message before the cut");
             }
             for m in messages {
                 if m.topic == MANIFEST.name && experiment.is_none() {

@@ -1,0 +1,25 @@
+#!/usr/bin/env bash
+# One ata worker per allocated node (or per GPU with --gpus-per-node), for
+# a coordinator running elsewhere (`ata run ... --listen tcp/0.0.0.0:7447`):
+#   sbatch --nodes=8 deploy/slurm-workers.sbatch tcp/COORDINATOR_HOST:7447 [EXTRA_WORKER_ARGS...]
+# Run from a checkout with the release binaries built on a shared
+# filesystem. Logs: slurm-JOBID.out and logs/JOBID/NODE-TASK.log. The job
+# ends when every worker has exited, which they do when the run is done;
+# scancel sends SIGTERM, and running jobs are delivered before they exit.
+#SBATCH --job-name=ata-workers
+#SBATCH --ntasks-per-node=1
+#SBATCH --cpus-per-task=16
+#SBATCH --time=24:00:00
+#SBATCH --signal=TERM@600
+set -euo pipefail
+endpoint="${1:?usage: sbatch deploy/slurm-workers.sbatch ENDPOINT [ARGS...]}"
+shift
+mkdir -p "logs/$SLURM_JOB_ID"
+backend=cpu
+[ -n "${SLURM_GPUS_ON_NODE:-}" ] && backend=wgpu
+srun --kill-on-bad-exit=0 bash -c '
+  id="$(hostname -s)-$SLURM_PROCID"
+  exec target/release/ata-worker --threads "$SLURM_CPUS_PER_TASK" \
+    --connect "$0" --id "$id" --backend "$1" --cache "${TMPDIR:-/tmp}/ata-cache-$id" "${@:2}" \
+    > "logs/$SLURM_JOB_ID/$id.log" 2>&1
+' "$endpoint" "$backend" "$@"

@@ -1,0 +1,240 @@
+//! The shipped deployment scripts, run for real against a local run: the
+//! ssh launcher with `ssh`/`scp` stand-ins that run on this machine.
+
+use std::os::unix::fs::PermissionsExt;
+use std::process::Command;
+
+use crate::harness::{binary, run, text, workspace_root};
+use crate::runs::{LIMIT, coordinator, exactly_once, read_log, write_experiment};
+
+#[test]
+fn the_ssh_launcher_starts_workers_per_host_and_collects_their_logs() {
+    let dir = tempfile::tempdir().unwrap();
+    // `ssh -n HOST CMD` runs CMD here; `scp -q HOST:PATTERN DIR` copies.
+    let bin = dir.path().join("bin");
+    std::fs::create_dir_all(&bin).unwrap();
+    for (name, body) in [
+        (
+            "ssh",
+            "#!/usr/bin/env bash\n[ \"$1\" = -n ] && shift\nshift\nexec bash -c \"$*\"\n",
+        ),
+        (
+            "scp",
+            "#!/usr/bin/env bash\n[ \"$1\" = -q ] && shift\nsrc=\"${1#*:}\"\neval cp $src \"$2\"\n",
+        ),
+    ] {
+        let p = bin.join(name);
+        std::fs::write(&p, body).unwrap();
+        std::fs::set_permissions(&p, std::fs::Permissions::from_mode(0o755)).unwrap();
+    }
+    // The "remote" checkout: the worker binary where a release build puts it.
+    let remote = dir.path().join("remote");
+    std::fs::create_dir_all(remote.join("target/release")).unwrap();
+    std::os::unix::fs::symlink(
+        binary("ata-worker"),
+        remote.join("target/release/ata-worker"),
+    )
+    .unwrap();
+    let hosts = dir.path().join("hosts");
+    std::fs::write(&hosts, "# two workers on one host\nnode-a 2\n").unwrap();
+
+    let exp = write_experiment(
+        dir.path(),
+        "name = \"ssh\"\nseed = 0\n[synthetic]\nsources = 4\ntargets = 0\npretrain_ms = 300\nfinetune_ms = 0\n",
+    );
+    let (mut coord, endpoint) = coordinator(dir.path(), &exp, "s");
+    let launcher = workspace_root().join("deploy/launch-ssh.sh");
+    let path = format!(
+        "{}:{}",
+        bin.display(),
+        std::env::var("PATH").unwrap_or_default()
+    );
+    let launch = |args: &[&str]| {
+        let out = run(
+            Command::new("bash")
+                .arg(&launcher)
+                .arg(&hosts)
+                .args(args)
+                .env("PATH", &path)
+                .env("ATA_REMOTE_DIR", &remote),
+            LIMIT,
+        );
+        assert!(out.status.success(), "{}", text(&out.stderr));
+        text(&out.stdout)
+    };
+    let said = launch(&[&endpoint, "--", "--threads", "1", "--run", "s"]);
+    assert!(
+        said.contains("node-a: started worker node-a-1") && said.contains("node-a-2"),
+        "{said}"
+    );
+    assert!(coord.wait(LIMIT).success(), "{}", coord.output());
+    let results = exactly_once(&read_log(&dir.path().join("runs/s/log-000.mcap")));
+    let workers: std::collections::BTreeSet<&str> =
+        results.values().map(|r| r.worker.as_str()).collect();
+    assert!(
+        workers.iter().all(|w| w.starts_with("node-a-")),
+        "{workers:?}"
+    );
+    // Workers exit when the run is done; their logs come back per host.
+    std::thread::sleep(std::time::Duration::from_secs(3));
+    let collected = dir.path().join("collected");
+    launch(&["--collect", collected.to_str().unwrap()]);
+    for id in ["node-a-1", "node-a-2"] {
+        let log = std::fs::read_to_string(collected.join(format!("node-a/{id}.log"))).unwrap();
+        assert!(log.contains("joined"), "{id}: {log}");
+    }
+}
+
+/// Network namespaces joined by veth pairs, removed when dropped.
+struct Hosts {
+    names: Vec<String>,
+}
+
+impl Drop for Hosts {
+    fn drop(&mut self) {
+        for n in &self.names {
+            let _ = Command::new("ip").args(["netns", "del", n]).status();
+        }
+    }
+}
+
+fn ip(args: &[&str]) -> Result<(), String> {
+    let out = Command::new("ip")
+        .args(args)
+        .output()
+        .map_err(|e| format!("ip {}: {e}", args.join(" ")))?;
+    if out.status.success() {
+        Ok(())
+    } else {
+        Err(format!("ip {}: {}", args.join(" "), text(&out.stderr)))
+    }
+}
+
+/// A coordinator "host" and two worker "hosts", each its own network
+/// namespace, worker i reaching the coordinator at 10.77.i.1.
+fn make_hosts(tag: &str) -> Result<Hosts, String> {
+    let c = format!("ata-{tag}-c");
+    let mut hosts = Hosts {
+        names: vec![c.clone()],
+    };
+    ip(&["netns", "add", &c])?;
+    ip(&["-n", &c, "link", "set", "lo", "up"])?;
+    for i in 1..=2 {
+        let w = format!("ata-{tag}-w{i}");
+        ip(&["netns", "add", &w])?;
+        hosts.names.push(w.clone());
+        let (a, b) = (format!("ata{tag}c{i}"), format!("ata{tag}w{i}"));
+        ip(&[
+            "link", "add", &a, "netns", &c, "type", "veth", "peer", "name", &b, "netns", &w,
+        ])?;
+        ip(&[
+            "-n",
+            &c,
+            "addr",
+            "add",
+            &format!("10.77.{i}.1/24"),
+            "dev",
+            &a,
+        ])?;
+        ip(&[
+            "-n",
+            &w,
+            "addr",
+            "add",
+            &format!("10.77.{i}.2/24"),
+            "dev",
+            &b,
+        ])?;
+        for (ns, dev) in [(&c, &a), (&w, &b)] {
+            ip(&["-n", ns, "link", "set", dev, "up"])?;
+        }
+        ip(&["-n", &w, "link", "set", "lo", "up"])?;
+    }
+    Ok(hosts)
+}
+
+#[test]
+fn a_run_across_three_network_namespaces_over_the_secure_config() {
+    use crate::harness::{Proc, wait_for_file};
+    let tag = format!("{}", std::process::id() % 100_000);
+    let hosts = match make_hosts(&tag) {
+        Ok(h) => h,
+        Err(why) => {
+            eprintln!(
+                "skipped: cannot make network namespaces here ({why}); needs root and iproute2"
+            );
+            return;
+        }
+    };
+    let dir = tempfile::tempdir().unwrap();
+    let root = workspace_root();
+    let certs = dir.path().join("deploy/certs");
+    for (script, args) in [
+        ("deploy/make-certs.sh", vec!["10.77.1.1", "10.77.2.1"]),
+        ("deploy/make-credentials.sh", vec!["worker"]),
+    ] {
+        let out = run(
+            Command::new("bash")
+                .arg(root.join(script))
+                .arg(&certs)
+                .args(args),
+            LIMIT,
+        );
+        assert!(out.status.success(), "{}", text(&out.stderr));
+    }
+    let exp = write_experiment(
+        dir.path(),
+        "name = \"hosts\"\nseed = 0\n[synthetic]\nsources = 2\ntargets = 3\npretrain_ms = 200\nfinetune_ms = 100\nartifact_bytes = 200000\n",
+    );
+    let in_ns = |ns: &str| {
+        let mut cmd = Command::new("ip");
+        cmd.current_dir(dir.path()).args(["netns", "exec", ns]);
+        cmd
+    };
+    let mut coord = Proc::spawn(
+        in_ns(&hosts.names[0])
+            .arg(binary("ata"))
+            .arg("run")
+            .arg(&exp)
+            .arg("--zenoh-config")
+            .arg(root.join("deploy/secure/coordinator.json5"))
+            .args([
+                "--listen",
+                "tls/0.0.0.0:7447",
+                "--run-id",
+                "hosts",
+                "--out",
+                "runs",
+            ]),
+        dir.path().join("coordinator.log"),
+    );
+    wait_for_file(&dir.path().join("runs/hosts/bus.json"), LIMIT);
+    coord.wait_for_output("coordinator listening", LIMIT);
+    let mut workers: Vec<Proc> = (1..=2)
+        .map(|i| {
+            Proc::spawn(
+                in_ns(&hosts.names[i])
+                    .arg(binary("ata-worker"))
+                    .args(["--threads", "1", "--id", &format!("host{i}")])
+                    .args(["--connect", &format!("tls/10.77.{i}.1:7447")])
+                    .arg("--zenoh-config")
+                    .arg(root.join("deploy/secure/worker.json5"))
+                    .arg("--credentials")
+                    .arg(certs.join("worker.credentials"))
+                    .arg("--cache")
+                    .arg(dir.path().join(format!("cache-{i}"))),
+                dir.path().join(format!("host{i}.log")),
+            )
+        })
+        .collect();
+    assert!(coord.wait(LIMIT).success(), "{}", coord.output());
+    for w in &mut workers {
+        assert!(w.wait(LIMIT).success(), "{}", w.output());
+    }
+    let results = exactly_once(&read_log(&dir.path().join("runs/hosts/log-000.mcap")));
+    assert_eq!(results.len(), 8);
+    let by: std::collections::BTreeSet<&str> =
+        results.values().map(|r| r.worker.as_str()).collect();
+    assert_eq!(by.len(), 2, "both hosts worked: {by:?}");
+    drop(hosts);
+}
