@@ -238,3 +238,92 @@ fn a_run_across_three_network_namespaces_over_the_secure_config() {
     assert_eq!(by.len(), 2, "both hosts worked: {by:?}");
     drop(hosts);
 }
+
+#[test]
+fn a_network_outage_shorter_than_the_grace_period_runs_nothing_twice() {
+    use crate::harness::{Proc, wait_for_file};
+    use ata_common::runlog::{JobEventKind, WorkerEventKind};
+    let tag = format!("{}", (std::process::id() + 50_000) % 100_000);
+    let hosts = match make_hosts(&tag) {
+        Ok(h) => h,
+        Err(why) => {
+            eprintln!(
+                "skipped: cannot make network namespaces here ({why}); needs root and iproute2"
+            );
+            return;
+        }
+    };
+    let dir = tempfile::tempdir().unwrap();
+    // A 4 s outage: longer than the link lease (2.5 s), so the coordinator
+    // sees the worker go, shorter than the 10 s grace period, so its job
+    // is not re-queued and the worker, back, delivers it.
+    let exp = write_experiment(
+        dir.path(),
+        "name = \"outage\"\nseed = 0\n[scheduler]\ngrace_ms = 10000\n[synthetic]\nsources = 2\ntargets = 0\npretrain_ms = 8000\nfinetune_ms = 0\n",
+    );
+    let in_ns = |ns: &str| {
+        let mut cmd = Command::new("ip");
+        cmd.current_dir(dir.path()).args(["netns", "exec", ns]);
+        cmd
+    };
+    let mut coord = Proc::spawn(
+        in_ns(&hosts.names[0])
+            .arg(binary("ata"))
+            .arg("run")
+            .arg(&exp)
+            .args([
+                "--listen",
+                "tcp/0.0.0.0:7447",
+                "--run-id",
+                "o",
+                "--out",
+                "runs",
+            ]),
+        dir.path().join("coordinator.log"),
+    );
+    wait_for_file(&dir.path().join("runs/o/bus.json"), LIMIT);
+    coord.wait_for_output("coordinator listening", LIMIT);
+    let mut w = Proc::spawn(
+        in_ns(&hosts.names[1])
+            .arg(binary("ata-worker"))
+            .args([
+                "--threads",
+                "1",
+                "--id",
+                "far",
+                "--connect",
+                "tcp/10.77.1.1:7447",
+                "--cache",
+            ])
+            .arg(dir.path().join("cache")),
+        dir.path().join("far.log"),
+    );
+    w.wait_for_output("leased", LIMIT);
+    std::thread::sleep(std::time::Duration::from_secs(1));
+    let dev = format!("ata{tag}w1");
+    ip(&["-n", &hosts.names[1], "link", "set", &dev, "down"]).unwrap();
+    std::thread::sleep(std::time::Duration::from_secs(4));
+    ip(&["-n", &hosts.names[1], "link", "set", &dev, "up"]).unwrap();
+    assert!(coord.wait(LIMIT).success(), "{}", coord.output());
+    assert!(w.wait(LIMIT).success(), "{}", w.output());
+    let log = read_log(&dir.path().join("runs/o/log-000.mcap"));
+    exactly_once(&log);
+    assert!(
+        log.workers.iter().any(|e| e.event == WorkerEventKind::Lost),
+        "the outage was noticed: {:?}",
+        log.workers
+    );
+    let requeued: Vec<_> = log
+        .events
+        .iter()
+        .filter(|e| e.event == JobEventKind::Requeued)
+        .collect();
+    assert!(requeued.is_empty(), "{requeued:?}");
+    let leases = log
+        .events
+        .iter()
+        .filter(|e| e.event == JobEventKind::Leased)
+        .count();
+    assert_eq!(leases, 2, "each job leased once");
+    drop(hosts);
+}

@@ -11,7 +11,9 @@ use ata_common::runlog::{JOB_EVENT, JOB_RESULT, JobEvent, JobEventKind, JobResul
 
 use crate::harness::{Proc, text, wait_for_file};
 use crate::pipeline::{TINY, files_of};
-use crate::runs::{LIMIT, ata, coordinator, run_locally, worker, write_experiment};
+use crate::runs::{
+    LIMIT, ata, coordinator, exactly_once, read_log, run_locally, worker, write_experiment,
+};
 
 /// Results and lease events of one segment, read as `ata resume` reads it.
 fn segment(path: &Path) -> (Vec<JobResult>, Vec<JobEvent>, Option<String>) {
@@ -171,5 +173,145 @@ fn a_frozen_worker_loses_its_lease_and_its_late_result_is_ignored() {
             .iter()
             .any(|e| e.job == job && e.event == JobEventKind::Requeued),
         "{events:?}"
+    );
+}
+
+#[test]
+fn two_runs_on_one_bus_never_see_each_others_jobs() {
+    let dir = tempfile::tempdir().unwrap();
+    let synthetic = |name: &str| {
+        let d = dir.path().join(name);
+        std::fs::create_dir_all(&d).unwrap();
+        write_experiment(
+            &d,
+            &format!(
+                "name = \"{name}\"\nseed = 0\n[synthetic]\nsources = 3\ntargets = 1\npretrain_ms = 200\nfinetune_ms = 100\n"
+            ),
+        )
+    };
+    // Run A's coordinator is the bus; run B's coordinator joins it, and
+    // both runs' workers connect to A's router.
+    let (mut a, endpoint) = coordinator(dir.path(), &synthetic("a"), "ra");
+    let mut b = Proc::spawn(
+        ata()
+            .arg("run")
+            .arg(synthetic("b"))
+            .args([
+                "--listen",
+                "tcp/127.0.0.1:0",
+                "--connect",
+                &endpoint,
+                "--run-id",
+                "rb",
+                "--out",
+            ])
+            .arg(dir.path().join("runs")),
+        dir.path().join("rb.coordinator.log"),
+    );
+    b.wait_for_output("coordinator listening", LIMIT);
+    let mut workers = vec![
+        worker(dir.path(), &endpoint, "for-a", &["--run", "ra"]),
+        worker(dir.path(), &endpoint, "for-b", &["--run", "rb"]),
+    ];
+    assert!(a.wait(LIMIT).success(), "{}", a.output());
+    assert!(b.wait(LIMIT).success(), "{}", b.output());
+    for w in &mut workers {
+        assert!(w.wait(LIMIT).success(), "{}", w.output());
+    }
+    for (run, who) in [("ra", "for-a"), ("rb", "for-b")] {
+        let results = exactly_once(&read_log(
+            &dir.path().join(format!("runs/{run}/log-000.mcap")),
+        ));
+        assert_eq!(results.len(), 6);
+        assert!(
+            results.values().all(|r| r.worker.as_str() == who),
+            "{run}: {results:?}"
+        );
+    }
+}
+
+/// `soak`: 2,000 short jobs while workers join, leave (SIGTERM) and are
+/// killed (SIGKILL) at random: every result exactly once, and the
+/// coordinator's memory flat. Minutes long, so not in the default run:
+/// `cargo test -p ata-e2e soak -- --ignored --nocapture`.
+#[test]
+#[ignore = "minutes long: run with --ignored"]
+fn soak_2000_jobs_with_workers_joining_leaving_and_killed() {
+    use ata_common::rng::Rng;
+    let dir = tempfile::tempdir().unwrap();
+    let exp = write_experiment(
+        dir.path(),
+        "name = \"soak\"\nseed = 0\n[scheduler]\ngrace_ms = 500\n[synthetic]\nsources = 2000\ntargets = 0\npretrain_ms = 20\nfinetune_ms = 0\n",
+    );
+    let (mut coord, endpoint) = coordinator(dir.path(), &exp, "soak");
+    let rss_kb = |pid: u32| -> u64 {
+        std::fs::read_to_string(format!("/proc/{pid}/status"))
+            .unwrap_or_default()
+            .lines()
+            .find_map(|l| l.strip_prefix("VmRSS:"))
+            .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+            .unwrap_or(0)
+    };
+    let log = dir.path().join("runs/soak/log-000.mcap");
+    let mut rng = Rng::new(7);
+    let mut live: Vec<Proc> = Vec::new();
+    let mut started = 0;
+    let (mut kills, mut leaves) = (0, 0);
+    let mut samples = Vec::new();
+    let start = Instant::now();
+    loop {
+        if coord.exited() {
+            break;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(900),
+            "soak took too long"
+        );
+        // Keep one to four workers; now and then stop one, by either signal.
+        while live.len() < 1 + rng.below(4) {
+            started += 1;
+            live.push(worker(
+                dir.path(),
+                &endpoint,
+                &format!("w{started}"),
+                &["--run", "soak"],
+            ));
+        }
+        std::thread::sleep(Duration::from_millis(300 + rng.below(700) as u64));
+        if live.len() > 1 && rng.below(3) == 0 {
+            let mut victim = live.swap_remove(rng.below(live.len()));
+            if rng.below(2) == 0 {
+                victim.signal("KILL");
+                kills += 1;
+            } else {
+                victim.signal("TERM");
+                leaves += 1;
+            }
+            victim.wait(LIMIT);
+        }
+        let done = segment(&log).0.len();
+        samples.push((done, rss_kb(coord.pid())));
+    }
+    assert!(coord.wait(LIMIT).success(), "{}", coord.output());
+    for mut w in live {
+        w.wait(LIMIT);
+    }
+    let results = exactly_once(&read_log(&log));
+    assert_eq!(results.len(), 2000);
+    // Memory: after the first quarter of the jobs, the coordinator's RSS
+    // grows by less than 20% to the end.
+    let after_quarter: Vec<u64> = samples
+        .iter()
+        .filter(|(done, rss)| *done >= 500 && *rss > 0)
+        .map(|(_, rss)| *rss)
+        .collect();
+    let (first, peak) = (after_quarter[0], *after_quarter.iter().max().unwrap());
+    eprintln!(
+        "soak: 2000 jobs in {:.0} s, {started} workers started, {kills} killed, {leaves} stopped; coordinator RSS {first} kB at 500 jobs, peak {peak} kB after",
+        start.elapsed().as_secs_f64()
+    );
+    assert!(
+        peak * 10 < first * 12,
+        "RSS grew from {first} kB to {peak} kB"
     );
 }
