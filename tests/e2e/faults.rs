@@ -315,3 +315,124 @@ fn soak_2000_jobs_with_workers_joining_leaving_and_killed() {
         "RSS grew from {first} kB to {peak} kB"
     );
 }
+
+/// A small filesystem mounted for one test, unmounted when dropped.
+struct Tmpfs(std::path::PathBuf);
+
+impl Drop for Tmpfs {
+    fn drop(&mut self) {
+        let _ = std::process::Command::new("umount").arg(&self.0).status();
+    }
+}
+
+#[test]
+fn a_full_disk_stops_the_coordinator_with_the_reason_and_nothing_unwritten_is_acknowledged() {
+    let dir = tempfile::tempdir().unwrap();
+    let small = dir.path().join("small");
+    std::fs::create_dir_all(&small).unwrap();
+    let mounted = std::process::Command::new("mount")
+        .args(["-t", "tmpfs", "-o", "size=1m", "tmpfs"])
+        .arg(&small)
+        .output();
+    if !mounted.as_ref().is_ok_and(|o| o.status.success()) {
+        eprintln!("skipped: cannot mount a small tmpfs here (needs root): {mounted:?}");
+        return;
+    }
+    let _guard = Tmpfs(small.clone());
+    // Six 300 kB artifacts cannot fit in 1 MiB with the log.
+    let exp = write_experiment(
+        dir.path(),
+        "name = \"full\"\nseed = 0\n[synthetic]\nsources = 6\ntargets = 1\npretrain_ms = 50\nfinetune_ms = 10\nartifact_bytes = 300000\n",
+    );
+    let out = crate::harness::run(
+        ata()
+            .arg("run")
+            .arg(&exp)
+            .args(["--local", "1", "--run-id", "full", "--out"])
+            .arg(&small),
+        LIMIT,
+    );
+    let err = text(&out.stderr);
+    assert!(!out.status.success(), "{err}");
+    assert!(err.contains("No space left on device"), "{err}");
+    // Every result the log holds has its artifact, whole, in the store.
+    let run_dir = small.join("full");
+    let (results, _, _) = segment(&run_dir.join("log-000.mcap"));
+    assert!(results.len() < 12, "{} results", results.len());
+    for r in &results {
+        let hash = r
+            .output
+            .artifact()
+            .expect("a sleep job with bytes has an artifact");
+        let bytes = std::fs::read(run_dir.join("artifacts").join(hash.to_string())).unwrap();
+        assert_eq!(
+            &ata_common::ids::ArtifactHash::of(&bytes),
+            hash,
+            "{}",
+            r.job
+        );
+    }
+    eprintln!(
+        "disk full: stopped after {} results: {}",
+        results.len(),
+        err.lines().last().unwrap_or("")
+    );
+}
+
+#[test]
+fn a_corrupted_cached_artifact_is_removed_refetched_and_the_run_completes() {
+    let dir = tempfile::tempdir().unwrap();
+    let exp = write_experiment(
+        dir.path(),
+        "name = \"corrupt\"\nseed = 0\n[synthetic]\nsources = 1\ntargets = 3\npretrain_ms = 100\nfinetune_ms = 1500\nartifact_bytes = 100000\n",
+    );
+    let (mut coord, endpoint) = coordinator(dir.path(), &exp, "c");
+    let mut w = worker(dir.path(), &endpoint, "w", &["--run", "c"]);
+    let log = dir.path().join("runs/c/log-000.mcap");
+    // Once the pre-training's artifact is in the worker's cache, flip its
+    // bytes there: the next fine-tune that reads it must notice.
+    let start = Instant::now();
+    let hash = loop {
+        if let Some(r) = segment(&log).0.first() {
+            break r.output.artifact().expect("an artifact").clone();
+        }
+        assert!(start.elapsed() < LIMIT, "{}", coord.output());
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let cached = dir.path().join("cache-w").join(hash.as_str());
+    let mut bytes = std::fs::read(&cached).unwrap();
+    bytes[0] ^= 0xff;
+    std::fs::write(&cached, &bytes).unwrap();
+    assert!(coord.wait(LIMIT).success(), "{}", coord.output());
+    assert!(w.wait(LIMIT).success(), "{}", w.output());
+    let all = read_log(&log);
+    let results = exactly_once(&all);
+    assert_eq!(results.len(), 4);
+    let noticed: Vec<&JobEvent> = all
+        .events
+        .iter()
+        .filter(|e| {
+            e.reason
+                .as_deref()
+                .unwrap_or("")
+                .contains("does not hash to its name")
+        })
+        .collect();
+    assert!(
+        !noticed.is_empty(),
+        "no job saw the corruption: {:?}",
+        all.events
+    );
+    // Re-queued as the infrastructure's fault, then fetched and run.
+    assert!(
+        noticed.iter().any(|e| e.event == JobEventKind::Requeued),
+        "{noticed:?}"
+    );
+    assert_eq!(
+        std::fs::read(&cached)
+            .map(|b| ata_common::ids::ArtifactHash::of(&b))
+            .ok(),
+        Some(hash),
+        "the cache holds the good bytes again"
+    );
+}
