@@ -179,6 +179,17 @@ fn json_list<S: AsRef<str>>(items: &[S]) -> String {
     serde_json::to_string(&items).unwrap_or_else(|_| "[]".into())
 }
 
+/// Where `session` listens, as endpoint strings (`tcp/127.0.0.1:40123`).
+pub async fn endpoints(session: &Session) -> Vec<String> {
+    session
+        .info()
+        .locators()
+        .await
+        .iter()
+        .map(ToString::to_string)
+        .collect()
+}
+
 /// Opens a session.
 pub async fn open(config: zenoh::Config) -> Result<Session, BusError> {
     zenoh::open(config)

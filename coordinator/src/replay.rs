@@ -32,13 +32,7 @@ pub async fn publish(logs: &[PathBuf], speed: f64, bus_args: &BusArgs) -> anyhow
     let manifest: RunManifest = manifest.decode(&MANIFEST)?;
     let run = RunId::new(manifest.run.as_str()).context("the manifest's run id is not a key")?;
     let session = bus::open(bus::config(bus_args, Role::Coordinator)?).await?;
-    let endpoints: Vec<String> = session
-        .info()
-        .locators()
-        .await
-        .iter()
-        .map(ToString::to_string)
-        .collect();
+    let endpoints = bus::endpoints(&session).await;
     eprintln!(
         "replaying {} messages of run {run} on {} at speed {speed}",
         messages.len(),

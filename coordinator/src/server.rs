@@ -187,13 +187,7 @@ pub async fn run(params: RunParams) -> anyhow::Result<RunSummary> {
         bus_args.listen = vec!["tcp/127.0.0.1:0".into()];
     }
     let session = bus::open(bus::config(&bus_args, Role::Coordinator)?).await?;
-    let endpoints: Vec<String> = session
-        .info()
-        .locators()
-        .await
-        .iter()
-        .map(ToString::to_string)
-        .collect();
+    let endpoints = bus::endpoints(&session).await;
     std::fs::write(
         run_dir.join("bus.json"),
         serde_json::to_vec_pretty(

@@ -5,7 +5,9 @@ use std::os::unix::fs::PermissionsExt;
 use std::process::Command;
 
 use crate::harness::{binary, run, text, workspace_root};
-use crate::runs::{LIMIT, coordinator, exactly_once, read_log, write_experiment};
+use crate::runs::{
+    LIMIT, coordinator, exactly_once, make_secure_files, read_log, write_experiment,
+};
 
 #[test]
 fn the_ssh_launcher_starts_workers_per_host_and_collects_their_logs() {
@@ -83,6 +85,13 @@ fn the_ssh_launcher_starts_workers_per_host_and_collects_their_logs() {
         let log = std::fs::read_to_string(collected.join(format!("node-a/{id}.log"))).unwrap();
         assert!(log.contains("joined"), "{id}: {log}");
     }
+}
+
+/// A command run inside network namespace `ns`, from `dir`.
+fn in_namespace(dir: &std::path::Path, ns: &str) -> Command {
+    let mut cmd = Command::new("ip");
+    cmd.current_dir(dir).args(["netns", "exec", ns]);
+    cmd
 }
 
 /// Network namespaces joined by veth pairs, removed when dropped.
@@ -168,29 +177,12 @@ fn a_run_across_three_network_namespaces_over_the_secure_config() {
     };
     let dir = tempfile::tempdir().unwrap();
     let root = workspace_root();
-    let certs = dir.path().join("deploy/certs");
-    for (script, args) in [
-        ("deploy/make-certs.sh", vec!["10.77.1.1", "10.77.2.1"]),
-        ("deploy/make-credentials.sh", vec!["worker"]),
-    ] {
-        let out = run(
-            Command::new("bash")
-                .arg(root.join(script))
-                .arg(&certs)
-                .args(args),
-            LIMIT,
-        );
-        assert!(out.status.success(), "{}", text(&out.stderr));
-    }
+    let certs = make_secure_files(dir.path(), &["10.77.1.1", "10.77.2.1"], &["worker"]);
     let exp = write_experiment(
         dir.path(),
         "name = \"hosts\"\nseed = 0\n[synthetic]\nsources = 2\ntargets = 3\npretrain_ms = 200\nfinetune_ms = 100\nartifact_bytes = 200000\n",
     );
-    let in_ns = |ns: &str| {
-        let mut cmd = Command::new("ip");
-        cmd.current_dir(dir.path()).args(["netns", "exec", ns]);
-        cmd
-    };
+    let in_ns = |ns: &str| in_namespace(dir.path(), ns);
     let mut coord = Proc::spawn(
         in_ns(&hosts.names[0])
             .arg(binary("ata"))
@@ -261,11 +253,7 @@ fn a_network_outage_shorter_than_the_grace_period_runs_nothing_twice() {
         dir.path(),
         "name = \"outage\"\nseed = 0\n[scheduler]\ngrace_ms = 10000\n[synthetic]\nsources = 2\ntargets = 0\npretrain_ms = 8000\nfinetune_ms = 0\n",
     );
-    let in_ns = |ns: &str| {
-        let mut cmd = Command::new("ip");
-        cmd.current_dir(dir.path()).args(["netns", "exec", ns]);
-        cmd
-    };
+    let in_ns = |ns: &str| in_namespace(dir.path(), ns);
     let mut coord = Proc::spawn(
         in_ns(&hosts.names[0])
             .arg(binary("ata"))

@@ -12,8 +12,8 @@ use ata_common::runlog::{self, JobEvent, JobEventKind, WorkerEvent};
 
 use crate::harness::{Proc, binary, run, text, wait_for_file, workspace_root};
 use crate::runs::{
-    LIMIT, ata, coordinator, exactly_once, python_check, read_log, run_locally, worker,
-    write_experiment,
+    LIMIT, ata, coordinator, exactly_once, make_secure_files, python_check, read_log, run_locally,
+    worker, write_experiment,
 };
 
 #[test]
@@ -71,7 +71,7 @@ fn local_run_logs_every_result_exactly_once_with_retries_and_big_artifacts() {
         stored += 1;
     }
     assert_eq!(stored, 3);
-    python_check(&run_dir.join("log-000.mcap"));
+    python_check(&run_dir.join("log-000.mcap"), &[]);
 }
 
 #[test]
@@ -295,20 +295,7 @@ fn the_secure_config_lets_certified_allowed_workers_in_and_keeps_others_out() {
     let root = workspace_root();
     // The shipped configs name their files under deploy/certs, relative to
     // where the processes start: make them there with the shipped scripts.
-    let certs = dir.path().join("deploy/certs");
-    for (script, args) in [
-        ("deploy/make-certs.sh", vec![]),
-        ("deploy/make-credentials.sh", vec!["worker", "guest"]),
-    ] {
-        let out = run(
-            Command::new("bash")
-                .arg(root.join(script))
-                .arg(&certs)
-                .args(args),
-            LIMIT,
-        );
-        assert!(out.status.success(), "{}", text(&out.stderr));
-    }
+    let certs = make_secure_files(dir.path(), &[], &["worker", "guest"]);
     let exp = write_experiment(
         dir.path(),
         "name = \"tls\"\nseed = 0\n[synthetic]\nsources = 2\ntargets = 2\npretrain_ms = 50\nfinetune_ms = 20\nartifact_bytes = 100000\n",

@@ -4,11 +4,10 @@
 //! second run of the same seed; rollouts in the log as Foxglove scenes.
 
 use std::path::Path;
-use std::process::Command;
 use std::time::Duration;
 
-use crate::harness::{Proc, run, test_tool, text, workspace_root};
-use crate::runs::{LIMIT, ata, read_log, run_locally, write_experiment};
+use crate::harness::{Proc, run, test_tool, text};
+use crate::runs::{LIMIT, ata, python_check, read_log, run_locally, write_experiment};
 
 /// Two tasks, every part, one epoch, two rollouts.
 pub const TINY: &str = r#"name = "tiny"
@@ -110,21 +109,16 @@ fn the_pipeline_reports_the_same_live_replayed_and_rerun() {
     // scenes, which validate against Foxglove's own schema.
     let log = dir.path().join("runs/a/log-000.mcap");
     let evaluations = results.keys().filter(|j| j.starts_with("eval.")).count();
-    let out = run(
-        Command::new(test_tool("venv/bin/python"))
-            .arg(workspace_root().join("tests/python/check_mcap.py"))
-            .arg(&log)
-            .arg("--foxglove-schemas")
-            .arg(test_tool("foxglove-schemas"))
-            .arg("--expect-rollouts")
-            .arg(evaluations.to_string()),
-        LIMIT,
-    );
-    assert!(
-        out.status.success(),
-        "{}{}",
-        text(&out.stdout),
-        text(&out.stderr)
+    let schemas = test_tool("foxglove-schemas");
+    let expect = evaluations.to_string();
+    python_check(
+        &log,
+        &[
+            "--foxglove-schemas".as_ref(),
+            schemas.as_os_str(),
+            "--expect-rollouts".as_ref(),
+            expect.as_ref(),
+        ],
     );
 
     // The same seed again: the same report, byte for byte.

@@ -148,11 +148,13 @@ pub fn run_locally(
     exactly_once(&read_log(&dir.join(format!("runs/{run_id}/log-000.mcap"))))
 }
 
-pub fn python_check(path: &Path) {
+/// `tests/python/check_mcap.py PATH ARGS...` must pass.
+pub fn python_check(path: &Path, args: &[&std::ffi::OsStr]) {
     let out = run(
         Command::new(test_tool("venv/bin/python"))
             .arg(workspace_root().join("tests/python/check_mcap.py"))
-            .arg(path),
+            .arg(path)
+            .args(args),
         LIMIT,
     );
     assert!(
@@ -161,4 +163,24 @@ pub fn python_check(path: &Path) {
         text(&out.stdout),
         text(&out.stderr)
     );
+}
+
+/// The secure config's files under `dir/deploy/certs`, made by the shipped
+/// scripts: certificates naming `hosts` too, and credentials for `users`.
+pub fn make_secure_files(dir: &Path, hosts: &[&str], users: &[&str]) -> PathBuf {
+    let certs = dir.join("deploy/certs");
+    for (script, args) in [
+        ("deploy/make-certs.sh", hosts),
+        ("deploy/make-credentials.sh", users),
+    ] {
+        let out = run(
+            Command::new("bash")
+                .arg(workspace_root().join(script))
+                .arg(&certs)
+                .args(args),
+            LIMIT,
+        );
+        assert!(out.status.success(), "{}", text(&out.stderr));
+    }
+    certs
 }

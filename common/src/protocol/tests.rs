@@ -87,24 +87,47 @@ fn random_and_mutated_messages_never_panic() {
         encode(&hello(), &[]),
         encode(&LeaseReply::Wait { retry_ms: 5 }, &[]),
         encode(&ReportAck::Recorded, b"tail"),
+        encode(
+            &Fetch {
+                hash: ArtifactHash::of(b"x"),
+                index: 3,
+            },
+            &[],
+        ),
+        encode(&StatusQuery::default(), &[]),
+        encode(&coordinator_to_worker::UploadAck::Chunk, &[]),
     ];
-    for case in 0..20_000u32 {
+    // Every decoder either side runs on bytes from the bus.
+    let decode_all = |bytes: &[u8]| {
+        let _ = decode::<Hello>(bytes);
+        let _ = decode::<Report>(bytes);
+        let _ = decode::<Upload>(bytes);
+        let _ = decode::<Fetch>(bytes);
+        let _ = decode::<Progress>(bytes);
+        let _ = decode::<StatusQuery>(bytes);
+        let _ = decode::<LeaseReply>(bytes);
+        let _ = decode::<ReportAck>(bytes);
+        let _ = decode::<coordinator_to_worker::UploadAck>(bytes);
+        let _ = decode::<coordinator_to_worker::FetchReply>(bytes);
+        let _ = decode::<coordinator_to_worker::StatusReport>(bytes);
+        let _ = version_of(bytes);
+    };
+    for case in 0..50_000u32 {
         let bytes: Vec<u8> = if case % 2 == 0 {
             let len = rng.below(64);
             (0..len).map(|_| rng.below(256) as u8).collect()
         } else {
+            // One to four byte flips of a real message, sometimes cut.
             let mut b = valid[rng.below(valid.len())].clone();
-            let i = rng.below(b.len());
-            b[i] = rng.below(256) as u8;
+            for _ in 0..1 + rng.below(4) {
+                let i = rng.below(b.len());
+                b[i] = rng.below(256) as u8;
+            }
             if rng.below(4) == 0 {
                 b.truncate(rng.below(b.len() + 1));
             }
             b
         };
-        let _ = decode::<Hello>(&bytes);
-        let _ = decode::<LeaseReply>(&bytes);
-        let _ = decode::<Report>(&bytes);
-        let _ = decode::<Upload>(&bytes);
-        let _ = version_of(&bytes);
+        decode_all(&bytes);
     }
 }

@@ -471,6 +471,28 @@ impl Scheduler {
         {
             return false;
         }
+        self.grant(
+            id,
+            worker,
+            attempt,
+            now,
+            Some("re-announced by the worker that holds it".into()),
+        );
+        true
+    }
+
+    /// Puts ready job `id` in the `Leased` state and records it.
+    fn grant(
+        &mut self,
+        id: &JobId,
+        worker: &WorkerId,
+        attempt: Attempt,
+        now: Millis,
+        reason: Option<String>,
+    ) {
+        let Some(job) = self.jobs.get_mut(id) else {
+            return;
+        };
         self.ready.remove(&(job.order, id.clone()));
         self.leased.insert(id.clone());
         job.state = JobState::Leased(Leased {
@@ -478,16 +500,16 @@ impl Scheduler {
             attempt,
             since: now,
             last_heard: now,
-            started: true,
+            // An adopted lease was already running.
+            started: reason.is_some(),
         });
         self.effects.push(Effect::Job {
             job: id.clone(),
             attempt,
             event: JobEventKind::Leased,
             worker: Some(worker.clone()),
-            reason: Some("re-announced by the worker that holds it".into()),
+            reason,
         });
-        true
     }
 
     /// The plan as it stands, in plan order.
@@ -766,22 +788,7 @@ impl Scheduler {
         }
         job.leases += 1;
         let attempt = Attempt(job.leases);
-        self.ready.remove(&(job.order, id.clone()));
-        self.leased.insert(id.clone());
-        job.state = JobState::Leased(Leased {
-            worker: worker.clone(),
-            attempt,
-            since: now,
-            last_heard: now,
-            started: false,
-        });
-        self.effects.push(Effect::Job {
-            job: id.clone(),
-            attempt,
-            event: JobEventKind::Leased,
-            worker: Some(worker.clone()),
-            reason: None,
-        });
+        self.grant(id, worker, attempt, now, None);
         LeaseReply::Job(Lease {
             job: id.clone(),
             attempt,
