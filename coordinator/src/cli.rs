@@ -174,12 +174,15 @@ pub struct ReplayArgs {
 pub fn init_tracing(args: &Args) {
     let live = matches!(args.command, Command::Run(_) | Command::Resume(_))
         && std::io::stderr().is_terminal();
-    // Zenoh's own line for a client its access-control list denies stays.
-    ata_common::logging::init(if live {
-        "warn,zenoh::net::routing::interceptor::access_control=info"
+    // Zenoh's own lines for a client refused at the handshake (bad or no
+    // password) or denied by the access-control list stay visible.
+    const REFUSALS: &str = "zenoh_transport::unicast::establishment::accept=debug,zenoh::net::routing::interceptor::access_control=info";
+    let filter = if live {
+        format!("warn,{REFUSALS}")
     } else {
-        "info,zenoh=warn,zenoh::net::routing::interceptor::access_control=info"
-    });
+        format!("info,zenoh=warn,{REFUSALS}")
+    };
+    ata_common::logging::init(&filter);
 }
 
 pub fn run(args: Args) -> anyhow::Result<()> {

@@ -89,6 +89,8 @@ impl Display {
         let c = s.counts();
         let line = line(s, elapsed);
         if self.live && !self.bar.is_hidden() {
+            // The plan grows when the arms that follow the affinity come in.
+            self.bar.set_length(u64::from(c.total));
             self.bar.set_position(u64::from(c.get("done")));
             self.bar.set_message(line);
         } else if elapsed >= self.last_plain + Duration::from_secs(10) {

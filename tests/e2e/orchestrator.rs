@@ -376,13 +376,17 @@ fn the_secure_config_lets_certified_allowed_workers_in_and_keeps_others_out() {
             coord.output()
         );
     }
-    assert!(
-        coord
-            .output()
-            .contains("did not match any configured ACL subject"),
-        "the denied login is logged:\n{}",
-        coord.output()
-    );
+    // Both refusals are in the coordinator's log, in zenoh's words.
+    for said in [
+        "UsrPwd extension - Recv InitSyn. Expected extension",
+        "did not match any configured ACL subject",
+    ] {
+        assert!(
+            coord.output().contains(said),
+            "{said:?} not logged:\n{}",
+            coord.output()
+        );
+    }
     for s in &mut strangers {
         s.signal("KILL");
         s.wait(LIMIT);

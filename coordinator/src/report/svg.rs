@@ -74,29 +74,24 @@ pub fn heatmap(h: &Heatmap<'_>) -> String {
         width / 2.0,
         escape(title)
     );
+    // No rotated text (not every SVG renderer turns it): the axis names on
+    // one line, column labels on two staggered lines so long names fit.
     let _ = writeln!(
         s,
-        r#"<text x="{:.1}" y="46" font-size="12" text-anchor="middle">{}</text>"#,
-        LEFT + CELL * cols.len() as f64 / 2.0,
+        r#"<text x="{:.1}" y="48" font-size="12" text-anchor="middle">rows: {}; columns: {}</text>"#,
+        width / 2.0,
+        escape(row_title),
         escape(col_title)
     );
     for (c, name) in cols.iter().enumerate() {
         let x = LEFT + CELL * (c as f64 + 0.5);
+        let y = if c % 2 == 0 { TOP - 10.0 } else { TOP - 26.0 };
         let _ = writeln!(
             s,
-            r#"<text x="{x:.1}" y="{:.1}" font-size="10" text-anchor="start" transform="rotate(-40 {x:.1} {:.1})">{}</text>"#,
-            TOP - 6.0,
-            TOP - 6.0,
+            r#"<text x="{x:.1}" y="{y:.1}" font-size="10" text-anchor="middle">{}</text>"#,
             escape(name)
         );
     }
-    let _ = writeln!(
-        s,
-        r#"<text x="14" y="{:.1}" font-size="12" text-anchor="middle" transform="rotate(-90 14 {:.1})">{}</text>"#,
-        TOP + CELL * rows.len() as f64 / 2.0,
-        TOP + CELL * rows.len() as f64 / 2.0,
-        escape(row_title)
-    );
     for (r, name) in rows.iter().enumerate() {
         let y = TOP + CELL * r as f64;
         let _ = writeln!(
