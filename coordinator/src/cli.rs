@@ -174,9 +174,10 @@ pub struct ReplayArgs {
 pub fn init_tracing(args: &Args) {
     let live = matches!(args.command, Command::Run(_) | Command::Resume(_))
         && std::io::stderr().is_terminal();
-    // Zenoh's own lines for a client refused at the handshake (bad or no
-    // password) or denied by the access-control list stay visible.
-    const REFUSALS: &str = "zenoh_transport::unicast::establishment::accept=debug,zenoh::net::routing::interceptor::access_control=info";
+    // Zenoh's own line for a client its access-control list denies stays
+    // visible (a refused login is logged by the client that tried it; the
+    // router logs it only at debug, with every accepted link).
+    const REFUSALS: &str = "zenoh::net::routing::interceptor::access_control=info";
     let filter = if live {
         format!("warn,{REFUSALS}")
     } else {

@@ -444,6 +444,26 @@ impl Coordinator {
                 } => {
                     tracing::info!(worker = %worker, event = ?event, reason = reason.as_deref().unwrap_or(""), "worker");
                 }
+                // Failures the scheduler decides itself (no worker reported
+                // them): too many lost leases, an input without an artifact.
+                Effect::Job {
+                    job,
+                    attempt,
+                    event: ata_common::runlog::JobEventKind::Failed,
+                    worker: None,
+                    reason,
+                } => {
+                    tracing::warn!(job = %job, attempt = %attempt, reason = reason.as_deref().unwrap_or(""), "job failed for good");
+                }
+                Effect::Job {
+                    job,
+                    attempt,
+                    event: ata_common::runlog::JobEventKind::Requeued,
+                    reason,
+                    ..
+                } => {
+                    tracing::info!(job = %job, attempt = %attempt, reason = reason.as_deref().unwrap_or(""), "re-queued");
+                }
                 _ => {}
             }
         }

@@ -81,8 +81,17 @@ fn a_killed_coordinator_resumes_from_its_cut_log_and_reruns_nothing_finished() {
     }
     assert_eq!(count.len(), 30, "{count:?}");
     assert!(count.values().all(|&n| n == 1), "{count:?}");
+    // Jobs the workers were running when the coordinator died went on:
+    // their leases were adopted, not re-run.
+    let adopted = events
+        .iter()
+        .filter(|e| {
+            e.event == JobEventKind::Leased
+                && e.reason.as_deref() == Some("re-announced by the worker that holds it")
+        })
+        .count();
     eprintln!(
-        "resume: {} results kept from the cut segment, {} jobs run after it, 0 finished jobs re-run",
+        "resume: {} results kept from the cut segment, {} jobs run after it ({adopted} of them adopted from running workers), 0 finished jobs re-run",
         kept.len(),
         results.len()
     );
@@ -114,11 +123,12 @@ fn a_killed_coordinator_resumes_from_its_cut_log_and_reruns_nothing_finished() {
 #[test]
 fn a_frozen_worker_loses_its_lease_and_its_late_result_is_ignored() {
     let dir = tempfile::tempdir().unwrap();
-    // Progress deadline 1.5 s, jobs of 3 s: the frozen worker's job is
-    // re-queued long before it could finish.
+    // Progress deadline 4 s (a busy machine may delay a live worker's 1 s
+    // heartbeat, not by 4 s): the frozen worker stays frozen until its job
+    // is re-queued and leased to the other worker.
     let exp = write_experiment(
         dir.path(),
-        "name = \"freeze\"\nseed = 0\n[scheduler]\nprogress_timeout_ms = 1500\n[synthetic]\nsources = 6\ntargets = 0\npretrain_ms = 3000\nfinetune_ms = 0\n",
+        "name = \"freeze\"\nseed = 0\n[scheduler]\nprogress_timeout_ms = 4000\n[synthetic]\nsources = 6\ntargets = 0\npretrain_ms = 3000\nfinetune_ms = 0\n",
     );
     let (mut coord, endpoint) = coordinator(dir.path(), &exp, "f");
     let log = dir.path().join("runs/f/log-000.mcap");

@@ -33,7 +33,12 @@ fn local_run_logs_every_result_exactly_once_with_retries_and_big_artifacts() {
             .arg(dir.path().join("runs")),
         LIMIT,
     );
-    assert!(out.status.success(), "{}", text(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}\n{}",
+        text(&out.stdout),
+        text(&out.stderr)
+    );
     assert!(
         text(&out.stdout).contains("9/9 jobs done, 0 failed"),
         "{}",
@@ -376,17 +381,22 @@ fn the_secure_config_lets_certified_allowed_workers_in_and_keeps_others_out() {
             coord.output()
         );
     }
-    // Both refusals are in the coordinator's log, in zenoh's words.
-    for said in [
-        "UsrPwd extension - Recv InitSyn. Expected extension",
-        "did not match any configured ACL subject",
-    ] {
-        assert!(
-            coord.output().contains(said),
-            "{said:?} not logged:\n{}",
-            coord.output()
-        );
-    }
+    // Each refusal is logged in zenoh's words: the ACL's on the
+    // coordinator, the refused login on the client that tried it.
+    assert!(
+        coord
+            .output()
+            .contains("did not match any configured ACL subject"),
+        "the ACL denial is not logged:\n{}",
+        coord.output()
+    );
+    assert!(
+        strangers[1]
+            .output()
+            .contains("Received a close message (reason 0) in response to an InitSyn"),
+        "the refused login is not logged:\n{}",
+        strangers[1].output()
+    );
     for s in &mut strangers {
         s.signal("KILL");
         s.wait(LIMIT);
