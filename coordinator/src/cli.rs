@@ -198,7 +198,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         Command::Status(args) => runtime.block_on(status(&args)),
         Command::Report(args) => {
             let segments = if args.run.is_dir() {
-                RunRecord::segments(&args.run)?
+                crate::runlog::segments(&args.run)?
             } else {
                 vec![args.run.clone()]
             };
@@ -333,13 +333,11 @@ pub async fn run_experiment(args: &RunArgs) -> anyhow::Result<(Experiment, RunSu
 /// its log; finished jobs are not run again.
 pub async fn resume_run(args: &ResumeArgs) -> anyhow::Result<(Experiment, RunSummary)> {
     let stopped = crate::resume::StoppedRun::read(&args.run_dir)?;
-    for (path, cut) in &stopped.segments {
-        if let Some(reason) = cut {
-            eprintln!(
-                "{} was cut short ({reason}): read every whole message before the cut",
-                path.display()
-            );
-        }
+    for (path, reason) in &stopped.cuts {
+        eprintln!(
+            "{} was cut short ({reason}): read every whole message before the cut",
+            path.display()
+        );
     }
     let mut bus = args.bus.clone();
     if bus.listen.is_empty() && bus.zenoh_config.is_none() {

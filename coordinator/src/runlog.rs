@@ -232,3 +232,89 @@ impl RunLog {
         }
     }
 }
+
+/// The segments of a run directory (`log-*.mcap`), in order.
+pub fn segments(run_dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
+    use anyhow::Context;
+    let mut segments: Vec<PathBuf> = std::fs::read_dir(run_dir)
+        .with_context(|| format!("while listing {}", run_dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            p.file_name()
+                .and_then(|n| n.to_str())
+                .is_some_and(|n| n.starts_with("log-") && n.ends_with(".mcap"))
+        })
+        .collect();
+    segments.sort();
+    if segments.is_empty() {
+        anyhow::bail!("{} holds no log-*.mcap segment", run_dir.display());
+    }
+    Ok(segments)
+}
+
+/// What a run's log segments say, read back by `ata report`, `ata replay`
+/// and `ata resume`.
+#[derive(Debug)]
+pub struct LoggedRun {
+    /// The first segment's manifest.
+    pub manifest: RunManifest,
+    /// A segment number no manifest has used yet.
+    pub next_segment: u32,
+    pub planned: std::collections::BTreeSet<JobId>,
+    /// The first recorded result of every job.
+    pub results: std::collections::BTreeMap<JobId, JobResult>,
+    /// The highest attempt number leased, per job.
+    pub last_leases: std::collections::BTreeMap<JobId, u32>,
+    /// Segments that end early, and why: each is read up to the cut
+    /// (every whole message before it, so every acknowledged result).
+    pub cuts: Vec<(PathBuf, String)>,
+}
+
+/// Reads and merges MCAP segments, in any order.
+pub fn read_segments(paths: &[PathBuf]) -> anyhow::Result<LoggedRun> {
+    use anyhow::Context;
+    let mut manifest: Option<RunManifest> = None;
+    let mut next_segment = paths.len() as u32;
+    let mut planned = std::collections::BTreeSet::new();
+    let mut results = std::collections::BTreeMap::new();
+    let mut last_leases = std::collections::BTreeMap::new();
+    let mut cuts = Vec::new();
+    for path in paths {
+        let (messages, cut) = ata_common::mcap_io::read_salvaged(path)
+            .with_context(|| format!("while reading the run log {}", path.display()))?;
+        if let Some(reason) = cut {
+            cuts.push((path.clone(), reason));
+        }
+        for m in &messages {
+            if m.topic == MANIFEST.name {
+                let found: RunManifest = m.decode(&MANIFEST)?;
+                next_segment = next_segment.max(found.segment + 1);
+                manifest.get_or_insert(found);
+            } else if m.topic == PLAN.name {
+                let job: JobPlanned = m.decode(&PLAN)?;
+                planned.insert(job.job);
+            } else if m.topic == JOB_RESULT.name {
+                let r: JobResult = m.decode(&JOB_RESULT)?;
+                results.entry(r.job.clone()).or_insert(r);
+            } else if m.topic == JOB_EVENT.name {
+                let e: JobEvent = m.decode(&JOB_EVENT)?;
+                if e.event == JobEventKind::Leased {
+                    let last = last_leases.entry(e.job).or_insert(0);
+                    *last = (*last).max(e.attempt.0);
+                }
+            }
+        }
+    }
+    let manifest = manifest.with_context(|| {
+        let names: Vec<String> = paths.iter().map(|p| p.display().to_string()).collect();
+        format!("no run manifest in {}", names.join(", "))
+    })?;
+    Ok(LoggedRun {
+        manifest,
+        next_segment,
+        planned,
+        results,
+        last_leases,
+        cuts,
+    })
+}

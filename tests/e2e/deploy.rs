@@ -162,18 +162,25 @@ fn make_hosts(tag: &str) -> Result<Hosts, String> {
     Ok(hosts)
 }
 
-#[test]
-fn a_run_across_three_network_namespaces_over_the_secure_config() {
-    use crate::harness::{Proc, wait_for_file};
-    let tag = format!("{}", std::process::id() % 100_000);
-    let hosts = match make_hosts(&tag) {
-        Ok(h) => h,
+/// [`make_hosts`], or `None` after saying why the test is skipped.
+fn hosts_or_skip(tag: &str) -> Option<Hosts> {
+    match make_hosts(tag) {
+        Ok(h) => Some(h),
         Err(why) => {
             eprintln!(
                 "skipped: cannot make network namespaces here ({why}); needs root and iproute2"
             );
-            return;
+            None
         }
+    }
+}
+
+#[test]
+fn a_run_across_three_network_namespaces_over_the_secure_config() {
+    use crate::harness::{Proc, wait_for_file};
+    let tag = format!("{}", std::process::id() % 100_000);
+    let Some(hosts) = hosts_or_skip(&tag) else {
+        return;
     };
     let dir = tempfile::tempdir().unwrap();
     let root = workspace_root();
@@ -236,14 +243,8 @@ fn a_network_outage_shorter_than_the_grace_period_runs_nothing_twice() {
     use crate::harness::{Proc, wait_for_file};
     use ata_common::runlog::{JobEventKind, WorkerEventKind};
     let tag = format!("{}", (std::process::id() + 50_000) % 100_000);
-    let hosts = match make_hosts(&tag) {
-        Ok(h) => h,
-        Err(why) => {
-            eprintln!(
-                "skipped: cannot make network namespaces here ({why}); needs root and iproute2"
-            );
-            return;
-        }
+    let Some(hosts) = hosts_or_skip(&tag) else {
+        return;
     };
     let dir = tempfile::tempdir().unwrap();
     // A 4 s outage: longer than the link lease (2.5 s), so the coordinator

@@ -8,15 +8,13 @@ pub mod svg;
 #[cfg(test)]
 mod tests;
 
-use std::collections::{BTreeMap, BTreeSet};
+use std::collections::BTreeMap;
 use std::fmt::Write;
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use ata_common::ids::JobId;
-use ata_common::mcap_io;
 use ata_common::protocol::JobOutput;
-use ata_common::runlog::{JOB_RESULT, JobPlanned, JobResult, MANIFEST, PLAN, RunManifest};
 use ata_common::stats::{kendall, permutation_p_value, spearman, wilson95};
 
 use crate::experiment::{Experiment, Paper, Score};
@@ -35,63 +33,21 @@ impl RunRecord {
     /// Reads MCAP segments (a run's `log-*.mcap`, in any order): the
     /// manifest's experiment, every planned job and every result.
     pub fn from_logs(paths: &[PathBuf]) -> anyhow::Result<Self> {
-        let mut experiment = None;
-        let mut planned = BTreeSet::new();
-        let mut outputs = BTreeMap::new();
-        for path in paths {
-            let (messages, cut) = mcap_io::read_salvaged(path)
-                .with_context(|| format!("while reading the run log {}", path.display()))?;
-            if let Some(reason) = cut {
-                tracing::warn!(path = %path.display(), %reason, "run log cut short: read every whole message before the cut");
-            }
-            for m in messages {
-                if m.topic == MANIFEST.name && experiment.is_none() {
-                    let manifest: RunManifest = m.decode(&MANIFEST)?;
-                    experiment = Some(Experiment::parse(&manifest.experiment_toml).with_context(
-                        || format!("the experiment in {} no longer parses", path.display()),
-                    )?);
-                } else if m.topic == PLAN.name {
-                    let job: JobPlanned = m.decode(&PLAN)?;
-                    planned.insert(job.job);
-                } else if m.topic == JOB_RESULT.name {
-                    let result: JobResult = m.decode(&JOB_RESULT)?;
-                    outputs.entry(result.job).or_insert(result.output);
-                }
-            }
+        let logged = crate::runlog::read_segments(paths)?;
+        for (path, reason) in &logged.cuts {
+            tracing::warn!(path = %path.display(), %reason, "run log cut short: read every whole message before the cut");
         }
-        let experiment = experiment.with_context(|| {
-            format!(
-                "no run manifest in {}",
-                paths
-                    .iter()
-                    .map(|p| p.display().to_string())
-                    .collect::<Vec<_>>()
-                    .join(", ")
-            )
-        })?;
+        let experiment = Experiment::parse(&logged.manifest.experiment_toml)
+            .context("the experiment in the run log no longer parses")?;
         Ok(Self {
             experiment,
-            planned: planned.len(),
-            outputs,
+            planned: logged.planned.len(),
+            outputs: logged
+                .results
+                .into_iter()
+                .map(|(job, r)| (job, r.output))
+                .collect(),
         })
-    }
-
-    /// The segments of a run directory, in order.
-    pub fn segments(run_dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
-        let mut segments: Vec<PathBuf> = std::fs::read_dir(run_dir)
-            .with_context(|| format!("while listing {}", run_dir.display()))?
-            .filter_map(|e| e.ok().map(|e| e.path()))
-            .filter(|p| {
-                p.file_name()
-                    .and_then(|n| n.to_str())
-                    .is_some_and(|n| n.starts_with("log-") && n.ends_with(".mcap"))
-            })
-            .collect();
-        segments.sort();
-        if segments.is_empty() {
-            anyhow::bail!("{} holds no log-*.mcap segment", run_dir.display());
-        }
-        Ok(segments)
     }
 }
 
@@ -551,6 +507,16 @@ pub fn build(run: &RunRecord) -> Option<Report> {
             }),
         ));
     }
+    // Both formulas' matrices, once: the heatmaps, figure 5 and the
+    // correlations all read them.
+    let scores: Vec<(Score, Vec<Vec<Option<f64>>>)> = if paper.affinity.is_some() {
+        [Score::SignSafe, Score::Paper]
+            .into_iter()
+            .map(|score| (score, ctx.affinity_scores(score)))
+            .collect()
+    } else {
+        Vec::new()
+    };
     if let Some(a) = &paper.affinity {
         let _ = writeln!(md, "## Affinity matrix (figure 4a)\n");
         let _ = writeln!(
@@ -570,10 +536,10 @@ pub fn build(run: &RunRecord) -> Option<Report> {
                 "one theta pre-trained on every task"
             }
         );
-        for score in [Score::SignSafe, Score::Paper] {
-            let values = ctx.affinity_scores(score);
+        for (score, values) in &scores {
+            let (score, values) = (*score, values);
             let _ = writeln!(md, "### {} score\n", score_title(score));
-            matrix_table(&mut md, "source \\ target", &tasks, &values, 5);
+            matrix_table(&mut md, "source \\ target", &tasks, values, 5);
             let name = format!("affinity_{}.svg", score.name());
             let _ = writeln!(md, "![affinity {}]({name})\n", score.name());
             figures.push((
@@ -584,7 +550,7 @@ pub fn build(run: &RunRecord) -> Option<Report> {
                     col_title: "loss measured on (target)",
                     rows: &tasks,
                     cols: &tasks,
-                    values: &values,
+                    values,
                     scale: svg::ColorScale::Diverging,
                     digits: 4,
                 }),
@@ -592,7 +558,7 @@ pub fn build(run: &RunRecord) -> Option<Report> {
         }
     }
     if let (Some(rates), Some(_)) = (&transfer, &paper.affinity) {
-        rank_sections(&ctx, rates, &mut md, &mut figures);
+        rank_sections(&ctx, rates, &scores, &mut md, &mut figures);
     }
     Some(Report {
         markdown: md,
@@ -636,6 +602,7 @@ fn matrix_table(
 fn rank_sections(
     ctx: &Ctx<'_>,
     rates: &[Vec<Option<f64>>],
+    affinity: &[(Score, Vec<Vec<Option<f64>>>)],
     md: &mut String,
     figures: &mut Vec<(String, String)>,
 ) {
@@ -659,8 +626,8 @@ fn rank_sections(
         }
     }
     let avg = |v: &[f64]| (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64);
-    for score in [Score::SignSafe, Score::Paper] {
-        let scores = ctx.affinity_scores(score);
+    for (score, scores) in affinity {
+        let score = *score;
         let mut by_rank: Vec<Vec<f64>> = vec![Vec::new(); n.saturating_sub(1)];
         for j in 0..n {
             let mut sources: Vec<(f64, usize)> = (0..n)
@@ -733,8 +700,8 @@ fn rank_sections(
         "| formula | target | pairs | Spearman | p | Kendall | p |"
     );
     let _ = writeln!(md, "| --- | --- | --- | --- | --- | --- | --- |");
-    for score in [Score::SignSafe, Score::Paper] {
-        let scores = ctx.affinity_scores(score);
+    for (score, scores) in affinity {
+        let score = *score;
         let mut all = (Vec::new(), Vec::new());
         let mut rows = Vec::new();
         for j in 0..n {

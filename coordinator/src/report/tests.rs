@@ -2,6 +2,8 @@ use super::*;
 use crate::plan::{follow_up, plan};
 use ata_common::ids::TaskId;
 use ata_common::protocol::jobs::AffinityEntry;
+use ata_common::runlog::{JobPlanned, JobResult, RunManifest};
+use std::collections::BTreeSet;
 
 const TASKS: [&str; 4] = ["milk", "butter", "ketchup", "cream_cheese"];
 
@@ -236,7 +238,7 @@ fn the_report_from_a_written_log_equals_the_one_from_memory() {
         .unwrap();
     }
     log.finish().unwrap();
-    let read = RunRecord::from_logs(&RunRecord::segments(dir.path()).unwrap()).unwrap();
+    let read = RunRecord::from_logs(&crate::runlog::segments(dir.path()).unwrap()).unwrap();
     assert_eq!(read.planned, run.planned);
     assert_eq!(read.outputs, run.outputs);
     assert_eq!(build(&read), build(&run));
