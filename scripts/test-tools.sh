@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
-# Tools the end-to-end tests use to check our files with other people's
-# readers: the `mcap` and `jsonschema` Python packages in .deps/venv, and
+# Tools the end-to-end tests use to check our files and numbers with other
+# people's code: the `mcap`, `jsonschema` and `scipy` Python packages in
+# .deps/venv (scipy checks the report's statistics), and
 # Foxglove's official SceneUpdate and CompressedImage JSON schemas from npm's
 # @foxglove/schemas; Mesa's EGL for rendering image observations; openssl
 # for the TLS test's certificates.
@@ -9,11 +10,11 @@ set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 deps="$root/.deps"
 venv="$deps/venv"
-stamp="$venv/.ata-tools-v1"
+stamp="$venv/.ata-tools-v2"
 if [ ! -f "$stamp" ]; then
-  echo "setting up $venv (mcap, jsonschema)" >&2
+  echo "setting up $venv (mcap, jsonschema, scipy)" >&2
   python3 -m venv "$venv"
-  "$venv/bin/pip" install --quiet --disable-pip-version-check mcap==1.6.0 jsonschema==4.26.0
+  "$venv/bin/pip" install --quiet --disable-pip-version-check mcap==1.6.0 jsonschema==4.26.0 scipy==1.16.3
   touch "$stamp"
 fi
 # Debian packages the tests need, installed with apt-get when missing.

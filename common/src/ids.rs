@@ -41,6 +41,53 @@ pub const TASK_NAMES: [&str; 10] = [
     "salad_dressing",
 ];
 
+/// Shape family of a task's object: decides its collision geometry and how
+/// the expert grasps it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Family {
+    /// Upright cylinder.
+    Can,
+    /// Upright square box.
+    Carton,
+    /// Box lying flat.
+    FlatBox,
+    /// Wide cylinder body under a narrow neck.
+    Bottle,
+}
+
+/// Which of the two target spots a task puts its object on (LIBERO's
+/// layout): a task's trajectory depends on it, its grasp on the family.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+pub enum Spot {
+    A,
+    B,
+}
+
+/// Each task's family and spot, in [`TASK_NAMES`] order, so the coordinator
+/// can tell which factor transfer follows (the worker's catalogue asserts
+/// that it matches).
+pub const TASK_LAYOUT: [(Family, Spot); 10] = [
+    (Family::Can, Spot::A),
+    (Family::Can, Spot::B),
+    (Family::Carton, Spot::A),
+    (Family::Carton, Spot::B),
+    (Family::FlatBox, Spot::B),
+    (Family::FlatBox, Spot::A),
+    (Family::FlatBox, Spot::A),
+    (Family::Bottle, Spot::B),
+    (Family::Bottle, Spot::A),
+    (Family::Bottle, Spot::B),
+];
+
+/// The family and spot of task `name`.
+pub fn task_layout(name: &str) -> Option<(Family, Spot)> {
+    TASK_NAMES
+        .iter()
+        .position(|t| *t == name)
+        .map(|i| TASK_LAYOUT[i])
+}
+
 /// Checks that `name` is usable as one chunk of a zenoh key expression and
 /// as a file name: ASCII letters, digits, `_`, `-` and `.`, not empty.
 pub fn is_key_chunk(name: &str) -> bool {
@@ -127,6 +174,43 @@ impl fmt::Display for Attempt {
     }
 }
 
+/// One process of a worker: a nonce drawn when the process starts. Two
+/// processes under one [`WorkerId`] (two hosts given the same `--id`, a
+/// restarted worker whose old session has not timed out, the workers of a
+/// crashed coordinator beside a resumed one's) are never taken for one.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(transparent)]
+pub struct Incarnation(pub u64);
+
+impl Incarnation {
+    /// A fresh nonce: std's per-process random hasher keys, mixed with the
+    /// pid and the clock, so two processes never draw the same one.
+    pub fn fresh() -> Self {
+        use std::hash::{BuildHasher, Hasher};
+        let mut h = std::collections::hash_map::RandomState::new().build_hasher();
+        h.write_u32(std::process::id());
+        let now = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_nanos());
+        h.write_u128(now);
+        Self(h.finish())
+    }
+
+    /// Parses the 16 hex digits of [`fmt::Display`].
+    pub fn parse(text: &str) -> Option<Self> {
+        (text.len() == 16)
+            .then(|| u64::from_str_radix(text, 16).ok())
+            .flatten()
+            .map(Self)
+    }
+}
+
+impl fmt::Display for Incarnation {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{:016x}", self.0)
+    }
+}
+
 /// Content address of an artifact: the lowercase hex SHA-256 of its bytes.
 #[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
 #[serde(transparent)]
@@ -186,5 +270,14 @@ mod tests {
         assert_eq!(ArtifactHash::parse(h.as_str()), Some(h.clone()));
         assert_eq!(ArtifactHash::parse("BA78"), None);
         assert_eq!(h.short(), "ba7816bf8f01");
+    }
+
+    #[test]
+    fn incarnations_differ_and_parse_back() {
+        let (a, b) = (Incarnation::fresh(), Incarnation::fresh());
+        assert_ne!(a, b);
+        assert_eq!(Incarnation::parse(&a.to_string()), Some(a));
+        assert_eq!(Incarnation::parse("12"), None);
+        assert_eq!(Incarnation::parse("zzzzzzzzzzzzzzzz"), None);
     }
 }

@@ -107,6 +107,262 @@ pub fn permutation_p_value(
     Some(f64::from(hits + 1) / f64::from(permutations + 1))
 }
 
+/// ln Gamma(x) for x > 0 (Lanczos, g = 7, 9 terms: about 15 digits).
+fn ln_gamma(x: f64) -> f64 {
+    const G: [f64; 9] = [
+        0.999_999_999_999_809_9,
+        676.520_368_121_885_1,
+        -1_259.139_216_722_402_8,
+        771.323_428_777_653_1,
+        -176.615_029_162_140_6,
+        12.507_343_278_686_905,
+        -0.138_571_095_265_720_12,
+        9.984_369_578_019_572e-6,
+        1.505_632_735_149_311_6e-7,
+    ];
+    if x < 0.5 {
+        // Reflection.
+        return (std::f64::consts::PI / (std::f64::consts::PI * x).sin()).ln() - ln_gamma(1.0 - x);
+    }
+    let x = x - 1.0;
+    let mut a = G[0];
+    let t = x + 7.5;
+    for (i, g) in G.iter().enumerate().skip(1) {
+        a += g / (x + i as f64);
+    }
+    0.5 * (2.0 * std::f64::consts::PI).ln() + (x + 0.5) * t.ln() - t + a.ln()
+}
+
+/// The continued fraction of the regularised incomplete beta (modified
+/// Lentz), valid for `x < (a + 1) / (a + b + 2)`.
+fn beta_fraction(a: f64, b: f64, x: f64) -> f64 {
+    const TINY: f64 = 1e-300;
+    let mut c = 1.0;
+    let mut d = 1.0 - (a + b) * x / (a + 1.0);
+    if d.abs() < TINY {
+        d = TINY;
+    }
+    d = 1.0 / d;
+    let mut h = d;
+    for m in 1..300 {
+        let m = f64::from(m);
+        let num = m * (b - m) * x / ((a + 2.0 * m - 1.0) * (a + 2.0 * m));
+        for (k, num) in [
+            (0, num),
+            (
+                1,
+                -(a + m) * (a + b + m) * x / ((a + 2.0 * m) * (a + 2.0 * m + 1.0)),
+            ),
+        ] {
+            let _ = k;
+            d = 1.0 + num * d;
+            if d.abs() < TINY {
+                d = TINY;
+            }
+            c = 1.0 + num / c;
+            if c.abs() < TINY {
+                c = TINY;
+            }
+            d = 1.0 / d;
+            h *= d * c;
+        }
+        if (d * c - 1.0).abs() < 1e-15 {
+            break;
+        }
+    }
+    h
+}
+
+/// The regularised incomplete beta function I_x(a, b).
+pub fn incomplete_beta(a: f64, b: f64, x: f64) -> f64 {
+    if x <= 0.0 {
+        return 0.0;
+    }
+    if x >= 1.0 {
+        return 1.0;
+    }
+    let front =
+        (ln_gamma(a + b) - ln_gamma(a) - ln_gamma(b) + a * x.ln() + b * (1.0 - x).ln()).exp();
+    if x < (a + 1.0) / (a + b + 2.0) {
+        front * beta_fraction(a, b, x) / a
+    } else {
+        1.0 - front * beta_fraction(b, a, 1.0 - x) / b
+    }
+}
+
+/// The CDF of Student's t with `df` degrees of freedom.
+pub fn t_cdf(t: f64, df: f64) -> f64 {
+    let tail = 0.5 * incomplete_beta(df / 2.0, 0.5, df / (df + t * t));
+    if t >= 0.0 { 1.0 - tail } else { tail }
+}
+
+/// The `p` quantile of Student's t with `df` degrees of freedom (bisection
+/// on [`t_cdf`]; `p` in (0, 1)).
+pub fn t_quantile(p: f64, df: f64) -> f64 {
+    let (mut lo, mut hi) = (-1e4, 1e4);
+    for _ in 0..200 {
+        let mid = 0.5 * (lo + hi);
+        if t_cdf(mid, df) < p {
+            lo = mid;
+        } else {
+            hi = mid;
+        }
+    }
+    0.5 * (lo + hi)
+}
+
+/// A mean over replicates with its Student t 95% interval.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MeanInterval {
+    pub mean: f64,
+    pub lo: f64,
+    pub hi: f64,
+    /// Replicates it is over.
+    pub n: usize,
+}
+
+/// The mean of `xs` and its t 95% interval (none for fewer than two
+/// values: an interval over one replicate does not exist).
+pub fn mean_t95(xs: &[f64]) -> Option<MeanInterval> {
+    let n = xs.len();
+    if n < 2 {
+        return None;
+    }
+    let mean = xs.iter().sum::<f64>() / n as f64;
+    let var = xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (n - 1) as f64;
+    let half = t_quantile(0.975, (n - 1) as f64) * (var / n as f64).sqrt();
+    Some(MeanInterval {
+        mean,
+        lo: mean - half,
+        hi: mean + half,
+        n,
+    })
+}
+
+/// The reliability of the mean of `k` replicates from the correlation `r`
+/// of two single ones (Spearman-Brown).
+pub fn spearman_brown(r: f64, k: usize) -> f64 {
+    let k = k as f64;
+    k * r / (1.0 + (k - 1.0) * r)
+}
+
+/// A square `matrix[source][target]` with its diagonal left out and its
+/// row and column main effects removed: the residuals of the additive fit
+/// `x_ij = grand + row_i + col_j` to the off-diagonal cells (least squares,
+/// by alternately removing row and column means until they vanish; with
+/// the diagonal missing one pass is not enough). `None` if any
+/// off-diagonal cell is missing or the matrix is smaller than 3 x 3.
+pub fn double_centre(matrix: &[Vec<Option<f64>>]) -> Option<Vec<Vec<Option<f64>>>> {
+    let n = matrix.len();
+    if n < 3 {
+        return None;
+    }
+    let mut x = vec![vec![0.0; n]; n];
+    for i in 0..n {
+        for j in 0..n {
+            if i != j {
+                x[i][j] = matrix[i][j]?;
+            }
+        }
+    }
+    let k = (n - 1) as f64;
+    for _ in 0..1000 {
+        let mut moved = 0.0f64;
+        for (i, row) in x.iter_mut().enumerate() {
+            let mean = (0..n).filter(|&j| j != i).map(|j| row[j]).sum::<f64>() / k;
+            for (j, v) in row.iter_mut().enumerate() {
+                if j != i {
+                    *v -= mean;
+                }
+            }
+            moved = moved.max(mean.abs());
+        }
+        for j in 0..n {
+            let mean = (0..n).filter(|&i| i != j).map(|i| x[i][j]).sum::<f64>() / k;
+            for (i, row) in x.iter_mut().enumerate() {
+                if i != j {
+                    row[j] -= mean;
+                }
+            }
+            moved = moved.max(mean.abs());
+        }
+        if moved < 1e-13 {
+            break;
+        }
+    }
+    Some(
+        x.into_iter()
+            .enumerate()
+            .map(|(i, row)| {
+                row.into_iter()
+                    .enumerate()
+                    .map(|(j, v)| (i != j).then_some(v))
+                    .collect()
+            })
+            .collect(),
+    )
+}
+
+/// The off-diagonal cells in row-major order; `None` if one is missing.
+pub fn off_diagonal(matrix: &[Vec<Option<f64>>]) -> Option<Vec<f64>> {
+    let mut out = Vec::new();
+    for (i, row) in matrix.iter().enumerate() {
+        for (j, v) in row.iter().enumerate() {
+            if i != j {
+                out.push((*v)?);
+            }
+        }
+    }
+    Some(out)
+}
+
+/// The mean over targets (columns) of Spearman's rho between two
+/// matrices' off-diagonal entries of that column, with a two-sided
+/// permutation p-value that shuffles the sources within each target (so
+/// each target's own scale never counts): `(rho, p, targets)`.
+pub fn within_target_spearman(
+    x: &[Vec<Option<f64>>],
+    y: &[Vec<Option<f64>>],
+    permutations: u32,
+    seed: u64,
+) -> Option<(f64, f64, usize)> {
+    let n = x.len();
+    let columns: Vec<(Vec<f64>, Vec<f64>)> = (0..n)
+        .filter_map(|j| {
+            let (mut a, mut b) = (Vec::new(), Vec::new());
+            for i in (0..n).filter(|&i| i != j) {
+                a.push(x[i][j]?);
+                b.push(y[i][j]?);
+            }
+            spearman(&a, &b).map(|_| (a, b))
+        })
+        .collect();
+    if columns.is_empty() {
+        return None;
+    }
+    let stat = |cols: &[(Vec<f64>, Vec<f64>)]| {
+        cols.iter().filter_map(|(a, b)| spearman(a, b)).sum::<f64>() / cols.len() as f64
+    };
+    let observed = stat(&columns);
+    let mut rng = crate::rng::Rng::new(seed);
+    let mut shuffled = columns.clone();
+    let mut hits = 0u32;
+    for _ in 0..permutations {
+        for (col, orig) in shuffled.iter_mut().zip(&columns) {
+            col.1.clone_from(&orig.1);
+            rng.shuffle(&mut col.1);
+        }
+        if stat(&shuffled).abs() >= observed.abs() - 1e-12 {
+            hits += 1;
+        }
+    }
+    Some((
+        observed,
+        f64::from(hits + 1) / f64::from(permutations + 1),
+        columns.len(),
+    ))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -156,5 +412,93 @@ mod tests {
         assert!(lo == 0.0 && (hi - 0.0713).abs() < 1e-3, "{hi}");
         let (lo, hi) = wilson95(50, 50);
         assert!((lo - 0.9287).abs() < 1e-3 && (hi - 1.0).abs() < 1e-12);
+    }
+
+    #[test]
+    fn t_quantiles_and_intervals() {
+        // Student's t 97.5% quantiles (tables).
+        for (df, q) in [
+            (1.0, 12.706),
+            (2.0, 4.303),
+            (4.0, 2.776),
+            (30.0, 2.042),
+            (1000.0, 1.962),
+        ] {
+            let got = t_quantile(0.975, df);
+            assert!((got - q).abs() < 1e-3, "df {df}: {got}");
+        }
+        assert!((t_cdf(0.0, 3.0) - 0.5).abs() < 1e-12);
+        let m = mean_t95(&[0.2, 0.4, 0.6]).unwrap();
+        assert!((m.mean - 0.4).abs() < 1e-12);
+        // sd 0.2, n 3: half-width 4.303 * 0.2 / sqrt(3).
+        assert!((m.hi - m.mean - 4.303 * 0.2 / 3f64.sqrt()).abs() < 1e-3);
+        assert_eq!(mean_t95(&[0.5]), None);
+        assert!((spearman_brown(0.5, 3) - 0.75).abs() < 1e-12);
+    }
+
+    #[test]
+    fn double_centring_removes_row_and_column_effects() {
+        // Row effects + column effects + an interaction on (0, 1) and (1, 0).
+        let n = 4;
+        let m: Vec<Vec<Option<f64>>> = (0..n)
+            .map(|i| {
+                (0..n)
+                    .map(|j| {
+                        let x = 10.0 * i as f64 + 3.0 * j as f64;
+                        Some(if (i, j) == (0, 1) || (i, j) == (1, 0) {
+                            x + 1.0
+                        } else {
+                            x
+                        })
+                    })
+                    .collect()
+            })
+            .collect();
+        let dc = double_centre(&m).unwrap();
+        assert_eq!(dc[2][2], None);
+        let cells = off_diagonal(&dc).unwrap();
+        // Only the interaction is left: (0, 1) is the largest cell.
+        let max = cells.iter().copied().fold(f64::MIN, f64::max);
+        assert!((dc[0][1].unwrap() - max).abs() < 1e-12);
+        let additive: Vec<Vec<Option<f64>>> = (0..n)
+            .map(|i| {
+                (0..n)
+                    .map(|j| Some(10.0 * i as f64 + 3.0 * j as f64))
+                    .collect()
+            })
+            .collect();
+        assert!(
+            off_diagonal(&double_centre(&additive).unwrap())
+                .unwrap()
+                .iter()
+                .all(|v| v.abs() < 1e-9)
+        );
+        let mut missing = additive.clone();
+        missing[0][1] = None;
+        assert_eq!(double_centre(&missing), None);
+    }
+
+    #[test]
+    fn within_target_correlation_ignores_each_targets_scale() {
+        // y = each column's own offset + the same order as x.
+        let n = 5;
+        let x: Vec<Vec<Option<f64>>> = (0..n)
+            .map(|i| {
+                (0..n)
+                    .map(|j| Some((i * 7 + j * 3) as f64 % 11.0))
+                    .collect()
+            })
+            .collect();
+        let y: Vec<Vec<Option<f64>>> = (0..n)
+            .map(|i| {
+                (0..n)
+                    .map(|j| x[i][j].map(|v| v * 0.1 + 100.0 * j as f64))
+                    .collect()
+            })
+            .collect();
+        let (rho, p, targets) = within_target_spearman(&x, &y, 2000, 3).unwrap();
+        assert_eq!(targets, n);
+        assert!((rho - 1.0).abs() < 1e-12, "{rho}");
+        assert!(p < 0.01, "{p}");
     }
 }

@@ -28,7 +28,10 @@ use std::path::{Path, PathBuf};
 
 use ata_common::ids::{RunId, TASK_NAMES, is_key_chunk};
 use ata_common::protocol::Backend;
-use ata_common::protocol::jobs::{AffinityEntry, LookaheadOptimizer, ModelSize};
+use ata_common::protocol::jobs::{
+    AffinityEntry, AffinityKind, AffinityLoss, AffinityMethod, Budget, LookaheadData,
+    LookaheadOptimizer, ModelSize, ParamSubset, Sampling,
+};
 use serde::{Deserialize, Serialize};
 
 use crate::scheduler::SchedulerConfig;
@@ -96,10 +99,29 @@ pub struct Scale {
     /// Demonstrations of a few-shot target.
     pub target_demos: u32,
     pub pretrain_epochs: u32,
+    /// Pre-train every source set for this many optimiser steps instead of
+    /// `pretrain_epochs`, whatever its data size: arms on one task and on
+    /// many then compare at equal steps.
+    pub pretrain_steps: Option<u32>,
     pub finetune_epochs: u32,
-    /// Rollouts after every fine-tuning epoch (the best epoch is kept); 0
-    /// keeps the last epoch.
+    /// Peak learning rate of fine-tuning (cosine to `finetune_lr_min`), apart
+    /// from pre-training's `lr`: LIBERO fine-tunes at 1e-4.
+    #[serde(default = "default_finetune_lr")]
+    pub finetune_lr: f64,
+    /// Default: `finetune_lr / 10`; equal to `finetune_lr`: constant.
+    pub finetune_lr_min: Option<f64>,
+    /// Selection rollouts per fine-tuning candidate (the unchanged
+    /// pre-trained checkpoint and the evaluated epochs); the best is kept.
+    /// 0 keeps the last epoch.
+    #[serde(default = "default_selection_trials")]
     pub epoch_eval_trials: u32,
+    /// Candidate epochs of fine-tuning besides the unchanged checkpoint:
+    /// this many evenly spaced epochs (0: every epoch).
+    #[serde(default)]
+    pub selection_points: u32,
+    /// How every evaluation acts the policy's action mixture.
+    #[serde(default)]
+    pub sampling: Sampling,
     /// Rollouts of every final evaluation.
     pub eval_trials: u32,
     /// Rollouts of each evaluation recorded into the run log as
@@ -116,31 +138,112 @@ pub struct Scale {
     pub backend: Option<Backend>,
 }
 
-/// `[transfer_matrix]` takes no fields: everything is in `[scale]`.
-#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+impl Scale {
+    /// The budget of every pre-training: steps when given, else epochs.
+    pub fn pretrain_budget(&self) -> Budget {
+        match self.pretrain_steps {
+            Some(steps) => Budget::Steps(steps),
+            None => Budget::Epochs(self.pretrain_epochs),
+        }
+    }
+
+    /// The fine-tune's final learning rate.
+    pub fn finetune_lr_min(&self) -> f64 {
+        self.finetune_lr_min.unwrap_or(self.finetune_lr / 10.0)
+    }
+}
+
+/// `[transfer_matrix]`: its scales are in `[scale]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
-pub struct TransferMatrix {}
+pub struct TransferMatrix {
+    /// A source whose own-task success before fine-tuning is below this is
+    /// named in the report and the log as below competence: it cannot show
+    /// what transfers.
+    #[serde(default = "default_competence_floor")]
+    pub competence_floor: f64,
+}
+
+impl Default for TransferMatrix {
+    fn default() -> Self {
+        Self {
+            competence_floor: default_competence_floor(),
+        }
+    }
+}
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct AffinityMatrix {
     /// Trajectories per look-ahead (the paper: k = 2); 0 steps on every
-    /// source demonstration.
+    /// source demonstration. For the default method, without `methods`.
     #[serde(default = "default_trajectories")]
     pub trajectories: u32,
-    /// Look-ahead steps (the paper: n = 5).
+    /// Look-ahead steps (the paper: n = 5), for the default method.
     #[serde(default = "default_steps")]
     pub steps: u32,
-    /// Look-ahead step size alpha (no default: it sets the scale of every
-    /// score).
-    pub step_size: f64,
+    /// Look-ahead step size alpha of the default method (it sets the scale
+    /// of every score).
+    pub step_size: Option<f64>,
     #[serde(default = "default_optimizer")]
     pub optimizer: LookaheadOptimizer,
+    /// Several methods side by side, each a column family of the results;
+    /// without it, one look-ahead named `lookahead` from the fields above.
+    pub methods: Option<Vec<MethodConfig>>,
+    /// Average every score over checkpoints of theta taken at these
+    /// fractions of its pre-training (TAG averages through training);
+    /// default: the final theta alone.
+    #[serde(default = "default_checkpoints")]
+    pub checkpoints: Vec<f64>,
     /// Algorithm 1: one theta per target, pre-trained on every task with the
     /// target at only `target_demos`. `false`: one theta on every task at
     /// `source_demos`, shared by all targets (N times less pre-training).
     #[serde(default = "yes")]
     pub few_shot_target: bool,
+}
+
+/// One affinity method of `[[affinity_matrix.methods]]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct MethodConfig {
+    /// Names the method in the report and in `[ata] method`.
+    pub name: String,
+    pub kind: MethodKind,
+    /// Source trajectories it uses (0: every demonstration).
+    #[serde(default = "default_trajectories")]
+    pub trajectories: u32,
+    /// Look-ahead steps (`lookahead` only).
+    #[serde(default = "default_steps")]
+    pub steps: u32,
+    /// The step (`lookahead`, `tag`).
+    pub step_size: Option<f64>,
+    /// `lookahead` only.
+    #[serde(default = "default_optimizer")]
+    pub optimizer: LookaheadOptimizer,
+    #[serde(default)]
+    pub params: ParamSubset,
+    /// `nll`, `floored_nll` (with `min_std`) or `mode_mse`.
+    #[serde(default)]
+    pub loss: LossName,
+    /// The floor of `floored_nll`.
+    pub min_std: Option<f64>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum MethodKind {
+    Lookahead,
+    Tag,
+    Cosine,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum LossName {
+    #[default]
+    Nll,
+    FlooredNll,
+    ModeMse,
 }
 
 /// Which affinity formula ranks sources.
@@ -185,6 +288,12 @@ pub struct AtaConfig {
     /// The formula that ranks sources.
     #[serde(default = "default_score")]
     pub score: Score,
+    /// The affinity method that ranks sources (default: the first).
+    pub method: Option<String>,
+    /// With `scale.pretrain_steps`, also the paper's Multi at equal epochs
+    /// (every other task for `pretrain_epochs`: more steps than one source).
+    #[serde(default)]
+    pub multi_equal_epochs: bool,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -218,6 +327,18 @@ fn default_batch() -> u32 {
 }
 fn default_lr() -> f64 {
     1e-3
+}
+fn default_finetune_lr() -> f64 {
+    1e-4
+}
+fn default_selection_trials() -> u32 {
+    10
+}
+fn default_competence_floor() -> f64 {
+    0.8
+}
+fn default_checkpoints() -> Vec<f64> {
+    vec![1.0]
 }
 fn default_trajectories() -> u32 {
     2
@@ -279,11 +400,42 @@ fn default_artifact_bytes() -> u64 {
 #[derive(Debug, Clone, PartialEq)]
 pub struct Paper {
     pub scale: Scale,
-    pub transfer_matrix: bool,
-    pub affinity: Option<AffinityMatrix>,
-    pub ata: Option<AtaConfig>,
+    pub transfer_matrix: Option<TransferMatrix>,
+    pub affinity: Option<Affinity>,
+    pub ata: Option<Ata>,
     pub lfs: Option<Lfs>,
     pub complement: Option<Complement>,
+}
+
+/// `[affinity_matrix]` checked: its methods as the workers run them.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Affinity {
+    pub methods: Vec<AffinityMethod>,
+    /// Fractions of theta's pre-training, ascending; 1.0 is theta itself.
+    pub checkpoints: Vec<f64>,
+    pub few_shot_target: bool,
+}
+
+impl Affinity {
+    /// The fractions below 1: snapshots theta's pre-training keeps.
+    pub fn snapshots(&self) -> Vec<f64> {
+        self.checkpoints
+            .iter()
+            .copied()
+            .filter(|&f| f < 1.0)
+            .collect()
+    }
+}
+
+/// `[ata]` checked: the ranking method by name.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Ata {
+    pub k: u32,
+    pub top: Vec<u32>,
+    pub random: u32,
+    pub score: Score,
+    pub method: String,
+    pub multi_equal_epochs: bool,
 }
 
 /// `[lfs_demos]` with defaults filled in.
@@ -482,26 +634,31 @@ impl ExperimentConfig {
         }
         check_scale(scale)?;
         let n = scale.tasks.len() as u32;
-        if let Some(a) = &self.affinity_matrix {
-            at_least_one(&[("affinity_matrix.steps", a.steps)])?;
-            if a.trajectories > scale.source_demos {
-                return Err(invalid(
-                    "affinity_matrix.trajectories",
-                    format!(
-                        "{} is more than scale.source_demos = {}",
-                        a.trajectories, scale.source_demos
-                    ),
-                ));
+        let affinity = match &self.affinity_matrix {
+            Some(a) => Some(check_affinity(a, scale)?),
+            None => None,
+        };
+        let ata = match &self.ata {
+            Some(ata) => {
+                let Some(affinity) = &affinity else {
+                    return Err(invalid(
+                        "ata",
+                        "needs [affinity_matrix]: its arms pick sources by affinity",
+                    ));
+                };
+                Some(check_ata(ata, affinity, scale)?)
             }
-            check_rate("affinity_matrix.step_size", a.step_size)?;
+            None => None,
+        };
+        if let Some(t) = &self.transfer_matrix
+            && !(0.0..=1.0).contains(&t.competence_floor)
+        {
+            return Err(invalid(
+                "transfer_matrix.competence_floor",
+                format!("{} is not a success rate in [0, 1]", t.competence_floor),
+            ));
         }
         if let Some(ata) = &self.ata {
-            if self.affinity_matrix.is_none() {
-                return Err(invalid(
-                    "ata",
-                    "needs [affinity_matrix]: its arms pick sources by affinity",
-                ));
-            }
             if n < 2 {
                 return Err(invalid("scale.tasks", "[ata] needs at least two tasks"));
             }
@@ -555,14 +712,172 @@ impl ExperimentConfig {
         };
         let paper = Paper {
             scale: scale.clone(),
-            transfer_matrix: self.transfer_matrix.is_some(),
-            affinity: self.affinity_matrix.clone(),
-            ata: self.ata.clone(),
+            transfer_matrix: self.transfer_matrix.clone(),
+            affinity,
+            ata,
             lfs,
             complement,
         };
         Ok((ExperimentKind::Paper(Box::new(paper)), seeds))
     }
+}
+
+/// `[affinity_matrix]` into the methods the workers run.
+fn check_affinity(a: &AffinityMatrix, scale: &Scale) -> Result<Affinity, ExperimentError> {
+    let methods = match &a.methods {
+        None => {
+            let Some(step_size) = a.step_size else {
+                return Err(invalid(
+                    "affinity_matrix.step_size",
+                    "missing: it sets the scale of every score (or list `methods`)",
+                ));
+            };
+            vec![MethodConfig {
+                name: "lookahead".into(),
+                kind: MethodKind::Lookahead,
+                trajectories: a.trajectories,
+                steps: a.steps,
+                step_size: Some(step_size),
+                optimizer: a.optimizer,
+                params: ParamSubset::All,
+                loss: LossName::Nll,
+                min_std: None,
+            }]
+        }
+        Some(methods) => {
+            if methods.is_empty() {
+                return Err(invalid(
+                    "affinity_matrix.methods",
+                    "needs at least one method",
+                ));
+            }
+            methods.clone()
+        }
+    };
+    let mut checked = Vec::new();
+    for (i, m) in methods.iter().enumerate() {
+        if !is_key_chunk(&m.name) || methods[..i].iter().any(|o| o.name == m.name) {
+            return Err(invalid(
+                "affinity_matrix.methods.name",
+                format!(
+                    "{:?} must be a unique name of letters, digits, `_` or `-`",
+                    m.name
+                ),
+            ));
+        }
+        if m.trajectories > scale.source_demos {
+            return Err(invalid(
+                "affinity_matrix.trajectories",
+                format!(
+                    "{} is more than scale.source_demos = {}",
+                    m.trajectories, scale.source_demos
+                ),
+            ));
+        }
+        let data = if m.trajectories == 0 {
+            LookaheadData::Full
+        } else {
+            LookaheadData::Sampled {
+                trajectories: m.trajectories,
+            }
+        };
+        let step = |kind: &str| match m.step_size {
+            Some(s) => check_rate("affinity_matrix.step_size", s).map(|()| s),
+            None => Err(invalid(
+                "affinity_matrix.step_size",
+                format!("method {:?} ({kind}) needs a step_size", m.name),
+            )),
+        };
+        let kind = match m.kind {
+            MethodKind::Lookahead => {
+                at_least_one(&[("affinity_matrix.steps", m.steps)])?;
+                AffinityKind::Lookahead {
+                    data,
+                    steps: m.steps,
+                    step_size: step("lookahead")?,
+                    optimizer: m.optimizer,
+                }
+            }
+            MethodKind::Tag => AffinityKind::Tag {
+                data,
+                step_size: step("tag")?,
+            },
+            MethodKind::Cosine => AffinityKind::Cosine { data },
+        };
+        let loss = match (m.loss, m.min_std) {
+            (LossName::Nll, None) => AffinityLoss::Nll,
+            (LossName::ModeMse, None) => AffinityLoss::ModeMse,
+            (LossName::FlooredNll, Some(min_std)) => {
+                check_rate("affinity_matrix.min_std", min_std)?;
+                AffinityLoss::FlooredNll { min_std }
+            }
+            (LossName::FlooredNll, None) => {
+                return Err(invalid(
+                    "affinity_matrix.min_std",
+                    "floored_nll needs min_std",
+                ));
+            }
+            (_, Some(_)) => {
+                return Err(invalid(
+                    "affinity_matrix.min_std",
+                    "only the floored_nll loss takes min_std",
+                ));
+            }
+        };
+        checked.push(AffinityMethod {
+            name: m.name.clone(),
+            kind,
+            params: m.params,
+            loss,
+        });
+    }
+    let mut checkpoints = a.checkpoints.clone();
+    if checkpoints.is_empty()
+        || checkpoints.iter().any(|f| !(*f > 0.0 && *f <= 1.0))
+        || (1..checkpoints.len()).any(|i| checkpoints[i] <= checkpoints[i - 1])
+    {
+        return Err(invalid(
+            "affinity_matrix.checkpoints",
+            "needs ascending fractions of pre-training in (0, 1]",
+        ));
+    }
+    checkpoints.dedup();
+    Ok(Affinity {
+        methods: checked,
+        checkpoints,
+        few_shot_target: a.few_shot_target,
+    })
+}
+
+/// `[ata]` checked against the affinity's methods.
+fn check_ata(ata: &AtaConfig, affinity: &Affinity, scale: &Scale) -> Result<Ata, ExperimentError> {
+    let method = match &ata.method {
+        Some(name) => {
+            if !affinity.methods.iter().any(|m| &m.name == name) {
+                let known: Vec<&str> = affinity.methods.iter().map(|m| m.name.as_str()).collect();
+                return Err(invalid(
+                    "ata.method",
+                    format!("no affinity method {name:?}; methods: {}", known.join(", ")),
+                ));
+            }
+            name.clone()
+        }
+        None => affinity.methods[0].name.clone(),
+    };
+    if ata.multi_equal_epochs && scale.pretrain_steps.is_none() {
+        return Err(invalid(
+            "ata.multi_equal_epochs",
+            "needs scale.pretrain_steps: without a step budget Multi already trains for pretrain_epochs",
+        ));
+    }
+    Ok(Ata {
+        k: ata.k,
+        top: ata.top.clone(),
+        random: ata.random,
+        score: ata.score,
+        method,
+        multi_equal_epochs: ata.multi_equal_epochs,
+    })
 }
 
 /// Every `(field, value)` must be at least 1.
@@ -621,7 +936,21 @@ fn check_scale(s: &Scale) -> Result<(), ExperimentError> {
             ),
         ));
     }
-    check_rate("scale.lr", s.lr)
+    if s.pretrain_steps == Some(0) {
+        return Err(invalid("scale.pretrain_steps", "must be at least 1"));
+    }
+    check_rate("scale.lr", s.lr)?;
+    check_rate("scale.finetune_lr", s.finetune_lr)?;
+    if let Some(min) = s.finetune_lr_min {
+        check_rate("scale.finetune_lr_min", min)?;
+        if min > s.finetune_lr {
+            return Err(invalid(
+                "scale.finetune_lr_min",
+                format!("{min} is above finetune_lr = {}", s.finetune_lr),
+            ));
+        }
+    }
+    Ok(())
 }
 
 #[cfg(test)]
@@ -663,12 +992,35 @@ demos = [2, 5]
         let e = Experiment::parse(ALL).unwrap();
         assert_eq!(e.seeds, [1]);
         let p = e.paper().unwrap();
-        assert!(p.transfer_matrix);
+        assert_eq!(p.transfer_matrix.as_ref().unwrap().competence_floor, 0.8);
         let a = p.affinity.as_ref().unwrap();
-        assert_eq!((a.trajectories, a.steps), (2, 5), "the paper's k and n");
+        assert!(
+            matches!(
+                a.methods[..],
+                [AffinityMethod {
+                    kind: AffinityKind::Lookahead {
+                        data: LookaheadData::Sampled { trajectories: 2 },
+                        steps: 5,
+                        ..
+                    },
+                    ..
+                }]
+            ),
+            "the paper's k and n: {:?}",
+            a.methods
+        );
         assert!(a.few_shot_target, "Algorithm 1 by default");
+        assert_eq!(a.checkpoints, [1.0]);
         let ata = p.ata.as_ref().unwrap();
         assert_eq!((ata.k, ata.score), (1, Score::SignSafe));
+        assert_eq!(ata.method, "lookahead");
+        // LIBERO's fine-tune rate and at least ten selection rollouts.
+        assert_eq!(
+            (p.scale.finetune_lr, p.scale.finetune_lr_min()),
+            (1e-4, 1e-5)
+        );
+        assert_eq!(p.scale.epoch_eval_trials, 0, "as the file says");
+        assert_eq!(p.scale.pretrain_budget(), Budget::Epochs(1));
         assert_eq!(p.lfs.as_ref().unwrap().epochs, 1, "scale.pretrain_epochs");
         assert_eq!(p.complement.as_ref().unwrap().target_demos, 5);
         assert_eq!(p.dataset_demos(), 5);

@@ -55,19 +55,27 @@ pub struct LocalWorkers {
 }
 
 impl LocalWorkers {
+    /// Starts the workers of segment `segment` of the run: `local-I` for a
+    /// new run, `local-sN-I` for the coordinator of segment N after a
+    /// resume, so they never share an id (or a cache) with the workers of
+    /// a crashed coordinator that may still be running and reconnect.
     pub fn spawn(
         params: &WorkerParams,
         endpoint: &str,
         run: &RunId,
         run_dir: &Path,
+        segment: u32,
     ) -> anyhow::Result<Self> {
         let mut children = Vec::new();
         let logs = run_dir.join("workers");
         std::fs::create_dir_all(&logs)
             .with_context(|| format!("while creating {}", logs.display()))?;
         for i in 0..params.count {
-            let id = WorkerId::new(format!("local-{i}"))
-                .unwrap_or_else(|| unreachable!("a valid literal id"));
+            let name = match segment {
+                0 => format!("local-{i}"),
+                n => format!("local-s{n}-{i}"),
+            };
+            let id = WorkerId::new(name).unwrap_or_else(|| unreachable!("a valid literal id"));
             let log_path = logs.join(format!("{id}.log"));
             let log = std::fs::File::create(&log_path)
                 .with_context(|| format!("while creating {}", log_path.display()))?;

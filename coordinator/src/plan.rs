@@ -16,7 +16,7 @@ use std::collections::{BTreeMap, BTreeSet};
 
 use ata_common::ids::{JobId, TaskId};
 use ata_common::protocol::jobs::{
-    AffinityEntry, AffinitySpec, DemosSpec, EpochEvalSpec, EvaluateSpec, LookaheadData, SleepSpec,
+    AffinityEntry, AffinitySpec, Budget, DemosSpec, EpochEvalSpec, EvaluateSpec, SleepSpec,
     TrainData, TrainSpec,
 };
 use ata_common::protocol::{ArtifactRef, JobOutput, JobSpec};
@@ -52,7 +52,7 @@ pub fn follow_up(experiment: &Experiment, outputs: &BTreeMap<JobId, JobOutput>) 
     };
     let mut jobs = Jobs::default();
     for rep in Replicate::all(experiment) {
-        let Some(ranked) = rep.ranked_sources(paper, ata.score, outputs) else {
+        let Some(ranked) = rep.ranked_sources(paper, &ata.method, ata.score, outputs) else {
             continue;
         };
         for (target, sources) in paper.scale.tasks.iter().zip(&ranked) {
@@ -129,6 +129,19 @@ impl Replicate {
         self.id(&["eval", &set_label(paper, sources), target])
     }
 
+    /// [`Self::few_shot_eval`] of the arm pre-trained for `pretrain_epochs`
+    /// whatever its data size (the paper's equal-epoch Multi).
+    pub fn equal_epochs_eval(&self, paper: &Paper, sources: &[String], target: &str) -> JobId {
+        let label = format!("{EQUAL_EPOCHS}{}", set_label(paper, sources));
+        self.id(&["eval", &label, target])
+    }
+
+    /// A source's own-task success before any fine-tuning: the competence
+    /// gate of the transfer matrix.
+    pub fn competence_eval(&self, source: &str) -> JobId {
+        self.id(&["eval", &format!("pre-{source}"), source])
+    }
+
     /// The final evaluation of the complement arm (full target data).
     pub fn complement_eval(&self, paper: &Paper, target: &str) -> JobId {
         let label = format!("full-{}", set_label(paper, &others(paper, target)));
@@ -147,10 +160,12 @@ impl Replicate {
         }
     }
 
-    /// `matrix[source][target]`, in task order; `None` where not measured.
+    /// `matrix[source][target]` of one affinity method, in task order;
+    /// `None` where not measured.
     pub fn affinity_matrix(
         &self,
         paper: &Paper,
+        method: &str,
         outputs: &BTreeMap<JobId, JobOutput>,
     ) -> Vec<Vec<Option<AffinityEntry>>> {
         let tasks = &paper.scale.tasks;
@@ -161,9 +176,10 @@ impl Replicate {
                     .iter()
                     .map(
                         |target| match outputs.get(&self.affinity_job(paper, source, target)) {
-                            Some(JobOutput::Affinity { row, .. }) => {
-                                row.iter().find(|e| e.target.as_str() == target).cloned()
-                            }
+                            Some(JobOutput::Affinity { row, .. }) => row
+                                .iter()
+                                .find(|e| e.target.as_str() == target && e.method == method)
+                                .cloned(),
                             _ => None,
                         },
                     )
@@ -172,33 +188,31 @@ impl Replicate {
             .collect()
     }
 
-    /// For every target (task order), the other tasks by `score`, most
-    /// similar first (ties by task order); `None` until every off-diagonal
-    /// entry is measured.
+    /// For every target (task order), the other tasks by `method`'s
+    /// `score`, most similar first (ties by task order); `None` until every
+    /// off-diagonal entry is measured.
     pub fn ranked_sources(
         &self,
         paper: &Paper,
+        method: &str,
         score: Score,
         outputs: &BTreeMap<JobId, JobOutput>,
     ) -> Option<Vec<Vec<String>>> {
         paper.affinity.as_ref()?;
-        let matrix = self.affinity_matrix(paper, outputs);
+        let matrix = self.affinity_matrix(paper, method, outputs);
         let tasks = &paper.scale.tasks;
         let mut ranked = Vec::new();
-        for (j, _) in tasks.iter().enumerate() {
-            let mut scored = Vec::new();
-            for (i, source) in tasks.iter().enumerate() {
-                if i != j {
-                    let value = score.of(matrix[i][j].as_ref()?);
-                    scored.push((value, i, source.clone()));
-                }
-            }
-            // Highest first; NaN (a zero loss before) last.
-            scored.sort_by(|a, b| {
-                let key = |v: f64| if v.is_nan() { f64::NEG_INFINITY } else { v };
-                key(b.0).total_cmp(&key(a.0)).then(a.1.cmp(&b.1))
-            });
-            ranked.push(scored.into_iter().map(|(_, _, s)| s).collect());
+        for j in 0..tasks.len() {
+            let column: Option<Vec<(usize, f64)>> = (0..tasks.len())
+                .filter(|&i| i != j)
+                .map(|i| matrix[i][j].as_ref().map(|e| (i, score.of(e))))
+                .collect();
+            ranked.push(
+                rank_desc(&column?)
+                    .into_iter()
+                    .map(|i| tasks[i].clone())
+                    .collect(),
+            );
         }
         Some(ranked)
     }
@@ -218,7 +232,6 @@ impl Replicate {
         Training {
             model: s.model,
             batch_size: s.batch_size,
-            lr: s.lr,
             needs: Needs {
                 backend: s.backend,
                 slots: 1,
@@ -236,6 +249,7 @@ impl Replicate {
                 trials: paper.scale.eval_trials,
                 // By the task alone, so every arm meets the same episodes.
                 seed: derive_seed(self.seed, &["eval", task]),
+                sampling: paper.scale.sampling,
                 record: paper.scale.record_rollouts,
             }),
             deps: vec![checkpoint.clone()],
@@ -261,7 +275,12 @@ impl Replicate {
         if paper.affinity.is_some() {
             self.affinity(paper, jobs);
         }
-        if paper.transfer_matrix {
+        if paper.transfer_matrix.is_some() {
+            for source in &s.tasks {
+                let pre = self.pretrain(paper, std::slice::from_ref(source));
+                self.pretraining(paper, std::slice::from_ref(source), jobs);
+                jobs.push(self.evaluate(paper, self.competence_eval(source), &pre, source));
+            }
             for target in &s.tasks {
                 for source in &s.tasks {
                     self.few_shot_arm(paper, std::slice::from_ref(source), target, jobs);
@@ -272,6 +291,9 @@ impl Replicate {
             for target in &s.tasks {
                 self.lfs_arm(paper, s.target_demos, target, jobs);
                 self.few_shot_arm(paper, &others(paper, target), target, jobs);
+                if ata.multi_equal_epochs {
+                    self.equal_epochs_arm(paper, &others(paper, target), target, jobs);
+                }
                 let random = self.random_sources(paper, ata.random, target);
                 self.few_shot_arm(paper, &random, target, jobs);
             }
@@ -291,54 +313,101 @@ impl Replicate {
         }
     }
 
-    /// Pre-train on `sources`, fine-tune on `target`'s few demos, evaluate.
-    fn few_shot_arm(&self, paper: &Paper, sources: &[String], target: &str, jobs: &mut Jobs) {
+    /// The pre-training on `sources` (in task order), at the step or epoch
+    /// budget of `[scale]`.
+    fn pretraining(&self, paper: &Paper, sources: &[String], jobs: &mut Jobs) -> JobId {
         let s = &paper.scale;
-        // One set, one job: its data in task order, whoever chose it.
         let sources = &in_order(paper, sources);
-        let training = self.training(paper);
-        let label = set_label(paper, sources);
         let pre = self.pretrain(paper, sources);
         let data: Vec<(JobId, u32)> = sources
             .iter()
             .map(|t| (self.demos(t), s.source_demos))
             .collect();
-        jobs.push(training.job(&pre, None, &data, s.pretrain_epochs, None));
-        let finetune = self.id(&["finetune", &label, target]);
-        jobs.push(training.job(
-            &finetune,
-            Some(&pre),
-            &[(self.demos(target), s.target_demos)],
-            s.finetune_epochs,
-            Some((target, s.epoch_eval_trials)),
+        jobs.push(self.training(paper).job(
+            &pre,
+            None,
+            &data,
+            Schedule::pretraining(paper, s.pretrain_budget()),
+            None,
+            &[],
         ));
-        jobs.push(self.evaluate(
-            paper,
-            self.few_shot_eval(paper, sources, target),
-            &finetune,
-            target,
-        ));
+        pre
     }
 
-    /// Pre-train on every other task, fine-tune on `demos` of the target.
-    fn complement_arm(&self, paper: &Paper, demos: u32, target: &str, jobs: &mut Jobs) {
+    /// Fine-tune `pre` on `target`'s few demos (`label` names the arm),
+    /// keeping the best candidate, and evaluate.
+    fn fine_tune(
+        &self,
+        paper: &Paper,
+        (label, pre): (&str, &JobId),
+        target: &str,
+        eval: JobId,
+        jobs: &mut Jobs,
+    ) {
         let s = &paper.scale;
-        let training = self.training(paper);
-        let sources = others(paper, target);
-        let pre = self.pretrain(paper, &sources);
+        let finetune = self.id(&["finetune", label, target]);
+        jobs.push(self.training(paper).job(
+            &finetune,
+            Some(pre),
+            &[(self.demos(target), s.target_demos)],
+            Schedule::finetuning(paper),
+            Some(Select::of(paper, target)),
+            &[],
+        ));
+        jobs.push(self.evaluate(paper, eval, &finetune, target));
+    }
+
+    /// Pre-train on `sources`, fine-tune on `target`'s few demos, evaluate.
+    fn few_shot_arm(&self, paper: &Paper, sources: &[String], target: &str, jobs: &mut Jobs) {
+        // One set, one job: its data in task order, whoever chose it.
+        let sources = &in_order(paper, sources);
+        let pre = self.pretraining(paper, sources, jobs);
+        let eval = self.few_shot_eval(paper, sources, target);
+        self.fine_tune(
+            paper,
+            (&set_label(paper, sources), &pre),
+            target,
+            eval,
+            jobs,
+        );
+    }
+
+    /// [`Self::few_shot_arm`] pre-trained for `pretrain_epochs` whatever
+    /// the data size: more steps for more sources (the paper's Multi).
+    fn equal_epochs_arm(&self, paper: &Paper, sources: &[String], target: &str, jobs: &mut Jobs) {
+        let s = &paper.scale;
+        let sources = &in_order(paper, sources);
+        let label = format!("{EQUAL_EPOCHS}{}", set_label(paper, sources));
+        let pre = self.id(&["pretrain", &label]);
         let data: Vec<(JobId, u32)> = sources
             .iter()
             .map(|t| (self.demos(t), s.source_demos))
             .collect();
-        jobs.push(training.job(&pre, None, &data, s.pretrain_epochs, None));
+        jobs.push(self.training(paper).job(
+            &pre,
+            None,
+            &data,
+            Schedule::pretraining(paper, Budget::Epochs(s.pretrain_epochs)),
+            None,
+            &[],
+        ));
+        let eval = self.equal_epochs_eval(paper, sources, target);
+        self.fine_tune(paper, (&label, &pre), target, eval, jobs);
+    }
+
+    /// Pre-train on every other task, fine-tune on `demos` of the target.
+    fn complement_arm(&self, paper: &Paper, demos: u32, target: &str, jobs: &mut Jobs) {
+        let sources = others(paper, target);
+        let pre = self.pretraining(paper, &sources, jobs);
         let label = format!("full-{}", set_label(paper, &sources));
         let finetune = self.id(&["finetune", &label, target]);
-        jobs.push(training.job(
+        jobs.push(self.training(paper).job(
             &finetune,
             Some(&pre),
             &[(self.demos(target), demos)],
-            s.finetune_epochs,
-            Some((target, s.epoch_eval_trials)),
+            Schedule::finetuning(paper),
+            Some(Select::of(paper, target)),
+            &[],
         ));
         jobs.push(self.evaluate(
             paper,
@@ -352,7 +421,7 @@ impl Replicate {
     /// selection from `[lfs_demos]`, else the pre-training's epochs and the
     /// last epoch, so every part that asks for LFS-N gets the same job.
     fn lfs_arm(&self, paper: &Paper, demos: u32, target: &str, jobs: &mut Jobs) {
-        let (epochs, select) = match &paper.lfs {
+        let (epochs, trials) = match &paper.lfs {
             Some(l) => (l.epochs, l.epoch_eval_trials),
             None => (paper.scale.pretrain_epochs, 0),
         };
@@ -361,8 +430,12 @@ impl Replicate {
             &train,
             None,
             &[(self.demos(target), demos)],
-            epochs,
-            Some((target, select)),
+            Schedule::pretraining(paper, Budget::Epochs(epochs)),
+            Some(Select {
+                trials,
+                ..Select::of(paper, target)
+            }),
+            &[],
         ));
         jobs.push(self.evaluate(paper, self.lfs_eval(demos, target), &train, target));
     }
@@ -374,6 +447,21 @@ impl Replicate {
         };
         let s = &paper.scale;
         let training = self.training(paper);
+        let snapshots = a.snapshots();
+        // Theta at each checkpoint: its snapshots, then theta itself.
+        let checkpoints = |theta: &JobId| -> Vec<ArtifactRef> {
+            let mut at = Vec::new();
+            for f in &a.checkpoints {
+                at.push(match snapshots.iter().position(|x| x == f) {
+                    Some(index) => ArtifactRef::Snapshot {
+                        job: theta.clone(),
+                        index: index as u32,
+                    },
+                    None => ArtifactRef::Output(theta.clone()),
+                });
+            }
+            at
+        };
         let lookahead = |id: JobId, theta: &JobId, source: &str, targets: &[&String]| {
             let mut deps = vec![theta.clone(), self.demos(source)];
             for t in targets {
@@ -384,7 +472,7 @@ impl Replicate {
             }
             PlannedJob {
                 spec: JobSpec::Affinity(AffinitySpec {
-                    checkpoint: ArtifactRef::Output(theta.clone()),
+                    checkpoints: checkpoints(theta),
                     source: TrainData {
                         dataset: ArtifactRef::Output(self.demos(source)),
                         demos: s.source_demos,
@@ -396,16 +484,7 @@ impl Replicate {
                             demos: s.target_demos,
                         })
                         .collect(),
-                    data: if a.trajectories == 0 {
-                        LookaheadData::Full
-                    } else {
-                        LookaheadData::Sampled {
-                            trajectories: a.trajectories,
-                        }
-                    },
-                    steps: a.steps,
-                    step_size: a.step_size,
-                    optimizer: a.optimizer,
+                    methods: a.methods.clone(),
                     batch_size: s.batch_size,
                     seed: derive_seed(self.seed, &id.as_str().split('.').collect::<Vec<_>>()),
                 }),
@@ -413,6 +492,16 @@ impl Replicate {
                 deps,
                 needs: training.needs,
             }
+        };
+        let theta_job = |theta: &JobId, data: &[(JobId, u32)]| {
+            training.job(
+                theta,
+                None,
+                data,
+                Schedule::pretraining(paper, s.pretrain_budget()),
+                None,
+                &snapshots,
+            )
         };
         if a.few_shot_target {
             for target in &s.tasks {
@@ -429,7 +518,7 @@ impl Replicate {
                         (self.demos(t), n)
                     })
                     .collect();
-                jobs.push(training.job(&theta, None, &data, s.pretrain_epochs, None));
+                jobs.push(theta_job(&theta, &data));
                 for source in &s.tasks {
                     jobs.push(lookahead(
                         self.affinity_job(paper, source, target),
@@ -446,7 +535,9 @@ impl Replicate {
                 .iter()
                 .map(|t| (self.demos(t), s.source_demos))
                 .collect();
-            jobs.push(training.job(&theta, None, &data, s.pretrain_epochs, None));
+            // Shared with a Multi of every task when there is one: the same
+            // job, so its snapshots must be asked for by both or neither.
+            jobs.push(theta_job(&theta, &data));
             let targets: Vec<&String> = s.tasks.iter().collect();
             for source in &s.tasks {
                 jobs.push(lookahead(
@@ -458,6 +549,18 @@ impl Replicate {
             }
         }
     }
+}
+
+/// Label prefix of the arms pre-trained at equal epochs rather than steps.
+pub const EQUAL_EPOCHS: &str = "ep-";
+
+/// Indices in `scored` (index, value), highest value first, NaN last, ties
+/// by index: how every ranking of sources is ordered (planner and report).
+pub fn rank_desc(scored: &[(usize, f64)]) -> Vec<usize> {
+    let mut sorted = scored.to_vec();
+    let key = |v: f64| if v.is_nan() { f64::NEG_INFINITY } else { v };
+    sorted.sort_by(|a, b| key(b.1).total_cmp(&key(a.1)).then(a.0.cmp(&b.0)));
+    sorted.into_iter().map(|(i, _)| i).collect()
 }
 
 /// Every task but `target`, in task order.
@@ -492,24 +595,76 @@ pub fn set_label(paper: &Paper, sources: &[String]) -> String {
 struct Training {
     model: ata_common::protocol::jobs::ModelSize,
     batch_size: u32,
-    lr: f64,
     needs: Needs,
     seed: u64,
 }
 
+/// How long and at what learning rates a training job trains.
+#[derive(Debug, Clone, Copy)]
+struct Schedule {
+    budget: Budget,
+    lr: f64,
+    lr_min: f64,
+}
+
+impl Schedule {
+    /// From scratch: `scale.lr`, cosine to a tenth.
+    fn pretraining(paper: &Paper, budget: Budget) -> Self {
+        Self {
+            budget,
+            lr: paper.scale.lr,
+            lr_min: paper.scale.lr / 10.0,
+        }
+    }
+
+    /// From a checkpoint: `finetune_epochs` at the fine-tune's own rates.
+    fn finetuning(paper: &Paper) -> Self {
+        let s = &paper.scale;
+        Self {
+            budget: Budget::Epochs(s.finetune_epochs),
+            lr: s.finetune_lr,
+            lr_min: s.finetune_lr_min(),
+        }
+    }
+}
+
+/// Selection of a training job's best candidate by rollouts on `task`.
+#[derive(Debug, Clone, Copy)]
+struct Select<'a> {
+    task: &'a str,
+    trials: u32,
+    points: u32,
+    sampling: ata_common::protocol::jobs::Sampling,
+}
+
+impl<'a> Select<'a> {
+    /// `[scale]`'s selection on `task`.
+    fn of(paper: &Paper, task: &'a str) -> Self {
+        let s = &paper.scale;
+        Self {
+            task,
+            trials: s.epoch_eval_trials,
+            points: s.selection_points,
+            sampling: s.sampling,
+        }
+    }
+}
+
 impl Training {
     /// Training job `id` on `data` (dataset job, demos used) from `init`'s
-    /// checkpoint or from scratch; with `select = (task, trials)` and
-    /// trials > 0, rollouts after every epoch keep the best one. Its seed
-    /// derives from the id's parts; the selection rollouts' from `select`
-    /// and the id, so they are never the final ones.
+    /// checkpoint or from scratch; with `select` of at least one trial,
+    /// rollouts at evenly spaced epochs (and of `init` unchanged) keep the
+    /// best candidate; `snapshots` are fractions of the budget to keep
+    /// checkpoints at. Its seed derives from the id's parts; the selection
+    /// rollouts' from the id too, so they are never the final ones.
     fn job(
         &self,
         id: &JobId,
         init: Option<&JobId>,
         data: &[(JobId, u32)],
-        epochs: u32,
-        select: Option<(&str, u32)>,
+        schedule: Schedule,
+        select: Option<Select<'_>>,
+        snapshots: &[f64],
     ) -> PlannedJob {
         let parts: Vec<&str> = id.as_str().split('.').collect();
         let mut select_labels = vec!["select"];
@@ -526,17 +681,19 @@ impl Training {
                     })
                     .collect(),
                 model: self.model,
-                epochs,
+                budget: schedule.budget,
                 batch_size: self.batch_size,
-                lr: self.lr,
+                lr: schedule.lr,
+                lr_min: schedule.lr_min,
                 seed: derive_seed(self.seed, &parts),
-                epoch_eval: select
-                    .filter(|(_, trials)| *trials > 0)
-                    .map(|(task, trials)| EpochEvalSpec {
-                        task: TaskId::new(task),
-                        trials,
-                        seed: derive_seed(self.seed, &select_labels),
-                    }),
+                epoch_eval: select.filter(|s| s.trials > 0).map(|s| EpochEvalSpec {
+                    task: TaskId::new(s.task),
+                    trials: s.trials,
+                    seed: derive_seed(self.seed, &select_labels),
+                    points: s.points,
+                    sampling: s.sampling,
+                }),
+                snapshots: snapshots.to_vec(),
             }),
             deps: init
                 .into_iter()

@@ -239,7 +239,9 @@ pub async fn run(params: RunParams) -> anyhow::Result<RunSummary> {
                 .find(|e| e.starts_with("tcp/127.0.0.1"))
                 .or_else(|| endpoints.first())
                 .context("the coordinator listens nowhere: give --listen")?;
-            Some(LocalWorkers::spawn(params, endpoint, &run, &run_dir)?)
+            Some(LocalWorkers::spawn(
+                params, endpoint, &run, &run_dir, segment,
+            )?)
         }
         None => {
             eprintln!(
@@ -283,9 +285,9 @@ pub async fn run(params: RunParams) -> anyhow::Result<RunSummary> {
             Ok(query) = status_q.recv_async() => c.on_status(query).await,
             Ok(sample) = tokens.recv_async() => {
                 if sample.kind() == SampleKind::Delete
-                    && let Some(worker) = keys::parse_worker_token(&run, sample.key_expr().as_str())
+                    && let Some((worker, incarnation)) = keys::parse_worker_token(&run, sample.key_expr().as_str())
                 {
-                    c.scheduler.worker_lost(c.now(), &worker);
+                    c.scheduler.worker_lost(c.now(), (&worker, incarnation));
                     c.record_effects()?;
                 }
             }
@@ -571,8 +573,13 @@ impl Coordinator {
         };
         // The report of a lease this coordinator never gave (it restarted)
         // counts when the job waits for exactly that attempt.
-        self.scheduler
-            .adopt(self.now(), &report.worker, &report.job, report.attempt);
+        self.scheduler.adopt(
+            self.now(),
+            &report.worker,
+            report.incarnation,
+            &report.job,
+            report.attempt,
+        );
         let ack = match self.scheduler.classify_report(&report.job, report.attempt) {
             ReportDecision::Record => self.record_report(report)?,
             // A late or repeated report counts for nothing, but keep its
@@ -599,8 +606,10 @@ impl Coordinator {
 
     fn record_report(&mut self, report: Report) -> anyhow::Result<ReportAck> {
         if let Outcome::Finished(output) = &report.outcome
-            && let Some(hash) = output.artifact()
-            && !self.store.contains(hash)
+            && let Some(hash) = output
+                .artifacts()
+                .into_iter()
+                .find(|h| !self.store.contains(h))
         {
             return Ok(ReportAck::Rejected {
                 reason: format!("artifact {} was never uploaded", hash.short()),
@@ -734,10 +743,10 @@ impl Coordinator {
             return Ok(());
         };
         self.scheduler
-            .progress(self.now(), &p.worker, &p.job, p.attempt);
+            .progress(self.now(), (&p.worker, p.incarnation), &p.job, p.attempt);
         self.record_effects()?;
         if let Some(point) = p.curve
-            && matches!(self.scheduler.state(&p.job), Some(JobState::Leased(l)) if l.attempt == p.attempt && l.worker == p.worker)
+            && matches!(self.scheduler.state(&p.job), Some(JobState::Leased(l)) if l.attempt == p.attempt && l.worker == p.worker && l.incarnation == p.incarnation)
         {
             self.log.curve(&CurveRecord {
                 job: p.job,

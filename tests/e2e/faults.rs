@@ -446,3 +446,194 @@ fn a_corrupted_cached_artifact_is_removed_refetched_and_the_run_completes() {
         "the cache holds the good bytes again"
     );
 }
+
+/// A 6 x 6 graph of sleeping jobs: long enough to crash a coordinator in
+/// the middle, short enough for a test.
+const SIX_BY_SIX: &str = r#"
+name = "six"
+seed = 0
+[synthetic]
+sources = 6
+targets = 6
+pretrain_ms = 400
+finetune_ms = 150
+artifact_bytes = 2000
+"#;
+
+/// Processes a test did not start itself (a coordinator's local workers),
+/// killed when the test ends, however it ends.
+struct Orphans(Vec<u32>);
+
+impl Orphans {
+    fn alive(&self) -> usize {
+        self.0
+            .iter()
+            .filter(|pid| Path::new(&format!("/proc/{pid}")).exists())
+            .count()
+    }
+}
+
+impl Drop for Orphans {
+    fn drop(&mut self) {
+        for pid in &self.0 {
+            let _ = std::process::Command::new("kill")
+                .args(["-KILL", &pid.to_string()])
+                .status();
+        }
+    }
+}
+
+/// The pids of the local workers a coordinator says it started.
+fn local_worker_pids(coordinator_log: &str) -> Vec<u32> {
+    coordinator_log
+        .lines()
+        .filter(|l| l.contains("started local worker"))
+        .filter_map(|l| {
+            let rest = &l[l.find("pid=")? + 4..];
+            rest.split(|c: char| !c.is_ascii_digit())
+                .next()?
+                .parse()
+                .ok()
+        })
+        .collect()
+}
+
+/// The README's crash recovery: `ata run --local 2`, the coordinator
+/// `kill -9`ed, `ata resume --local 2` while the crashed coordinator's two
+/// workers are still alive and reconnect. Before incarnations, the new
+/// local workers took the same ids and jobs failed for good.
+#[test]
+fn a_resume_with_local_workers_beside_the_crashed_ones_runs_every_job_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let exp = write_experiment(dir.path(), SIX_BY_SIX);
+    let mut first = Proc::spawn(
+        ata()
+            .arg("run")
+            .arg(&exp)
+            .args([
+                "--local",
+                "2",
+                "--worker-threads",
+                "1",
+                "--run-id",
+                "r",
+                "--out",
+            ])
+            .arg(dir.path().join("runs")),
+        dir.path().join("first.log"),
+    );
+    let log0 = dir.path().join("runs/r/log-000.mcap");
+    let start = Instant::now();
+    while segment(&log0).0.len() < 10 {
+        assert!(start.elapsed() < LIMIT, "{}", first.output());
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    first.signal("KILL");
+    first.wait(LIMIT);
+    let old = Orphans(local_worker_pids(&first.output()));
+    assert_eq!(old.0.len(), 2, "{}", first.output());
+    assert_eq!(old.alive(), 2, "the crashed coordinator's workers live on");
+    let kept = segment(&log0).0.len();
+
+    let mut second = Proc::spawn(
+        ata().args(["resume"]).arg(dir.path().join("runs/r")).args([
+            "--local",
+            "2",
+            "--worker-threads",
+            "1",
+        ]),
+        dir.path().join("resume.log"),
+    );
+    assert!(second.wait(LIMIT * 2).success(), "{}", second.output());
+    let out = second.output();
+    assert!(out.contains("42/42 jobs done, 0 failed"), "{out}");
+    // The old workers were told the run is over, as the new ones were.
+    let start = Instant::now();
+    while old.alive() > 0 {
+        assert!(start.elapsed() < LIMIT, "old local workers still running");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let (results, events, cut) = segment(&dir.path().join("runs/r/log-001.mcap"));
+    assert_eq!(cut, None);
+    let failed: Vec<_> = events
+        .iter()
+        .filter(|e| e.event == JobEventKind::Failed)
+        .collect();
+    assert!(failed.is_empty(), "{failed:?}");
+    let mut count: BTreeMap<String, usize> = BTreeMap::new();
+    for r in segment(&log0).0.iter().chain(&results) {
+        *count.entry(r.job.to_string()).or_default() += 1;
+    }
+    assert_eq!(count.len(), 42, "{count:?}");
+    assert!(count.values().all(|&n| n == 1), "{count:?}");
+    // Both generations of workers took part under their own ids.
+    let log1 = read_log(&dir.path().join("runs/r/log-001.mcap"));
+    let joined: BTreeSet<&str> = log1.workers.iter().map(|w| w.worker.as_str()).collect();
+    for id in ["local-0", "local-1", "local-s1-0", "local-s1-1"] {
+        assert!(joined.contains(id), "{id} not in {joined:?}");
+    }
+    eprintln!(
+        "resume beside live workers: {kept} results before the crash, {} after, 0 failed, every job once",
+        results.len()
+    );
+}
+
+/// Two processes started with the same `--id`: the second is refused with
+/// a message naming both, the first runs the whole graph, every job once.
+#[test]
+fn a_second_worker_with_the_same_id_is_refused_naming_both() {
+    let dir = tempfile::tempdir().unwrap();
+    let exp = write_experiment(dir.path(), SIX_BY_SIX);
+    let (mut coord, endpoint) = coordinator(dir.path(), &exp, "r");
+    let mut first = worker(dir.path(), &endpoint, "same", &["--run", "r"]);
+    first.wait_for_output("joined", LIMIT);
+    // Its first lease is out before the second says hello.
+    let log0 = dir.path().join("runs/r/log-000.mcap");
+    let start = Instant::now();
+    while segment(&log0).1.is_empty() {
+        assert!(start.elapsed() < LIMIT, "{}", coord.output());
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let mut second = Proc::spawn(
+        std::process::Command::new(crate::harness::binary("ata-worker"))
+            .args([
+                "--threads",
+                "1",
+                "--connect",
+                &endpoint,
+                "--run",
+                "r",
+                "--id",
+                "same",
+                "--cache",
+            ])
+            .arg(dir.path().join("cache-second")),
+        dir.path().join("second.log"),
+    );
+    let status = second.wait(LIMIT);
+    assert!(!status.success(), "the duplicate exits with an error");
+    let said = second.output();
+    assert!(
+        said.contains("worker id same is taken by a live process")
+            && said.contains(&format!("pid {}", first.pid()))
+            && said.contains(&format!("pid {}", second.pid())),
+        "{said}"
+    );
+    assert!(coord.wait(LIMIT).success(), "{}", coord.output());
+    assert!(first.wait(LIMIT).success(), "{}", first.output());
+    let log = read_log(&log0);
+    exactly_once(&log);
+    assert!(
+        log.events.iter().all(|e| e.event != JobEventKind::Requeued),
+        "nothing was re-queued"
+    );
+    assert!(
+        log.workers
+            .iter()
+            .any(|w| w.event == ata_common::runlog::WorkerEventKind::Refused
+                && w.reason
+                    .as_deref()
+                    .is_some_and(|r| r.contains("needs its own --id"))),
+        "the refusal is in the run log"
+    );
+}

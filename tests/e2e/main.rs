@@ -12,3 +12,4 @@ mod orchestrator;
 mod pipeline;
 mod policy_cli;
 mod runs;
+mod stats;

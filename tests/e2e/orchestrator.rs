@@ -265,7 +265,42 @@ fn an_affinity_experiment_gives_a_row_per_source_and_the_same_rows_twice() {
     let dir = tempfile::tempdir().unwrap();
     let exp = write_experiment(
         dir.path(),
-        "name = \"aff\"\nseed = 2\n[scale]\ntasks = [\"milk\", \"butter\"]\nsource_demos = 3\ntarget_demos = 2\npretrain_epochs = 1\nfinetune_epochs = 1\nepoch_eval_trials = 0\neval_trials = 1\nrecord_rollouts = 0\n[affinity_matrix]\ntrajectories = 2\nsteps = 2\nstep_size = 0.001\nfew_shot_target = false\n",
+        r#"
+name = "aff"
+seed = 2
+[scale]
+tasks = ["milk", "butter"]
+source_demos = 3
+target_demos = 2
+pretrain_epochs = 2
+finetune_epochs = 1
+epoch_eval_trials = 0
+eval_trials = 1
+record_rollouts = 0
+[affinity_matrix]
+few_shot_target = false
+# theta's snapshot half-way and theta itself: every score a mean of two.
+checkpoints = [0.5, 1.0]
+[[affinity_matrix.methods]]
+name = "lookahead"
+kind = "lookahead"
+trajectories = 2
+steps = 2
+step_size = 0.001
+[[affinity_matrix.methods]]
+name = "tag"
+kind = "tag"
+trajectories = 0
+step_size = 0.0001
+params = "trunk_weights"
+[[affinity_matrix.methods]]
+name = "cosine"
+kind = "cosine"
+trajectories = 0
+params = "trunk_weights"
+loss = "floored_nll"
+min_std = 0.05
+"#,
     );
     let mut rows = Vec::new();
     for run_id in ["a", "b"] {
@@ -277,15 +312,37 @@ fn an_affinity_experiment_gives_a_row_per_source_and_the_same_rows_twice() {
                 panic!("{output:?}")
             };
             assert_eq!(s.as_str(), source);
-            let targets: Vec<&str> = row.iter().map(|e| e.target.as_str()).collect();
-            assert_eq!(targets, ["milk", "butter"]);
+            let cells: Vec<(&str, &str)> = row
+                .iter()
+                .map(|e| (e.method.as_str(), e.target.as_str()))
+                .collect();
+            assert_eq!(
+                cells,
+                [
+                    ("lookahead", "milk"),
+                    ("lookahead", "butter"),
+                    ("tag", "milk"),
+                    ("tag", "butter"),
+                    ("cosine", "milk"),
+                    ("cosine", "butter")
+                ]
+            );
             for e in row {
-                assert!(
-                    e.loss_before.is_finite() && e.loss_after.is_finite(),
-                    "{e:?}"
-                );
-                let sign_safe = (e.loss_before - e.loss_after) / e.loss_before.abs();
-                assert!((e.sign_safe - sign_safe).abs() < 1e-12);
+                assert!(e.loss_before.is_finite(), "{e:?}");
+                match e.method.as_str() {
+                    "cosine" => {
+                        assert_eq!(e.loss_after, None);
+                        assert!((-1.0..=1.0).contains(&e.sign_safe), "{e:?}");
+                    }
+                    method => {
+                        let after = e.loss_after.unwrap();
+                        assert!(after.is_finite(), "{e:?}");
+                        // Both checkpoints' scores are averaged, so the
+                        // mean losses do not give the score exactly.
+                        assert!(e.sign_safe.is_finite() && e.paper.is_finite(), "{e:?}");
+                        assert_eq!(e.linearity.is_some(), method == "tag", "{e:?}");
+                    }
+                }
             }
             by_source.insert(source, serde_json::to_string(row).unwrap());
         }

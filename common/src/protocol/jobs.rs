@@ -26,12 +26,17 @@ impl std::fmt::Display for Backend {
 }
 
 /// An artifact a job reads: the output of another job of the graph (the
-/// coordinator's plan) or, once that job is done, its content address (what
-/// a worker receives).
+/// coordinator's plan), one of a training job's snapshots, or, once that
+/// job is done, its content address (what a worker receives).
 #[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum ArtifactRef {
     Output(JobId),
+    /// Snapshot `index` of a training job ([`TrainSpec::snapshots`]).
+    Snapshot {
+        job: JobId,
+        index: u32,
+    },
     Hash(ArtifactHash),
 }
 
@@ -40,9 +45,64 @@ impl ArtifactRef {
     pub fn hash(&self) -> Option<&ArtifactHash> {
         match self {
             Self::Hash(h) => Some(h),
-            Self::Output(_) => None,
+            Self::Output(_) | Self::Snapshot { .. } => None,
         }
     }
+
+    /// The job whose output this is, until resolved.
+    pub fn producer(&self) -> Option<&JobId> {
+        match self {
+            Self::Output(job) | Self::Snapshot { job, .. } => Some(job),
+            Self::Hash(_) => None,
+        }
+    }
+
+    /// The content address, given the producer's output.
+    pub fn resolve(&self, output: &JobOutput) -> Option<ArtifactHash> {
+        match self {
+            Self::Hash(h) => Some(h.clone()),
+            Self::Output(_) => output.artifact().cloned(),
+            Self::Snapshot { index, .. } => match output {
+                JobOutput::Train { snapshots, .. } => snapshots.get(*index as usize).cloned(),
+                _ => None,
+            },
+        }
+    }
+}
+
+/// How a policy acts its action mixture in closed loop.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum Sampling {
+    /// Act the mean of the most likely mode: no randomness at all.
+    #[default]
+    Mode,
+    /// Pick a mode by its weight, act its mean (LIBERO's low-noise eval).
+    LowNoise,
+    /// Pick a mode, then sample its Gaussian.
+    Full,
+}
+
+impl Sampling {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Mode => "mode",
+            Self::LowNoise => "low_noise",
+            Self::Full => "full",
+        }
+    }
+}
+
+/// How long a training job trains.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Budget {
+    /// Passes over the data: more data, more optimiser steps.
+    Epochs(u32),
+    /// Optimiser steps, whatever the data size (passes over the data,
+    /// the last one cut short), so arms on different data compare at equal
+    /// steps.
+    Steps(u32),
 }
 
 /// Model sizes the worker knows (`ModelConfig::named` on the worker side).
@@ -90,13 +150,20 @@ pub struct TrainSpec {
     pub init: Option<ArtifactRef>,
     pub data: Vec<TrainData>,
     pub model: ModelSize,
-    pub epochs: u32,
+    pub budget: Budget,
     pub batch_size: u32,
-    /// Peak learning rate (cosine down to a tenth of it).
+    /// Peak learning rate; a cosine takes it to `lr_min` over the budget
+    /// (`lr_min = lr`: constant).
     pub lr: f64,
+    pub lr_min: f64,
     pub seed: u64,
-    /// Roll out after every epoch and keep the best epoch's weights.
+    /// Roll out at evenly spaced epochs (and, from a checkpoint, before the
+    /// first step) and keep the best candidate's weights.
     pub epoch_eval: Option<EpochEvalSpec>,
+    /// Extra checkpoints at these fractions of the budget (in (0, 1]), as
+    /// [`JobOutput::Train::snapshots`]: thetas an affinity averages over.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub snapshots: Vec<f64>,
 }
 
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
@@ -104,6 +171,10 @@ pub struct EpochEvalSpec {
     pub task: TaskId,
     pub trials: u32,
     pub seed: u64,
+    /// Candidates besides the unchanged checkpoint: the epochs nearest to
+    /// `points` evenly spaced fractions of training (0: every epoch).
+    pub points: u32,
+    pub sampling: Sampling,
 }
 
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
@@ -112,6 +183,7 @@ pub struct EvaluateSpec {
     pub task: TaskId,
     pub trials: u32,
     pub seed: u64,
+    pub sampling: Sampling,
     /// The first this-many rollouts come back as a [`RolloutRecording`]
     /// artifact, for the run log.
     #[serde(default)]
@@ -134,7 +206,7 @@ pub struct RecordedScene {
     pub scene: Vec<serde_json::Value>,
 }
 
-/// Which source data the look-ahead steps on.
+/// Which source data an affinity steps on (or takes the gradient of).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum LookaheadData {
@@ -152,32 +224,94 @@ pub enum LookaheadOptimizer {
     Adam,
 }
 
-/// From `checkpoint`, `steps` steps of size `step_size` on `source`, then
-/// every target's loss before and after.
+/// The parameters an affinity steps (or compares the gradients of).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ParamSubset {
+    /// Every parameter, the action head's included.
+    #[default]
+    All,
+    /// The weight matrices of the shared trunk (input projections and
+    /// transformer blocks): no action head, no biases, norms or embeddings,
+    /// as TAG's cosine baseline.
+    TrunkWeights,
+}
+
+/// The loss an affinity steps on and measures.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum AffinityLoss {
+    /// The training loss: the mixture's negative log-likelihood.
+    #[default]
+    Nll,
+    /// The NLL with every mode's standard deviation floored at `min_std`:
+    /// bounded below, and its curvature along the means bounded above.
+    FlooredNll { min_std: f64 },
+    /// The squared error of the most likely mode's mean.
+    ModeMse,
+}
+
+/// How one affinity method scores a (source, target) pair.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum AffinityKind {
+    /// The paper's look-ahead: `steps` optimiser steps of `step_size` on
+    /// batches of the source data, the target's loss before and after.
+    Lookahead {
+        data: LookaheadData,
+        steps: u32,
+        step_size: f64,
+        optimizer: LookaheadOptimizer,
+    },
+    /// TAG's form: one SGD step of `step_size` along the source data's
+    /// full gradient, the target's loss drop divided by the step; the drop
+    /// at half the step is measured too (the linearity check).
+    Tag { data: LookaheadData, step_size: f64 },
+    /// First order: the cosine of the source's and the target's gradients.
+    Cosine { data: LookaheadData },
+}
+
+/// A named affinity method: a column family of the results.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AffinityMethod {
+    pub name: String,
+    pub kind: AffinityKind,
+    pub params: ParamSubset,
+    pub loss: AffinityLoss,
+}
+
+/// From each of `checkpoints` (theta, or snapshots of its pre-training),
+/// every method on `source`, measured on every target; scores are means
+/// over the checkpoints.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct AffinitySpec {
-    pub checkpoint: ArtifactRef,
+    pub checkpoints: Vec<ArtifactRef>,
     pub source: TrainData,
     pub targets: Vec<TrainData>,
-    pub data: LookaheadData,
-    pub steps: u32,
-    pub step_size: f64,
-    pub optimizer: LookaheadOptimizer,
+    pub methods: Vec<AffinityMethod>,
     /// Windows per look-ahead step.
     pub batch_size: u32,
     pub seed: u64,
 }
 
-/// One cell of an affinity row.
+/// One cell of an affinity row, for one method: means over the checkpoints.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct AffinityEntry {
+    pub method: String,
     pub target: TaskId,
     pub loss_before: f64,
-    pub loss_after: f64,
-    /// The paper's `1 - L_after / L_before`.
+    /// After the step(s); none for the cosine, which takes no step.
+    pub loss_after: Option<f64>,
+    /// The paper's `1 - L_after / L_before` (TAG: divided by the step;
+    /// cosine: the cosine).
     pub paper: f64,
-    /// `(L_before - L_after) / |L_before|`.
+    /// `(L_before - L_after) / |L_before|` (TAG: divided by the step;
+    /// cosine: the cosine).
     pub sign_safe: f64,
+    /// TAG's linearity check, `dL(a) / (2 dL(a / 2))`: 1 in the linear
+    /// regime.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub linearity: Option<f64>,
 }
 
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
@@ -205,7 +339,9 @@ impl JobSpec {
                 .chain(t.data.iter().map(|d| &d.dataset))
                 .collect(),
             Self::Evaluate(e) => vec![&e.checkpoint],
-            Self::Affinity(a) => std::iter::once(&a.checkpoint)
+            Self::Affinity(a) => a
+                .checkpoints
+                .iter()
                 .chain(std::iter::once(&a.source.dataset))
                 .chain(a.targets.iter().map(|t| &t.dataset))
                 .collect(),
@@ -223,7 +359,9 @@ impl JobSpec {
                 .chain(t.data.iter_mut().map(|d| &mut d.dataset))
                 .collect(),
             Self::Evaluate(e) => vec![&mut e.checkpoint],
-            Self::Affinity(a) => std::iter::once(&mut a.checkpoint)
+            Self::Affinity(a) => a
+                .checkpoints
+                .iter_mut()
                 .chain(std::iter::once(&mut a.source.dataset))
                 .chain(a.targets.iter_mut().map(|t| &mut t.dataset))
                 .collect(),
@@ -247,7 +385,8 @@ impl JobSpec {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct CurvePoint {
     pub epoch: u32,
-    /// Mean training loss (GMM negative log-likelihood) of the epoch.
+    /// Mean training loss (GMM negative log-likelihood) of the epoch; for
+    /// epoch 0 (the initial checkpoint) its loss on the data before any step.
     pub loss: f64,
     /// Success rate of the epoch's evaluation, if the job evaluates.
     pub success: Option<f64>,
@@ -267,8 +406,12 @@ pub enum JobOutput {
     Train {
         checkpoint: ArtifactHash,
         curve: Vec<CurvePoint>,
-        /// The epoch whose weights were kept (1-based), with `epoch_eval`.
+        /// The epoch whose weights were kept, with `epoch_eval`: 1-based,
+        /// 0 for the unchanged initial checkpoint.
         best_epoch: Option<u32>,
+        /// The checkpoints of [`TrainSpec::snapshots`], in their order.
+        #[serde(default, skip_serializing_if = "Vec::is_empty")]
+        snapshots: Vec<ArtifactHash>,
     },
     Evaluate {
         successes: u32,
@@ -288,6 +431,16 @@ pub enum JobOutput {
 }
 
 impl JobOutput {
+    /// Every artifact the job made: all must be stored before its result
+    /// counts.
+    pub fn artifacts(&self) -> Vec<&ArtifactHash> {
+        let mut all: Vec<&ArtifactHash> = self.artifact().into_iter().collect();
+        if let Self::Train { snapshots, .. } = self {
+            all.extend(snapshots);
+        }
+        all
+    }
+
     /// The artifact other jobs can read, if the job made one.
     pub fn artifact(&self) -> Option<&ArtifactHash> {
         match self {

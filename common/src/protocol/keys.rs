@@ -4,7 +4,7 @@
 //! see each other's jobs, and a site's access-control list can allow
 //! workers exactly `ata/**`.
 
-use crate::ids::{ArtifactHash, JobId, RunId, WorkerId};
+use crate::ids::{ArtifactHash, Incarnation, JobId, RunId, WorkerId};
 
 /// Root of every ata key.
 pub const ROOT: &str = "ata";
@@ -52,21 +52,24 @@ pub fn all_progress(run: &RunId) -> String {
     format!("{ROOT}/{run}/progress/*")
 }
 
-/// Liveliness token of a worker, declared by the worker; the coordinator
-/// watches them to notice lost workers.
-pub fn worker_token(run: &RunId, worker: &WorkerId) -> String {
-    format!("{ROOT}/{run}/worker/{worker}")
+/// Liveliness token of one worker process, declared by the worker; the
+/// coordinator watches them to notice lost workers. The incarnation is in
+/// the key, so the token of one process never stands for another under
+/// the same id.
+pub fn worker_token(run: &RunId, worker: &WorkerId, incarnation: Incarnation) -> String {
+    format!("{ROOT}/{run}/worker/{worker}/{incarnation}")
 }
 
 /// Every worker token of a run (liveliness subscriber of the coordinator).
 pub fn all_worker_tokens(run: &RunId) -> String {
-    format!("{ROOT}/{run}/worker/*")
+    format!("{ROOT}/{run}/worker/*/*")
 }
 
-/// The worker of a worker token, if `key` is one of `run`'s.
-pub fn parse_worker_token(run: &RunId, key: &str) -> Option<WorkerId> {
+/// The worker process of a worker token, if `key` is one of `run`'s.
+pub fn parse_worker_token(run: &RunId, key: &str) -> Option<(WorkerId, Incarnation)> {
     let prefix = format!("{ROOT}/{run}/worker/");
-    WorkerId::new(key.strip_prefix(&prefix)?)
+    let (worker, incarnation) = key.strip_prefix(&prefix)?.split_once('/')?;
+    Some((WorkerId::new(worker)?, Incarnation::parse(incarnation)?))
 }
 
 /// Queryable of the coordinator's artifact store for uploads. Query
@@ -126,7 +129,7 @@ mod tests {
             report(&run()),
             progress(&run(), &job),
             all_progress(&run()),
-            worker_token(&run(), &worker),
+            worker_token(&run(), &worker, Incarnation(7)),
             all_worker_tokens(&run()),
             upload(&run()),
             fetch(&run(), &hash),
@@ -140,10 +143,14 @@ mod tests {
             assert!(key.starts_with("ata/"), "{key}");
         }
         assert_eq!(
-            parse_worker_token(&run(), &worker_token(&run(), &worker)),
-            Some(worker)
+            parse_worker_token(&run(), &worker_token(&run(), &worker, Incarnation(7))),
+            Some((worker, Incarnation(7)))
         );
-        assert_eq!(parse_worker_token(&run(), "ata/r2/worker/x"), None);
+        assert_eq!(
+            parse_worker_token(&run(), "ata/r2/worker/x/0000000000000007"),
+            None
+        );
+        assert_eq!(parse_worker_token(&run(), "ata/r1/worker/x"), None);
         assert_eq!(
             parse_coordinator_token(&coordinator_token(&run())),
             Some(run())

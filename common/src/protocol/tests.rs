@@ -1,11 +1,12 @@
 use super::*;
-use crate::ids::{ArtifactHash, Attempt, JobId, TaskId, WorkerId};
+use crate::ids::{ArtifactHash, Attempt, Incarnation, JobId, TaskId, WorkerId};
 use crate::protocol::coordinator_to_worker::Lease;
 use crate::protocol::jobs::{DemosSpec, SleepSpec};
 
 fn hello() -> Hello {
     Hello {
         worker: WorkerId::new("w-1").unwrap(),
+        incarnation: Incarnation(0x1234),
         host: "h".into(),
         pid: 7,
         backend: Backend::Cpu,

@@ -3,12 +3,15 @@
 use serde::{Deserialize, Serialize};
 
 use super::jobs::{Backend, CurvePoint, Outcome};
-use crate::ids::{ArtifactHash, Attempt, JobId, WorkerId};
+use crate::ids::{ArtifactHash, Attempt, Incarnation, JobId, WorkerId};
 
 /// A lease request: who the worker is and what it can take.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Hello {
     pub worker: WorkerId,
+    /// This process of the worker: a coordinator that knows `worker` alive
+    /// as another process refuses this one.
+    pub incarnation: Incarnation,
     pub host: String,
     pub pid: u32,
     pub backend: Backend,
@@ -31,6 +34,7 @@ pub struct Held {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Progress {
     pub worker: WorkerId,
+    pub incarnation: Incarnation,
     pub job: JobId,
     pub attempt: Attempt,
     /// Fraction done in [0, 1], when the job knows.
@@ -43,6 +47,7 @@ pub struct Progress {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct Report {
     pub worker: WorkerId,
+    pub incarnation: Incarnation,
     pub job: JobId,
     pub attempt: Attempt,
     pub outcome: Outcome,

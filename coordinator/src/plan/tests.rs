@@ -1,6 +1,6 @@
 use super::*;
 use crate::scheduler::{Scheduler, SchedulerConfig};
-use ata_common::protocol::jobs::AffinityEntry;
+use ata_common::protocol::jobs::{AffinityEntry, Sampling};
 
 fn parse(text: &str) -> Experiment {
     Experiment::parse(text).unwrap_or_else(|e| panic!("{e}\n{text}"))
@@ -38,11 +38,31 @@ fn transfer_matrix_shares_datasets_and_pretraining() {
     assert_eq!(count(&jobs, "demos."), n);
     assert_eq!(count(&jobs, "pretrain."), n);
     assert_eq!(count(&jobs, "finetune."), n * n);
-    assert_eq!(count(&jobs, "eval."), n * n);
+    // Every cell, and each source's own task before fine-tuning.
+    assert_eq!(count(&jobs, "eval."), n * n + n);
+    assert_eq!(deps_of(&jobs, "eval.pre-milk.milk"), ["pretrain.milk"]);
     assert_eq!(
         deps_of(&jobs, "finetune.milk.butter"),
         ["pretrain.milk", "demos.butter"]
     );
+    // The fine-tune's own rate, selection from the file's epoch_eval_trials.
+    let finetune = jobs
+        .iter()
+        .find(|j| j.id.as_str() == "finetune.milk.butter")
+        .unwrap();
+    let JobSpec::Train(t) = &finetune.spec else {
+        panic!()
+    };
+    assert_eq!((t.lr, t.lr_min), (1e-4, 1e-5), "LIBERO's fine-tune rate");
+    assert_eq!(t.epoch_eval.as_ref().map(|e| e.trials), Some(2));
+    let pre = jobs
+        .iter()
+        .find(|j| j.id.as_str() == "pretrain.milk")
+        .unwrap();
+    let JobSpec::Train(p) = &pre.spec else {
+        panic!()
+    };
+    assert_eq!((p.lr, p.budget), (1e-3, Budget::Epochs(1)));
     Scheduler::new(SchedulerConfig::default(), jobs.clone()).unwrap();
     assert_eq!(jobs, plan(&e), "same experiment, same plan");
 }
@@ -73,11 +93,21 @@ fn affinity_plans_algorithm_one_or_a_shared_theta() {
         panic!()
     };
     assert_eq!(
-        a.checkpoint,
-        ArtifactRef::Output(JobId::from_parts(&["pretrain", "fewshot-butter"]).unwrap())
+        a.checkpoints,
+        [ArtifactRef::Output(
+            JobId::from_parts(&["pretrain", "fewshot-butter"]).unwrap()
+        )]
     );
     assert_eq!(a.targets.len(), 1);
-    assert_eq!(a.data, LookaheadData::Sampled { trajectories: 2 });
+    assert_eq!(a.methods.len(), 1);
+    assert!(matches!(
+        a.methods[0].kind,
+        ata_common::protocol::jobs::AffinityKind::Lookahead {
+            data: ata_common::protocol::jobs::LookaheadData::Sampled { trajectories: 2 },
+            steps: 5,
+            ..
+        }
+    ));
     Scheduler::new(SchedulerConfig::default(), jobs).unwrap();
 
     let shared = experiment(
@@ -118,11 +148,13 @@ fn affinity_outputs(
             for t in &paper.scale.tasks {
                 let id = rep.affinity_job(paper, s, t);
                 let entry = AffinityEntry {
+                    method: "lookahead".into(),
                     target: TaskId::new(t.as_str()),
                     loss_before: -10.0,
-                    loss_after: -10.0 - 10.0 * score(s, t),
+                    loss_after: Some(-10.0 - 10.0 * score(s, t)),
                     paper: -score(s, t),
                     sign_safe: score(s, t),
+                    linearity: None,
                 };
                 match outputs.entry(id).or_insert_with(|| JobOutput::Affinity {
                     source: TaskId::new(s.as_str()),
@@ -179,11 +211,13 @@ fn ata_arms_follow_the_affinity() {
     let rank = |s: &str| tasks.iter().position(|t| *t == s).unwrap() as f64;
     let outputs = affinity_outputs(&e, |s, _| rank(s));
     let ranked = rep
-        .ranked_sources(paper, Score::SignSafe, &outputs)
+        .ranked_sources(paper, "lookahead", Score::SignSafe, &outputs)
         .unwrap();
     assert_eq!(ranked[0], ["cream_cheese", "ketchup", "butter"]);
     assert_eq!(ranked[3], ["ketchup", "butter", "milk"]);
-    let by_paper = rep.ranked_sources(paper, Score::Paper, &outputs).unwrap();
+    let by_paper = rep
+        .ranked_sources(paper, "lookahead", Score::Paper, &outputs)
+        .unwrap();
     assert_eq!(
         by_paper[0],
         ["butter", "ketchup", "cream_cheese"],
@@ -239,7 +273,8 @@ fn every_part_together_and_seeds() {
     // target LFS-2 (2) and Multi (3; Random-2 is Multi with 3 tasks);
     // LFS-5 (2); the complement's fine-tune and evaluation (2, with LFS-5
     // and Multi's pre-training shared).
-    assert_eq!(jobs.len(), 3 + 12 + 21 + 3 * 5 + 3 * 2 + 3 * 2);
+    // 3 competence evaluations.
+    assert_eq!(jobs.len(), 3 + 12 + 21 + 3 + 3 * 5 + 3 * 2 + 3 * 2);
     assert_eq!(
         deps_of(&jobs, "finetune.full-butter-ketchup.milk"),
         ["pretrain.butter-ketchup", "demos.milk"]
@@ -272,4 +307,78 @@ fn synthetic_plan_shape() {
     assert_eq!(jobs.len(), 110);
     assert!(jobs[10..].iter().all(|j| j.deps.len() == 1));
     Scheduler::new(SchedulerConfig::default(), jobs).unwrap();
+}
+
+#[test]
+fn step_budgets_equal_epoch_multi_and_snapshots() {
+    let tasks = ["milk", "butter", "ketchup"];
+    let parts = "[affinity_matrix]\nfew_shot_target = false\ncheckpoints = [0.5, 1.0]\n[[affinity_matrix.methods]]\nname = \"cos\"\nkind = \"cosine\"\ntrajectories = 0\n[ata]\ntop = [1]\nrandom = 1\nmulti_equal_epochs = true\n";
+    let text = format!(
+        "name = \"t\"\nseed = 3\n[scale]\ntasks = [{}]\nsource_demos = 5\ntarget_demos = 2\npretrain_epochs = 4\npretrain_steps = 300\nfinetune_epochs = 3\nfinetune_lr = 0.0002\nfinetune_lr_min = 0.0002\nselection_points = 2\nsampling = \"low_noise\"\neval_trials = 4\n{parts}",
+        tasks.map(|t| format!("{t:?}")).join(", ")
+    );
+    let e = Experiment::parse(&text).unwrap();
+    let jobs = plan(&e);
+    let train = |id: &str| {
+        let job = jobs
+            .iter()
+            .find(|j| j.id.as_str() == id)
+            .unwrap_or_else(|| panic!("no {id}"));
+        match &job.spec {
+            JobSpec::Train(t) => t.clone(),
+            other => panic!("{other:?}"),
+        }
+    };
+    // Every pre-training at the step budget, whatever its data size.
+    assert_eq!(train("pretrain.butter-ketchup").budget, Budget::Steps(300));
+    // The equal-epoch Multi: pretrain_epochs on the others.
+    assert_eq!(
+        train("pretrain.ep-butter-ketchup").budget,
+        Budget::Epochs(4)
+    );
+    assert!(
+        jobs.iter()
+            .any(|j| j.id.as_str() == "eval.ep-butter-ketchup.milk")
+    );
+    // A constant fine-tune rate, candidates at two points (and epoch 0),
+    // acting low-noise; the evaluation acts the same way.
+    let f = train("finetune.ep-butter-ketchup.milk");
+    assert_eq!((f.lr, f.lr_min, f.budget), (2e-4, 2e-4, Budget::Epochs(3)));
+    let sel = f.epoch_eval.unwrap();
+    assert_eq!(
+        (sel.trials, sel.points, sel.sampling),
+        (10, 2, Sampling::LowNoise)
+    );
+    // The shared theta keeps its half-way snapshot; the look-ahead reads it
+    // and theta itself.
+    assert_eq!(train("pretrain.milk-butter-ketchup").snapshots, [0.5]);
+    let look = jobs
+        .iter()
+        .find(|j| j.id.as_str() == "affinity.milk")
+        .unwrap();
+    let JobSpec::Affinity(a) = &look.spec else {
+        panic!()
+    };
+    let theta = JobId::from_parts(&["pretrain", "milk-butter-ketchup"]).unwrap();
+    assert_eq!(
+        a.checkpoints,
+        [
+            ArtifactRef::Snapshot {
+                job: theta.clone(),
+                index: 0
+            },
+            ArtifactRef::Output(theta)
+        ]
+    );
+    Scheduler::new(SchedulerConfig::default(), jobs).unwrap();
+    // Fields that make no sense together are refused, naming the field.
+    let bad = text.replace("pretrain_steps = 300\n", "");
+    let err = Experiment::parse(&bad).unwrap_err().to_string();
+    assert!(err.contains("ata.multi_equal_epochs"), "{err}");
+    let bad = text.replace("checkpoints = [0.5, 1.0]", "checkpoints = [1.0, 0.5]");
+    let err = Experiment::parse(&bad).unwrap_err().to_string();
+    assert!(err.contains("affinity_matrix.checkpoints"), "{err}");
+    let bad = text.replace("random = 1\n", "random = 1\nmethod = \"nope\"\n");
+    let err = Experiment::parse(&bad).unwrap_err().to_string();
+    assert!(err.contains("ata.method") && err.contains("cos"), "{err}");
 }

@@ -4,6 +4,7 @@
 //! (from the MCAP log) give the same bytes. Every cell is found by the
 //! planner's own id functions ([`crate::plan::Replicate`]).
 
+pub mod analysis;
 pub mod svg;
 #[cfg(test)]
 mod tests;
@@ -19,6 +20,7 @@ use ata_common::stats::{kendall, permutation_p_value, spearman, wilson95};
 
 use crate::experiment::{Experiment, Paper, Score};
 use crate::plan::{Replicate, others};
+use analysis::{Layout, Matrix, over_seeds};
 
 /// What a report is made of.
 #[derive(Debug, Clone)]
@@ -253,13 +255,77 @@ impl Ctx<'_> {
             .collect()
     }
 
+    /// One replicate's transfer matrix: success rates.
+    fn transfer_of(&self, rep: &Replicate) -> Matrix {
+        let tasks = self.tasks();
+        tasks
+            .iter()
+            .map(|source| {
+                tasks
+                    .iter()
+                    .map(|target| {
+                        let job =
+                            rep.few_shot_eval(self.paper, std::slice::from_ref(source), target);
+                        counts(self.outputs, &job).map(|(k, n)| f64::from(k) / f64::from(n.max(1)))
+                    })
+                    .collect()
+            })
+            .collect()
+    }
+
+    /// One replicate's affinity matrix by `method` and `score`.
+    fn affinity_of(&self, rep: &Replicate, method: &str, score: Score) -> Matrix {
+        rep.affinity_matrix(self.paper, method, self.outputs)
+            .iter()
+            .map(|row| {
+                row.iter()
+                    .map(|e| e.as_ref().map(|e| score.of(e)))
+                    .collect()
+            })
+            .collect()
+    }
+
+    /// Each source's own-task success before fine-tuning, per replicate:
+    /// `[replicate][task]`.
+    fn competence(&self) -> Vec<Vec<Option<f64>>> {
+        self.reps
+            .iter()
+            .map(|rep| {
+                self.tasks()
+                    .iter()
+                    .map(|t| {
+                        counts(self.outputs, &rep.competence_eval(t))
+                            .map(|(k, n)| f64::from(k) / f64::from(n.max(1)))
+                    })
+                    .collect()
+            })
+            .collect()
+    }
+
+    /// An arm's success pooled over targets, per replicate (`None` for a
+    /// replicate missing a target).
+    fn per_seed(&self, arm: &Arm) -> Vec<Option<f64>> {
+        arm.jobs
+            .iter()
+            .map(|jobs| {
+                let cells: Option<Vec<(u32, u32)>> = jobs
+                    .iter()
+                    .map(|j| j.as_ref().and_then(|j| counts(self.outputs, j)))
+                    .collect();
+                let cells = cells?;
+                let (k, n): (u32, u32) = cells.iter().fold((0, 0), |(k, n), c| (k + c.0, n + c.1));
+                Some(f64::from(k) / f64::from(n.max(1)))
+            })
+            .collect()
+    }
+
     /// `score[source][target]` of the affinity, mean over replicates.
-    fn affinity_scores(&self, score: Score) -> Vec<Vec<Option<f64>>> {
+    fn affinity_scores(&self, method: &str, score: Score) -> Vec<Vec<Option<f64>>> {
         let n = self.tasks().len();
         let matrices: Vec<_> = self
             .reps
             .iter()
-            .map(|rep| rep.affinity_matrix(self.paper, self.outputs))
+            .map(|rep| rep.affinity_matrix(self.paper, method, self.outputs))
             .collect();
         (0..n)
             .map(|i| {
@@ -415,7 +481,7 @@ pub fn build(run: &RunRecord) -> Option<Report> {
         let tasks: &[String] = &paper.scale.tasks;
         let top_k = |k: u32| {
             move |rep: &Replicate, t: &str| {
-                let ranked = rep.ranked_sources(paper, ata.score, outputs)?;
+                let ranked = rep.ranked_sources(paper, &ata.method, ata.score, outputs)?;
                 let j = tasks.iter().position(|x| x == t)?;
                 let chosen = &ranked[j][..(k as usize).min(ranked[j].len())];
                 Some(rep.few_shot_eval(paper, chosen, t))
@@ -425,13 +491,18 @@ pub fn build(run: &RunRecord) -> Option<Report> {
             Some(rep.few_shot_eval(paper, &rep.random_sources(paper, ata.random, t), t))
         };
         let few = s.target_demos;
-        let arms = [
+        let multi = if s.pretrain_steps.is_some() {
+            "Multi (equal steps)"
+        } else {
+            "Multi"
+        };
+        let mut arms = vec![
             ctx.arm(
                 format!("LFS ({few} demos)"),
                 (few == 10).then_some(0.145),
                 |rep, t| Some(rep.lfs_eval(few, t)),
             ),
-            ctx.arm("Multi", Some(0.625), |rep, t| {
+            ctx.arm(multi, Some(0.625), |rep, t| {
                 Some(rep.few_shot_eval(paper, &others(paper, t), t))
             }),
             ctx.arm(
@@ -440,16 +511,50 @@ pub fn build(run: &RunRecord) -> Option<Report> {
                 random,
             ),
             ctx.arm(
-                format!("ATA (top {}, {})", ata.k, ata.score.name()),
+                format!("ATA (top {}, {}, {})", ata.k, ata.method, ata.score.name()),
                 (ata.k == 1).then_some(0.775),
                 top_k(ata.k),
             ),
         ];
+        if ata.multi_equal_epochs {
+            arms.push(ctx.arm("Multi (equal epochs)", Some(0.625), |rep, t| {
+                Some(rep.equal_epochs_eval(paper, &others(paper, t), t))
+            }));
+        }
         table(
             &mut md,
             &format!("Table 3: few-shot adaptation ({few} target demos)"),
             &arms,
         );
+        // Seeds are the replicates: each difference is taken within a seed.
+        let _ = writeln!(
+            md,
+            "Paired differences, ATA minus each baseline: per seed the difference of the two arms' success pooled over targets, then the mean over seeds with its Student t 95% interval (none with one seed).\n"
+        );
+        let _ = writeln!(md, "| difference | per seed | mean [95% interval] |");
+        let _ = writeln!(md, "| --- | --- | --- |");
+        let ata_arm = &arms[3];
+        for other in arms.iter().filter(|a| a.name != ata_arm.name) {
+            let diffs: Vec<f64> = ctx
+                .per_seed(ata_arm)
+                .iter()
+                .zip(ctx.per_seed(other))
+                .filter_map(|(a, b)| Some((*a)? - b?))
+                .collect();
+            let cells: Vec<String> = diffs.iter().map(|d| format!("{d:+.3}")).collect();
+            let _ = writeln!(
+                md,
+                "| ATA - {} | {} | {} |",
+                other.name,
+                if cells.is_empty() {
+                    "-".into()
+                } else {
+                    cells.join(", ")
+                },
+                over_seeds(&diffs)
+            );
+        }
+        let _ = writeln!(md);
         let mut arms: Vec<Arm> = ata
             .top
             .iter()
@@ -471,7 +576,7 @@ pub fn build(run: &RunRecord) -> Option<Report> {
             ata.score.name()
         );
         for rep in &ctx.reps {
-            if let Some(ranked) = rep.ranked_sources(paper, ata.score, ctx.outputs) {
+            if let Some(ranked) = rep.ranked_sources(paper, &ata.method, ata.score, ctx.outputs) {
                 for (t, sources) in ctx.tasks().iter().zip(ranked) {
                     let _ = writeln!(md, "- seed {}, {t}: {}", rep.seed, sources.join(", "));
                 }
@@ -483,7 +588,7 @@ pub fn build(run: &RunRecord) -> Option<Report> {
     }
 
     let tasks: Vec<String> = ctx.tasks().to_vec();
-    let transfer = paper.transfer_matrix.then(|| ctx.transfer_rates());
+    let transfer = paper.transfer_matrix.as_ref().map(|_| ctx.transfer_rates());
     if let Some(rates) = &transfer {
         let _ = writeln!(md, "## Transfer matrix (figure 4b)\n");
         let _ = writeln!(
@@ -506,64 +611,430 @@ pub fn build(run: &RunRecord) -> Option<Report> {
                 digits: 2,
             }),
         ));
+        if let Some(t) = &paper.transfer_matrix {
+            transfer_sections(&ctx, t.competence_floor, &mut md);
+        }
     }
     // Both formulas' matrices, once: the heatmaps, figure 5 and the
     // correlations all read them.
-    let scores: Vec<(Score, Vec<Vec<Option<f64>>>)> = if paper.affinity.is_some() {
-        [Score::SignSafe, Score::Paper]
-            .into_iter()
-            .map(|score| (score, ctx.affinity_scores(score)))
-            .collect()
-    } else {
-        Vec::new()
+    let scores: Vec<Scored> = match &paper.affinity {
+        Some(a) => a
+            .methods
+            .iter()
+            .flat_map(|m| {
+                // The cosine has one score; the look-aheads both formulas.
+                let formulas: &[Score] = match m.kind {
+                    ata_common::protocol::jobs::AffinityKind::Cosine { .. } => &[Score::SignSafe],
+                    _ => &[Score::SignSafe, Score::Paper],
+                };
+                formulas.iter().map(|&score| Scored {
+                    key: format!("{}_{}", m.name, score.name()),
+                    title: format!("{}, {}", m.name, score_title(score)),
+                    method: m.name.clone(),
+                    score,
+                    values: ctx.affinity_scores(&m.name, score),
+                })
+            })
+            .collect(),
+        None => Vec::new(),
     };
     if let Some(a) = &paper.affinity {
         let _ = writeln!(md, "## Affinity matrix (figure 4a)\n");
         let _ = writeln!(
             md,
-            "Look-ahead: {} {:?} steps of size {} on {} of the source, from {}. Rows: the look-ahead's source; columns: the target whose loss is measured.\n",
-            a.steps,
-            a.optimizer,
-            a.step_size,
-            if a.trajectories == 0 {
-                "every demonstration".to_owned()
-            } else {
-                format!("{} sampled trajectories", a.trajectories)
-            },
+            "From {}, averaged over its checkpoints at {:?} of its pre-training. Rows: the source; columns: the target whose loss is measured. Methods:\n",
             if a.few_shot_target {
                 "a theta per target pre-trained on every task with the target at its few demos (Algorithm 1)"
             } else {
                 "one theta pre-trained on every task"
-            }
+            },
+            a.checkpoints
         );
-        for (score, values) in &scores {
-            let (score, values) = (*score, values);
-            let _ = writeln!(md, "### {} score\n", score_title(score));
-            matrix_table(&mut md, "source \\ target", &tasks, values, 5);
-            let name = format!("affinity_{}.svg", score.name());
-            let _ = writeln!(md, "![affinity {}]({name})\n", score.name());
+        for m in &a.methods {
+            let _ = writeln!(md, "- `{}`: {}", m.name, describe_method(m));
+        }
+        let _ = writeln!(md);
+        for sc in &scores {
+            let _ = writeln!(md, "### {}\n", sc.title);
+            matrix_table(&mut md, "source \\ target", &tasks, &sc.values, 5);
+            let name = format!("affinity_{}.svg", sc.key);
+            let _ = writeln!(md, "![affinity {}]({name})\n", sc.key);
             figures.push((
                 name,
                 svg::heatmap(&svg::Heatmap {
-                    title: &format!("Affinity ({})", score_title(score)),
-                    row_title: "look-ahead on (source)",
-                    col_title: "loss measured on (target)",
+                    title: &format!("Affinity ({})", sc.title),
+                    row_title: "source",
+                    col_title: "target",
                     rows: &tasks,
                     cols: &tasks,
-                    values,
+                    values: &sc.values,
                     scale: svg::ColorScale::Diverging,
                     digits: 4,
                 }),
             ));
         }
     }
+    if paper.affinity.is_some() {
+        affinity_reliability(&ctx, &scores, &mut md);
+    }
     if let (Some(rates), Some(_)) = (&transfer, &paper.affinity) {
+        prediction_section(&ctx, rates, &scores, &mut md);
         rank_sections(&ctx, rates, &scores, &mut md, &mut figures);
     }
     Some(Report {
         markdown: md,
         figures,
     })
+}
+
+/// One affinity matrix of the report: a method under one formula.
+struct Scored {
+    /// `method_formula`: names its figures.
+    key: String,
+    title: String,
+    /// The method's name, for per-replicate matrices.
+    method: String,
+    score: Score,
+    /// Mean over replicates.
+    values: Vec<Vec<Option<f64>>>,
+}
+
+fn fmt_opt(v: Option<f64>, digits: usize) -> String {
+    v.map(|v| format!("{v:.digits$}"))
+        .unwrap_or_else(|| "-".into())
+}
+
+/// The competence gate, the learner's gates, test-retest and what
+/// transfer follows: everything the transfer matrix says beyond its cells.
+fn transfer_sections(ctx: &Ctx<'_>, floor: f64, md: &mut String) {
+    let tasks = ctx.tasks();
+    let competence = ctx.competence();
+    let _ = writeln!(md, "### Sources before fine-tuning (the competence gate)\n");
+    let _ = writeln!(
+        md,
+        "Each source's success on its own task after pre-training, before any fine-tuning ({} rollouts per seed). A source below {floor:.2} cannot show what transfers.\n",
+        ctx.paper.scale.eval_trials
+    );
+    let _ = writeln!(
+        md,
+        "| source | per seed | mean | spread (best - worst seed) |"
+    );
+    let _ = writeln!(md, "| --- | --- | --- | --- |");
+    let mut below = Vec::new();
+    let mut spreads = Vec::new();
+    for (t, task) in tasks.iter().enumerate() {
+        let per: Vec<f64> = competence.iter().filter_map(|c| c[t]).collect();
+        let cells: Vec<String> = competence.iter().map(|c| fmt_opt(c[t], 2)).collect();
+        let spread = (per.len() > 1).then(|| {
+            per.iter().copied().fold(f64::MIN, f64::max)
+                - per.iter().copied().fold(f64::MAX, f64::min)
+        });
+        if let Some(sp) = spread {
+            spreads.push(sp);
+        }
+        for (rep, c) in ctx.reps.iter().zip(&competence) {
+            if c[t].is_some_and(|v| v < floor) {
+                below.push(format!("{task} (seed {})", rep.seed));
+            }
+        }
+        let mean = (!per.is_empty()).then(|| per.iter().sum::<f64>() / per.len() as f64);
+        let _ = writeln!(
+            md,
+            "| {task} | {} | {} | {} |",
+            cells.join(", "),
+            fmt_opt(mean, 3),
+            fmt_opt(spread, 2)
+        );
+    }
+    if below.is_empty() {
+        let _ = writeln!(
+            md,
+            "\nEvery measured source reaches the floor of {floor:.2}.\n"
+        );
+    } else {
+        let _ = writeln!(
+            md,
+            "\n**Below the competence floor of {floor:.2}: {}.** Their rows say little about transfer.\n",
+            below.join(", ")
+        );
+    }
+
+    // The learner's gates.
+    let per_rep: Vec<Matrix> = ctx.reps.iter().map(|r| ctx.transfer_of(r)).collect();
+    let diag_gap: Vec<f64> = per_rep
+        .iter()
+        .zip(&competence)
+        .filter_map(|(m, c)| {
+            let gaps: Option<Vec<f64>> = (0..tasks.len()).map(|t| Some(m[t][t]? - c[t]?)).collect();
+            let gaps = gaps?;
+            Some(gaps.iter().sum::<f64>() / gaps.len().max(1) as f64)
+        })
+        .collect();
+    let diagonal: Vec<f64> = per_rep
+        .iter()
+        .filter_map(|m| {
+            let d: Option<Vec<f64>> = (0..tasks.len()).map(|t| m[t][t]).collect();
+            d.map(|d| d.iter().sum::<f64>() / d.len().max(1) as f64)
+        })
+        .collect();
+    let layouts: Vec<Layout> = per_rep.iter().map(|m| Layout::of(m, tasks)).collect();
+    let same_spot: Vec<f64> = layouts.iter().filter_map(|l| l.same_spot).collect();
+    let _ = writeln!(md, "### The learner's gates\n");
+    let _ = writeln!(md, "| gate | measured (mean over seeds [t 95% interval]) |");
+    let _ = writeln!(md, "| --- | --- |");
+    let _ = writeln!(
+        md,
+        "| seeds of one source agree: largest spread of own-task success over seeds (gate: at most 0.15) | {} |",
+        fmt_opt(spreads.iter().copied().reduce(f64::max), 2)
+    );
+    let _ = writeln!(
+        md,
+        "| fine-tuning on more demos of the same task: diagonal minus own-task success before (gate: not below 0) | {} |",
+        over_seeds(&diag_gap)
+    );
+    let _ = writeln!(md, "| mean transfer diagonal | {} |", over_seeds(&diagonal));
+    let _ = writeln!(
+        md,
+        "| a fine-tune to a same-spot task learns it: mean same-spot off-diagonal success | {} |\n",
+        over_seeds(&same_spot)
+    );
+
+    let r = analysis::retest(&per_rep);
+    let _ = writeln!(md, "### Reliability of the transfer matrix\n");
+    let _ = writeln!(
+        md,
+        "Test-retest between seeds: Spearman's rho between two seeds' double-centred off-diagonal matrices (row and column main effects removed, so only which source suits which target counts), the mean over {} seed pair(s); projected to the mean of {} seeds by Spearman-Brown; and how often two seeds agree on a target's best source.\n",
+        r.pairs,
+        ctx.reps.len()
+    );
+    let _ = writeln!(
+        md,
+        "| test-retest rho | projected ({} seeds) | top-1 agreement |",
+        ctx.reps.len()
+    );
+    let _ = writeln!(md, "| --- | --- | --- |");
+    let _ = writeln!(
+        md,
+        "| {} | {} | {} |\n",
+        fmt_opt(r.rho, 3),
+        fmt_opt(r.projected, 3),
+        fmt_opt(r.top1, 2)
+    );
+
+    let _ = writeln!(
+        md,
+        "### What transfer follows: the target's spot or its shape family\n"
+    );
+    if !analysis::layout_is_crossed(tasks) {
+        let _ = writeln!(
+            md,
+            "This task set does not cross spot and family, so the two cannot be told apart.\n"
+        );
+    }
+    let spot: Vec<f64> = layouts.iter().filter_map(Layout::spot_effect).collect();
+    let family: Vec<f64> = layouts.iter().filter_map(Layout::family_effect).collect();
+    let mean_of = |f: &dyn Fn(&Layout) -> Option<f64>| {
+        let v: Vec<f64> = layouts.iter().filter_map(f).collect();
+        (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+    };
+    let _ = writeln!(
+        md,
+        "Off-diagonal transfer by whether source and target share the spot or the family (mean over seeds), and each factor's effect (same minus other) with its t interval over seeds.\n"
+    );
+    let _ = writeln!(md, "| factor | same | other | effect |");
+    let _ = writeln!(md, "| --- | --- | --- | --- |");
+    let _ = writeln!(
+        md,
+        "| spot | {} | {} | {} |",
+        fmt_opt(mean_of(&|l| l.same_spot), 3),
+        fmt_opt(mean_of(&|l| l.other_spot), 3),
+        over_seeds(&spot)
+    );
+    let _ = writeln!(
+        md,
+        "| family | {} | {} | {} |\n",
+        fmt_opt(mean_of(&|l| l.same_family), 3),
+        fmt_opt(mean_of(&|l| l.other_family), 3),
+        over_seeds(&family)
+    );
+}
+
+/// Per affinity method and formula: test-retest between seeds, top-1
+/// agreement, self-affinity ranks, and what the top picks share with the
+/// target.
+fn affinity_reliability(ctx: &Ctx<'_>, scores: &[Scored], md: &mut String) {
+    let tasks = ctx.tasks();
+    let layout: Vec<_> = tasks
+        .iter()
+        .map(|t| ata_common::ids::task_layout(t))
+        .collect();
+    let _ = writeln!(md, "### Reliability of each affinity method\n");
+    let _ = writeln!(
+        md,
+        "Test-retest: Spearman's rho between two seeds' double-centred off-diagonal matrices (each target's and each source's main effect removed), mean over seed pairs, and its Spearman-Brown projection to the mean of every seed; top-1: how often two seeds pick the same best source for a target. Self rank: the rank of each task's score with itself in its own column, per seed (1 = the task is most similar to itself). Spot / family: the share of top-1 picks on the target's spot or of its family.\n"
+    );
+    let _ = writeln!(
+        md,
+        "| method | test-retest rho | projected ({} seeds) | top-1 agreement | self rank per column, per seed | self highest | top-1 on the target's spot | top-1 of its family |",
+        ctx.reps.len()
+    );
+    let _ = writeln!(md, "| --- | --- | --- | --- | --- | --- | --- | --- |");
+    for sc in scores {
+        let per_rep: Vec<Matrix> = ctx
+            .reps
+            .iter()
+            .map(|r| ctx.affinity_of(r, &sc.method, sc.score))
+            .collect();
+        let r = analysis::retest(&per_rep);
+        let ranks: Vec<String> = per_rep
+            .iter()
+            .map(|m| {
+                analysis::self_ranks(m)
+                    .iter()
+                    .map(|r| r.map_or("-".into(), |r| r.to_string()))
+                    .collect::<Vec<_>>()
+                    .join(",")
+            })
+            .collect();
+        let all_ranks: Vec<usize> = per_rep
+            .iter()
+            .flat_map(|m| analysis::self_ranks(m))
+            .flatten()
+            .collect();
+        let highest = (!all_ranks.is_empty())
+            .then(|| all_ranks.iter().filter(|&&r| r == 1).count() as f64 / all_ranks.len() as f64);
+        let (mut spot, mut family, mut picks) = (0usize, 0usize, 0usize);
+        for m in &per_rep {
+            for (j, pick) in analysis::top1(m).iter().enumerate() {
+                if let (Some(i), Some(a), Some(b)) = (pick, layout[j], pick.and_then(|i| layout[i]))
+                {
+                    let _ = i;
+                    picks += 1;
+                    spot += usize::from(a.1 == b.1);
+                    family += usize::from(a.0 == b.0);
+                }
+            }
+        }
+        let share = |k: usize| (picks > 0).then(|| k as f64 / picks as f64);
+        let _ = writeln!(
+            md,
+            "| {} | {} | {} | {} | {} | {} | {} | {} |",
+            sc.key,
+            fmt_opt(r.rho, 3),
+            fmt_opt(r.projected, 3),
+            fmt_opt(r.top1, 2),
+            ranks.join(" / "),
+            fmt_opt(highest, 2),
+            fmt_opt(share(spot), 2),
+            fmt_opt(share(family), 2)
+        );
+    }
+    // TAG's linearity check, where a method took one.
+    let mut lines = Vec::new();
+    if let Some(a) = &ctx.paper.affinity {
+        for m in &a.methods {
+            let values: Vec<f64> = ctx
+                .reps
+                .iter()
+                .flat_map(|rep| rep.affinity_matrix(ctx.paper, &m.name, ctx.outputs))
+                .flatten()
+                .flatten()
+                .filter_map(|e| e.linearity)
+                .collect();
+            if !values.is_empty() {
+                let mean = values.iter().sum::<f64>() / values.len() as f64;
+                let lo = values.iter().copied().fold(f64::MAX, f64::min);
+                let hi = values.iter().copied().fold(f64::MIN, f64::max);
+                lines.push(format!("- `{}`: dL(a) / (2 dL(a/2)) mean {mean:.3}, range [{lo:.3}, {hi:.3}] over {} cells (1 in the linear regime)", m.name, values.len()));
+            }
+        }
+    }
+    if !lines.is_empty() {
+        let _ = writeln!(md, "\nLinearity of TAG's step:\n\n{}", lines.join("\n"));
+    }
+    let _ = writeln!(md);
+}
+
+/// Does the affinity predict transfer within targets? Per method and
+/// formula, on the means over seeds, with the ceiling the two matrices'
+/// reliabilities put on any correlation.
+fn prediction_section(ctx: &Ctx<'_>, rates: &Matrix, scores: &[Scored], md: &mut String) {
+    let transfer_reps: Vec<Matrix> = ctx.reps.iter().map(|r| ctx.transfer_of(r)).collect();
+    let transfer_r = analysis::retest(&transfer_reps).projected;
+    let _ = writeln!(md, "## Does affinity predict transfer, within targets?\n");
+    let _ = writeln!(
+        md,
+        "Within targets: the mean over targets of Spearman's rho between a target's sources' affinity and their transfer success (the diagonal left out), with a two-sided p-value from {PERMUTATIONS} seeded permutations of the sources within each target; double-centred: Spearman's rho between both matrices with every row and column main effect removed. Both on the means over seeds. Ceiling: the largest correlation the two matrices' measured reliabilities allow, sqrt(R_affinity x R_transfer), with each R the Spearman-Brown projection for this run's seeds.\n"
+    );
+    let _ = writeln!(
+        md,
+        "| method | targets | within-target rho | p | double-centred rho | ceiling |"
+    );
+    let _ = writeln!(md, "| --- | --- | --- | --- | --- | --- |");
+    for sc in scores {
+        let seed = ata_common::seed::derive_seed(0, &["report", "within", &sc.key]);
+        let within =
+            ata_common::stats::within_target_spearman(&sc.values, rates, PERMUTATIONS, seed);
+        let dc = match (
+            ata_common::stats::double_centre(&sc.values)
+                .and_then(|d| ata_common::stats::off_diagonal(&d)),
+            ata_common::stats::double_centre(rates)
+                .and_then(|d| ata_common::stats::off_diagonal(&d)),
+        ) {
+            (Some(a), Some(b)) => spearman(&a, &b),
+            _ => None,
+        };
+        let aff_reps: Vec<Matrix> = ctx
+            .reps
+            .iter()
+            .map(|r| ctx.affinity_of(r, &sc.method, sc.score))
+            .collect();
+        let ceiling = match (analysis::retest(&aff_reps).projected, transfer_r) {
+            (Some(a), Some(t)) if a > 0.0 && t > 0.0 => Some((a * t).sqrt()),
+            _ => None,
+        };
+        let _ = writeln!(
+            md,
+            "| {} | {} | {} | {} | {} | {} |",
+            sc.key,
+            within.map_or("-".into(), |w| w.2.to_string()),
+            fmt_opt(within.map(|w| w.0), 3),
+            fmt_opt(within.map(|w| w.1), 3),
+            fmt_opt(dc, 3),
+            fmt_opt(ceiling, 3)
+        );
+    }
+    let _ = writeln!(md);
+}
+
+/// One line on what an affinity method does.
+fn describe_method(m: &ata_common::protocol::jobs::AffinityMethod) -> String {
+    use ata_common::protocol::jobs::{AffinityKind, LookaheadData};
+    let data = |d: &LookaheadData| match d {
+        LookaheadData::Full => "every source demonstration".to_owned(),
+        LookaheadData::Sampled { trajectories } => {
+            format!("{trajectories} sampled source trajectories")
+        }
+    };
+    let what = match &m.kind {
+        AffinityKind::Lookahead {
+            data: d,
+            steps,
+            step_size,
+            optimizer,
+        } => format!(
+            "look-ahead, {steps} {optimizer:?} steps of {step_size} on {}",
+            data(d)
+        ),
+        AffinityKind::Tag { data: d, step_size } => format!(
+            "TAG, one SGD step of {step_size} along the gradient of {}, divided by the step",
+            data(d)
+        ),
+        AffinityKind::Cosine { data: d } => {
+            format!("cosine of the gradients of {} and of the target", data(d))
+        }
+    };
+    format!("{what}; parameters {:?}; loss {:?}", m.params, m.loss)
 }
 
 fn score_title(score: Score) -> &'static str {
@@ -602,7 +1073,7 @@ fn matrix_table(
 fn rank_sections(
     ctx: &Ctx<'_>,
     rates: &[Vec<Option<f64>>],
-    affinity: &[(Score, Vec<Vec<Option<f64>>>)],
+    affinity: &[Scored],
     md: &mut String,
     figures: &mut Vec<(String, String)>,
 ) {
@@ -626,8 +1097,8 @@ fn rank_sections(
         }
     }
     let avg = |v: &[f64]| (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64);
-    for (score, scores) in affinity {
-        let score = *score;
+    for sc in affinity {
+        let scores = &sc.values;
         let mut by_rank: Vec<Vec<f64>> = vec![Vec::new(); n.saturating_sub(1)];
         for j in 0..n {
             let mut sources: Vec<(f64, usize)> = (0..n)
@@ -649,7 +1120,7 @@ fn rank_sections(
         }
         let bars: Vec<Option<f64>> = by_rank.iter().map(|v| avg(v)).collect();
         let labels: Vec<String> = (1..n).map(|k| k.to_string()).collect();
-        let _ = writeln!(md, "### {}\n", score_title(score));
+        let _ = writeln!(md, "### {}\n", sc.title);
         let _ = writeln!(md, "| rank | {} | best | random |", labels.join(" | "));
         let _ = writeln!(md, "| --- |{} --- | --- |", " --- |".repeat(labels.len()));
         let fmt = |v: Option<f64>| v.map(|v| format!("{v:.3}")).unwrap_or_else(|| "-".into());
@@ -661,8 +1132,8 @@ fn rank_sections(
             fmt(avg(&best)),
             fmt(avg(&mean))
         );
-        let name = format!("rank_{}.svg", score.name());
-        let _ = writeln!(md, "![rank {}]({name})\n", score.name());
+        let name = format!("rank_{}.svg", sc.key);
+        let _ = writeln!(md, "![rank {}]({name})\n", sc.key);
         let mut lines = Vec::new();
         if let Some(b) = avg(&best) {
             lines.push(svg::Line {
@@ -681,7 +1152,7 @@ fn rank_sections(
         figures.push((
             name,
             svg::bars(
-                &format!("Success vs affinity rank ({})", score.name()),
+                &format!("Success vs affinity rank ({})", sc.key),
                 "affinity rank of the source (1 = most similar)",
                 &labels,
                 &bars,
@@ -690,18 +1161,18 @@ fn rank_sections(
         ));
     }
 
-    let _ = writeln!(md, "## Does affinity rank-correlate with transfer?\n");
+    let _ = writeln!(md, "## Pooled over every pair\n");
     let _ = writeln!(
         md,
-        "Spearman's rho and Kendall's tau-b between a source's affinity to a target and its transfer success on it (the diagonal left out), with two-sided permutation p-values ({PERMUTATIONS} seeded permutations). Per target over its sources, and overall over every pair.\n"
+        "Spearman's rho and Kendall's tau-b between a source's affinity to a target and its transfer success on it (the diagonal left out), with two-sided permutation p-values ({PERMUTATIONS} seeded permutations). Per target over its sources, and over every pair pooled: the pooled numbers mix both matrices' target and source main effects, so the within-target section above is the one to read.\n"
     );
     let _ = writeln!(
         md,
         "| formula | target | pairs | Spearman | p | Kendall | p |"
     );
     let _ = writeln!(md, "| --- | --- | --- | --- | --- | --- | --- |");
-    for (score, scores) in affinity {
-        let score = *score;
+    for sc in affinity {
+        let scores = &sc.values;
         let mut all = (Vec::new(), Vec::new());
         let mut rows = Vec::new();
         for j in 0..n {
@@ -720,14 +1191,14 @@ fn rank_sections(
         }
         rows.push(("all pairs".to_owned(), all.0, all.1));
         for (label, x, y) in rows {
-            let seed = ata_common::seed::derive_seed(0, &["report", score.name(), &label]);
+            let seed = ata_common::seed::derive_seed(0, &["report", &sc.key, &label]);
             let fmt = |v: Option<f64>, d: usize| {
                 v.map(|v| format!("{v:.d$}")).unwrap_or_else(|| "-".into())
             };
             let _ = writeln!(
                 md,
                 "| {} | {label} | {} | {} | {} | {} | {} |",
-                score.name(),
+                sc.key,
                 x.len(),
                 fmt(spearman(&x, &y), 3),
                 fmt(permutation_p_value(&x, &y, spearman, PERMUTATIONS, seed), 3),

@@ -38,11 +38,13 @@ fn finished_run(e: &Experiment, other: u32) -> RunRecord {
             for (j, t) in TASKS.iter().enumerate() {
                 let score = f64::from(TRANSFER[i][j]) / 10.0;
                 let entry = AffinityEntry {
+                    method: "lookahead".into(),
                     target: TaskId::new(*t),
                     loss_before: -10.0,
-                    loss_after: -10.0 - 10.0 * score,
+                    loss_after: Some(-10.0 - 10.0 * score),
                     paper: -score,
                     sign_safe: score,
+                    linearity: None,
                 };
                 outputs.insert(
                     rep.affinity_job(paper, s, t),
@@ -94,8 +96,10 @@ fn tables_recompute_from_the_cells() {
     // cream_cheese 8, cream_cheese <- butter 6: 27 of 40.
     let (lo, hi) = wilson95(27, 40);
     assert_eq!(
-        row(md, "| ATA (top 1, sign_safe)"),
-        format!("| ATA (top 1, sign_safe) | 0.675 | [{lo:.2}, {hi:.2}] | 27/40 | 0.775 | 4/4 |")
+        row(md, "| ATA (top 1, lookahead, sign_safe)"),
+        format!(
+            "| ATA (top 1, lookahead, sign_safe) | 0.675 | [{lo:.2}, {hi:.2}] | 27/40 | 0.775 | 4/4 |"
+        )
     );
     // Multi and LFS are the `other` cells: 16 of 40.
     assert!(row(md, "| Multi |").starts_with("| Multi | 0.400 |"));
@@ -111,7 +115,7 @@ fn tables_recompute_from_the_cells() {
     // Figure 5, sign-safe: rank 1 averages 6, 7, 8, 6 -> 0.675; the best
     // line is the same; the random line the mean of each column's others.
     let figure = md
-        .split("### sign-safe")
+        .split("### lookahead, sign-safe")
         .nth(2)
         .expect("figure 5's sign-safe section");
     let bars = figure.lines().find(|l| l.starts_with("| success")).unwrap();
@@ -134,24 +138,42 @@ fn tables_recompute_from_the_cells() {
     // paper's formula (its negative here) perfectly backwards.
     row(
         md,
-        "| sign_safe | all pairs | 12 | 1.000 | 0.000 | 1.000 | 0.000 |",
+        "| lookahead_sign_safe | all pairs | 12 | 1.000 | 0.000 | 1.000 | 0.000 |",
     ); // panics without the row
     row(
         md,
-        "| paper | all pairs | 12 | -1.000 | 0.000 | -1.000 | 0.000 |",
+        "| lookahead_paper | all pairs | 12 | -1.000 | 0.000 | -1.000 | 0.000 |",
     ); // panics without the row
     let names: Vec<&str> = report.figures.iter().map(|(n, _)| n.as_str()).collect();
     assert_eq!(
         names,
         [
             "transfer.svg",
-            "affinity_sign_safe.svg",
-            "affinity_paper.svg",
-            "rank_sign_safe.svg",
-            "rank_paper.svg"
+            "affinity_lookahead_sign_safe.svg",
+            "affinity_lookahead_paper.svg",
+            "rank_lookahead_sign_safe.svg",
+            "rank_lookahead_paper.svg"
         ]
     );
     assert!(report.figures[0].1.contains(">0.90<"), "milk -> milk cell");
+    // Within targets the affinity orders every target's sources exactly as
+    // transfer does; the paper's formula exactly backwards.
+    assert!(
+        row(md, "| lookahead_sign_safe | 4 |").starts_with("| lookahead_sign_safe | 4 | 1.000 |")
+    );
+    assert!(row(md, "| lookahead_paper | 4 |").starts_with("| lookahead_paper | 4 | -1.000 |"));
+    // The competence gate: every source's own task is an `other` cell
+    // (4/10), below the 0.8 floor, and said so.
+    assert!(row(md, "| milk | 0.40 |").contains("0.400"), "{md}");
+    assert!(
+        md.contains("**Below the competence floor of 0.80: milk (seed 1)"),
+        "{md}"
+    );
+    // Paired differences need seeds: one seed gives the value, no interval.
+    assert!(
+        row(md, "| ATA - LFS (2 demos) |").contains("(one seed)"),
+        "{md}"
+    );
     assert_eq!(build(&run), Some(report), "deterministic");
 }
 
@@ -174,6 +196,26 @@ fn several_seeds_give_a_t_interval() {
     );
     let e = Estimate::of(&[(4, 10), (6, 10)]).unwrap();
     assert_eq!((e.lo, e.hi), (0.0, 1.0), "t(1) = 12.7 spans everything");
+    // Every seed's transfer and affinity matrices are the same: test-retest
+    // 1, projected 1, the same top source every time.
+    let retest = md
+        .lines()
+        .skip_while(|l| !l.starts_with("### Reliability of the transfer matrix"))
+        .find(|l| l.starts_with("| 1.000"))
+        .unwrap_or_else(|| panic!("{md}"));
+    assert_eq!(retest, "| 1.000 | 1.000 | 1.00 |");
+    assert!(
+        row(&md, "| lookahead_sign_safe | 1.000 | 1.000 | 1.00 |")
+            .contains("1,1,1,1 / 1,1,1,1 / 1,1,1,1 | 1.00 |"),
+        "{md}"
+    );
+    // ATA - LFS(2 demos): LFS-2 is an `other` cell (0.4); ATA's picks give
+    // 6, 7, 8, 6 of 10 (0.675) in every seed: a difference without spread.
+    assert!(
+        row(&md, "| ATA - LFS (2 demos) |")
+            .contains("+0.275, +0.275, +0.275 | 0.275 [0.275, 0.275]"),
+        "{md}"
+    );
 }
 
 #[test]
@@ -189,7 +231,8 @@ fn missing_cells_are_dashes_not_zeros() {
     let md = build(&run).unwrap().markdown;
     row(&md, "| milk | 0.90 | - |"); // panics without the row
     assert!(
-        row(&md, "| ATA (top 1, sign_safe)").starts_with("| ATA (top 1, sign_safe) | - | - | - |")
+        row(&md, "| ATA (top 1, lookahead, sign_safe)")
+            .starts_with("| ATA (top 1, lookahead, sign_safe) | - | - | - |")
     );
     assert!(md.contains("- seed 1: affinity incomplete"));
 }

@@ -1,6 +1,6 @@
 use std::collections::{BTreeMap, BTreeSet};
 
-use ata_common::ids::{ArtifactHash, Attempt, JobId, WorkerId};
+use ata_common::ids::{ArtifactHash, Attempt, Incarnation, JobId, WorkerId};
 use ata_common::protocol::coordinator_to_worker::Lease;
 use ata_common::protocol::{
     ArtifactRef, Backend, FailureKind, Hello, JobFailure, JobOutput, JobSpec, LeaseReply, Outcome,
@@ -94,6 +94,8 @@ pub enum JobState {
 #[derive(Debug, Clone, PartialEq)]
 pub struct Leased {
     pub worker: WorkerId,
+    /// The process of `worker` that holds the lease.
+    pub incarnation: Incarnation,
     pub attempt: Attempt,
     pub since: Millis,
     pub last_heard: Millis,
@@ -147,8 +149,11 @@ enum Liveness {
 
 #[derive(Debug)]
 struct Worker {
+    /// The one process that holds this id; another is refused while it lives.
+    incarnation: Incarnation,
     backend: Backend,
     host: String,
+    pid: u32,
     liveness: Liveness,
 }
 
@@ -255,7 +260,7 @@ impl Scheduler {
                 edges.push((dep.clone(), id.clone()));
             }
             for input in job.planned.spec.inputs() {
-                if let ArtifactRef::Output(input) = input
+                if let Some(input) = input.producer()
                     && !job.planned.deps.contains(input)
                 {
                     return Err(PlanError::UndeclaredInput {
@@ -318,7 +323,7 @@ impl Scheduler {
                 }
             }
             for input in planned.spec.inputs() {
-                if let ArtifactRef::Output(input) = input
+                if let Some(input) = input.producer()
                     && !planned.deps.contains(input)
                 {
                     return Err(PlanError::UndeclaredInput {
@@ -460,7 +465,14 @@ impl Scheduler {
     /// anyone else took the job) the lease is its again, so its result
     /// counts and nothing runs twice. Only the latest lease can be adopted,
     /// and never an attempt whose failure is already recorded.
-    pub fn adopt(&mut self, now: Millis, worker: &WorkerId, id: &JobId, attempt: Attempt) -> bool {
+    pub fn adopt(
+        &mut self,
+        now: Millis,
+        worker: &WorkerId,
+        incarnation: Incarnation,
+        id: &JobId,
+        attempt: Attempt,
+    ) -> bool {
         let Some(job) = self.jobs.get_mut(id) else {
             return false;
         };
@@ -473,7 +485,7 @@ impl Scheduler {
         }
         self.grant(
             id,
-            worker,
+            (worker, incarnation),
             attempt,
             now,
             Some("re-announced by the worker that holds it".into()),
@@ -485,7 +497,7 @@ impl Scheduler {
     fn grant(
         &mut self,
         id: &JobId,
-        worker: &WorkerId,
+        (worker, incarnation): (&WorkerId, Incarnation),
         attempt: Attempt,
         now: Millis,
         reason: Option<String>,
@@ -497,6 +509,7 @@ impl Scheduler {
         self.leased.insert(id.clone());
         job.state = JobState::Leased(Leased {
             worker: worker.clone(),
+            incarnation,
             attempt,
             since: now,
             last_heard: now,
@@ -624,31 +637,68 @@ impl Scheduler {
             .collect()
     }
 
-    /// A worker asks for work (or re-announces what it holds).
+    /// A worker asks for work (or re-announces what it holds). An id held
+    /// by another live process is refused; one whose process was lost is
+    /// taken over, and the lost process's leases are re-queued.
     pub fn hello(&mut self, now: Millis, hello: &Hello) -> LeaseReply {
-        let known = self.workers.get(&hello.worker).map(|w| w.liveness.clone());
-        match known {
-            None => self.effects.push(Effect::Worker {
+        let mut event = None;
+        match self.workers.get(&hello.worker) {
+            None => event = Some(WorkerEventKind::Joined),
+            Some(w) if w.incarnation == hello.incarnation => {
+                if matches!(w.liveness, Liveness::Lost { .. }) {
+                    event = Some(WorkerEventKind::Returned);
+                }
+            }
+            Some(w) if w.liveness == Liveness::Alive => {
+                let reason = format!(
+                    "worker id {} is taken by a live process (host {}, pid {}, incarnation {}); this one (host {}, pid {}, incarnation {}) needs its own --id",
+                    hello.worker,
+                    w.host,
+                    w.pid,
+                    w.incarnation,
+                    hello.host,
+                    hello.pid,
+                    hello.incarnation
+                );
+                self.effects.push(Effect::Worker {
+                    worker: hello.worker.clone(),
+                    event: WorkerEventKind::Refused,
+                    host: Some(hello.host.clone()),
+                    backend: Some(hello.backend),
+                    reason: Some(reason.clone()),
+                });
+                return LeaseReply::Refused { reason };
+            }
+            Some(w) => {
+                // The id's old process is lost: this one replaces it, and
+                // what the old one held will never be reported by this one.
+                let reason = format!(
+                    "worker {} came back as another process (pid {} -> {})",
+                    hello.worker, w.pid, hello.pid
+                );
+                let old = w.incarnation;
+                for id in self.leases_of(&hello.worker, old) {
+                    self.requeue_infra(&id, reason.clone());
+                }
+                event = Some(WorkerEventKind::Joined);
+            }
+        }
+        if let Some(event) = event {
+            self.effects.push(Effect::Worker {
                 worker: hello.worker.clone(),
-                event: WorkerEventKind::Joined,
+                event,
                 host: Some(hello.host.clone()),
                 backend: Some(hello.backend),
                 reason: None,
-            }),
-            Some(Liveness::Lost { .. }) => self.effects.push(Effect::Worker {
-                worker: hello.worker.clone(),
-                event: WorkerEventKind::Returned,
-                host: Some(hello.host.clone()),
-                backend: Some(hello.backend),
-                reason: None,
-            }),
-            Some(Liveness::Alive) => {}
+            });
         }
         self.workers.insert(
             hello.worker.clone(),
             Worker {
+                incarnation: hello.incarnation,
                 backend: hello.backend,
                 host: hello.host.clone(),
+                pid: hello.pid,
                 liveness: Liveness::Alive,
             },
         );
@@ -664,6 +714,7 @@ impl Scheduler {
             };
             if let JobState::Leased(lease) = &mut job.state
                 && lease.worker == hello.worker
+                && lease.incarnation == hello.incarnation
             {
                 if held.contains(&(id, lease.attempt)) {
                     lease.last_heard = now;
@@ -676,7 +727,7 @@ impl Scheduler {
             self.requeue_infra(&id, "the worker no longer holds the lease".into());
         }
         for h in &hello.holding {
-            self.adopt(now, &hello.worker, &h.job, h.attempt);
+            self.adopt(now, &hello.worker, hello.incarnation, &h.job, h.attempt);
         }
 
         if self.finished() {
@@ -688,7 +739,7 @@ impl Scheduler {
             };
         }
         match self.pick(hello) {
-            Some(id) => self.lease(now, &id, &hello.worker),
+            Some(id) => self.lease(now, &id, (&hello.worker, hello.incarnation)),
             None => LeaseReply::Wait {
                 retry_ms: self.config.heartbeat_ms,
             },
@@ -728,28 +779,33 @@ impl Scheduler {
             .spec
             .inputs()
             .into_iter()
-            .filter_map(|input| match input {
-                ArtifactRef::Hash(h) => Some(h.clone()),
-                ArtifactRef::Output(dep) => match self.jobs.get(dep).map(|d| &d.state) {
-                    Some(JobState::Done(done)) => done.output.artifact().cloned(),
+            .filter_map(|input| match input.producer() {
+                None => input.hash().cloned(),
+                Some(dep) => match self.jobs.get(dep).map(|d| &d.state) {
+                    Some(JobState::Done(done)) => input.resolve(&done.output),
                     _ => None,
                 },
             })
             .collect()
     }
 
-    fn lease(&mut self, now: Millis, id: &JobId, worker: &WorkerId) -> LeaseReply {
-        let outputs: BTreeMap<JobId, Option<ArtifactHash>> = match self.jobs.get(id) {
+    fn lease(&mut self, now: Millis, id: &JobId, worker: (&WorkerId, Incarnation)) -> LeaseReply {
+        // Each input's content address, from its producer's output.
+        let resolved: Vec<Option<ArtifactHash>> = match self.jobs.get(id) {
             Some(job) => job
                 .planned
-                .deps
-                .iter()
-                .filter_map(|dep| match self.jobs.get(dep).map(|d| &d.state) {
-                    Some(JobState::Done(d)) => Some((dep.clone(), d.output.artifact().cloned())),
-                    _ => None,
+                .spec
+                .inputs()
+                .into_iter()
+                .map(|input| match input.producer() {
+                    None => input.hash().cloned(),
+                    Some(dep) => match self.jobs.get(dep).map(|d| &d.state) {
+                        Some(JobState::Done(d)) => input.resolve(&d.output),
+                        _ => None,
+                    },
                 })
                 .collect(),
-            None => BTreeMap::new(),
+            None => Vec::new(),
         };
         let Some(job) = self.jobs.get_mut(id) else {
             return LeaseReply::Wait {
@@ -757,13 +813,13 @@ impl Scheduler {
             };
         };
         let mut spec = job.planned.spec.clone();
-        for input in spec.inputs_mut() {
-            if let ArtifactRef::Output(dep) = input {
-                match outputs.get(dep) {
-                    Some(Some(hash)) => *input = ArtifactRef::Hash(hash.clone()),
-                    // The dependency is done but made no artifact: a plan
-                    // error that `new` cannot see; fail the job clearly.
-                    _ => {
+        for (input, hash) in spec.inputs_mut().into_iter().zip(resolved) {
+            if let Some(dep) = input.producer().cloned() {
+                match hash {
+                    Some(hash) => *input = ArtifactRef::Hash(hash),
+                    // The dependency is done but made no such artifact: a
+                    // plan error that `new` cannot see; fail the job clearly.
+                    None => {
                         let reason = format!("input {dep} produced no artifact");
                         self.ready.remove(&(job.order, id.clone()));
                         job.state = JobState::Failed {
@@ -797,13 +853,20 @@ impl Scheduler {
         })
     }
 
-    /// Progress of a job: the lease is alive.
-    pub fn progress(&mut self, now: Millis, worker: &WorkerId, job: &JobId, attempt: Attempt) {
+    /// Progress of a job: the lease is alive (if this process holds it).
+    pub fn progress(
+        &mut self,
+        now: Millis,
+        (worker, incarnation): (&WorkerId, Incarnation),
+        job: &JobId,
+        attempt: Attempt,
+    ) {
         let Some(entry) = self.jobs.get_mut(job) else {
             return;
         };
         if let JobState::Leased(lease) = &mut entry.state
             && &lease.worker == worker
+            && lease.incarnation == incarnation
             && lease.attempt == attempt
         {
             lease.last_heard = now;
@@ -918,10 +981,12 @@ impl Scheduler {
         }
     }
 
-    /// A worker's liveliness token vanished. Its leases wait out the grace
-    /// period (see [`SchedulerConfig::grace_ms`]).
-    pub fn worker_lost(&mut self, now: Millis, worker: &WorkerId) {
+    /// A worker process's liveliness token vanished. Its leases wait out
+    /// the grace period (see [`SchedulerConfig::grace_ms`]). The token of a
+    /// process that no longer holds the id changes nothing.
+    pub fn worker_lost(&mut self, now: Millis, (worker, incarnation): (&WorkerId, Incarnation)) {
         if let Some(w) = self.workers.get_mut(worker)
+            && w.incarnation == incarnation
             && w.liveness == Liveness::Alive
         {
             w.liveness = Liveness::Lost { since: now };
@@ -946,14 +1011,10 @@ impl Scheduler {
             .map(|(id, _)| id.clone())
             .collect();
         for worker in expired {
-            self.workers.remove(&worker);
-            let jobs: Vec<JobId> = self
-                .leased
-                .iter()
-                .filter(|id| matches!(self.jobs.get(*id).map(|j| &j.state), Some(JobState::Leased(l)) if l.worker == worker))
-                .cloned()
-                .collect();
-            for job in jobs {
+            let Some(w) = self.workers.remove(&worker) else {
+                continue;
+            };
+            for job in self.leases_of(&worker, w.incarnation) {
                 self.requeue_infra(&job, format!("worker {worker} was lost"));
             }
         }
@@ -967,6 +1028,18 @@ impl Scheduler {
         for job in silent {
             self.requeue_infra(&job, format!("no progress for {} s", timeout / 1000));
         }
+    }
+
+    /// The jobs leased to one process of `worker`.
+    fn leases_of(&self, worker: &WorkerId, incarnation: Incarnation) -> Vec<JobId> {
+        self.leased
+            .iter()
+            .filter(|id| {
+                matches!(self.jobs.get(*id).map(|j| &j.state),
+                    Some(JobState::Leased(l)) if &l.worker == worker && l.incarnation == incarnation)
+            })
+            .cloned()
+            .collect()
     }
 
     fn requeue_infra(&mut self, id: &JobId, reason: String) {

@@ -3,7 +3,7 @@
 use std::collections::BTreeMap;
 
 use super::*;
-use ata_common::ids::{ArtifactHash, Attempt, JobId, WorkerId};
+use ata_common::ids::{ArtifactHash, Attempt, Incarnation, JobId, WorkerId};
 use ata_common::protocol::jobs::SleepSpec;
 use ata_common::protocol::worker_to_coordinator::Held;
 use ata_common::protocol::{
@@ -37,9 +37,15 @@ fn job(name: &str, deps: &[&str]) -> PlannedJob {
     }
 }
 
+/// The test's one process of worker `name`.
+fn inc(name: &str) -> Incarnation {
+    Incarnation(name.bytes().fold(17, |h, b| h * 31 + u64::from(b)))
+}
+
 fn hello(name: &str) -> Hello {
     Hello {
         worker: worker(name),
+        incarnation: inc(name),
         host: "test".into(),
         pid: 1,
         backend: Backend::Cpu,
@@ -272,7 +278,7 @@ fn lost_worker_requeues_after_grace_without_using_the_retry_budget() {
     };
     let mut s = Scheduler::new(config, vec![job("a", &[])]).unwrap();
     let (a, att) = leased(&s.hello(Millis(0), &hello("w1")));
-    s.worker_lost(Millis(100), &worker("w1"));
+    s.worker_lost(Millis(100), (&worker("w1"), inc("w1")));
     s.tick(Millis(2000));
     assert!(
         matches!(s.state(&a), Some(JobState::Leased(_))),
@@ -294,7 +300,7 @@ fn a_worker_back_within_grace_keeps_its_job() {
     // A router restart: every token vanishes, the workers come back.
     let mut s = Scheduler::new(SchedulerConfig::default(), vec![job("a", &[])]).unwrap();
     let (a, att) = leased(&s.hello(Millis(0), &hello("w1")));
-    s.worker_lost(Millis(10), &worker("w1"));
+    s.worker_lost(Millis(10), (&worker("w1"), inc("w1")));
     let back = Hello {
         free_slots: 0,
         ..holding("w1", &[("a", att.0)])
@@ -334,7 +340,7 @@ fn silent_lease_expires_by_progress_deadline() {
     };
     let mut s = Scheduler::new(config, vec![job("a", &[])]).unwrap();
     let (a, att) = leased(&s.hello(Millis(0), &hello("w1")));
-    s.progress(Millis(4000), &worker("w1"), &a, att);
+    s.progress(Millis(4000), (&worker("w1"), inc("w1")), &a, att);
     s.tick(Millis(8000));
     assert!(matches!(s.state(&a), Some(JobState::Leased(_))));
     s.tick(Millis(9000));
@@ -352,7 +358,7 @@ fn infrastructure_failures_are_bounded_too() {
     for round in 0..3u64 {
         let name = format!("w{round}");
         leased(&s.hello(Millis(round * 10_000), &hello(&name)));
-        s.worker_lost(Millis(round * 10_000 + 1), &worker(&name));
+        s.worker_lost(Millis(round * 10_000 + 1), (&worker(&name), inc(&name)));
         s.tick(Millis(round * 10_000 + 5000));
     }
     assert!(matches!(s.state(&id("a")), Some(JobState::Failed { .. })));
@@ -413,7 +419,7 @@ fn a_restored_run_keeps_finished_jobs_and_adopts_running_ones() {
     finish(&mut s, &id("b"), Attempt(2), b"b");
     // An older attempt of c is not adopted; a fresh lease goes on after
     // the old coordinator's numbers.
-    assert!(!s.adopt(Millis(0), &worker("w2"), &id("c"), Attempt(0)));
+    assert!(!s.adopt(Millis(0), &worker("w2"), inc("w2"), &id("c"), Attempt(0)));
     let (job, attempt) = leased(&s.hello(Millis(0), &hello("w2")));
     assert_eq!((job, attempt), (id("c"), Attempt(2)));
     s.assert_consistent();
@@ -434,7 +440,115 @@ fn a_failed_attempt_is_never_adopted() {
     );
     assert_eq!(s.state(&a), Some(&JobState::Ready));
     // The worker's re-sent failure (its ack was lost) must not count twice.
-    assert!(!s.adopt(Millis(0), &worker("w1"), &a, att));
+    assert!(!s.adopt(Millis(0), &worker("w1"), inc("w1"), &a, att));
     assert_eq!(s.classify_report(&a, att), ReportDecision::Stale);
+    s.assert_consistent();
+}
+
+/// `name`'s hello from another process than [`hello`]'s.
+fn other_process(name: &str, pid: u32) -> Hello {
+    Hello {
+        incarnation: Incarnation(inc(name).0 ^ 0xdead),
+        pid,
+        ..hello(name)
+    }
+}
+
+#[test]
+fn a_second_live_process_under_one_id_is_refused_and_changes_nothing() {
+    let mut s = Scheduler::new(
+        SchedulerConfig::default(),
+        vec![job("a", &[]), job("b", &[])],
+    )
+    .unwrap();
+    let (a, att) = leased(&s.hello(Millis(0), &hello("w1")));
+    s.drain_effects();
+    // The scenario of a resume with --local beside the old local workers:
+    // the second process's hello does not list the first one's lease.
+    let reply = s.hello(Millis(10), &other_process("w1", 99));
+    let LeaseReply::Refused { reason } = reply else {
+        panic!("expected a refusal, got {reply:?}");
+    };
+    assert!(
+        reason.contains("pid 1") && reason.contains("pid 99") && reason.contains("--id"),
+        "names both processes: {reason}"
+    );
+    // Nothing re-queued, nothing leased to it, the first keeps its lease.
+    assert!(
+        matches!(s.state(&a), Some(JobState::Leased(l)) if l.attempt == att && l.incarnation == inc("w1"))
+    );
+    assert_eq!(s.state(&id("b")), Some(&JobState::Ready));
+    let effects = s.drain_effects();
+    assert!(
+        effects.iter().all(|e| matches!(
+            e,
+            Effect::Worker {
+                event: ata_common::runlog::WorkerEventKind::Refused,
+                ..
+            }
+        )),
+        "{effects:?}"
+    );
+    // Its progress does not keep the lease alive; the holder's does.
+    s.progress(
+        Millis(20_000),
+        (&worker("w1"), Incarnation(inc("w1").0 ^ 0xdead)),
+        &a,
+        att,
+    );
+    s.tick(Millis(30_500));
+    assert_eq!(
+        s.state(&a),
+        Some(&JobState::Ready),
+        "no progress from the holder"
+    );
+    // A token that vanishes for the refused process changes nothing.
+    let mut s = Scheduler::new(SchedulerConfig::default(), vec![job("a", &[])]).unwrap();
+    let (a, att) = leased(&s.hello(Millis(0), &hello("w1")));
+    s.hello(Millis(1), &other_process("w1", 99));
+    s.worker_lost(
+        Millis(2),
+        (&worker("w1"), Incarnation(inc("w1").0 ^ 0xdead)),
+    );
+    s.tick(Millis(10_000));
+    assert!(matches!(s.state(&a), Some(JobState::Leased(_))));
+    // The holder's repeated hellos keep it.
+    let again = Hello {
+        free_slots: 0,
+        ..holding("w1", &[("a", att.0)])
+    };
+    assert!(matches!(
+        s.hello(Millis(11_000), &again),
+        LeaseReply::Wait { .. }
+    ));
+    finish(&mut s, &a, att, b"a");
+    assert!(s.finished());
+    s.assert_consistent();
+}
+
+#[test]
+fn a_new_process_takes_over_a_lost_id_and_the_old_leases_are_requeued() {
+    let mut s = Scheduler::new(
+        SchedulerConfig::default(),
+        vec![job("a", &[]), job("b", &[])],
+    )
+    .unwrap();
+    let (a, att) = leased(&s.hello(Millis(0), &hello("w1")));
+    // The process dies; a restart under the same id says hello before the
+    // grace period is over.
+    s.worker_lost(Millis(10), (&worker("w1"), inc("w1")));
+    let reply = s.hello(Millis(20), &other_process("w1", 2));
+    // a went back to the queue at once and is leased to the new process
+    // as the next attempt.
+    let (job, attempt) = leased(&reply);
+    assert_eq!((job, attempt), (a.clone(), Attempt(att.0 + 1)));
+    assert!(matches!(s.state(&a), Some(JobState::Leased(l)) if l.incarnation != inc("w1")));
+    // The old process's late result is stale; the old token's loss (seen
+    // late) does not touch the new process.
+    assert_eq!(s.classify_report(&a, att), ReportDecision::Stale);
+    s.worker_lost(Millis(30), (&worker("w1"), inc("w1")));
+    s.tick(Millis(10_000));
+    assert!(matches!(s.state(&a), Some(JobState::Leased(l)) if l.attempt == attempt));
+    finish(&mut s, &a, attempt, b"a");
     s.assert_consistent();
 }

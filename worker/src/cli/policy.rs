@@ -13,7 +13,7 @@ use crate::policy::features::TrainingSet;
 use crate::policy::gmm::Sampling;
 use crate::policy::language::HashedWords;
 use crate::policy::rollout::{EvalSpec, RecordedRollout, evaluate, evaluate_recorded};
-use crate::policy::training::{EpochEval, EpochReport, train};
+use crate::policy::training::{Budget, EpochEval, EpochReport, train};
 use crate::policy::{Checkpoint, ModelConfig, TrainConfig};
 use crate::sim::{ImageObs, SuiteConfig, SuiteModel, Task};
 
@@ -36,23 +36,39 @@ pub struct TrainArgs {
     /// have them: `ata-worker demos --images rgb`).
     #[arg(long, value_enum, default_value = "off")]
     pub images: ImageObs,
+    /// Passes over the data.
     #[arg(long, default_value_t = 50)]
-    pub epochs: usize,
+    pub epochs: u32,
+    /// Train for this many optimiser steps instead of `--epochs` (the last
+    /// pass over the data cut short).
+    #[arg(long, conflicts_with = "epochs")]
+    pub steps: Option<u32>,
     #[arg(long, default_value_t = 32)]
     pub batch_size: usize,
-    /// Peak learning rate (cosine down to lr/10).
+    /// Peak learning rate.
     #[arg(long, default_value_t = 1e-3)]
     pub lr: f64,
+    /// Final learning rate of the cosine (default lr/10; `--lr-min` equal to
+    /// `--lr` keeps it constant).
+    #[arg(long)]
+    pub lr_min: Option<f64>,
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     #[arg(long, value_enum, default_value = "cpu")]
     pub backend: Backend,
-    /// Evaluate on this task after every epoch and keep the best epoch.
+    /// Evaluate on this task after every epoch (and, with `--init`, before
+    /// the first step) and keep the best candidate.
     #[arg(long)]
     pub eval_task: Option<String>,
     /// Rollouts of each per-epoch evaluation.
     #[arg(long, default_value_t = 20)]
     pub eval_trials: u32,
+    /// Evaluate at this many evenly spaced epochs only (0: every epoch).
+    #[arg(long, default_value_t = 0)]
+    pub eval_points: usize,
+    /// How the per-epoch evaluations act the mixture.
+    #[arg(long, value_enum, default_value = "mode")]
+    pub eval_sampling: Sampling,
     /// Also write the loss curve (and per-epoch evaluations) as JSON here.
     #[arg(long)]
     pub curve: Option<PathBuf>,
@@ -149,11 +165,15 @@ pub fn run_train(args: &TrainArgs) -> anyhow::Result<()> {
         None => None,
     };
     let train_config = TrainConfig {
-        epochs: args.epochs,
+        budget: match args.steps {
+            Some(steps) => Budget::Steps(steps),
+            None => Budget::Epochs(args.epochs),
+        },
         batch_size: args.batch_size,
         lr: args.lr,
-        lr_min: args.lr / 10.0,
+        lr_min: args.lr_min.unwrap_or(args.lr / 10.0),
         seed: args.seed,
+        eval_points: args.eval_points,
         ..TrainConfig::default()
     };
     tracing::info!(device = %device::describe(&device), demos = set.demos.len(), windows = set.demos.iter().map(|d| d.steps.len()).sum::<usize>(), "training");
@@ -163,6 +183,7 @@ pub fn run_train(args: &TrainArgs) -> anyhow::Result<()> {
     let spec = EvalSpec {
         trials: args.eval_trials,
         seed: args.seed,
+        sampling: args.eval_sampling,
         ..EvalSpec::default()
     };
     let (config_ref, device_ref, suite_ref, suite_config_ref, spec_ref) =
@@ -180,7 +201,7 @@ pub fn run_train(args: &TrainArgs) -> anyhow::Result<()> {
             )
         }
     });
-    let bar = ProgressBar::new((args.epochs) as u64).with_style(
+    let bar = ProgressBar::new(0).with_style(
         ProgressStyle::with_template("epoch {pos}/{len} {bar:25} loss {msg}  eta {eta}")
             .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
@@ -193,6 +214,7 @@ pub fn run_train(args: &TrainArgs) -> anyhow::Result<()> {
         &device,
         eval_fn.as_mut().map(|f| f as &mut EpochEval<'_>),
         |p| {
+            bar.set_length(p.epochs as u64);
             bar.set_position((p.epoch - 1) as u64);
             bar.set_message(format!("{:.3}", p.loss));
         },

@@ -100,7 +100,7 @@ impl ModelConfig {
 #[derive(Debug, Clone, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct TrainConfig {
-    pub epochs: usize,
+    pub budget: super::training::Budget,
     pub batch_size: usize,
     pub lr: f64,
     pub lr_min: f64,
@@ -109,12 +109,19 @@ pub struct TrainConfig {
     /// `clip_grad_norm_`; burn's own clipping is per tensor).
     pub grad_clip_norm: f64,
     pub seed: u64,
+    /// With per-epoch evaluation: candidates at this many evenly spaced
+    /// epochs (0: every epoch), besides the initial checkpoint.
+    #[serde(default)]
+    pub eval_points: usize,
+    /// Fractions of the budget at which to keep extra checkpoints.
+    #[serde(default)]
+    pub snapshots: Vec<f64>,
 }
 
 impl Default for TrainConfig {
     fn default() -> Self {
         Self {
-            epochs: 50,
+            budget: super::training::Budget::Epochs(50),
             batch_size: 32,
             // LIBERO trains at 1e-4; our demonstrations are about half as
             // long, so 50 epochs are half the steps: at 1e-4 the small model
@@ -125,6 +132,8 @@ impl Default for TrainConfig {
             optimizer: AdamWConfig::new().with_weight_decay(1e-4),
             grad_clip_norm: 100.0,
             seed: 0,
+            eval_points: 0,
+            snapshots: Vec::new(),
         }
     }
 }

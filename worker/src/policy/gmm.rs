@@ -81,6 +81,22 @@ impl GmmOutput {
     pub fn nll(&self, actions: Tensor<3>) -> Tensor<1> {
         -self.log_prob(actions).mean()
     }
+
+    /// Squared error of the most likely mode's mean, summed over action
+    /// dims and averaged over every step of every window (a loss bounded
+    /// below by 0, whatever the mixture's scales): [1]. The mode is chosen
+    /// without gradient; ties share the weight.
+    pub fn mode_squared_error(&self, actions: Tensor<3>) -> Tensor<1> {
+        let [b, t, k, a] = self.means.dims();
+        let logits = self.logits.clone().detach();
+        let max = logits.clone().max_dim(2).expand([b, t, k]);
+        let mask = logits.greater_equal(max).float();
+        let weight = mask.clone() / mask.sum_dim(2).expand([b, t, k]);
+        let mean = (self.means.clone() * weight.unsqueeze_dim::<4>(3).expand([b, t, k, a]))
+            .sum_dim(2)
+            .reshape([b, t, a]);
+        (mean - actions).square().sum_dim(2).mean()
+    }
 }
 
 /// log(sum(exp(x))) over the last dim of [batch, window, modes].
@@ -91,19 +107,9 @@ fn log_sum_exp(x: Tensor<3>) -> Tensor<2> {
     (sum.log() + max).reshape([b, t])
 }
 
-/// How actions are drawn from the mixture at evaluation.
-#[derive(
-    Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize, clap::ValueEnum,
-)]
-#[serde(rename_all = "snake_case")]
-pub enum Sampling {
-    /// Act the mean of the most likely mode: no randomness at all.
-    Mode,
-    /// Pick a mode by its weight, act its mean (LIBERO's low-noise eval).
-    LowNoise,
-    /// Pick a mode, then sample its Gaussian.
-    Full,
-}
+/// How actions are drawn from the mixture at evaluation (the protocol's,
+/// so a job can name it).
+pub use ata_common::protocol::jobs::Sampling;
 
 /// Host-side mixture of one action, for sampling.
 #[derive(Debug, Clone, PartialEq)]

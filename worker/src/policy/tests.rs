@@ -153,7 +153,7 @@ fn to_bool(t: Tensor<2, Bool>) -> Vec<bool> {
 
 fn quick_train(seed: u64, epochs: usize) -> super::training::TrainOutcome {
     let config = TrainConfig {
-        epochs,
+        budget: super::training::Budget::Epochs(epochs as u32),
         batch_size: 8,
         lr: 3e-3,
         lr_min: 3e-4,
@@ -289,7 +289,7 @@ fn camera_tokens_join_the_window_and_respect_the_mask() {
 
     // It trains, and a model without cameras refuses image data.
     let config = TrainConfig {
-        epochs: 2,
+        budget: super::training::Budget::Epochs(2),
         batch_size: 4,
         ..TrainConfig::default()
     };
@@ -351,11 +351,22 @@ fn all_window_grads(
     burn::optim::GradientsParams::from_grads(loss.backward(), model)
 }
 
+/// A method of `kind` on every parameter, with the NLL.
+fn method(
+    kind: ata_common::protocol::jobs::AffinityKind,
+) -> ata_common::protocol::jobs::AffinityMethod {
+    ata_common::protocol::jobs::AffinityMethod {
+        name: "m".into(),
+        kind,
+        params: ata_common::protocol::jobs::ParamSubset::All,
+        loss: ata_common::protocol::jobs::AffinityLoss::Nll,
+    }
+}
+
 #[test]
 fn lookahead_matches_the_hand_computed_first_order_step() {
-    use super::affinity::{
-        LookaheadData, LookaheadOptimizer, LookaheadParams, affinity_row, mean_nll,
-    };
+    use super::affinity::{affinity_row, mean_nll};
+    use ata_common::protocol::jobs::{AffinityKind, LookaheadData, LookaheadOptimizer};
     // One SGD step of size alpha on the source moves the target's loss by
     // -alpha * (g_source . g_target) to first order: computed here by hand
     // from the two gradients, and compared with the look-ahead's L_after.
@@ -381,84 +392,136 @@ fn lookahead_matches_the_hand_computed_first_order_step() {
     );
     // A step that moves the loss by about 0.01.
     let alpha = 0.01 / dot.total.abs();
-    let params = LookaheadParams {
+    let one_step = method(AffinityKind::Lookahead {
         data: LookaheadData::Full,
         steps: 1,
         step_size: alpha,
         optimizer: LookaheadOptimizer::Sgd,
-        batch: 10_000,
-        seed: 0,
-    };
-    let row = affinity_row(
-        &ckpt,
-        &source,
-        std::slice::from_ref(&target),
-        &params,
-        &device,
-    )
-    .unwrap();
+    });
+    let targets = std::slice::from_ref(&target);
+    let row = affinity_row(&ckpt, &source, targets, &one_step, 10_000, 0, &device).unwrap();
     let cell = &row[0];
     let before = mean_nll(&ckpt.build(&device).unwrap(), cfg.window, &target, &device).unwrap();
     assert!((cell.loss_before - before).abs() < 1e-6);
-    let predicted = cell.loss_before - alpha * dot.total;
-    let moved = cell.loss_before - cell.loss_after;
+    let after = cell.loss_after.unwrap();
+    let moved = cell.loss_before - after;
     let expected = alpha * dot.total;
     assert!(
         (moved - expected).abs() < 0.1 * expected.abs(),
-        "look-ahead moved the loss by {moved}, the first-order prediction is {expected} (L_after {} vs {predicted})",
-        cell.loss_after
+        "look-ahead moved the loss by {moved}, the first-order prediction is {expected} (L_after {after})"
     );
+
+    // TAG's form takes the same step along the full-data gradient: its
+    // score is the drop divided by the step, and in this linear regime the
+    // drop at half the step is half the drop.
+    let tag = method(AffinityKind::Tag {
+        data: LookaheadData::Full,
+        step_size: alpha,
+    });
+    let t = &affinity_row(&ckpt, &source, targets, &tag, 10_000, 0, &device).unwrap()[0];
+    let by_hand = dot.total / before.abs();
+    assert!(
+        (t.sign_safe - by_hand).abs() < 0.1 * by_hand.abs(),
+        "TAG {} vs g_s . g_t / |L| = {by_hand}",
+        t.sign_safe
+    );
+    let linearity = t.linearity.unwrap();
+    assert!((linearity - 1.0).abs() < 0.05, "linearity {linearity}");
+
+    // The cosine is the two gradients' cosine.
+    let norm = |g| {
+        let mut d = GradDot {
+            a: g,
+            b: g,
+            total: 0.0,
+        };
+        model.visit(&mut d);
+        d.total.sqrt()
+    };
+    let cos_by_hand = dot.total / (norm(&g_source) * norm(&g_target));
+    let cosine = method(AffinityKind::Cosine {
+        data: LookaheadData::Full,
+    });
+    let c = &affinity_row(&ckpt, &source, targets, &cosine, 10_000, 0, &device).unwrap()[0];
+    assert!(
+        (c.sign_safe - cos_by_hand).abs() < 1e-4,
+        "{} vs {cos_by_hand}",
+        c.sign_safe
+    );
+    assert_eq!(c.loss_after, None);
+
     // Same inputs, same row; sampled trajectories follow the seed.
-    let again = affinity_row(
-        &ckpt,
-        &source,
-        std::slice::from_ref(&target),
-        &params,
-        &device,
-    )
-    .unwrap();
+    let again = affinity_row(&ckpt, &source, targets, &one_step, 10_000, 0, &device).unwrap();
     assert_eq!(row, again);
-    let sampled = LookaheadParams {
-        data: LookaheadData::Sampled(1),
+    let sampled = method(AffinityKind::Lookahead {
+        data: LookaheadData::Sampled { trajectories: 1 },
         optimizer: LookaheadOptimizer::Adam,
         step_size: 1e-3,
         steps: 2,
-        ..params
-    };
-    let a = affinity_row(
-        &ckpt,
-        &source,
-        std::slice::from_ref(&target),
-        &sampled,
-        &device,
-    )
-    .unwrap();
-    let b = affinity_row(
-        &ckpt,
-        &source,
-        std::slice::from_ref(&target),
-        &sampled,
-        &device,
-    )
-    .unwrap();
+    });
+    let a = affinity_row(&ckpt, &source, targets, &sampled, 10_000, 0, &device).unwrap();
+    let b = affinity_row(&ckpt, &source, targets, &sampled, 10_000, 0, &device).unwrap();
     assert_eq!(a, b);
-    assert!(a[0].loss_after.is_finite());
+    assert!(a[0].loss_after.is_some_and(f64::is_finite));
+}
+
+#[test]
+fn the_trunk_subset_steps_only_trunk_weight_matrices() {
+    use super::affinity::{affinity_row, subset_ids};
+    use ata_common::protocol::jobs::{
+        AffinityKind, LookaheadData, LookaheadOptimizer, ParamSubset,
+    };
+    let cfg = tiny();
+    let device = Device::flex();
+    let model = init_model(&cfg, 3, &device);
+    let all = subset_ids(&model, ParamSubset::All);
+    let trunk = subset_ids(&model, ParamSubset::TrunkWeights);
+    // Every parameter tensor is in `all`; the trunk's are the 2-D weights
+    // of the input projections and the blocks: 3 inputs + 4 per block.
+    assert!(trunk.len() < all.len());
+    assert_eq!(trunk.len(), 3 + 4 * cfg.layers, "{trunk:?}");
+    // A look-ahead on the trunk leaves the action head as it was: with a
+    // huge step, a different loss after than a look-ahead on everything.
+    let ckpt =
+        Checkpoint::from_model(&init_model(&cfg, 3, &device.clone().autodiff()), &cfg).unwrap();
+    let source = synthetic_set(2, 6);
+    let target = synthetic_set(3, 5);
+    let kind = AffinityKind::Lookahead {
+        data: LookaheadData::Full,
+        steps: 1,
+        step_size: 0.1,
+        optimizer: LookaheadOptimizer::Sgd,
+    };
+    let on = |params| {
+        let m = ata_common::protocol::jobs::AffinityMethod {
+            params,
+            ..method(kind.clone())
+        };
+        affinity_row(
+            &ckpt,
+            &source,
+            std::slice::from_ref(&target),
+            &m,
+            10_000,
+            0,
+            &device,
+        )
+        .unwrap()[0]
+            .loss_after
+            .unwrap()
+    };
+    assert_ne!(on(ParamSubset::All), on(ParamSubset::TrunkWeights));
 }
 
 #[test]
 fn affinity_scores_and_the_sign_of_the_loss() {
-    use super::affinity::AffinityCell;
-    let cell = |before: f64, after: f64| AffinityCell {
-        target: "t".into(),
-        loss_before: before,
-        loss_after: after,
-    };
+    use super::affinity::{paper_score, sign_safe_score};
     // A helpful source lowers the loss: both scores positive for a positive loss.
-    assert!((cell(2.0, 1.5).paper() - 0.25).abs() < 1e-12);
-    assert!((cell(2.0, 1.5).sign_safe() - 0.25).abs() < 1e-12);
+    assert!((paper_score(2.0, 1.5) - 0.25).abs() < 1e-12);
+    assert!((sign_safe_score(2.0, 1.5) - 0.25).abs() < 1e-12);
     // A negative NLL flips the paper's ratio; the sign-safe score does not flip.
-    assert!(cell(-2.0, -2.5).paper() < 0.0);
-    assert!((cell(-2.0, -2.5).sign_safe() - 0.25).abs() < 1e-12);
+    assert!(paper_score(-2.0, -2.5) < 0.0);
+    assert!((sign_safe_score(-2.0, -2.5) - 0.25).abs() < 1e-12);
 }
 
 #[test]

@@ -16,6 +16,7 @@ use super::config::{ModelConfig, TrainConfig};
 use super::features::{ACTION_DIM, TrainingSet};
 use super::model::{BcTransformer, PolicyInput};
 use super::{EvalReport, PolicyError};
+pub use ata_common::protocol::jobs::Budget;
 
 /// One epoch of the loss curve.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -33,16 +34,22 @@ pub struct EpochReport {
 /// What a training run produced.
 #[derive(Debug, Clone)]
 pub struct TrainOutcome {
-    /// The final model, or with per-epoch evaluation the best epoch's.
+    /// The final model, or with per-epoch evaluation the best candidate's.
     pub checkpoint: Checkpoint,
+    /// One entry per epoch; from a checkpoint with evaluation, epoch 0 first
+    /// (the unchanged weights).
     pub curve: Vec<EpochReport>,
-    /// The epoch kept (1-based), when per-epoch evaluation chose it.
+    /// The epoch kept (1-based; 0 for the unchanged initial checkpoint),
+    /// when per-epoch evaluation chose it.
     pub best_epoch: Option<usize>,
+    /// The checkpoints at `TrainConfig::snapshots`, in their order.
+    pub snapshots: Vec<Checkpoint>,
     /// Training samples (windows) per second, over all epochs.
     pub samples_per_second: f64,
 }
 
-/// Per-epoch evaluation: the eval-mode model and the epoch (1-based).
+/// Per-epoch evaluation: the eval-mode model and the epoch (1-based; 0 for
+/// the initial checkpoint).
 pub type EpochEval<'a> = dyn FnMut(&BcTransformer, usize) -> Result<EvalReport, PolicyError> + 'a;
 
 /// Progress of a run, for a bar or a log.
@@ -76,6 +83,21 @@ pub fn batch_input(
     let acts: Vec<f32> = steps.flat_map(|(demo, s)| demo.actions[s]).collect();
     let actions = Tensor::from_data(TensorData::new(acts, [b, window, ACTION_DIM]), device);
     (input, actions)
+}
+
+/// The epochs (1-based, of `epochs`) evaluated for `points` evenly spaced
+/// candidates: every epoch for 0 or more points than epochs; the last
+/// epoch always.
+pub fn eval_epochs(epochs: usize, points: usize) -> Vec<usize> {
+    if points == 0 || points >= epochs {
+        return (1..=epochs).collect();
+    }
+    let mut at: Vec<usize> = (1..=points)
+        .map(|i| ((epochs * i) as f64 / points as f64).round() as usize)
+        .map(|e| e.clamp(1, epochs))
+        .collect();
+    at.dedup();
+    at
 }
 
 /// The learning rate at `step` of `total`: cosine from `lr` to `lr_min`.
@@ -182,9 +204,9 @@ pub fn train(
     mut evaluate: Option<&mut EpochEval<'_>>,
     mut progress: impl FnMut(Progress),
 ) -> Result<TrainOutcome, PolicyError> {
-    if config.batch_size == 0 || config.epochs == 0 {
+    if config.batch_size == 0 {
         return Err(PolicyError::Config(
-            "epochs and batch_size must be at least 1".to_owned(),
+            "batch_size must be at least 1".to_owned(),
         ));
     }
     if set.object_dim != model_config.object_dim
@@ -214,18 +236,62 @@ pub fn train(
     let mut optim = config.optimizer.init();
     let mut windows = set.windows();
     let batches = windows.len().div_ceil(config.batch_size);
-    let total_steps = batches * config.epochs;
+    let total_steps = match config.budget {
+        Budget::Epochs(e) => batches * e as usize,
+        Budget::Steps(s) => s as usize,
+    };
+    if total_steps == 0 {
+        return Err(PolicyError::Config(
+            "the budget must be at least one step".to_owned(),
+        ));
+    }
+    let epochs = total_steps.div_ceil(batches);
+    let evaluated = eval_epochs(epochs, config.eval_points);
+    let snapshot_steps: Vec<usize> = config
+        .snapshots
+        .iter()
+        .map(|f| ((f * total_steps as f64).round() as usize).clamp(1, total_steps))
+        .collect();
+    let mut snapshots: Vec<Option<Checkpoint>> = vec![None; snapshot_steps.len()];
     let mut step = 0;
     let mut curve = Vec::new();
     let mut best: Option<(f64, usize, Checkpoint)> = None;
     let start = Instant::now();
+    // From a checkpoint, the unchanged weights are the first candidate: a
+    // fine-tune that only forgets is never kept.
+    if init.is_some()
+        && let Some(f) = evaluate.as_mut()
+    {
+        let t = Instant::now();
+        let valid = model.valid();
+        let loss = super::affinity::mean_nll(&valid, model_config.window, set, device)?;
+        let report = f(&valid, 0)?;
+        best = Some((
+            report.success_rate,
+            0,
+            Checkpoint::from_model(&model, model_config)?,
+        ));
+        curve.push(EpochReport {
+            epoch: 0,
+            loss,
+            lr: 0.0,
+            seconds: t.elapsed().as_secs_f64(),
+            eval: Some(report),
+        });
+    }
     let mut samples = 0usize;
-    for epoch in 1..=config.epochs {
+    for epoch in 1..=epochs {
         let epoch_start = Instant::now();
         Rng::new(derive_seed(config.seed, &["shuffle", &epoch.to_string()])).shuffle(&mut windows);
         let mut loss_sum = 0.0;
         let mut lr = config.lr;
-        for (i, chunk) in windows.chunks(config.batch_size).enumerate() {
+        // The last epoch of a step budget is cut short.
+        let this_epoch = batches.min(total_steps - step);
+        for (i, chunk) in windows
+            .chunks(config.batch_size)
+            .take(this_epoch)
+            .enumerate()
+        {
             let (input, actions) = batch_input(set, chunk, model_config.window, &ad);
             lr = cosine_lr(config, step, total_steps);
             let (next, loss_value) =
@@ -234,17 +300,22 @@ pub fn train(
             step += 1;
             samples += chunk.len();
             loss_sum += loss_value;
+            for (at, slot) in snapshot_steps.iter().zip(snapshots.iter_mut()) {
+                if *at == step {
+                    *slot = Some(Checkpoint::from_model(&model, model_config)?);
+                }
+            }
             progress(Progress {
                 epoch,
-                epochs: config.epochs,
+                epochs,
                 batch: i + 1,
-                batches,
+                batches: this_epoch,
                 loss: loss_value,
             });
         }
         let eval = match evaluate.as_mut() {
-            Some(f) => Some(f(&model.valid(), epoch)?),
-            None => None,
+            Some(f) if evaluated.contains(&epoch) => Some(f(&model.valid(), epoch)?),
+            _ => None,
         };
         if let Some(report) = &eval {
             // Keep the best; on a tie the later epoch, which trained longer.
@@ -261,7 +332,7 @@ pub fn train(
         }
         curve.push(EpochReport {
             epoch,
-            loss: loss_sum / batches as f64,
+            loss: loss_sum / this_epoch.max(1) as f64,
             lr,
             seconds: epoch_start.elapsed().as_secs_f64(),
             eval,
@@ -276,6 +347,7 @@ pub fn train(
         checkpoint,
         curve,
         best_epoch,
+        snapshots: snapshots.into_iter().flatten().collect(),
         samples_per_second,
     })
 }

@@ -6,7 +6,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
 use ata_common::bus::{self, Role};
-use ata_common::ids::{ArtifactHash, Attempt, JobId, RunId, WorkerId};
+use ata_common::ids::{ArtifactHash, Attempt, Incarnation, JobId, RunId, WorkerId};
 use ata_common::protocol::coordinator_to_worker::Lease;
 use ata_common::protocol::worker_to_coordinator::Held;
 use ata_common::protocol::{
@@ -33,6 +33,8 @@ struct Agent {
     session: Session,
     run: RunId,
     me: WorkerId,
+    /// This process, told apart from any other under the same id.
+    incarnation: Incarnation,
     host: String,
     args: ServeArgs,
     cache: Arc<ArtifactCache>,
@@ -91,21 +93,24 @@ pub async fn run(
             .with_context(|| format!("--id {id:?}: use letters, digits, `_`, `-`, `.`"))?,
         None => default_id(&host),
     };
+    let incarnation = Incarnation::fresh();
+    let token_key = keys::worker_token(&run, &me, incarnation);
     let token = session
         .liveliness()
-        .declare_token(keys::worker_token(&run, &me))
+        .declare_token(&token_key)
         .await
         .map_err(|source| bus::BusError::Zenoh {
             what: "liveliness token",
-            key: keys::worker_token(&run, &me),
+            key: token_key.clone(),
             source,
         })?;
-    tracing::info!(worker = %me, run = %run, backend = %args.backend, slots = args.slots, cache = %cache.dir().display(), "joined");
+    tracing::info!(worker = %me, %incarnation, run = %run, backend = %args.backend, slots = args.slots, cache = %cache.dir().display(), "joined");
     let slots = args.slots;
     let agent = Arc::new(Agent {
         session,
         run,
         me,
+        incarnation,
         host,
         args,
         cache,
@@ -307,6 +312,7 @@ impl Agent {
     async fn request_lease(&self, free: u32) -> Result<LeaseReply, LeaseError> {
         let hello = Hello {
             worker: self.me.clone(),
+            incarnation: self.incarnation,
             host: self.host.clone(),
             pid: std::process::id(),
             backend: self.args.backend,
@@ -379,6 +385,7 @@ impl Agent {
             .unwrap_or_default();
         let report = Report {
             worker: self.me.clone(),
+            incarnation: self.incarnation,
             job: lease.job.clone(),
             attempt: lease.attempt,
             outcome,
@@ -461,6 +468,7 @@ impl Agent {
     ) {
         let progress = Progress {
             worker: self.me.clone(),
+            incarnation: self.incarnation,
             job: lease.job.clone(),
             attempt: lease.attempt,
             fraction,
@@ -667,6 +675,7 @@ impl Agent {
         for held in self.held() {
             let report = Report {
                 worker: self.me.clone(),
+                incarnation: self.incarnation,
                 job: held.job.clone(),
                 attempt: held.attempt,
                 outcome: Outcome::Failed(JobFailure {

@@ -5,12 +5,12 @@ use ata_common::dataset::DemoDataset;
 use ata_common::ids::TaskId;
 use ata_common::ids::{ArtifactHash, Attempt};
 use ata_common::protocol::jobs::{
-    AffinityEntry, AffinitySpec, CurvePoint, DemosSpec, EvaluateSpec, LookaheadData,
-    LookaheadOptimizer, ModelSize, RecordedScene, RolloutRecording, SleepSpec, TrainData,
-    TrainSpec,
+    AffinityEntry, AffinitySpec, CurvePoint, DemosSpec, EvaluateSpec, ModelSize, RecordedScene,
+    RolloutRecording, SleepSpec, TrainData, TrainSpec,
 };
 use ata_common::protocol::{ArtifactRef, Backend, FailureKind, JobFailure, JobOutput, JobSpec};
 use ata_common::rng::Rng;
+use ata_common::seed::derive_seed;
 
 use super::cache::ArtifactCache;
 use crate::demos::{DatasetParams, write_dataset};
@@ -179,19 +179,28 @@ fn load_dataset(ctx: &JobContext<'_>, data: &TrainData) -> Result<DemoDataset, J
 }
 
 fn affinity_job(spec: &AffinitySpec, ctx: &JobContext<'_>) -> Result<Produced, JobFailure> {
-    use crate::policy::affinity::{self, LookaheadParams};
+    use crate::policy::affinity::{AffinityCell, affinity_row};
     let device = device::device(ctx.backend).map_err(|e| infra_error(chain(&e)))?;
-    let ckpt = Checkpoint::from_bytes(&input_bytes(ctx.cache, &spec.checkpoint)?)
-        .map_err(|e| job_error(chain(&e), false))?;
+    let checkpoints = spec
+        .checkpoints
+        .iter()
+        .map(|c| {
+            Checkpoint::from_bytes(&input_bytes(ctx.cache, c)?)
+                .map_err(|e| job_error(chain(&e), false))
+        })
+        .collect::<Result<Vec<_>, _>>()?;
+    let Some(first) = checkpoints.first() else {
+        return Err(job_error("an affinity job needs a checkpoint", false));
+    };
     let words = HashedWords {
-        dim: ckpt.model.instruction_dim,
+        dim: first.model.instruction_dim,
     };
     let set_of = |data: &TrainData| -> Result<TrainingSet, JobFailure> {
         let ds = load_dataset(ctx, data)?;
         TrainingSet::from_datasets(
             &[(&ds, Some(data.demos as usize))],
             &words,
-            ckpt.model.images,
+            first.model.images,
         )
         .map_err(|e| job_error(chain(&e), false))
     };
@@ -201,37 +210,36 @@ fn affinity_job(spec: &AffinitySpec, ctx: &JobContext<'_>) -> Result<Produced, J
         .iter()
         .map(set_of)
         .collect::<Result<Vec<_>, _>>()?;
-    let params = LookaheadParams {
-        data: match spec.data {
-            LookaheadData::Sampled { trajectories } => {
-                affinity::LookaheadData::Sampled(trajectories as usize)
-            }
-            LookaheadData::Full => affinity::LookaheadData::Full,
-        },
-        steps: spec.steps as usize,
-        step_size: spec.step_size,
-        optimizer: match spec.optimizer {
-            LookaheadOptimizer::Sgd => affinity::LookaheadOptimizer::Sgd,
-            LookaheadOptimizer::Adam => affinity::LookaheadOptimizer::Adam,
-        },
-        batch: spec.batch_size as usize,
-        seed: spec.seed,
-    };
     let source_task = source.tasks.first().cloned().unwrap_or_default();
-    let cells = affinity::affinity_row(&ckpt, &source, &targets, &params, &device)
-        .map_err(|e| job_error(chain(&e), true))?;
-    let row: Vec<AffinityEntry> = cells
-        .iter()
-        .map(|c| AffinityEntry {
-            target: TaskId::new(c.target.as_str()),
-            loss_before: c.loss_before,
-            loss_after: c.loss_after,
-            paper: c.paper(),
-            sign_safe: c.sign_safe(),
-        })
-        .collect();
-    for e in &row {
-        tracing::info!(source = %source_task, target = %e.target, before = e.loss_before, after = e.loss_after, paper = e.paper, sign_safe = e.sign_safe, "affinity");
+    let mut row: Vec<AffinityEntry> = Vec::new();
+    let work = (spec.methods.len() * checkpoints.len()).max(1) as f64;
+    for (m, method) in spec.methods.iter().enumerate() {
+        // Per target, the cells of every checkpoint.
+        let mut cells: Vec<Vec<AffinityCell>> = vec![Vec::new(); targets.len()];
+        for (c, ckpt) in checkpoints.iter().enumerate() {
+            let seed = derive_seed(spec.seed, &[&method.name, &c.to_string()]);
+            let got = affinity_row(
+                ckpt,
+                &source,
+                &targets,
+                method,
+                spec.batch_size as usize,
+                seed,
+                &device,
+            )
+            .map_err(|e| job_error(chain(&e), true))?;
+            for (all, cell) in cells.iter_mut().zip(got) {
+                all.push(cell);
+            }
+            (ctx.news)(JobNews::Fraction(
+                (m * checkpoints.len() + c + 1) as f64 / work,
+            ));
+        }
+        for (target, all) in targets.iter().zip(cells) {
+            let entry = mean_entry(&method.name, target, &all);
+            tracing::info!(source = %source_task, target = %entry.target, method = %entry.method, before = entry.loss_before, after = ?entry.loss_after, sign_safe = entry.sign_safe, linearity = ?entry.linearity, "affinity");
+            row.push(entry);
+        }
     }
     Ok(Produced {
         output: JobOutput::Affinity {
@@ -240,6 +248,34 @@ fn affinity_job(spec: &AffinitySpec, ctx: &JobContext<'_>) -> Result<Produced, J
         },
         artifacts: Vec::new(),
     })
+}
+
+/// One method's entry for one target: the mean over checkpoints.
+fn mean_entry(
+    method: &str,
+    target: &TrainingSet,
+    cells: &[crate::policy::affinity::AffinityCell],
+) -> AffinityEntry {
+    let n = cells.len().max(1) as f64;
+    let mean = |f: &dyn Fn(&crate::policy::affinity::AffinityCell) -> f64| {
+        cells.iter().map(f).sum::<f64>() / n
+    };
+    let mean_opt = |f: &dyn Fn(&crate::policy::affinity::AffinityCell) -> Option<f64>| {
+        cells
+            .iter()
+            .map(f)
+            .collect::<Option<Vec<f64>>>()
+            .map(|v| v.iter().sum::<f64>() / n)
+    };
+    AffinityEntry {
+        method: method.to_owned(),
+        target: TaskId::new(target.tasks.first().cloned().unwrap_or_default()),
+        loss_before: mean(&|c| c.loss_before),
+        loss_after: mean_opt(&|c| c.loss_after),
+        paper: mean(&|c| c.paper),
+        sign_safe: mean(&|c| c.sign_safe),
+        linearity: mean_opt(&|c| c.linearity),
+    }
 }
 
 fn model_config(size: ModelSize) -> ModelConfig {
@@ -276,11 +312,13 @@ fn train_job(spec: &TrainSpec, ctx: &JobContext<'_>) -> Result<Produced, JobFail
     )
     .map_err(|e| job_error(chain(&e), false))?;
     let config = TrainConfig {
-        epochs: spec.epochs as usize,
+        budget: spec.budget,
         batch_size: spec.batch_size as usize,
         lr: spec.lr,
-        lr_min: spec.lr / 10.0,
+        lr_min: spec.lr_min,
         seed: spec.seed,
+        eval_points: spec.epoch_eval.as_ref().map_or(0, |e| e.points as usize),
+        snapshots: spec.snapshots.clone(),
         ..TrainConfig::default()
     };
     let suite = SuiteModel::new().map_err(|e| job_error(chain(&e), true))?;
@@ -293,6 +331,7 @@ fn train_job(spec: &TrainSpec, ctx: &JobContext<'_>) -> Result<Produced, JobFail
     let eval_spec = spec.epoch_eval.as_ref().map(|e| EvalSpec {
         trials: e.trials,
         seed: e.seed,
+        sampling: e.sampling,
         ..EvalSpec::default()
     });
     let (model_ref, device_ref, suite_ref, suite_config_ref) =
@@ -310,9 +349,8 @@ fn train_job(spec: &TrainSpec, ctx: &JobContext<'_>) -> Result<Produced, JobFail
             )
         }
     });
-    let epochs = config.epochs;
     let mut epoch_loss = 0.0;
-    tracing::info!(device = %device::describe(&device), windows = set.windows().len(), epochs, "training");
+    tracing::info!(device = %device::describe(&device), windows = set.windows().len(), budget = ?config.budget, lr = config.lr, lr_min = config.lr_min, "training");
     let outcome = train(
         &set,
         &model,
@@ -351,13 +389,23 @@ fn train_job(spec: &TrainSpec, ctx: &JobContext<'_>) -> Result<Produced, JobFail
         .cache
         .insert(&outcome.checkpoint.to_bytes())
         .map_err(|e| infra_error(chain(&e)))?;
+    let snapshots = outcome
+        .snapshots
+        .iter()
+        .map(|c| ctx.cache.insert(&c.to_bytes()))
+        .collect::<Result<Vec<_>, _>>()
+        .map_err(|e| infra_error(chain(&e)))?;
+    tracing::info!(best_epoch = ?outcome.best_epoch, snapshots = snapshots.len(), "trained");
+    let mut artifacts = vec![hash.clone()];
+    artifacts.extend(snapshots.iter().cloned());
     Ok(Produced {
         output: JobOutput::Train {
-            checkpoint: hash.clone(),
+            checkpoint: hash,
             curve,
             best_epoch: outcome.best_epoch.map(|e| e as u32),
+            snapshots,
         },
-        artifacts: vec![hash],
+        artifacts,
     })
 }
 
@@ -373,6 +421,7 @@ fn evaluate_job(spec: &EvaluateSpec, ctx: &JobContext<'_>) -> Result<Produced, J
     let eval_spec = EvalSpec {
         trials: spec.trials,
         seed: spec.seed,
+        sampling: spec.sampling,
         record: spec.record,
         ..EvalSpec::default()
     };

@@ -2,26 +2,9 @@
 
 use serde::Serialize;
 
-/// Shape family: decides the collision geometry and how the expert grasps.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "snake_case")]
-pub enum Family {
-    /// Upright cylinder.
-    Can,
-    /// Upright square box.
-    Carton,
-    /// Box lying flat, long side along its local x.
-    FlatBox,
-    /// Wide cylinder body under a narrow neck.
-    Bottle,
-}
-
-/// Which of the two target spots a task puts its object on (LIBERO's layout).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
-pub enum Spot {
-    A,
-    B,
-}
+/// Shape family and target spot: the protocol's, so the coordinator knows
+/// them too.
+pub use ata_common::ids::{Family, Spot};
 
 /// One object of the catalogue.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]

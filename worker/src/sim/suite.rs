@@ -141,6 +141,10 @@ mod tests {
     fn catalogue_matches_the_protocol_task_list() {
         let names: Vec<&str> = Task::all().map(|t| t.object().name).collect();
         assert_eq!(names, ata_common::ids::TASK_NAMES);
+        let layout: Vec<_> = Task::all()
+            .map(|t| (t.object().family, t.object().spot))
+            .collect();
+        assert_eq!(layout, ata_common::ids::TASK_LAYOUT);
     }
 
     #[test]
