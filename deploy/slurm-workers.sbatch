@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # One ata worker per allocated node (or per GPU with --gpus-per-node), for
-# a coordinator running elsewhere (`ata run ... --listen tcp/0.0.0.0:7447`):
+# a coordinator running elsewhere (`ata run ... --zenoh-config deploy/secure/coordinator.json5 --listen tls/0.0.0.0:7447`, or `--listen tcp/0.0.0.0:7447 --insecure` on a trusted network):
 #   sbatch --nodes=8 deploy/slurm-workers.sbatch tcp/COORDINATOR_HOST:7447 [EXTRA_WORKER_ARGS...]
 # Run from a checkout with the release binaries built on a shared
 # filesystem. Logs: slurm-JOBID.out and logs/JOBID/NODE-TASK.log. The job

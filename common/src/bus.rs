@@ -29,6 +29,12 @@ pub struct BusArgs {
     /// process connects to. See deploy/README.md.
     #[arg(long = "credentials", value_name = "FILE")]
     pub credentials: Option<PathBuf>,
+    /// Listen beyond this machine without TLS and a login (a coordinator
+    /// refuses to otherwise): any host that reaches the port can then join
+    /// as a worker, fetch the run's data and report results. Logged as a
+    /// warning and in the run manifest.
+    #[arg(long)]
+    pub insecure: bool,
 }
 
 /// What a process is on the bus: it picks the default configuration.
@@ -72,6 +78,11 @@ pub enum BusError {
         #[source]
         source: zenoh::Error,
     },
+    #[error(
+        "refusing to listen on {} without TLS and a login: any host that reaches it could join the run, fetch its datasets and checkpoints and report results. Use the secure configuration (--zenoh-config deploy/secure/coordinator.json5 with a tls/ endpoint, see deploy/README.md), listen on loopback, or pass --insecure to accept the risk",
+        endpoints.join(", ")
+    )]
+    Exposed { endpoints: Vec<String> },
     #[error("zenoh {what} on {key} failed")]
     Zenoh {
         what: &'static str,
@@ -96,6 +107,15 @@ pub fn config(args: &BusArgs, role: Role) -> Result<zenoh::Config, BusError> {
     if !args.listen.is_empty() {
         set(&mut config, "listen/endpoints", json_list(&args.listen))?;
     }
+    if role == Role::Coordinator {
+        let exposed = exposed_endpoints(&config);
+        if !exposed.is_empty() {
+            if !args.insecure {
+                return Err(BusError::Exposed { endpoints: exposed });
+            }
+            tracing::warn!(endpoints = ?exposed, "--insecure: listening beyond this machine without TLS and a login; anyone who reaches these endpoints can join the run");
+        }
+    }
     if let Some(path) = &args.credentials {
         let (user, password) = read_credentials(path)?;
         set(
@@ -110,6 +130,59 @@ pub fn config(args: &BusArgs, role: Role) -> Result<zenoh::Config, BusError> {
         )?;
     }
     Ok(config)
+}
+
+/// Whether a listen endpoint stays on this machine: loopback addresses and
+/// unix sockets.
+fn is_local(endpoint: &str) -> bool {
+    let Some((proto, rest)) = endpoint.split_once('/') else {
+        return false;
+    };
+    if proto.starts_with("unixsock") {
+        return true;
+    }
+    // `host:port`, `[v6]:port`, options after `#` or `?`.
+    let addr = rest.split(['#', '?']).next().unwrap_or(rest);
+    let host = match addr.rsplit_once(':') {
+        Some((host, _port)) => host,
+        None => addr,
+    };
+    let host = host.trim_start_matches('[').trim_end_matches(']');
+    host == "localhost"
+        || host
+            .parse::<std::net::IpAddr>()
+            .is_ok_and(|ip| ip.is_loopback())
+}
+
+/// The listen endpoints of `config` that reach beyond this machine without
+/// both TLS and a user/password login: what `--insecure` must accept.
+pub fn exposed_endpoints(config: &zenoh::Config) -> Vec<String> {
+    let listen: Vec<String> = config
+        .get_json("listen/endpoints")
+        .ok()
+        .and_then(|json| serde_json::from_str::<serde_json::Value>(&json).ok())
+        .map(|v| {
+            // A list, or a list per mode.
+            let lists: Vec<&serde_json::Value> = match &v {
+                serde_json::Value::Object(by_mode) => by_mode.values().collect(),
+                other => vec![other],
+            };
+            lists
+                .iter()
+                .filter_map(|l| l.as_array())
+                .flatten()
+                .filter_map(|e| e.as_str().map(str::to_owned))
+                .collect()
+        })
+        .unwrap_or_default();
+    let login = config
+        .get_json("transport/auth/usrpwd/dictionary_file")
+        .ok()
+        .is_some_and(|v| v.trim() != "null" && v.trim() != "\"\"");
+    listen
+        .into_iter()
+        .filter(|e| !is_local(e) && !(e.starts_with("tls/") && login))
+        .collect()
 }
 
 /// `user:password` from the first line of `path`.
@@ -292,6 +365,66 @@ mod tests {
                 "{err}"
             );
         }
+    }
+
+    #[test]
+    fn listening_beyond_the_machine_needs_tls_and_a_login_or_insecure() {
+        let coordinator = |listen: &[&str], insecure: bool| {
+            config(
+                &BusArgs {
+                    listen: listen.iter().map(|s| s.to_string()).collect(),
+                    insecure,
+                    ..BusArgs::default()
+                },
+                Role::Coordinator,
+            )
+        };
+        for local in [
+            &["tcp/127.0.0.1:0"][..],
+            &["tcp/localhost:7447"],
+            &["tcp/[::1]:7447"],
+            &["unixsock-stream//tmp/ata.sock"],
+        ] {
+            assert!(coordinator(local, false).is_ok(), "{local:?}");
+        }
+        let err = coordinator(&["tcp/127.0.0.1:0", "tcp/0.0.0.0:7447"], false).unwrap_err();
+        let text = err.to_string();
+        assert!(
+            text.contains("tcp/0.0.0.0:7447")
+                && !text.contains("127.0.0.1")
+                && text.contains("--insecure"),
+            "{text}"
+        );
+        assert!(coordinator(&["tcp/10.0.0.5:7447"], false).is_err());
+        // TLS without a login is still open to anyone with a certificate
+        // of the CA; TLS with a login is what deploy/secure/ configures.
+        assert!(coordinator(&["tls/0.0.0.0:7447"], false).is_err());
+        let cfg = coordinator(&["tcp/0.0.0.0:7447"], true).unwrap();
+        assert_eq!(exposed_endpoints(&cfg), ["tcp/0.0.0.0:7447"]);
+        // The shipped secure configuration listens with TLS and a login.
+        let secure = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../deploy/secure/coordinator.json5");
+        let cfg = config(
+            &BusArgs {
+                zenoh_config: Some(secure),
+                listen: vec!["tls/0.0.0.0:7447".into()],
+                ..BusArgs::default()
+            },
+            Role::Coordinator,
+        )
+        .unwrap();
+        assert!(exposed_endpoints(&cfg).is_empty());
+        // Workers connect, they do not listen: nothing to refuse.
+        assert!(
+            config(
+                &BusArgs {
+                    listen: vec!["tcp/0.0.0.0:0".into()],
+                    ..BusArgs::default()
+                },
+                Role::Worker
+            )
+            .is_ok()
+        );
     }
 
     #[test]

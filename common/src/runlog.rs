@@ -60,6 +60,10 @@ pub struct RunManifest {
     pub host: String,
     pub started_unix_ms: u64,
     pub jobs: u32,
+    /// Endpoints the coordinator listened on beyond this machine without
+    /// TLS and a login (`--insecure`).
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub insecure_listen: Vec<String>,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -140,6 +140,14 @@ pub async fn run(params: RunParams) -> anyhow::Result<RunSummary> {
         resume,
     } = params;
     let segment = resume.as_ref().map_or(0, |r| r.segment);
+    // The bus first: a refused listen endpoint leaves no run behind. With
+    // --local and no --listen, an OS-chosen port, so runs never collide.
+    let mut bus_args = bus_args;
+    if local.is_some() && bus_args.listen.is_empty() && bus_args.zenoh_config.is_none() {
+        bus_args.listen = vec!["tcp/127.0.0.1:0".into()];
+    }
+    let bus_config = bus::config(&bus_args, Role::Coordinator)?;
+    let insecure_listen = bus::exposed_endpoints(&bus_config);
     if resume.is_none() {
         std::fs::create_dir_all(&run_dir)
             .with_context(|| format!("while creating the run directory {}", run_dir.display()))?;
@@ -169,6 +177,7 @@ pub async fn run(params: RunParams) -> anyhow::Result<RunSummary> {
         host: bus::hostname(),
         started_unix_ms: crate::runlog::unix_ns() / 1_000_000,
         jobs: plan.len() as u32,
+        insecure_listen,
     })?;
     for job in &plan {
         log.planned(&JobPlanned {
@@ -180,13 +189,7 @@ pub async fn run(params: RunParams) -> anyhow::Result<RunSummary> {
     }
     let store = ArtifactStore::open(&run_dir.join("artifacts"))?;
 
-    // The bus: a router on loopback unless told otherwise. With --local and
-    // no --listen, an OS-chosen port, so runs never collide.
-    let mut bus_args = bus_args;
-    if local.is_some() && bus_args.listen.is_empty() && bus_args.zenoh_config.is_none() {
-        bus_args.listen = vec!["tcp/127.0.0.1:0".into()];
-    }
-    let session = bus::open(bus::config(&bus_args, Role::Coordinator)?).await?;
+    let session = bus::open(bus_config).await?;
     let endpoints = bus::endpoints(&session).await;
     std::fs::write(
         run_dir.join("bus.json"),

@@ -263,6 +263,8 @@ fn a_network_outage_shorter_than_the_grace_period_runs_nothing_twice() {
             .args([
                 "--listen",
                 "tcp/0.0.0.0:7447",
+                // Plain TCP between the test's own namespaces.
+                "--insecure",
                 "--run-id",
                 "o",
                 "--out",

@@ -79,7 +79,7 @@ fn a_killed_coordinator_resumes_from_its_cut_log_and_reruns_nothing_finished() {
     for r in kept.iter().chain(&results) {
         *count.entry(r.job.to_string()).or_default() += 1;
     }
-    assert_eq!(count.len(), 30, "{count:?}");
+    assert_eq!(count.len(), 32, "{count:?}");
     assert!(count.values().all(|&n| n == 1), "{count:?}");
     // Jobs the workers were running when the coordinator died went on:
     // their leases were adopted, not re-run.
@@ -97,7 +97,7 @@ fn a_killed_coordinator_resumes_from_its_cut_log_and_reruns_nothing_finished() {
     );
 
     // The report equals an uninterrupted run's.
-    run_locally(dir.path(), &exp, "u", &["30/30 jobs done"]);
+    run_locally(dir.path(), &exp, "u", &["32/32 jobs done"]);
     assert_eq!(
         files_of(&dir.path().join("runs/r/report")),
         files_of(&dir.path().join("runs/u/report")),
@@ -523,6 +523,7 @@ fn a_resume_with_local_workers_beside_the_crashed_ones_runs_every_job_once() {
         dir.path().join("first.log"),
     );
     let log0 = dir.path().join("runs/r/log-000.mcap");
+    wait_for_file(&log0, LIMIT);
     let start = Instant::now();
     while segment(&log0).0.len() < 10 {
         assert!(start.elapsed() < LIMIT, "{}", first.output());

@@ -223,6 +223,54 @@ fn a_bad_experiment_is_refused_naming_the_field_and_leaves_nothing() {
     );
 }
 
+/// Listening on every interface without TLS and a login is refused (no
+/// run directory left behind) unless `--insecure` says so; then the run
+/// goes ahead, warns, and its manifest names the open endpoint.
+#[test]
+fn listening_openly_needs_insecure_and_is_recorded() {
+    let dir = tempfile::tempdir().unwrap();
+    let exp = write_experiment(
+        dir.path(),
+        "name = \"open\"\nseed = 0\n[synthetic]\nsources = 2\ntargets = 0\npretrain_ms = 10\nfinetune_ms = 0\n",
+    );
+    let open = |extra: &[&str]| {
+        run(
+            ata()
+                .arg("run")
+                .arg(&exp)
+                .args(["--local", "1", "--listen", "tcp/0.0.0.0:0", "--run-id"])
+                .args(extra)
+                .arg("--out")
+                .arg(dir.path().join("runs")),
+            LIMIT,
+        )
+    };
+    let out = open(&["refused"]);
+    assert!(!out.status.success());
+    let err = text(&out.stderr);
+    assert!(
+        err.contains("refusing to listen on tcp/0.0.0.0:0 without TLS and a login")
+            && err.contains("--insecure"),
+        "{err}"
+    );
+    assert!(
+        !dir.path().join("runs/refused").exists(),
+        "nothing left behind"
+    );
+    let out = open(&["allowed", "--insecure"]);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    assert!(text(&out.stderr).contains("--insecure: listening beyond this machine"));
+    let manifest: ata_common::runlog::RunManifest =
+        ata_common::mcap_io::read_all(&dir.path().join("runs/allowed/log-000.mcap"))
+            .unwrap()
+            .into_iter()
+            .find(|m| m.topic == ata_common::runlog::MANIFEST.name)
+            .unwrap()
+            .decode(&ata_common::runlog::MANIFEST)
+            .unwrap();
+    assert_eq!(manifest.insecure_listen, ["tcp/0.0.0.0:0"]);
+}
+
 #[test]
 fn a_worker_reconnects_after_the_coordinator_restarts() {
     let dir = tempfile::tempdir().unwrap();

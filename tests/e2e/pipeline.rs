@@ -55,10 +55,11 @@ fn the_pipeline_reports_the_same_live_replayed_and_rerun() {
     let dir = tempfile::tempdir().unwrap();
     let exp = write_experiment(dir.path(), TINY);
     // 2 datasets, 2 thetas + 4 look-aheads, the 2 x 2 transfer matrix
-    // (Multi, Random-1 and Top-1 are its cells with two tasks), LFS-2,
-    // and the complement (LFS-3 and the fine-tune on 3 demos).
-    let results = run_locally(dir.path(), &exp, "a", &["30/30 jobs done", "report: "]);
-    assert_eq!(results.len(), 30);
+    // (Multi, Random-1 and Top-1 are its cells with two tasks) and its
+    // sources' own-task evaluations, LFS-2, and the complement (LFS-3 and
+    // the fine-tune on 3 demos).
+    let results = run_locally(dir.path(), &exp, "a", &["32/32 jobs done", "report: "]);
+    assert_eq!(results.len(), 32);
     let live = dir.path().join("runs/a/report");
     let report = std::fs::read_to_string(live.join("report.md")).unwrap();
     for section in [
@@ -68,18 +69,21 @@ fn the_pipeline_reports_the_same_live_replayed_and_rerun() {
         "## Table 4",
         "## Transfer matrix",
         "## Affinity matrix",
+        "### Sources before fine-tuning",
+        "### The learner's gates",
         "## Success against affinity rank",
-        "## Does affinity rank-correlate",
+        "## Does affinity predict transfer, within targets?",
+        "## Pooled over every pair",
     ] {
         assert!(report.contains(section), "{section} missing:\n{report}");
     }
-    assert!(report.contains("Jobs with a result: 30 of 30 planned."));
+    assert!(report.contains("Jobs with a result: 32 of 32 planned."));
     for figure in [
         "transfer.svg",
-        "affinity_sign_safe.svg",
-        "affinity_paper.svg",
-        "rank_sign_safe.svg",
-        "rank_paper.svg",
+        "affinity_lookahead_sign_safe.svg",
+        "affinity_lookahead_paper.svg",
+        "rank_lookahead_sign_safe.svg",
+        "rank_lookahead_paper.svg",
     ] {
         let svg = std::fs::read_to_string(live.join(figure)).unwrap();
         assert!(
@@ -122,11 +126,11 @@ fn the_pipeline_reports_the_same_live_replayed_and_rerun() {
     );
 
     // The same seed again: the same report, byte for byte.
-    run_locally(dir.path(), &exp, "b", &["30/30 jobs done"]);
+    run_locally(dir.path(), &exp, "b", &["32/32 jobs done"]);
     assert_eq!(files_of(&live), files_of(&dir.path().join("runs/b/report")));
     // The ATA arms were planned after the affinity, in the log too.
     let planned = read_log(&log).planned.len();
-    assert_eq!(planned, 30);
+    assert_eq!(planned, 32);
 }
 
 #[test]

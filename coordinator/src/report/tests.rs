@@ -257,6 +257,7 @@ fn the_report_from_a_written_log_equals_the_one_from_memory() {
         host: "here".into(),
         started_unix_ms: 0,
         jobs: 0,
+        insecure_listen: Vec::new(),
     })
     .unwrap();
     let mut jobs = plan(&e);
