@@ -623,13 +623,23 @@ pub fn build(run: &RunRecord) -> Option<Report> {
             .iter()
             .flat_map(|m| {
                 // The cosine has one score; the look-aheads both formulas.
-                let formulas: &[Score] = match m.kind {
-                    ata_common::protocol::jobs::AffinityKind::Cosine { .. } => &[Score::SignSafe],
-                    _ => &[Score::SignSafe, Score::Paper],
+                let cosine = matches!(
+                    m.kind,
+                    ata_common::protocol::jobs::AffinityKind::Cosine { .. }
+                );
+                let formulas: &[Score] = if cosine {
+                    &[Score::SignSafe]
+                } else {
+                    &[Score::SignSafe, Score::Paper]
                 };
-                formulas.iter().map(|&score| Scored {
+                let ctx = &ctx;
+                formulas.iter().map(move |&score| Scored {
                     key: format!("{}_{}", m.name, score.name()),
-                    title: format!("{}, {}", m.name, score_title(score)),
+                    title: if cosine {
+                        format!("{}, cosine of the gradients", m.name)
+                    } else {
+                        format!("{}, {}", m.name, score_title(score))
+                    },
                     method: m.name.clone(),
                     score,
                     values: ctx.affinity_scores(&m.name, score),
