@@ -774,18 +774,24 @@ impl Scheduler {
         best.map(|(_, _, id)| id.clone())
     }
 
+    /// An input's content address: its own, or its producer's output once
+    /// the producer is done.
+    fn resolve(&self, input: &ArtifactRef) -> Option<ArtifactHash> {
+        match input.producer() {
+            None => input.hash().cloned(),
+            Some(dep) => match self.jobs.get(dep).map(|d| &d.state) {
+                Some(JobState::Done(done)) => input.resolve(&done.output),
+                _ => None,
+            },
+        }
+    }
+
     fn resolved_inputs(&self, job: &Job) -> Vec<ArtifactHash> {
         job.planned
             .spec
             .inputs()
             .into_iter()
-            .filter_map(|input| match input.producer() {
-                None => input.hash().cloned(),
-                Some(dep) => match self.jobs.get(dep).map(|d| &d.state) {
-                    Some(JobState::Done(done)) => input.resolve(&done.output),
-                    _ => None,
-                },
-            })
+            .filter_map(|input| self.resolve(input))
             .collect()
     }
 
@@ -797,13 +803,7 @@ impl Scheduler {
                 .spec
                 .inputs()
                 .into_iter()
-                .map(|input| match input.producer() {
-                    None => input.hash().cloned(),
-                    Some(dep) => match self.jobs.get(dep).map(|d| &d.state) {
-                        Some(JobState::Done(d)) => input.resolve(&d.output),
-                        _ => None,
-                    },
-                })
+                .map(|input| self.resolve(input))
                 .collect(),
             None => Vec::new(),
         };
