@@ -343,9 +343,16 @@ impl Agent {
         }
         let agent = self.clone();
         tokio::spawn(async move {
-            let job = lease.job.clone();
+            let (job, attempt) = (lease.job.clone(), lease.attempt);
             agent.clone().run_job(lease, &done).await;
-            if let Ok(mut held) = agent.held.lock() {
+            // Only this attempt's entry: a retried job's next attempt may be
+            // leased to this worker while this one's report is acknowledged,
+            // and dropping it would make the next hello disown the new lease
+            // (re-queued, leased again, disowned again: a job given up after
+            // ten "lost" leases).
+            if let Ok(mut held) = agent.held.lock()
+                && held.get(&job) == Some(&attempt)
+            {
                 held.remove(&job);
             }
             let _ = done.send(JobDone::Delivered);
