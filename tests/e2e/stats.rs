@@ -30,11 +30,13 @@ out["t975"] = {str(df): stats.t.ppf(0.975, df) for df in [1, 2, 3, 5, 9, 29, 60]
 rates = [0.55, 0.70, 0.45, 0.80]
 iv = stats.t.interval(0.95, len(rates) - 1, loc=np.mean(rates), scale=stats.sem(rates))
 out["t_interval"] = [float(np.mean(rates)), iv[0], iv[1]]
-# Exact two-sided permutation p of Spearman's rho (6! pairings).
-res = stats.permutation_test((x, y), lambda a, b: stats.spearmanr(a, b).statistic,
-                             permutation_type="pairings", n_resamples=np.inf,
-                             alternative="two-sided")
-out["perm_p"] = res.pvalue
+# Exact two-sided permutation p of Spearman's rho over all 6! pairings
+# (what scipy.stats.permutation_test computes with n_resamples=inf, which
+# takes minutes with a non-vectorised statistic).
+obs = abs(stats.spearmanr(x, y).statistic)
+perms = [abs(stats.spearmanr(x, [y[i] for i in p]).statistic)
+         for p in itertools.permutations(range(len(y)))]
+out["perm_p"] = float(np.mean([s >= obs - 1e-12 for s in perms]))
 
 # Double centring with the diagonal missing: the least-squares additive fit.
 m = np.array([[0.0, 0.9, 0.2, 0.4, 0.6],
