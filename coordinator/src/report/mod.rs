@@ -589,6 +589,10 @@ pub fn build(run: &RunRecord) -> Option<Report> {
 
     let tasks: Vec<String> = ctx.tasks().to_vec();
     let transfer = paper.transfer_matrix.as_ref().map(|_| ctx.transfer_rates());
+    // Each replicate's transfer matrix and their test-retest, once: the
+    // transfer sections and the prediction's ceiling both read them.
+    let transfer_reps: Vec<Matrix> = ctx.reps.iter().map(|r| ctx.transfer_of(r)).collect();
+    let transfer_retest = analysis::retest(&transfer_reps);
     if let Some(rates) = &transfer {
         let _ = writeln!(md, "## Transfer matrix (figure 4b)\n");
         let _ = writeln!(
@@ -612,7 +616,12 @@ pub fn build(run: &RunRecord) -> Option<Report> {
             }),
         ));
         if let Some(t) = &paper.transfer_matrix {
-            transfer_sections(&ctx, t.competence_floor, &mut md);
+            transfer_sections(
+                &ctx,
+                (&transfer_reps, &transfer_retest),
+                t.competence_floor,
+                &mut md,
+            );
         }
     }
     // Both formulas' matrices, once: the heatmaps, figure 5 and the
@@ -688,7 +697,7 @@ pub fn build(run: &RunRecord) -> Option<Report> {
         affinity_reliability(&ctx, &scores, &mut md);
     }
     if let (Some(rates), Some(_)) = (&transfer, &paper.affinity) {
-        prediction_section(&ctx, rates, &scores, &mut md);
+        prediction_section(&ctx, rates, transfer_retest.projected, &scores, &mut md);
         rank_sections(&ctx, rates, &scores, &mut md, &mut figures);
     }
     Some(Report {
@@ -716,7 +725,12 @@ fn fmt_opt(v: Option<f64>, digits: usize) -> String {
 
 /// The competence gate, the learner's gates, test-retest and what
 /// transfer follows: everything the transfer matrix says beyond its cells.
-fn transfer_sections(ctx: &Ctx<'_>, floor: f64, md: &mut String) {
+fn transfer_sections(
+    ctx: &Ctx<'_>,
+    (per_rep, r): (&[Matrix], &analysis::Retest),
+    floor: f64,
+    md: &mut String,
+) {
     let tasks = ctx.tasks();
     let competence = ctx.competence();
     let _ = writeln!(md, "### Sources before fine-tuning (the competence gate)\n");
@@ -770,7 +784,6 @@ fn transfer_sections(ctx: &Ctx<'_>, floor: f64, md: &mut String) {
     }
 
     // The learner's gates.
-    let per_rep: Vec<Matrix> = ctx.reps.iter().map(|r| ctx.transfer_of(r)).collect();
     let diag_gap: Vec<f64> = per_rep
         .iter()
         .zip(&competence)
@@ -809,7 +822,6 @@ fn transfer_sections(ctx: &Ctx<'_>, floor: f64, md: &mut String) {
         over_seeds(&same_spot)
     );
 
-    let r = analysis::retest(&per_rep);
     let _ = writeln!(md, "### Reliability of the transfer matrix\n");
     let _ = writeln!(
         md,
@@ -968,9 +980,13 @@ fn affinity_reliability(ctx: &Ctx<'_>, scores: &[Scored], md: &mut String) {
 /// Does the affinity predict transfer within targets? Per method and
 /// formula, on the means over seeds, with the ceiling the two matrices'
 /// reliabilities put on any correlation.
-fn prediction_section(ctx: &Ctx<'_>, rates: &Matrix, scores: &[Scored], md: &mut String) {
-    let transfer_reps: Vec<Matrix> = ctx.reps.iter().map(|r| ctx.transfer_of(r)).collect();
-    let transfer_r = analysis::retest(&transfer_reps).projected;
+fn prediction_section(
+    ctx: &Ctx<'_>,
+    rates: &Matrix,
+    transfer_r: Option<f64>,
+    scores: &[Scored],
+    md: &mut String,
+) {
     let _ = writeln!(md, "## Does affinity predict transfer, within targets?\n");
     let _ = writeln!(
         md,
