@@ -130,6 +130,10 @@ pub struct Scale {
     pub record_rollouts: u32,
     #[serde(default = "default_model")]
     pub model: ModelSize,
+    /// Actions the policy predicts per step, acted with temporal
+    /// ensembling (docs/learner.md); 1: the next action only.
+    #[serde(default = "default_chunk")]
+    pub chunk: u32,
     #[serde(default = "default_batch")]
     pub batch_size: u32,
     #[serde(default = "default_lr")]
@@ -319,6 +323,10 @@ pub struct MultitaskComplement {
 fn default_record() -> u32 {
     2
 }
+fn default_chunk() -> u32 {
+    1
+}
+
 fn default_model() -> ModelSize {
     ModelSize::Small
 }
@@ -926,6 +934,7 @@ fn check_scale(s: &Scale) -> Result<(), ExperimentError> {
         ("scale.finetune_epochs", s.finetune_epochs),
         ("scale.eval_trials", s.eval_trials),
         ("scale.batch_size", s.batch_size),
+        ("scale.chunk", s.chunk),
     ])?;
     if s.record_rollouts > s.eval_trials {
         return Err(invalid(

@@ -231,6 +231,7 @@ impl Replicate {
         let s = &paper.scale;
         Training {
             model: s.model,
+            chunk: s.chunk,
             batch_size: s.batch_size,
             needs: Needs {
                 backend: s.backend,
@@ -594,6 +595,7 @@ pub fn set_label(paper: &Paper, sources: &[String]) -> String {
 /// What every training job of a replicate shares.
 struct Training {
     model: ata_common::protocol::jobs::ModelSize,
+    chunk: u32,
     batch_size: u32,
     needs: Needs,
     seed: u64,
@@ -681,6 +683,7 @@ impl Training {
                     })
                     .collect(),
                 model: self.model,
+                chunk: self.chunk,
                 budget: schedule.budget,
                 batch_size: self.batch_size,
                 lr: schedule.lr,

@@ -280,6 +280,50 @@ mod tests {
         }
     }
 
+    /// Steps the expert holds still with its fingers closed before it
+    /// first moves up: closed and still, the state a cloned policy can
+    /// stall in.
+    fn still_closed_steps(ep: &Episode) -> usize {
+        ep.actions
+            .iter()
+            .skip_while(|a| a[6] < 0.0)
+            .take_while(|a| a[2] < 0.1)
+            .filter(|a| a[..3].iter().all(|x| x.abs() < 0.05))
+            .count()
+    }
+
+    #[test]
+    fn the_settling_expert_lifts_once_its_fingers_stop_and_the_waiting_one_holds_still() {
+        let mut env = Env::new(SuiteModel::new().unwrap(), SuiteConfig::default()).unwrap();
+        for task in ["milk", "tomato_sauce", "butter"] {
+            let task = Task::from_name(task).unwrap();
+            let seed = episode_seed(task, 0, 0);
+            let run = |env: &mut Env, grasp| {
+                let expert = ExpertConfig {
+                    grasp,
+                    ..ExpertConfig::default()
+                };
+                let ep = run_expert(env, task, seed, &expert, |_| {}).unwrap();
+                assert!(ep.success, "{task:?} {grasp:?}");
+                still_closed_steps(&ep)
+            };
+            let settle = run(&mut env, crate::sim::GraspRule::Settle);
+            let wait = run(&mut env, crate::sim::GraspRule::Wait);
+            // Settle: the step that closes and the few the fingers take to
+            // stop (2 to 4 here); wait: the whole 0.4 s, 8 steps.
+            assert!(settle <= 4, "{task:?}: {settle} still steps when settling");
+            assert_eq!(wait, 8, "{task:?}: the waiting expert holds 0.4 s");
+        }
+    }
+
+    #[test]
+    fn a_dataset_written_before_the_grasp_rule_reads_as_waiting() {
+        let old = r#"{"approach_height":0.08,"carry_height":0.25,"max_speed":0.6,"noise":0.1,"rot_noise":0.05}"#;
+        let config: ExpertConfig = serde_json::from_str(old).unwrap();
+        assert_eq!(config.grasp, crate::sim::GraspRule::Wait);
+        assert_eq!(ExpertConfig::default(), config);
+    }
+
     #[test]
     fn dataset_round_trips_through_mcap() {
         let dir = tempfile::tempdir().unwrap();

@@ -81,6 +81,9 @@ pub enum Sampling {
     LowNoise,
     /// Pick a mode, then sample its Gaussian.
     Full,
+    /// Act the mixture's mean, the weighted average of its modes' means:
+    /// no randomness, and a mode of small weight still moves the arm.
+    Mean,
 }
 
 impl Sampling {
@@ -89,6 +92,7 @@ impl Sampling {
             Self::Mode => "mode",
             Self::LowNoise => "low_noise",
             Self::Full => "full",
+            Self::Mean => "mean",
         }
     }
 }
@@ -103,6 +107,14 @@ pub enum Budget {
     /// the last one cut short), so arms on different data compare at equal
     /// steps.
     Steps(u32),
+}
+
+fn one() -> u32 {
+    1
+}
+
+fn is_one(n: &u32) -> bool {
+    *n == 1
 }
 
 /// Model sizes the worker knows (`ModelConfig::named` on the worker side).
@@ -150,6 +162,10 @@ pub struct TrainSpec {
     pub init: Option<ArtifactRef>,
     pub data: Vec<TrainData>,
     pub model: ModelSize,
+    /// Actions the policy predicts per step (action chunks, acted with
+    /// temporal ensembling); 1, the default, is not written.
+    #[serde(default = "one", skip_serializing_if = "is_one")]
+    pub chunk: u32,
     pub budget: Budget,
     pub batch_size: u32,
     /// Peak learning rate; a cosine takes it to `lr_min` over the budget

@@ -382,3 +382,31 @@ fn step_budgets_equal_epoch_multi_and_snapshots() {
     let err = Experiment::parse(&bad).unwrap_err().to_string();
     assert!(err.contains("ata.method") && err.contains("cos"), "{err}");
 }
+
+#[test]
+fn action_chunks_reach_every_training_job_and_one_is_not_written() {
+    let text = "name = \"t\"\nseed = 3\n[scale]\ntasks = [\"milk\", \"butter\"]\nsource_demos = 5\ntarget_demos = 2\npretrain_epochs = 1\nfinetune_epochs = 1\neval_trials = 4\nchunk = 10\n[transfer_matrix]\n";
+    let trains: Vec<TrainSpec> = plan(&parse(text))
+        .into_iter()
+        .filter_map(|j| match j.spec {
+            JobSpec::Train(t) => Some(t),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(trains.len(), 2 + 4);
+    assert!(trains.iter().all(|t| t.chunk == 10));
+    // Without `chunk`, one action per step, and the spec's JSON is what it
+    // was before chunks existed (plans of old experiment files unchanged).
+    let plain = experiment(&["milk", "butter"], "[transfer_matrix]\n");
+    for job in plan(&plain) {
+        if let JobSpec::Train(t) = &job.spec {
+            assert_eq!(t.chunk, 1);
+            let json = serde_json::to_string(&job.spec).unwrap();
+            assert!(!json.contains("chunk"), "{json}");
+        }
+    }
+    let err = Experiment::parse(&text.replace("chunk = 10", "chunk = 0"))
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("scale.chunk"), "{err}");
+}

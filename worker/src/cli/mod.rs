@@ -13,7 +13,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use crate::demos::{DatasetParams, episode_seed, run_expert, write_dataset};
 use ata_common::dataset::DemoDataset;
 
-use crate::sim::{Env, ExpertConfig, ImageObs, SuiteConfig, SuiteModel, Task};
+use crate::sim::{Env, ExpertConfig, GraspRule, ImageObs, SuiteConfig, SuiteModel, Task};
 
 /// The ata worker. Without a command it joins a run: it connects to the
 /// coordinator (`--connect`), pulls jobs, runs them (demonstrations,
@@ -81,6 +81,9 @@ pub struct CheckArgs {
     /// Fail (exit non-zero) if any task's success rate is below this.
     #[arg(long, default_value_t = 0.0)]
     pub min_success: f64,
+    /// Height of the gripper's start pose, metres (default: the suite's).
+    #[arg(long)]
+    pub home_height: Option<f64>,
 }
 
 #[derive(Debug, clap::Args)]
@@ -105,6 +108,19 @@ pub struct DemosArgs {
     /// images (PNG on `/camera/...`), rendered offscreen through EGL.
     #[arg(long, value_enum, default_value = "off")]
     pub images: ImageObs,
+    /// When the expert lifts after closing: `wait` (after a fixed 0.4 s,
+    /// the suite's expert) or `settle` (as soon as the fingers stop on the
+    /// object; measured in docs/learner.md, no better for cloning).
+    #[arg(long, value_enum, default_value = "wait")]
+    pub grasp: GraspRule,
+    /// Height the expert carries objects at, metres (default: 0.25, just
+    /// below the gripper's start pose; docs/learner.md).
+    #[arg(long)]
+    pub carry_height: Option<f64>,
+    /// Height of the gripper's start pose, metres (the suite's default
+    /// when not given); evaluate its policies with the same height.
+    #[arg(long)]
+    pub home_height: Option<f64>,
 }
 
 #[derive(Debug, Subcommand)]
@@ -185,7 +201,11 @@ fn tasks(name: Option<&str>) -> anyhow::Result<Vec<Task>> {
 fn check(args: &CheckArgs) -> anyhow::Result<()> {
     let tasks = tasks(args.task.as_deref())?;
     let suite = SuiteModel::new().context("while building the suite")?;
-    let mut env = Env::new(suite, SuiteConfig::default())?;
+    let mut config = SuiteConfig::default();
+    if let Some(h) = args.home_height {
+        config.home_height = h;
+    }
+    let mut env = Env::new(suite, config)?;
     let expert = ExpertConfig::default();
     let bar = ProgressBar::new(tasks.len() as u64 * args.episodes).with_style(
         ProgressStyle::with_template("{bar:30} {pos}/{len} episodes  {msg}  eta {eta}")
@@ -244,16 +264,25 @@ fn demos(args: &DemosArgs) -> anyhow::Result<()> {
         bail!("--count must be at least 1");
     }
     let suite = SuiteModel::new().context("while building the suite")?;
-    let config = SuiteConfig {
+    let mut config = SuiteConfig {
         images: args.images,
         ..SuiteConfig::default()
     };
+    if let Some(h) = args.home_height {
+        config.home_height = h;
+    }
     let mut env = Env::new(suite, config)?;
     let params = DatasetParams {
         task,
         count: args.count,
         seed: args.seed,
-        expert: ExpertConfig::default(),
+        expert: ExpertConfig {
+            grasp: args.grasp,
+            carry_height: args
+                .carry_height
+                .unwrap_or(ExpertConfig::default().carry_height),
+            ..ExpertConfig::default()
+        },
         scene_episodes: args.scene,
         max_failures_in_a_row: 50,
     };

@@ -36,6 +36,11 @@ pub struct TrainArgs {
     /// have them: `ata-worker demos --images rgb`).
     #[arg(long, value_enum, default_value = "off")]
     pub images: ImageObs,
+    /// Actions predicted per step (action chunks): a rollout acts the
+    /// average of every prediction made for its current step (temporal
+    /// ensembling). 1: the next action only.
+    #[arg(long, default_value_t = 1)]
+    pub chunk: usize,
     /// Passes over the data.
     #[arg(long, default_value_t = 50)]
     pub epochs: u32,
@@ -106,6 +111,10 @@ pub struct EvalArgs {
     /// MCAP file for `--record`.
     #[arg(long)]
     pub record_out: Option<PathBuf>,
+    /// Height of the gripper's start pose, metres (the suite's default
+    /// when not given): the one the policy's demos were made with.
+    #[arg(long)]
+    pub home_height: Option<f64>,
 }
 
 /// `FILE.mcap[:N]` into the path and the optional count.
@@ -136,6 +145,10 @@ pub fn run_train(args: &TrainArgs) -> anyhow::Result<()> {
         );
     };
     model_config.images = args.images;
+    if args.chunk == 0 {
+        bail!("--chunk must be at least 1");
+    }
+    model_config.chunk = args.chunk;
     let eval_task = args.eval_task.as_deref().map(Task::from_name).transpose()?;
     let device = device::device(args.backend)?;
     let mut datasets = Vec::new();
@@ -276,13 +289,17 @@ pub fn run_eval(args: &EvalArgs) -> anyhow::Result<()> {
         batch: args.batch,
         record: args.record,
     };
+    let mut suite_config = SuiteConfig::default();
+    if let Some(h) = args.home_height {
+        suite_config.home_height = h;
+    }
     let start = Instant::now();
     let (report, rollouts) = evaluate_recorded(
         &model,
         &ckpt.model,
         &device,
         &suite,
-        &SuiteConfig::default(),
+        &suite_config,
         task,
         &spec,
     )?;

@@ -85,7 +85,7 @@ pub fn mean_loss(
     let windows = set.windows();
     let mut sum = 0.0;
     for chunk in windows.chunks(EVAL_CHUNK) {
-        let (input, actions) = batch_input(set, chunk, window, device);
+        let (input, actions) = batch_input(set, chunk, window, model.chunk(), device);
         let value = loss_of(model.forward(input), actions, loss);
         sum += f64::from(super::to_vec(value)?[0]) * chunk.len() as f64;
     }
@@ -178,7 +178,7 @@ fn batch_gradient(
     ids: &[ParamId],
     ad: &Device,
 ) -> GradientsParams {
-    let (input, actions) = batch_input(set, windows, window, ad);
+    let (input, actions) = batch_input(set, windows, window, model.chunk(), ad);
     let value = loss_of(model.forward(input), actions, loss);
     GradientsParams::from_params(&mut value.backward(), model, ids)
 }

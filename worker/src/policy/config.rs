@@ -35,6 +35,21 @@ pub struct ModelConfig {
     /// small conv encoder per camera.
     #[serde(default)]
     pub images: ImageObs,
+    /// Actions predicted per step: the head gives a mixture for each of
+    /// the next `chunk` actions, and a rollout acts the average of every
+    /// prediction made for the current step (temporal ensembling, as in
+    /// ACT). 1: the next action only (LIBERO's). Not written when 1, so
+    /// such checkpoints stay what they were.
+    #[serde(default = "one", skip_serializing_if = "is_one")]
+    pub chunk: usize,
+}
+
+fn one() -> usize {
+    1
+}
+
+fn is_one(n: &usize) -> bool {
+    *n == 1
 }
 
 impl ModelConfig {
@@ -53,6 +68,7 @@ impl ModelConfig {
             instruction_dim: 32,
             object_dim: 10 * OBJECT_DIM,
             images: ImageObs::Off,
+            chunk: 1,
         }
     }
 

@@ -21,10 +21,12 @@ pub struct GmmHead {
     logits: Linear,
     modes: usize,
     action_dim: usize,
+    chunk: usize,
 }
 
-/// Mixture parameters: means and stds [batch, window, modes, action],
-/// logits [batch, window, modes].
+/// Mixture parameters: means and stds [batch, window * chunk, modes,
+/// action], logits [batch, window * chunk, modes]; with a chunk of c, rows
+/// t * c .. (t + 1) * c are the next c actions from window step t.
 #[derive(Debug, Clone)]
 pub struct GmmOutput {
     pub means: Tensor<4>,
@@ -36,15 +38,22 @@ impl GmmHead {
     pub fn new(cfg: &ModelConfig, device: &Device) -> Self {
         let k = cfg.gmm_modes;
         let a = cfg.action_dim();
+        let c = cfg.chunk.max(1);
         Self {
             trunk1: LinearConfig::new(cfg.embed, cfg.gmm_trunk).init(device),
             trunk2: LinearConfig::new(cfg.gmm_trunk, cfg.gmm_trunk).init(device),
-            means: LinearConfig::new(cfg.gmm_trunk, k * a).init(device),
-            scales: LinearConfig::new(cfg.gmm_trunk, k * a).init(device),
-            logits: LinearConfig::new(cfg.gmm_trunk, k).init(device),
+            means: LinearConfig::new(cfg.gmm_trunk, c * k * a).init(device),
+            scales: LinearConfig::new(cfg.gmm_trunk, c * k * a).init(device),
+            logits: LinearConfig::new(cfg.gmm_trunk, c * k).init(device),
             modes: k,
             action_dim: a,
+            chunk: c,
         }
+    }
+
+    /// Actions predicted per window step.
+    pub fn chunk(&self) -> usize {
+        self.chunk
     }
 
     /// x: [batch, window, embed]
@@ -52,12 +61,13 @@ impl GmmHead {
         let [b, t, _] = x.dims();
         let h = activation::relu(self.trunk1.forward(x));
         let h = activation::relu(self.trunk2.forward(h));
-        let shape = [b, t, self.modes, self.action_dim];
+        let rows = t * self.chunk;
+        let shape = [b, rows, self.modes, self.action_dim];
         GmmOutput {
             means: self.means.forward(h.clone()).tanh().reshape(shape),
             stds: activation::softplus(self.scales.forward(h.clone()), 1.0).reshape(shape)
                 + MIN_STD,
-            logits: self.logits.forward(h),
+            logits: self.logits.forward(h).reshape([b, rows, self.modes]),
         }
     }
 }
@@ -133,6 +143,16 @@ impl ActionMixture {
             .map(|l| f64::from(l - max).exp())
             .collect();
         let total: f64 = weights.iter().sum();
+        if sampling == Sampling::Mean {
+            return std::array::from_fn(|d| {
+                let mean: f64 = weights
+                    .iter()
+                    .zip(&self.means)
+                    .map(|(w, m)| w * f64::from(m[d]))
+                    .sum();
+                (mean / total).clamp(-1.0, 1.0)
+            });
+        }
         let mut k = weights.len() - 1;
         if sampling == Sampling::Mode {
             k = (0..weights.len()).fold(
@@ -152,10 +172,39 @@ impl ActionMixture {
         std::array::from_fn(|d| {
             let mean = f64::from(self.means[k][d]);
             let a = match sampling {
-                Sampling::Mode | Sampling::LowNoise => mean,
+                Sampling::Mode | Sampling::LowNoise | Sampling::Mean => mean,
                 Sampling::Full => mean + f64::from(self.stds[k][d]) * rng.normal(),
             };
             a.clamp(-1.0, 1.0)
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_mean_is_the_weighted_average_of_the_modes_and_the_mode_the_heaviest() {
+        // Weights 0.75 and 0.25 (logits ln 3 and 0).
+        let mix = ActionMixture {
+            means: vec![
+                [0.0, 0.4, 0.0, 0.0, 0.0, 0.0, -1.0],
+                [0.8, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0],
+            ],
+            stds: vec![[0.1; 7]; 2],
+            logits: vec![3f32.ln(), 0.0],
+        };
+        let mut rng = Rng::new(1);
+        let mean = mix.sample(&mut rng, Sampling::Mean);
+        let want = [0.2, 0.3, 0.0, 0.0, 0.0, 0.0, -0.5];
+        for d in 0..7 {
+            assert!((mean[d] - want[d]).abs() < 1e-6, "{d}: {mean:?}");
+        }
+        let mode = mix.sample(&mut rng, Sampling::Mode);
+        assert_eq!(
+            mode,
+            [0.0, 0.4, 0.0, 0.0, 0.0, 0.0, -1.0].map(|x: f32| f64::from(x))
+        );
     }
 }

@@ -255,13 +255,18 @@ impl BcTransformer {
         }
     }
 
+    /// Actions the head predicts per step (1 without chunking).
+    pub fn chunk(&self) -> usize {
+        self.head.chunk()
+    }
+
     /// Restarts the dropout masks' generator (training does, from its seed).
     pub fn seed_dropout(&self, seed: u64) {
         self.dropout_rng.reseed(seed);
     }
 
-    /// Mixture parameters of the action at every step of every window:
-    /// each tensor of the output is [batch, window, ...].
+    /// Mixture parameters of the next `chunk` actions at every step of every
+    /// window: each tensor of the output is [batch, window * chunk, ...].
     pub fn forward(&self, input: PolicyInput) -> GmmOutput {
         let [b, t, _] = input.proprio.dims();
         let device = input.proprio.device();

@@ -1,6 +1,7 @@
 //! Closed-loop evaluation: many environments stepped side by side, one
 //! batched policy forward per control step.
 
+use std::collections::VecDeque;
 use std::sync::Arc;
 
 use ata_common::rng::Rng;
@@ -81,6 +82,34 @@ struct Running {
     history: Vec<StepFeatures>,
     rng: Rng,
     steps: u32,
+    /// Temporal ensembling: the chunks predicted at the last `chunk`
+    /// steps, oldest first; entry `i` of the chunk predicted `j` steps ago
+    /// is for step `steps - j + i`.
+    plans: VecDeque<Vec<[f64; 7]>>,
+}
+
+/// Temporal ensembling: adds the chunk predicted now to `plans` (the
+/// chunks of the last steps, oldest first, at most one chunk's length of
+/// them) and returns the action for this step, the average of every kept
+/// prediction for it (ACT's ensembling with equal weights): entry `j` of the
+/// chunk predicted `j` steps ago. With a chunk of 1, the prediction itself.
+pub fn ensemble(plans: &mut VecDeque<Vec<[f64; 7]>>, chunk: Vec<[f64; 7]>) -> [f64; 7] {
+    let c = chunk.len();
+    plans.push_back(chunk);
+    while plans.len() > c {
+        plans.pop_front();
+    }
+    let n = plans.len();
+    if n == 1 {
+        return plans[0][0];
+    }
+    let mut sum = [0.0; 7];
+    for (age, plan) in plans.iter().rev().enumerate() {
+        for (s, a) in sum.iter_mut().zip(&plan[age]) {
+            *s += a;
+        }
+    }
+    sum.map(|s| s / n as f64)
 }
 
 /// Evaluates `model` (an eval-mode model on a non-autodiff device) on `task`.
@@ -137,14 +166,19 @@ pub fn evaluate_recorded(
                 history: vec![live_features(&obs)],
                 rng: Rng::new(derive_seed(seed, &["policy"])),
                 steps: 0,
+                plans: Default::default(),
             });
         }
         next_trial = end;
         while !running.is_empty() {
             let mixtures = act(model, device, &instruction, &running)?;
             let mut still = Vec::with_capacity(running.len());
-            for (mut r, mixture) in running.into_iter().zip(mixtures) {
-                let action = mixture.sample(&mut r.rng, spec.sampling);
+            for (mut r, chunk) in running.into_iter().zip(mixtures) {
+                let plan = chunk
+                    .iter()
+                    .map(|mixture| mixture.sample(&mut r.rng, spec.sampling))
+                    .collect();
+                let action = ensemble(&mut r.plans, plan);
                 let outcome = r.env.step(&action)?;
                 tracing::trace!(trial = r.trial, step = r.steps, ?action, ee = ?outcome.obs.ee_pos, "rollout");
                 r.steps += 1;
@@ -182,15 +216,16 @@ pub fn evaluate_recorded(
     Ok((report, recorded))
 }
 
-/// One batched forward: the action mixture at the last step of each
-/// environment's history. Every history in a batch has the same length
-/// (all episodes started together), so the window is uniform.
+/// One batched forward: the mixtures of the next `chunk` actions at the
+/// last step of each environment's history. Every history in a batch has
+/// the same length (all episodes started together), so the window is
+/// uniform.
 fn act(
     model: &BcTransformer,
     device: &Device,
     instruction: &[f32],
     running: &[Running],
-) -> Result<Vec<ActionMixture>, PolicyError> {
+) -> Result<Vec<Vec<ActionMixture>>, PolicyError> {
     let n = running.len();
     let t = running[0].history.len();
     let rows = running
@@ -198,20 +233,29 @@ fn act(
         .flat_map(|r| r.history.iter().map(|f| (instruction, f)));
     let input = PolicyInput::from_rows(n, t, rows, device);
     let out = model.forward(input);
+    let c = model.chunk();
     let [_, _, k, a] = out.means.dims();
-    let last = |x: Tensor<4>| to_vec(x.slice([0..n, t - 1..t, 0..k, 0..a]));
+    let rows = (t - 1) * c..t * c;
+    let last = |x: Tensor<4>| to_vec(x.slice([0..n, rows.clone(), 0..k, 0..a]));
     let means = last(out.means)?;
     let stds = last(out.stds)?;
-    let logits = to_vec(out.logits.slice([0..n, t - 1..t, 0..k]))?;
+    let logits = to_vec(out.logits.slice([0..n, rows.clone(), 0..k]))?;
     Ok((0..n)
-        .map(|i| ActionMixture {
-            means: (0..k)
-                .map(|m| std::array::from_fn(|d| means[(i * k + m) * a + d]))
-                .collect(),
-            stds: (0..k)
-                .map(|m| std::array::from_fn(|d| stds[(i * k + m) * a + d]))
-                .collect(),
-            logits: logits[i * k..(i + 1) * k].to_vec(),
+        .map(|i| {
+            (0..c)
+                .map(|j| {
+                    let row = i * c + j;
+                    ActionMixture {
+                        means: (0..k)
+                            .map(|m| std::array::from_fn(|d| means[(row * k + m) * a + d]))
+                            .collect(),
+                        stds: (0..k)
+                            .map(|m| std::array::from_fn(|d| stds[(row * k + m) * a + d]))
+                            .collect(),
+                        logits: logits[row * k..(row + 1) * k].to_vec(),
+                    }
+                })
+                .collect()
         })
         .collect())
 }

@@ -25,6 +25,7 @@ fn tiny() -> ModelConfig {
         instruction_dim: 8,
         object_dim: 16,
         images: crate::sim::ImageObs::Off,
+        chunk: 1,
     }
 }
 
@@ -68,7 +69,13 @@ fn forward_shapes() {
     let device = Device::flex();
     let model = init_model(&cfg, 0, &device);
     let set = synthetic_set(2, 6);
-    let (input, actions) = batch_input(&set, &[(0, 0), (1, 3), (0, 5)], cfg.window, &device);
+    let (input, actions) = batch_input(
+        &set,
+        &[(0, 0), (1, 3), (0, 5)],
+        cfg.window,
+        cfg.chunk,
+        &device,
+    );
     assert_eq!(actions.dims(), [3, 4, ACTION_DIM]);
     assert_eq!(input.proprio.dims(), [3, 4, PROPRIO_DIM]);
     let out = model.forward(input);
@@ -78,6 +85,119 @@ fn forward_shapes() {
     let means = to_vec(out.means).unwrap();
     assert!(means.iter().all(|m| m.abs() <= 1.0), "tanh means");
     assert!(to_vec(out.stds).unwrap().iter().all(|&s| s >= 1e-4_f32));
+}
+
+#[test]
+fn a_chunked_model_predicts_the_next_actions_of_every_step() {
+    let cfg = ModelConfig { chunk: 3, ..tiny() };
+    let device = Device::flex();
+    let model = init_model(&cfg, 0, &device);
+    let set = synthetic_set(2, 6);
+    // Window 4 from step 1 of a 6-step demo: steps 1..=4, each followed by
+    // its next three actions, the last one repeating past the end.
+    let (input, actions) = batch_input(&set, &[(1, 1)], cfg.window, cfg.chunk, &device);
+    assert_eq!(actions.dims(), [1, 12, ACTION_DIM]);
+    let got = to_vec(actions).unwrap();
+    let demo = &set.demos[1];
+    for p in 0..4 {
+        for c in 0..3 {
+            let want = demo.actions[(1 + p + c).min(5)];
+            let row = &got[(p * 3 + c) * ACTION_DIM..(p * 3 + c + 1) * ACTION_DIM];
+            assert_eq!(row, want.as_slice(), "step {p}, chunk entry {c}");
+        }
+    }
+    let out = model.forward(input);
+    assert_eq!(out.means.dims(), [1, 12, 2, ACTION_DIM]);
+    assert_eq!(out.logits.dims(), [1, 12, 2]);
+    assert_eq!(model.chunk(), 3);
+}
+
+#[test]
+fn temporal_ensembling_averages_every_prediction_for_the_step() {
+    use super::rollout::ensemble;
+    let a = |x: f64| [x, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0];
+    let mut plans = std::collections::VecDeque::new();
+    // Step 0: only its own chunk.
+    assert_eq!(ensemble(&mut plans, vec![a(1.0), a(2.0), a(3.0)]), a(1.0));
+    // Step 1: entry 1 of the chunk of step 0 and entry 0 of its own.
+    assert_eq!(
+        ensemble(&mut plans, vec![a(10.0), a(20.0), a(30.0)]),
+        a(6.0)
+    );
+    // Step 2: 3.0, 20.0 and 100.0.
+    assert_eq!(
+        ensemble(&mut plans, vec![a(100.0), a(0.0), a(0.0)]),
+        a(41.0)
+    );
+    // Step 3: the chunk of step 0 has run out.
+    assert_eq!(
+        ensemble(&mut plans, vec![a(-1.0), a(0.0), a(0.0)]),
+        a(29.0 / 3.0)
+    );
+    assert_eq!(plans.len(), 3);
+    // A chunk of one is the prediction itself.
+    let mut one = std::collections::VecDeque::new();
+    assert_eq!(ensemble(&mut one, vec![a(0.5)]), a(0.5));
+    assert_eq!(ensemble(&mut one, vec![a(0.7)]), a(0.7));
+}
+
+#[test]
+fn a_chunked_policy_trains_rolls_out_and_keeps_its_chunk_in_the_checkpoint() {
+    use crate::policy::rollout::{EvalSpec, evaluate};
+    use crate::sim::{SuiteConfig, SuiteModel, Task};
+    let cfg = ModelConfig {
+        chunk: 4,
+        object_dim: 10 * super::features::OBJECT_DIM,
+        ..tiny()
+    };
+    let mut set = synthetic_set(4, 12);
+    set.object_dim = cfg.object_dim;
+    for demo in &mut set.demos {
+        for step in &mut demo.steps {
+            step.objects = vec![0.0; cfg.object_dim];
+        }
+    }
+    let config = TrainConfig {
+        budget: super::training::Budget::Epochs(20),
+        batch_size: 8,
+        lr: 3e-3,
+        lr_min: 3e-4,
+        ..TrainConfig::default()
+    };
+    let out = train(&set, &cfg, &config, None, &Device::flex(), None, |_| {}).unwrap();
+    let (first, last) = (out.curve[0].loss, out.curve.last().unwrap().loss);
+    assert!(last < first - 1.0, "loss went from {first} to {last}");
+    let bytes = out.checkpoint.to_bytes();
+    let back = Checkpoint::from_bytes(&bytes).unwrap();
+    assert_eq!(back.model.chunk, 4);
+    let device = Device::flex();
+    let model = back.build(&device).unwrap();
+    let suite = SuiteModel::new().unwrap();
+    let suite_config = SuiteConfig {
+        horizon: 6,
+        ..SuiteConfig::default()
+    };
+    let spec = EvalSpec {
+        trials: 2,
+        ..EvalSpec::default()
+    };
+    let task = Task::from_name("milk").unwrap();
+    let report = evaluate(
+        &model,
+        &back.model,
+        &device,
+        &suite,
+        &suite_config,
+        task,
+        &spec,
+    )
+    .unwrap();
+    assert_eq!(report.lengths, vec![6, 6]);
+    // A checkpoint of one action per step does not name the chunk: its
+    // bytes are what they were before chunks existed.
+    let plain = Checkpoint::from_model(&init_model(&tiny(), 0, &device), &tiny()).unwrap();
+    let text = String::from_utf8_lossy(&plain.to_bytes()).into_owned();
+    assert!(!text.contains("\"chunk\""));
 }
 
 #[test]
@@ -119,7 +239,7 @@ fn the_mask_blocks_the_future_and_only_the_future() {
     let cfg = tiny();
     let model = init_model(&cfg, 1, &device);
     let set = synthetic_set(1, 8);
-    let (input, _) = batch_input(&set, &[(0, 0)], cfg.window, &device);
+    let (input, _) = batch_input(&set, &[(0, 0)], cfg.window, cfg.chunk, &device);
     let before = model.forward(input.clone()).means;
     let mut proprio = to_vec(input.proprio.clone()).unwrap();
     for v in &mut proprio[2 * PROPRIO_DIM..3 * PROPRIO_DIM] {
@@ -204,7 +324,7 @@ fn checkpoints_round_trip_and_refuse_what_does_not_fit() {
     // The rebuilt model computes exactly what the original did.
     let rebuilt = back.build(&device).unwrap();
     let set = synthetic_set(1, 5);
-    let (input, _) = batch_input(&set, &[(0, 1)], cfg.window, &device);
+    let (input, _) = batch_input(&set, &[(0, 1)], cfg.window, cfg.chunk, &device);
     assert_eq!(
         to_vec(model.forward(input.clone()).means).unwrap(),
         to_vec(rebuilt.forward(input).means).unwrap()
@@ -268,7 +388,7 @@ fn camera_tokens_join_the_window_and_respect_the_mask() {
     let device = Device::flex();
     let model = init_model(&cfg, 3, &device);
     let set = with_images(synthetic_set(1, 6), 8);
-    let (input, _) = batch_input(&set, &[(0, 0)], cfg.window, &device);
+    let (input, _) = batch_input(&set, &[(0, 0)], cfg.window, cfg.chunk, &device);
     assert_eq!(input.images.len(), 2);
     assert_eq!(input.images[0].dims(), [4, 3, 8, 8]);
     let before = to_vec(model.forward(input.clone()).means).unwrap();
@@ -346,7 +466,7 @@ fn all_window_grads(
     window: usize,
     device: &Device,
 ) -> burn::optim::GradientsParams {
-    let (input, actions) = batch_input(set, &set.windows(), window, device);
+    let (input, actions) = batch_input(set, &set.windows(), window, 1, device);
     let loss = model.forward(input).nll(actions);
     burn::optim::GradientsParams::from_grads(loss.backward(), model)
 }

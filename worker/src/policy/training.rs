@@ -62,11 +62,14 @@ pub struct Progress {
     pub loss: f64,
 }
 
-/// Builds a batch of windows `(demo, start)`: [batch, window, features].
+/// Builds a batch of windows `(demo, start)`: the inputs [batch, window,
+/// features] and the actions [batch, window * chunk, action], each window
+/// step's next `chunk` actions in a row.
 pub fn batch_input(
     set: &TrainingSet,
     windows: &[(u32, u32)],
     window: usize,
+    chunk: usize,
     device: &Device,
 ) -> (PolicyInput, Tensor<3>) {
     let b = windows.len();
@@ -80,8 +83,17 @@ pub fn batch_input(
         .clone()
         .map(|(demo, s)| (set.instructions[demo.task].as_slice(), &demo.steps[s]));
     let input = PolicyInput::from_rows(b, window, rows, device);
-    let acts: Vec<f32> = steps.flat_map(|(demo, s)| demo.actions[s]).collect();
-    let actions = Tensor::from_data(TensorData::new(acts, [b, window, ACTION_DIM]), device);
+    let chunk = chunk.max(1);
+    let acts: Vec<f32> = steps
+        .flat_map(|(demo, s)| {
+            let last = demo.actions.len() - 1;
+            (0..chunk).flat_map(move |c| demo.actions[(s + c).min(last)])
+        })
+        .collect();
+    let actions = Tensor::from_data(
+        TensorData::new(acts, [b, window * chunk, ACTION_DIM]),
+        device,
+    );
     (input, actions)
 }
 
@@ -292,7 +304,8 @@ pub fn train(
             .take(this_epoch)
             .enumerate()
         {
-            let (input, actions) = batch_input(set, chunk, model_config.window, &ad);
+            let (input, actions) =
+                batch_input(set, chunk, model_config.window, model_config.chunk, &ad);
             lr = cosine_lr(config, step, total_steps);
             let (next, loss_value) =
                 train_step(model, &mut optim, input, actions, lr, config.grad_clip_norm)?;

@@ -291,7 +291,10 @@ fn train_job(spec: &TrainSpec, ctx: &JobContext<'_>) -> Result<Produced, JobFail
     for data in &spec.data {
         datasets.push((load_dataset(ctx, data)?, Some(data.demos as usize)));
     }
-    let mut model = model_config(spec.model);
+    let mut model = ModelConfig {
+        chunk: spec.chunk.max(1) as usize,
+        ..model_config(spec.model)
+    };
     let init = match &spec.init {
         Some(input) => {
             let ckpt = Checkpoint::from_bytes(&input_bytes(ctx.cache, input)?)

@@ -20,7 +20,7 @@ pub const ROT_SCALE: f64 = 0.5;
 /// Physics steps per control step.
 pub const SUBSTEPS: usize = (CONTROL_DT / TIMESTEP + 0.5) as usize;
 /// Where the end effector starts, above the middle of the table.
-pub const HOME: Vec3 = [0.0, -0.05, 0.28];
+pub const HOME: Vec3 = [0.0, -0.05, super::suite::LOW_HOME];
 /// Workspace the end-effector target is clamped to.
 const WORKSPACE: [[f64; 2]; 3] = [[-0.35, 0.35], [-0.4, 0.45], [-0.005, 0.4]];
 /// Containment region above the basket floor, metres: an object's origin
@@ -311,8 +311,9 @@ impl Env {
             self.set_free_pose(ids.object_qpos[slot], pose.0, pose.1);
         }
 
-        self.set_free_pose(ids.gripper_qpos, HOME, [1.0, 0.0, 0.0, 0.0]);
-        self.data.mocap_pos_mut()[ids.gripper_mocap] = HOME;
+        let home = [HOME[0], HOME[1], cfg.home_height];
+        self.set_free_pose(ids.gripper_qpos, home, [1.0, 0.0, 0.0, 0.0]);
+        self.data.mocap_pos_mut()[ids.gripper_mocap] = home;
         self.data.mocap_quat_mut()[ids.gripper_mocap] = [1.0, 0.0, 0.0, 0.0];
         for f in ids.finger_qpos {
             self.data.qpos_mut()[f] = FINGER_OPEN;

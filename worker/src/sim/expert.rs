@@ -23,6 +23,33 @@ pub struct ExpertConfig {
     pub approach_height: f64,
     /// Largest translation action magnitude per axis (1.0 = 5 cm per step).
     pub max_speed: f64,
+    /// When the closed gripper starts to lift (a dataset written before the
+    /// rule existed has no such field and was made with `wait`; `wait` is
+    /// not written, so its datasets stay byte for byte what they were).
+    #[serde(skip_serializing_if = "GraspRule::is_wait")]
+    pub grasp: GraspRule,
+}
+
+/// When the expert lifts after closing its fingers.
+///
+/// `wait` (the default, the suite's original expert) holds still for a
+/// fixed 0.4 s first: several identical observations are labelled "stay"
+/// and the next identical one "lift", which a policy can only tell apart by
+/// counting frames. `settle` lifts as soon as the fingers have stopped
+/// moving on the object, so a demonstrated state "closed and still" is
+/// always followed by a lift. docs/learner.md measured both: settling does
+/// not make cloned policies more reliable, so it is not the default.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum GraspRule {
+    Settle,
+    Wait,
+}
+
+impl GraspRule {
+    fn is_wait(&self) -> bool {
+        *self == GraspRule::Wait
+    }
 }
 
 impl Default for ExpertConfig {
@@ -33,6 +60,7 @@ impl Default for ExpertConfig {
             carry_height: 0.25,
             approach_height: 0.08,
             max_speed: 0.6,
+            grasp: GraspRule::Wait,
         }
     }
 }
@@ -45,8 +73,13 @@ enum Phase {
     /// Straight down to the grasp height; counts control steps, since a
     /// blocked descent closes where it is.
     Descend { steps: u32 },
-    /// Fingers closing at a fixed point; counts control steps.
-    Close { steps: u32, at: [f64; 3] },
+    /// Fingers closing at a fixed point; counts control steps and keeps
+    /// the fingers' last opening, to see them settle.
+    Close {
+        steps: u32,
+        at: [f64; 3],
+        fingers: [f64; 2],
+    },
     /// Straight up to carry height.
     Lift,
     /// Over the basket at carry height.
@@ -68,6 +101,8 @@ pub struct Expert {
 
 /// Steps the fingers get to close (0.4 s) or open.
 const GRIP_STEPS: u32 = 8;
+/// Finger travel per step (metres) below which closed fingers have settled.
+const SETTLED: f64 = 0.001;
 /// Steps of descent after which the expert closes wherever it is (1 s).
 const DESCEND_STEPS: u32 = 20;
 
@@ -126,21 +161,38 @@ impl Expert {
                     (object.pos[2] + grasp_dz).max(0.012),
                 ];
                 self.phase = if dist(ee, goal) < 0.006 || steps >= DESCEND_STEPS {
-                    Phase::Close { steps: 0, at: goal }
+                    Phase::Close {
+                        steps: 0,
+                        at: goal,
+                        fingers: obs.fingers,
+                    }
                 } else {
                     Phase::Descend { steps: steps + 1 }
                 };
                 (goal, -1.0, yaw_err)
             }
-            Phase::Close { steps, at } => {
-                self.phase = if steps + 1 >= GRIP_STEPS {
+            Phase::Close { steps, at, fingers } => {
+                let settled = steps >= 1
+                    && (0..2).all(|i| (obs.fingers[i] - fingers[i]).abs() < SETTLED)
+                    && holding(obs, task.target);
+                let lift = match c.grasp {
+                    GraspRule::Settle => settled || steps + 1 >= GRIP_STEPS,
+                    GraspRule::Wait => steps + 1 >= GRIP_STEPS,
+                };
+                self.phase = if lift {
                     Phase::Lift
                 } else {
                     Phase::Close {
                         steps: steps + 1,
                         at,
+                        fingers: obs.fingers,
                     }
                 };
+                if lift && c.grasp == GraspRule::Settle {
+                    // The lift starts from this very observation.
+                    tracing::debug!(fingers = ?obs.fingers, step = env.step_index(), "expert settled");
+                    return self.act(env, obs);
+                }
                 (at, 1.0, 0.0)
             }
             Phase::Lift => {

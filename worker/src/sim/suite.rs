@@ -32,6 +32,24 @@ pub struct SuiteConfig {
     pub yaw_jitter: f64,
     /// Whether observations carry camera images.
     pub images: ImageObs,
+    /// Height of the gripper's start pose above the table, metres. At the
+    /// original 0.28 the start pose lies on the expert's carrying path
+    /// (carry height 0.25, straight over the table's middle), so "start"
+    /// and "carry" look alike but for the fingers (docs/learner.md). A
+    /// manifest without the field was written at 0.28.
+    #[serde(default = "low_home", skip_serializing_if = "is_low_home")]
+    pub home_height: f64,
+}
+
+/// The original start height.
+pub const LOW_HOME: f64 = 0.28;
+
+fn low_home() -> f64 {
+    LOW_HOME
+}
+
+fn is_low_home(h: &f64) -> bool {
+    *h == LOW_HOME
 }
 
 /// Image observations: off, or RGB from the agentview and eye-in-hand
@@ -53,6 +71,7 @@ impl Default for SuiteConfig {
             distractor_jitter: 0.01,
             yaw_jitter: 0.15,
             images: ImageObs::Off,
+            home_height: LOW_HOME,
         }
     }
 }
