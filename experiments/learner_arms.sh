@@ -17,6 +17,13 @@
 #   carry      the expert carries at 0.36 m, above the start pose, so the
 #              start is off the carrying path (--carry-height 0.36)
 #   carry-c10  carry and chunks of 10
+#   rel        object positions also relative to the end effector
+#              (--relative-objects)
+#   rel-c10    rel and chunks of 10
+#   pad        training windows padded before each demo's start, rollouts
+#              from a window of the first observation (--pad-start)
+#   pad-c10    pad and chunks of 10
+#   pad-settle pad and the settling expert
 #
 # Usage: experiments/learner_arms.sh OUT_DIR ARM... [-- ACTING...]
 #   (ACTING defaults to: mode low-noise)
@@ -49,6 +56,11 @@ arm_flags() { # arm -> "data|demos flags|train flags|eval flags"
     high-c10) echo "high|--home-height 0.40|--chunk 10|--home-height 0.40" ;;
     carry) echo "carry|--carry-height 0.36||" ;;
     carry-c10) echo "carry|--carry-height 0.36|--chunk 10|" ;;
+    rel) echo "wait|--grasp wait|--relative-objects|" ;;
+    rel-c10) echo "wait|--grasp wait|--relative-objects --chunk 10|" ;;
+    pad) echo "wait|--grasp wait|--pad-start|" ;;
+    pad-c10) echo "wait|--grasp wait|--pad-start --chunk 10|" ;;
+    pad-settle) echo "settle|--grasp settle|--pad-start|" ;;
     *) echo "unknown arm $1" >&2; return 1 ;;
   esac
 }

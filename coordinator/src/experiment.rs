@@ -29,7 +29,7 @@ use std::path::{Path, PathBuf};
 use ata_common::ids::{RunId, TASK_NAMES, is_key_chunk};
 use ata_common::protocol::Backend;
 use ata_common::protocol::jobs::{
-    AffinityEntry, AffinityKind, AffinityLoss, AffinityMethod, Budget, LookaheadData,
+    AffinityEntry, AffinityKind, AffinityLoss, AffinityMethod, Budget, GraspRule, LookaheadData,
     LookaheadOptimizer, ModelSize, ParamSubset, Sampling,
 };
 use serde::{Deserialize, Serialize};
@@ -134,6 +134,18 @@ pub struct Scale {
     /// ensembling (docs/learner.md); 1: the next action only.
     #[serde(default = "default_chunk")]
     pub chunk: u32,
+    /// The policy also reads each object's position relative to the end
+    /// effector (docs/learner.md).
+    #[serde(default)]
+    pub relative_objects: bool,
+    /// Training windows padded before each demo's start, rollouts from a
+    /// window of the first observation (docs/learner.md).
+    #[serde(default)]
+    pub pad_start: bool,
+    /// When the expert of the demonstrations lifts after closing:
+    /// `"wait"` (default) or `"settle"` (docs/learner.md).
+    #[serde(default)]
+    pub grasp: GraspRule,
     #[serde(default = "default_batch")]
     pub batch_size: u32,
     #[serde(default = "default_lr")]

@@ -232,6 +232,8 @@ impl Replicate {
         Training {
             model: s.model,
             chunk: s.chunk,
+            relative_objects: s.relative_objects,
+            pad_start: s.pad_start,
             batch_size: s.batch_size,
             needs: Needs {
                 backend: s.backend,
@@ -267,6 +269,7 @@ impl Replicate {
                     task: TaskId::new(task.as_str()),
                     count: paper.dataset_demos(),
                     seed: derive_seed(self.seed, &["demos", task]),
+                    grasp: paper.scale.grasp,
                 }),
                 deps: Vec::new(),
                 needs: Needs::default(),
@@ -596,6 +599,8 @@ pub fn set_label(paper: &Paper, sources: &[String]) -> String {
 struct Training {
     model: ata_common::protocol::jobs::ModelSize,
     chunk: u32,
+    relative_objects: bool,
+    pad_start: bool,
     batch_size: u32,
     needs: Needs,
     seed: u64,
@@ -684,6 +689,8 @@ impl Training {
                     .collect(),
                 model: self.model,
                 chunk: self.chunk,
+                relative_objects: self.relative_objects,
+                pad_start: self.pad_start,
                 budget: schedule.budget,
                 batch_size: self.batch_size,
                 lr: schedule.lr,

@@ -117,6 +117,10 @@ fn is_one(n: &u32) -> bool {
     *n == 1
 }
 
+fn is_false(b: &bool) -> bool {
+    !*b
+}
+
 /// Model sizes the worker knows (`ModelConfig::named` on the worker side).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
@@ -147,6 +151,32 @@ pub struct DemosSpec {
     pub task: TaskId,
     pub count: u32,
     pub seed: u64,
+    /// When the expert lifts after closing; `wait`, the default, is not
+    /// written.
+    #[serde(default, skip_serializing_if = "GraspRule::is_wait")]
+    pub grasp: GraspRule,
+}
+
+/// When the scripted expert lifts after closing its fingers.
+///
+/// `wait` (the default, the suite's original expert) holds still for a
+/// fixed 0.4 s first: several identical observations are labelled "stay"
+/// and the next identical one "lift", which a policy can only tell apart by
+/// counting frames. `settle` lifts as soon as the fingers have stopped
+/// moving on the object, so a demonstrated state "closed and still" is
+/// always followed by a lift (docs/learner.md measures both).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum GraspRule {
+    Settle,
+    #[default]
+    Wait,
+}
+
+impl GraspRule {
+    pub fn is_wait(&self) -> bool {
+        *self == GraspRule::Wait
+    }
 }
 
 /// One dataset of a training job and how many of its demos to use.
@@ -166,6 +196,14 @@ pub struct TrainSpec {
     /// temporal ensembling); 1, the default, is not written.
     #[serde(default = "one", skip_serializing_if = "is_one")]
     pub chunk: u32,
+    /// Object features also relative to the end effector; off, the
+    /// default, is not written.
+    #[serde(default, skip_serializing_if = "is_false")]
+    pub relative_objects: bool,
+    /// Windows padded before each demo's start (robomimic's
+    /// `pad_frame_stack`); off, the default, is not written.
+    #[serde(default, skip_serializing_if = "is_false")]
+    pub pad_start: bool,
     pub budget: Budget,
     pub batch_size: u32,
     /// Peak learning rate; a cosine takes it to `lr_min` over the budget

@@ -33,6 +33,7 @@ fn lease_round_trip() {
             task: TaskId::new("milk"),
             count: 3,
             seed: 9,
+            grasp: Default::default(),
         }),
         heartbeat_ms: 1000,
     });

@@ -384,7 +384,7 @@ fn step_budgets_equal_epoch_multi_and_snapshots() {
 }
 
 #[test]
-fn action_chunks_reach_every_training_job_and_one_is_not_written() {
+fn learner_options_reach_every_job_and_their_defaults_are_not_written() {
     let text = "name = \"t\"\nseed = 3\n[scale]\ntasks = [\"milk\", \"butter\"]\nsource_demos = 5\ntarget_demos = 2\npretrain_epochs = 1\nfinetune_epochs = 1\neval_trials = 4\nchunk = 10\n[transfer_matrix]\n";
     let trains: Vec<TrainSpec> = plan(&parse(text))
         .into_iter()
@@ -395,14 +395,29 @@ fn action_chunks_reach_every_training_job_and_one_is_not_written() {
         .collect();
     assert_eq!(trains.len(), 2 + 4);
     assert!(trains.iter().all(|t| t.chunk == 10));
-    // Without `chunk`, one action per step, and the spec's JSON is what it
-    // was before chunks existed (plans of old experiment files unchanged).
+    // Without them, one action per step, no padding, the waiting expert,
+    // and the specs' JSON is what it was before these options existed
+    // (plans of old experiment files unchanged).
     let plain = experiment(&["milk", "butter"], "[transfer_matrix]\n");
     for job in plan(&plain) {
+        let json = serde_json::to_string(&job.spec).unwrap();
+        for field in ["chunk", "pad_start", "relative_objects", "grasp"] {
+            assert!(!json.contains(field), "{json}");
+        }
         if let JobSpec::Train(t) = &job.spec {
             assert_eq!(t.chunk, 1);
-            let json = serde_json::to_string(&job.spec).unwrap();
-            assert!(!json.contains("chunk"), "{json}");
+        }
+    }
+    // The learner's other options reach their jobs the same way.
+    let more = text.replace(
+        "chunk = 10\n",
+        "chunk = 10\npad_start = true\nrelative_objects = true\ngrasp = \"settle\"\n",
+    );
+    for job in plan(&parse(&more)) {
+        match &job.spec {
+            JobSpec::Train(t) => assert!(t.pad_start && t.relative_objects, "{}", job.id),
+            JobSpec::Demos(d) => assert_eq!(d.grasp, ata_common::protocol::jobs::GraspRule::Settle),
+            _ => {}
         }
     }
     let err = Experiment::parse(&text.replace("chunk = 10", "chunk = 0"))

@@ -378,15 +378,42 @@ pub fn build(run: &RunRecord) -> Option<Report> {
     let mut md = String::new();
     let mut figures = Vec::new();
     let _ = writeln!(md, "# ata report: {}\n", run.experiment.config.name);
+    // Runs at an epoch budget keep the header they always had.
+    let training = match s.pretrain_steps {
+        Some(steps) => format!(
+            "{steps} pre-training steps and {} fine-tuning epochs",
+            s.finetune_epochs
+        ),
+        None => format!(
+            "{} pre-training and {} fine-tuning epochs",
+            s.pretrain_epochs, s.finetune_epochs
+        ),
+    };
+    let mut policy = Vec::new();
+    if s.pad_start {
+        policy.push("training windows padded before each demo's start".to_owned());
+    }
+    if s.chunk > 1 {
+        policy.push(format!("chunks of {} actions", s.chunk));
+    }
+    if s.relative_objects {
+        policy.push("object positions relative to the gripper".to_owned());
+    }
+    if s.grasp != ata_common::protocol::jobs::GraspRule::Wait {
+        policy.push(format!("the {:?} expert", s.grasp).to_lowercase());
+    }
+    let policy = if policy.is_empty() {
+        String::new()
+    } else {
+        format!(" Policy: {}.", policy.join(", "))
+    };
     let _ = writeln!(
         md,
-        "Tasks: {}. Seeds: {:?}. Scale: {} source demos, {} target demos, {} pre-training and {} fine-tuning epochs ({} selection rollouts per epoch), {} evaluation rollouts, model `{:?}`.\n",
+        "Tasks: {}. Seeds: {:?}. Scale: {} source demos, {} target demos, {training} ({} selection rollouts per epoch), {} evaluation rollouts, model `{:?}`.{policy}\n",
         s.tasks.join(", "),
         run.experiment.seeds,
         s.source_demos,
         s.target_demos,
-        s.pretrain_epochs,
-        s.finetune_epochs,
         s.epoch_eval_trials,
         s.eval_trials,
         s.model

@@ -41,6 +41,15 @@ pub struct TrainArgs {
     /// ensembling). 1: the next action only.
     #[arg(long, default_value_t = 1)]
     pub chunk: usize,
+    /// Also give the model each object's position relative to the end
+    /// effector (robosuite's object-state features).
+    #[arg(long)]
+    pub relative_objects: bool,
+    /// Train on windows that start before each demo (its first step
+    /// repeated) and roll out from a window of the first observation, so
+    /// the first steps are learnt as often as the others.
+    #[arg(long)]
+    pub pad_start: bool,
     /// Passes over the data.
     #[arg(long, default_value_t = 50)]
     pub epochs: u32,
@@ -149,6 +158,8 @@ pub fn run_train(args: &TrainArgs) -> anyhow::Result<()> {
         bail!("--chunk must be at least 1");
     }
     model_config.chunk = args.chunk;
+    model_config.pad_start = args.pad_start;
+    let model_config = model_config.with_relative_objects(args.relative_objects);
     let eval_task = args.eval_task.as_deref().map(Task::from_name).transpose()?;
     let device = device::device(args.backend)?;
     let mut datasets = Vec::new();
@@ -164,7 +175,7 @@ pub fn run_train(args: &TrainArgs) -> anyhow::Result<()> {
         &HashedWords {
             dim: model_config.instruction_dim,
         },
-        model_config.images,
+        &model_config,
     )?;
     let init = match &args.init {
         Some(path) => {
@@ -189,7 +200,7 @@ pub fn run_train(args: &TrainArgs) -> anyhow::Result<()> {
         eval_points: args.eval_points,
         ..TrainConfig::default()
     };
-    tracing::info!(device = %device::describe(&device), demos = set.demos.len(), windows = set.demos.iter().map(|d| d.steps.len()).sum::<usize>(), "training");
+    tracing::info!(device = %device::describe(&device), demos = set.demos.len(), windows = set.windows().len(), "training");
 
     let suite = SuiteModel::new()?;
     let suite_config = SuiteConfig::default();

@@ -42,6 +42,21 @@ pub struct ModelConfig {
     /// such checkpoints stay what they were.
     #[serde(default = "one", skip_serializing_if = "is_one")]
     pub chunk: usize,
+    /// Object features also relative to the end effector
+    /// (`RELATIVE_OBJECT_DIM` per slot, and `object_dim` to match). Not
+    /// written when off.
+    #[serde(default, skip_serializing_if = "is_false")]
+    pub relative_objects: bool,
+    /// Train on windows that start before a demo (its first step repeated)
+    /// and roll out from a window filled with the first observation, so
+    /// the first steps are learnt as often as any other (robomimic's
+    /// `pad_frame_stack`). Not written when off.
+    #[serde(default, skip_serializing_if = "is_false")]
+    pub pad_start: bool,
+}
+
+fn is_false(b: &bool) -> bool {
+    !*b
 }
 
 fn one() -> usize {
@@ -69,6 +84,8 @@ impl ModelConfig {
             object_dim: 10 * OBJECT_DIM,
             images: ImageObs::Off,
             chunk: 1,
+            relative_objects: false,
+            pad_start: false,
         }
     }
 
@@ -99,6 +116,30 @@ impl ModelConfig {
 
     pub fn action_dim(&self) -> usize {
         ACTION_DIM
+    }
+
+    /// The object features the model reads.
+    pub fn object_features(&self) -> super::features::ObjectFeatures {
+        super::features::ObjectFeatures {
+            relative: self.relative_objects,
+        }
+    }
+
+    /// Turns relative object features on or off, resizing `object_dim`
+    /// (the suite's ten slots).
+    pub fn with_relative_objects(mut self, on: bool) -> Self {
+        self.relative_objects = on;
+        self.object_dim = 10 * self.object_features().per_slot();
+        self
+    }
+
+    /// Padded steps before a demo's start in training windows.
+    pub fn start_padding(&self) -> usize {
+        if self.pad_start {
+            self.window.saturating_sub(1)
+        } else {
+            0
+        }
     }
 
     /// Cameras the model reads (0 or 2).

@@ -16,6 +16,9 @@ const FINGER_SCALE: f32 = 0.045;
 pub const PROPRIO_DIM: usize = 9;
 /// Per object slot: position 3, quaternion 4, present 1.
 pub const OBJECT_DIM: usize = 8;
+/// With relative object features, each slot also has its position
+/// relative to the end effector (3), as robosuite's `object-state` does.
+pub const RELATIVE_OBJECT_DIM: usize = OBJECT_DIM + 3;
 /// Action dimensions.
 pub const ACTION_DIM: usize = 7;
 
@@ -29,7 +32,26 @@ pub struct StepFeatures {
     pub images: Vec<Vec<u8>>,
 }
 
-pub fn step_features(obs: &ObservationRecord) -> StepFeatures {
+/// Which object features a model reads.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct ObjectFeatures {
+    /// Also each object's position minus the end effector's: what is in
+    /// the gripper, and what is not, without computing a difference.
+    pub relative: bool,
+}
+
+impl ObjectFeatures {
+    /// Features per object slot.
+    pub fn per_slot(self) -> usize {
+        if self.relative {
+            RELATIVE_OBJECT_DIM
+        } else {
+            OBJECT_DIM
+        }
+    }
+}
+
+pub fn step_features(obs: &ObservationRecord, features: ObjectFeatures) -> StepFeatures {
     let mut proprio = [0.0; PROPRIO_DIM];
     for (p, x) in proprio.iter_mut().zip(obs.ee_pos) {
         *p = x / POS_SCALE;
@@ -37,11 +59,14 @@ pub fn step_features(obs: &ObservationRecord) -> StepFeatures {
     proprio[3..7].copy_from_slice(&obs.ee_quat);
     proprio[7] = obs.fingers[0] / FINGER_SCALE;
     proprio[8] = obs.fingers[1] / FINGER_SCALE;
-    let mut objects = Vec::with_capacity(obs.objects.len() * OBJECT_DIM);
+    let mut objects = Vec::with_capacity(obs.objects.len() * features.per_slot());
     for o in &obs.objects {
         objects.extend(o.pos.iter().map(|p| p / POS_SCALE));
         objects.extend_from_slice(&o.quat);
         objects.push(if o.present { 1.0 } else { 0.0 });
+        if features.relative {
+            objects.extend((0..3).map(|i| (o.pos[i] - obs.ee_pos[i]) / POS_SCALE));
+        }
     }
     StepFeatures {
         proprio,
@@ -51,8 +76,8 @@ pub fn step_features(obs: &ObservationRecord) -> StepFeatures {
 }
 
 /// A live observation's features, with its camera images when it has them.
-pub fn live_features(obs: &crate::sim::Observation) -> StepFeatures {
-    let mut f = step_features(&obs.record());
+pub fn live_features(obs: &crate::sim::Observation, features: ObjectFeatures) -> StepFeatures {
+    let mut f = step_features(&obs.record(), features);
     if let Some(images) = &obs.images {
         f.images = vec![images.agentview.clone(), images.eye_in_hand.clone()];
     }
@@ -85,6 +110,12 @@ pub struct TrainingSet {
     pub tasks: Vec<String>,
     pub demos: Vec<DemoFeatures>,
     pub object_dim: usize,
+    /// Windows that start this many steps before a demo's first step (its
+    /// first step repeated in their place, as robomimic's
+    /// `pad_frame_stack`), so the first steps weigh as much as any other;
+    /// a window's start `s` then begins at step `s - pad_start`. 0: every
+    /// window starts inside its demo.
+    pub pad_start: usize,
 }
 
 /// Why a training set could not be assembled.
@@ -121,24 +152,27 @@ impl TrainingSet {
     pub fn from_datasets(
         datasets: &[(&DemoDataset, Option<usize>)],
         encoder: &HashedWords,
-        images: ImageObs,
+        model: &super::config::ModelConfig,
     ) -> Result<Self, FeaturesError> {
+        let images = model.images;
+        let features = model.object_features();
         let mut set = TrainingSet {
             instructions: Vec::new(),
             tasks: Vec::new(),
             demos: Vec::new(),
             object_dim: 0,
+            pad_start: model.start_padding(),
         };
         for (ds, count) in datasets {
             let name = ds.manifest.task.to_string();
-            let slots = ds.manifest.object_slots.len() * OBJECT_DIM;
+            let slots = ds.manifest.object_slots.len() * features.per_slot();
             if set.object_dim == 0 {
                 set.object_dim = slots;
             } else if slots != set.object_dim {
                 return Err(FeaturesError::Slots {
                     task: name,
-                    found: slots / OBJECT_DIM,
-                    expected: set.object_dim / OBJECT_DIM,
+                    found: slots / features.per_slot(),
+                    expected: set.object_dim / features.per_slot(),
                 });
             }
             let count = count.unwrap_or(ds.demos.len());
@@ -159,8 +193,11 @@ impl TrainingSet {
                 }
             };
             for demo in &ds.demos[..count] {
-                let mut steps: Vec<StepFeatures> =
-                    demo.observations.iter().map(step_features).collect();
+                let mut steps: Vec<StepFeatures> = demo
+                    .observations
+                    .iter()
+                    .map(|o| step_features(o, features))
+                    .collect();
                 if images == ImageObs::Rgb {
                     if demo.images.len() != steps.len() {
                         return Err(FeaturesError::NoImages { task: name });
@@ -188,12 +225,14 @@ impl TrainingSet {
         Ok(set)
     }
 
-    /// Every (demo, start step): one training window per time step.
+    /// Every (demo, start): one training window per time step, and with
+    /// `pad_start` one per padded start before it.
     pub fn windows(&self) -> Vec<(u32, u32)> {
+        let pad = self.pad_start as u32;
         self.demos
             .iter()
             .enumerate()
-            .flat_map(|(d, demo)| (0..demo.steps.len() as u32).map(move |t| (d as u32, t)))
+            .flat_map(|(d, demo)| (0..demo.steps.len() as u32 + pad).map(move |t| (d as u32, t)))
             .collect()
     }
 }
@@ -222,11 +261,21 @@ mod tests {
                 },
             ],
         };
-        let f = step_features(&obs);
+        let f = step_features(&obs, ObjectFeatures::default());
         assert_eq!(f.proprio, [1.0, -0.5, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0, 0.0]);
         assert_eq!(f.objects.len(), 2 * OBJECT_DIM);
         assert!((f.objects[0] - 0.1).abs() < 1e-6 && (f.objects[2] - 0.2).abs() < 1e-6);
         assert_eq!(f.objects[7], 1.0);
         assert_eq!(f.objects[15], 0.0);
+        // Relative: the same slots, each followed by its offset from the end
+        // effector (at (0.3, -0.15, 0)): (0.03 - 0.3, 0.15, 0.06) / 0.3.
+        let r = step_features(&obs, ObjectFeatures { relative: true });
+        assert_eq!(r.objects.len(), 2 * RELATIVE_OBJECT_DIM);
+        assert_eq!(r.objects[..OBJECT_DIM], f.objects[..OBJECT_DIM]);
+        let want = [-0.9, 0.5, 0.2];
+        for (got, want) in r.objects[OBJECT_DIM..RELATIVE_OBJECT_DIM].iter().zip(want) {
+            assert!((got - want).abs() < 1e-6, "{got} vs {want}");
+        }
+        assert_eq!(r.objects[RELATIVE_OBJECT_DIM + 7], 0.0);
     }
 }

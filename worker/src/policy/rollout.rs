@@ -163,7 +163,11 @@ pub fn evaluate_recorded(
                 trial,
                 scene,
                 env,
-                history: vec![live_features(&obs)],
+                // With start padding, a full window of the first observation.
+                history: vec![
+                    live_features(&obs, config.object_features());
+                    1 + config.start_padding()
+                ],
                 rng: Rng::new(derive_seed(seed, &["policy"])),
                 steps: 0,
                 plans: Default::default(),
@@ -194,7 +198,8 @@ pub fn evaluate_recorded(
                         });
                     }
                 } else {
-                    r.history.push(live_features(&outcome.obs));
+                    r.history
+                        .push(live_features(&outcome.obs, config.object_features()));
                     if r.history.len() > config.window {
                         r.history.remove(0);
                     }

@@ -26,6 +26,8 @@ fn tiny() -> ModelConfig {
         object_dim: 16,
         images: crate::sim::ImageObs::Off,
         chunk: 1,
+        relative_objects: false,
+        pad_start: false,
     }
 }
 
@@ -60,7 +62,41 @@ fn synthetic_set(demos: usize, len: usize) -> TrainingSet {
         tasks: vec!["synthetic".to_owned()],
         demos: out,
         object_dim: 16,
+        pad_start: 0,
     }
+}
+
+/// Episode lengths of two rollouts of `model` on `task` cut at `horizon`
+/// steps: only the plumbing from live observations to actions runs.
+fn short_rollouts(
+    model: &super::model::BcTransformer,
+    cfg: &ModelConfig,
+    task: &str,
+    horizon: u32,
+) -> Vec<u32> {
+    use crate::policy::rollout::{EvalSpec, evaluate};
+    use crate::sim::{SuiteConfig, SuiteModel, Task};
+    let suite = SuiteModel::new().unwrap();
+    let suite_config = SuiteConfig {
+        horizon,
+        ..SuiteConfig::default()
+    };
+    let spec = EvalSpec {
+        trials: 2,
+        ..EvalSpec::default()
+    };
+    let task = Task::from_name(task).unwrap();
+    evaluate(
+        model,
+        cfg,
+        &Device::flex(),
+        &suite,
+        &suite_config,
+        task,
+        &spec,
+    )
+    .unwrap()
+    .lengths
 }
 
 #[test]
@@ -143,8 +179,6 @@ fn temporal_ensembling_averages_every_prediction_for_the_step() {
 
 #[test]
 fn a_chunked_policy_trains_rolls_out_and_keeps_its_chunk_in_the_checkpoint() {
-    use crate::policy::rollout::{EvalSpec, evaluate};
-    use crate::sim::{SuiteConfig, SuiteModel, Task};
     let cfg = ModelConfig {
         chunk: 4,
         object_dim: 10 * super::features::OBJECT_DIM,
@@ -172,32 +206,59 @@ fn a_chunked_policy_trains_rolls_out_and_keeps_its_chunk_in_the_checkpoint() {
     assert_eq!(back.model.chunk, 4);
     let device = Device::flex();
     let model = back.build(&device).unwrap();
-    let suite = SuiteModel::new().unwrap();
-    let suite_config = SuiteConfig {
-        horizon: 6,
-        ..SuiteConfig::default()
-    };
-    let spec = EvalSpec {
-        trials: 2,
-        ..EvalSpec::default()
-    };
-    let task = Task::from_name("milk").unwrap();
-    let report = evaluate(
-        &model,
-        &back.model,
-        &device,
-        &suite,
-        &suite_config,
-        task,
-        &spec,
-    )
-    .unwrap();
-    assert_eq!(report.lengths, vec![6, 6]);
+    // Six steps: the ensemble fills past one chunk of four.
+    assert_eq!(short_rollouts(&model, &back.model, "milk", 6), [6, 6]);
     // A checkpoint of one action per step does not name the chunk: its
     // bytes are what they were before chunks existed.
     let plain = Checkpoint::from_model(&init_model(&tiny(), 0, &device), &tiny()).unwrap();
     let text = String::from_utf8_lossy(&plain.to_bytes()).into_owned();
     assert!(!text.contains("\"chunk\""));
+}
+
+#[test]
+fn a_model_of_relative_object_features_rolls_out_on_live_observations() {
+    let cfg = tiny().with_relative_objects(true);
+    assert_eq!(cfg.object_dim, 10 * super::features::RELATIVE_OBJECT_DIM);
+    let model = init_model(&cfg, 1, &Device::flex());
+    assert_eq!(short_rollouts(&model, &cfg, "butter", 3), [3, 3]);
+    let ckpt = Checkpoint::from_model(&model, &cfg).unwrap();
+    assert!(
+        Checkpoint::from_bytes(&ckpt.to_bytes())
+            .unwrap()
+            .model
+            .relative_objects
+    );
+}
+
+#[test]
+fn padded_windows_start_before_the_demo_with_its_first_step_repeated() {
+    let device = Device::flex();
+    let mut set = synthetic_set(1, 6);
+    let plain = set.windows();
+    set.pad_start = 3;
+    let padded = set.windows();
+    assert_eq!((plain.len(), padded.len()), (6, 9));
+    // Window 1 with three padded steps begins two steps before the demo:
+    // steps 0, 0, 0, 1.
+    let (input, actions) = batch_input(&set, &[(0, 1)], 4, 1, &device);
+    let proprio = to_vec(input.proprio).unwrap();
+    let demo = &set.demos[0];
+    for (p, step) in [0, 0, 0, 1].into_iter().enumerate() {
+        assert_eq!(
+            proprio[p * PROPRIO_DIM..(p + 1) * PROPRIO_DIM],
+            demo.steps[step].proprio,
+            "position {p}"
+        );
+    }
+    let acts = to_vec(actions).unwrap();
+    assert_eq!(acts[3 * ACTION_DIM..4 * ACTION_DIM], demo.actions[1]);
+    // The window size follows the model: a window of 4 pads 3.
+    let cfg = ModelConfig {
+        pad_start: true,
+        ..tiny()
+    };
+    assert_eq!(cfg.start_padding(), 3);
+    assert_eq!(tiny().start_padding(), 0);
 }
 
 #[test]
@@ -421,28 +482,14 @@ fn camera_tokens_join_the_window_and_respect_the_mask() {
 
 #[test]
 fn rollouts_render_what_an_image_model_reads() {
-    use crate::policy::rollout::{EvalSpec, evaluate};
-    use crate::sim::{SuiteConfig, SuiteModel, Task};
     let cfg = ModelConfig {
         images: crate::sim::ImageObs::Rgb,
         object_dim: 10 * super::features::OBJECT_DIM,
         instruction_dim: 8,
         ..tiny()
     };
-    let device = Device::flex();
-    let model = init_model(&cfg, 4, &device);
-    let suite = SuiteModel::new().unwrap();
-    let suite_config = SuiteConfig {
-        horizon: 3,
-        ..SuiteConfig::default()
-    };
-    let spec = EvalSpec {
-        trials: 2,
-        ..EvalSpec::default()
-    };
-    let task = Task::from_name("milk").unwrap();
-    let report = evaluate(&model, &cfg, &device, &suite, &suite_config, task, &spec).unwrap();
-    assert_eq!(report.lengths, vec![3, 3]);
+    let model = init_model(&cfg, 4, &Device::flex());
+    assert_eq!(short_rollouts(&model, &cfg, "milk", 3), [3, 3]);
 }
 
 /// Sum over parameters of the element-wise product of two gradients.

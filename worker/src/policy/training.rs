@@ -73,11 +73,13 @@ pub fn batch_input(
     device: &Device,
 ) -> (PolicyInput, Tensor<3>) {
     let b = windows.len();
-    // Past the end of a demo, its last step repeats (robomimic's padding).
-    let steps = windows.iter().flat_map(|&(d, start)| {
+    // Past the end of a demo, its last step repeats (robomimic's padding);
+    // before its start, with `pad_start`, its first step.
+    let pad = set.pad_start;
+    let steps = windows.iter().flat_map(move |&(d, start)| {
         let demo = &set.demos[d as usize];
         let last = demo.steps.len() - 1;
-        (0..window).map(move |p| (demo, (start as usize + p).min(last)))
+        (0..window).map(move |p| (demo, (start as usize + p).saturating_sub(pad).min(last)))
     });
     let rows = steps
         .clone()

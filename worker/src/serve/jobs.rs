@@ -121,7 +121,10 @@ fn demos(spec: &DemosSpec, ctx: &JobContext<'_>) -> Result<Produced, JobFailure>
         task,
         count: spec.count,
         seed: spec.seed,
-        expert: ExpertConfig::default(),
+        expert: ExpertConfig {
+            grasp: spec.grasp,
+            ..ExpertConfig::default()
+        },
         scene_episodes: 0,
         max_failures_in_a_row: 50,
     };
@@ -197,12 +200,8 @@ fn affinity_job(spec: &AffinitySpec, ctx: &JobContext<'_>) -> Result<Produced, J
     };
     let set_of = |data: &TrainData| -> Result<TrainingSet, JobFailure> {
         let ds = load_dataset(ctx, data)?;
-        TrainingSet::from_datasets(
-            &[(&ds, Some(data.demos as usize))],
-            &words,
-            first.model.images,
-        )
-        .map_err(|e| job_error(chain(&e), false))
+        TrainingSet::from_datasets(&[(&ds, Some(data.demos as usize))], &words, &first.model)
+            .map_err(|e| job_error(chain(&e), false))
     };
     let source = set_of(&spec.source)?;
     let targets = spec
@@ -293,8 +292,10 @@ fn train_job(spec: &TrainSpec, ctx: &JobContext<'_>) -> Result<Produced, JobFail
     }
     let mut model = ModelConfig {
         chunk: spec.chunk.max(1) as usize,
+        pad_start: spec.pad_start,
         ..model_config(spec.model)
-    };
+    }
+    .with_relative_objects(spec.relative_objects);
     let init = match &spec.init {
         Some(input) => {
             let ckpt = Checkpoint::from_bytes(&input_bytes(ctx.cache, input)?)
@@ -311,7 +312,7 @@ fn train_job(spec: &TrainSpec, ctx: &JobContext<'_>) -> Result<Produced, JobFail
         &HashedWords {
             dim: model.instruction_dim,
         },
-        model.images,
+        &model,
     )
     .map_err(|e| job_error(chain(&e), false))?;
     let config = TrainConfig {

@@ -30,27 +30,9 @@ pub struct ExpertConfig {
     pub grasp: GraspRule,
 }
 
-/// When the expert lifts after closing its fingers.
-///
-/// `wait` (the default, the suite's original expert) holds still for a
-/// fixed 0.4 s first: several identical observations are labelled "stay"
-/// and the next identical one "lift", which a policy can only tell apart by
-/// counting frames. `settle` lifts as soon as the fingers have stopped
-/// moving on the object, so a demonstrated state "closed and still" is
-/// always followed by a lift. docs/learner.md measured both: settling does
-/// not make cloned policies more reliable, so it is not the default.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
-#[serde(rename_all = "snake_case")]
-pub enum GraspRule {
-    Settle,
-    Wait,
-}
-
-impl GraspRule {
-    fn is_wait(&self) -> bool {
-        *self == GraspRule::Wait
-    }
-}
+/// When the expert lifts after closing its fingers (the protocol's, so a
+/// demos job can name it).
+pub use ata_common::protocol::jobs::GraspRule;
 
 impl Default for ExpertConfig {
     fn default() -> Self {
@@ -60,7 +42,7 @@ impl Default for ExpertConfig {
             carry_height: 0.25,
             approach_height: 0.08,
             max_speed: 0.6,
-            grasp: GraspRule::Wait,
+            grasp: GraspRule::default(),
         }
     }
 }
