@@ -201,10 +201,7 @@ fn tasks(name: Option<&str>) -> anyhow::Result<Vec<Task>> {
 fn check(args: &CheckArgs) -> anyhow::Result<()> {
     let tasks = tasks(args.task.as_deref())?;
     let suite = SuiteModel::new().context("while building the suite")?;
-    let mut config = SuiteConfig::default();
-    if let Some(h) = args.home_height {
-        config.home_height = h;
-    }
+    let config = SuiteConfig::default().with_home_height(args.home_height);
     let mut env = Env::new(suite, config)?;
     let expert = ExpertConfig::default();
     let bar = ProgressBar::new(tasks.len() as u64 * args.episodes).with_style(
@@ -264,13 +261,11 @@ fn demos(args: &DemosArgs) -> anyhow::Result<()> {
         bail!("--count must be at least 1");
     }
     let suite = SuiteModel::new().context("while building the suite")?;
-    let mut config = SuiteConfig {
+    let config = SuiteConfig {
         images: args.images,
         ..SuiteConfig::default()
-    };
-    if let Some(h) = args.home_height {
-        config.home_height = h;
     }
+    .with_home_height(args.home_height);
     let mut env = Env::new(suite, config)?;
     let params = DatasetParams {
         task,

@@ -300,10 +300,7 @@ pub fn run_eval(args: &EvalArgs) -> anyhow::Result<()> {
         batch: args.batch,
         record: args.record,
     };
-    let mut suite_config = SuiteConfig::default();
-    if let Some(h) = args.home_height {
-        suite_config.home_height = h;
-    }
+    let suite_config = SuiteConfig::default().with_home_height(args.home_height);
     let start = Instant::now();
     let (report, rollouts) = evaluate_recorded(
         &model,

@@ -41,6 +41,16 @@ pub struct SuiteConfig {
     pub home_height: f64,
 }
 
+impl SuiteConfig {
+    /// This config with the start pose at `height` when given.
+    pub fn with_home_height(self, height: Option<f64>) -> Self {
+        Self {
+            home_height: height.unwrap_or(self.home_height),
+            ..self
+        }
+    }
+}
+
 /// The original start height.
 pub const LOW_HOME: f64 = 0.28;
 
