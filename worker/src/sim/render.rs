@@ -1,5 +1,19 @@
 //! Image observations: the agentview and eye-in-hand cameras rendered
 //! offscreen (EGL; Mesa's software renderer on machines without a GPU).
+//!
+//! A thread that rendered holds EGL state (libglvnd's and Mesa's per-thread
+//! records). Left to the thread's exit, that state is freed by a
+//! thread-specific-data destructor, and when the thread exits while the
+//! process does (a command's thread pool, torn down as `main` returns),
+//! that destructor races libEGL's own teardown of every thread's record: a
+//! double free, the process aborting after its work was done (3 of about
+//! 240 runs of `ata-worker demos --images rgb` on a loaded machine; 0 of 500
+//! since). So dropping the cameras releases the dropping thread's EGL state
+//! at once.
+
+#![allow(unsafe_code)]
+
+use std::mem::ManuallyDrop;
 
 use mujoco_rs::prelude::*;
 use mujoco_rs::renderer::MjRenderer;
@@ -38,8 +52,35 @@ pub struct Images {
 
 /// One offscreen renderer serving both cameras of one environment.
 pub struct Cameras {
-    renderer: MjRenderer,
+    /// Dropped by hand, before the thread's EGL state is released.
+    renderer: ManuallyDrop<MjRenderer>,
     ids: [usize; 2],
+}
+
+impl Drop for Cameras {
+    fn drop(&mut self) {
+        // SAFETY: the renderer is dropped here once and never used again.
+        unsafe { ManuallyDrop::drop(&mut self.renderer) };
+        release_egl_thread();
+    }
+}
+
+/// `eglReleaseThread` on the calling thread: makes no context current (so
+/// the renderer's context, destroyed while current, is freed now) and
+/// frees the thread's EGL records, which its exit would otherwise free.
+fn release_egl_thread() {
+    // SAFETY: libEGL is already loaded (glutin opened it under this name to
+    // make the renderer); opening it again only takes a reference.
+    let Ok(egl) = (unsafe { libloading::Library::new("libEGL.so.1") }) else {
+        return;
+    };
+    // SAFETY: EGL 1.2's `EGLBoolean eglReleaseThread(void)`; it may be
+    // called on any thread at any time.
+    unsafe {
+        if let Ok(release) = egl.get::<unsafe extern "C" fn() -> u32>(b"eglReleaseThread\0") {
+            release();
+        }
+    }
 }
 
 impl std::fmt::Debug for Cameras {
@@ -63,7 +104,10 @@ impl Cameras {
             .height(IMAGE_SIZE as u32)
             .build(model)
             .map_err(RenderError::Context)?;
-        Ok(Self { renderer, ids })
+        Ok(Self {
+            renderer: ManuallyDrop::new(renderer),
+            ids,
+        })
     }
 
     pub fn render<M: ModelType>(&mut self, data: &mut MjData<M>) -> Result<Images, RenderError> {
