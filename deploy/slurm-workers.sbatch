@@ -2,8 +2,10 @@
 # One ata worker per allocated node (or per GPU with --gpus-per-node), for
 # a coordinator running elsewhere (`ata run ... --zenoh-config deploy/secure/coordinator.json5 --listen tls/0.0.0.0:7447`, or `--listen tcp/0.0.0.0:7447 --insecure` on a trusted network):
 #   sbatch --nodes=8 deploy/slurm-workers.sbatch tcp/COORDINATOR_HOST:7447 [EXTRA_WORKER_ARGS...]
-# Run from a checkout with the release binaries built on a shared
-# filesystem. Logs: slurm-JOBID.out and logs/JOBID/NODE-TASK.log. The job
+# Run from a checkout on a shared filesystem; the worker binary is
+# $ATA_WORKER (sbatch passes the environment), by default
+# target/release/ata-worker (scripts/env.sh builds into
+# ~/.cache/ata/target: export ATA_WORKER=~/.cache/ata/target/release/ata-worker). Logs: slurm-JOBID.out and logs/JOBID/NODE-TASK.log. The job
 # ends when every worker has exited, which they do when the run is done;
 # scancel sends SIGTERM, and running jobs are delivered before they exit.
 #SBATCH --job-name=ata-workers
@@ -19,7 +21,7 @@ backend=cpu
 [ -n "${SLURM_GPUS_ON_NODE:-}" ] && backend=wgpu
 srun --kill-on-bad-exit=0 bash -c '
   id="$(hostname -s)-$SLURM_PROCID"
-  exec target/release/ata-worker --threads "$SLURM_CPUS_PER_TASK" \
+  exec "${ATA_WORKER:-target/release/ata-worker}" --threads "$SLURM_CPUS_PER_TASK" \
     --connect "$0" --id "$id" --backend "$1" --cache "${TMPDIR:-/tmp}/ata-cache-$id" "${@:2}" \
     > "logs/$SLURM_JOB_ID/$id.log" 2>&1
 ' "$endpoint" "$backend" "$@"

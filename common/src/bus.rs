@@ -46,6 +46,9 @@ pub enum Role {
     Worker,
     /// A client that gives up quickly (`ata status`).
     Probe,
+    /// A router of its own (`ata router`): coordinator and workers connect
+    /// to it from other machines and it routes between them.
+    Router,
 }
 
 /// The coordinator's listen endpoint when none is given: loopback only, so
@@ -107,7 +110,7 @@ pub fn config(args: &BusArgs, role: Role) -> Result<zenoh::Config, BusError> {
     if !args.listen.is_empty() {
         set(&mut config, "listen/endpoints", json_list(&args.listen))?;
     }
-    if role == Role::Coordinator {
+    if matches!(role, Role::Coordinator | Role::Router) {
         let exposed = exposed_endpoints(&config);
         if !exposed.is_empty() {
             if !args.insecure {
@@ -215,7 +218,7 @@ fn default_config(role: Role) -> Result<zenoh::Config, BusError> {
         LINK_LEASE_MS.to_string(),
     )?;
     match role {
-        Role::Coordinator => {
+        Role::Coordinator | Role::Router => {
             set(&mut config, "mode", "\"router\"".into())?;
             set(
                 &mut config,
@@ -313,7 +316,7 @@ mod tests {
 
     #[test]
     fn defaults_per_role_and_overrides() {
-        for role in [Role::Coordinator, Role::Worker, Role::Probe] {
+        for role in [Role::Coordinator, Role::Worker, Role::Probe, Role::Router] {
             config(&BusArgs::default(), role).unwrap();
         }
         let args = BusArgs {
@@ -414,6 +417,24 @@ mod tests {
         )
         .unwrap();
         assert!(exposed_endpoints(&cfg).is_empty());
+        // `ata router` listens too: the same refusal and the same override.
+        let router = |insecure: bool| {
+            config(
+                &BusArgs {
+                    listen: vec!["tcp/0.0.0.0:7447".into()],
+                    insecure,
+                    ..BusArgs::default()
+                },
+                Role::Router,
+            )
+        };
+        assert!(
+            router(false)
+                .unwrap_err()
+                .to_string()
+                .contains("--insecure")
+        );
+        assert!(router(true).is_ok());
         // Workers connect, they do not listen: nothing to refuse.
         assert!(
             config(

@@ -43,6 +43,11 @@ pub enum Command {
     /// Rebuild a run's report from MCAP segments alone, and optionally
     /// re-publish the logged messages on the bus at their original pace.
     Replay(ReplayArgs),
+    /// A zenoh router for runs spread over machines: coordinator and
+    /// workers connect to it (`--connect`) and it routes between them. The
+    /// same security rules as `ata run --listen`. Runs until SIGTERM or
+    /// Ctrl-C.
+    Router(RouterArgs),
     /// Benchmarks.
     Bench {
         #[command(subcommand)]
@@ -140,6 +145,15 @@ pub struct StatusArgs {
 }
 
 #[derive(Debug, clap::Args)]
+pub struct RouterArgs {
+    /// Where to listen (`--listen`, default tcp/127.0.0.1:7447), or a
+    /// zenoh configuration (`--zenoh-config`, e.g. deploy/zenohd.json5 or
+    /// the secure config's).
+    #[command(flatten)]
+    pub bus: BusArgs,
+}
+
+#[derive(Debug, clap::Args)]
 pub struct ReportArgs {
     /// A run directory (all its `log-*.mcap` segments are read) or one
     /// MCAP segment.
@@ -221,10 +235,29 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             }
             Ok(())
         }
+        Command::Router(args) => runtime.block_on(router(&args)),
         Command::Bench {
             command: BenchCommand::Dispatch(args),
         } => runtime.block_on(crate::bench::dispatch(&args)),
     }
+}
+
+/// `ata router`: a router session that only routes, until SIGTERM/Ctrl-C.
+async fn router(args: &RouterArgs) -> anyhow::Result<()> {
+    let session = bus::open(bus::config(&args.bus, Role::Router)?).await?;
+    let endpoints = bus::endpoints(&session).await;
+    tracing::info!(endpoints = ?endpoints, zid = %session.zid(), "router listening");
+    let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
+        .context("while installing SIGTERM")?;
+    tokio::select! {
+        _ = tokio::signal::ctrl_c() => {}
+        _ = term.recv() => {}
+    }
+    tracing::info!("router stopping");
+    session
+        .close()
+        .await
+        .map_err(|e| anyhow::anyhow!("while closing the router session: {e}"))
 }
 
 /// `YYYYMMDD-HHMMSS` (UTC) of a Unix time, for run names.

@@ -387,6 +387,122 @@ fn a_full_disk_stops_the_coordinator_with_the_reason_and_nothing_unwritten_is_ac
         results.len(),
         err.lines().last().unwrap_or("")
     );
+    // Space freed: `ata resume` finishes the run, every result once.
+    let grown = std::process::Command::new("mount")
+        .args(["-o", "remount,size=64m"])
+        .arg(&small)
+        .status()
+        .unwrap();
+    assert!(grown.success());
+    let out = crate::harness::run(
+        ata().arg("resume").arg(&run_dir).args(["--local", "1"]),
+        LIMIT,
+    );
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let mut per_job: BTreeMap<String, usize> = BTreeMap::new();
+    for log in ["log-000.mcap", "log-001.mcap"] {
+        for r in segment(&run_dir.join(log)).0 {
+            *per_job.entry(r.job.to_string()).or_default() += 1;
+        }
+    }
+    assert_eq!(per_job.len(), 12, "{per_job:?}");
+    assert!(per_job.values().all(|&n| n == 1), "{per_job:?}");
+}
+
+/// `ata router` listening on `port` of loopback.
+fn router(dir: &Path, port: u16, nth: u32) -> Proc {
+    let mut proc = Proc::spawn(
+        ata().args(["router", "--listen", &format!("tcp/127.0.0.1:{port}")]),
+        dir.join(format!("router-{nth}.log")),
+    );
+    proc.wait_for_output("router listening", LIMIT);
+    proc
+}
+
+/// A run through a separate router: coordinator and one worker connect to
+/// it, the router is killed (`kill -9`) while the worker runs its first
+/// job and started again on the same endpoint `down` later. Returns the
+/// run's log once it completed.
+fn run_through_a_restarted_router(grace_ms: u64, down: Duration) -> crate::runs::Log {
+    let dir = tempfile::tempdir().unwrap();
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let exp = write_experiment(
+        dir.path(),
+        &format!(
+            "name = \"router\"\nseed = 0\n[scheduler]\ngrace_ms = {grace_ms}\n[synthetic]\nsources = 2\ntargets = 1\npretrain_ms = 8000\nfinetune_ms = 500\n"
+        ),
+    );
+    let mut first = router(dir.path(), port, 1);
+    let mut coord = Proc::spawn(
+        ata()
+            .arg("run")
+            .arg(&exp)
+            .args(["--connect", &endpoint, "--listen", "tcp/127.0.0.1:0"])
+            .args(["--run-id", "r", "--out"])
+            .arg(dir.path().join("runs")),
+        dir.path().join("coordinator.log"),
+    );
+    coord.wait_for_output("coordinator listening", LIMIT);
+    let mut w = worker(dir.path(), &endpoint, "w", &["--run", "r"]);
+    w.wait_for_output("leased", LIMIT);
+    std::thread::sleep(Duration::from_secs(1));
+    first.signal("KILL");
+    first.wait(LIMIT);
+    std::thread::sleep(down);
+    let mut second = router(dir.path(), port, 2);
+    assert!(coord.wait(LIMIT).success(), "{}", coord.output());
+    assert!(w.wait(LIMIT).success(), "{}", w.output());
+    second.signal("TERM");
+    assert!(second.wait(LIMIT).success(), "{}", second.output());
+    crate::runs::read_log(&dir.path().join("runs/r/log-000.mcap"))
+}
+
+#[test]
+fn a_router_restarted_within_the_grace_period_loses_nothing_and_runs_nothing_twice() {
+    use ata_common::runlog::WorkerEventKind;
+    // Down 2 s: past the link lease (2.5 s, counted from the last
+    // keep-alive), inside the 10 s grace period.
+    let log = run_through_a_restarted_router(10_000, Duration::from_secs(2));
+    exactly_once(&log);
+    assert!(
+        log.workers.iter().any(|e| e.event == WorkerEventKind::Lost)
+            && log
+                .workers
+                .iter()
+                .any(|e| e.event == WorkerEventKind::Returned),
+        "the worker was lost and came back: {:?}",
+        log.workers
+    );
+    let requeued = log
+        .events
+        .iter()
+        .filter(|e| e.event == JobEventKind::Requeued)
+        .count();
+    assert_eq!(requeued, 0, "{:?}", log.events);
+    let leases = log
+        .events
+        .iter()
+        .filter(|e| e.event == JobEventKind::Leased)
+        .count();
+    assert_eq!(leases, 4, "each job leased once: {:?}", log.events);
+}
+
+#[test]
+fn a_router_back_after_the_grace_period_requeues_and_records_each_result_once() {
+    // Down 6 s against a 1 s grace period: the running job is re-queued
+    // while the router is away; the worker, back, runs it again.
+    let log = run_through_a_restarted_router(1_000, Duration::from_secs(6));
+    exactly_once(&log);
+    assert!(
+        log.events.iter().any(|e| e.event == JobEventKind::Requeued),
+        "{:?}",
+        log.events
+    );
 }
 
 #[test]
