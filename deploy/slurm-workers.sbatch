@@ -2,12 +2,18 @@
 # One ata worker per allocated node (or per GPU with --gpus-per-node), for
 # a coordinator running elsewhere (`ata run ... --zenoh-config deploy/secure/coordinator.json5 --listen tls/0.0.0.0:7447`, or `--listen tcp/0.0.0.0:7447 --insecure` on a trusted network):
 #   sbatch --nodes=8 deploy/slurm-workers.sbatch tcp/COORDINATOR_HOST:7447 [EXTRA_WORKER_ARGS...]
-# Run from a checkout on a shared filesystem; the worker binary is
-# $ATA_WORKER (sbatch passes the environment), by default
-# target/release/ata-worker (scripts/env.sh builds into
-# ~/.cache/ata/target: export ATA_WORKER=~/.cache/ata/target/release/ata-worker). Logs: slurm-JOBID.out and logs/JOBID/NODE-TASK.log. The job
-# ends when every worker has exited, which they do when the run is done;
-# scancel sends SIGTERM, and running jobs are delivered before they exit.
+# Run from a checkout on a shared filesystem. The worker binary is
+# $ATA_WORKER (sbatch passes the environment on), by default
+# target/release/ata-worker; scripts/env.sh builds into ~/.cache/ata/target,
+# so: export ATA_WORKER=~/.cache/ata/target/release/ata-worker.
+# Logs: slurm-JOBID.out and logs/JOBID/NODE-TASK.log. The job ends when
+# every worker has exited, which they do when the run is done.
+# Stopping: `scancel --signal=TERM JOBID` drains (running jobs finish and
+# are delivered, no new ones are taken); a plain `scancel` or the time
+# limit hands running jobs back at once (the workers get SIGTERM twice) and
+# the coordinator re-queues them. --signal below warns the workers 10
+# minutes before the time limit: keep the allocation longer than that.
+# On a GPU partition add --gpus-per-node=1 (one worker per node on wgpu).
 #SBATCH --job-name=ata-workers
 #SBATCH --ntasks-per-node=1
 #SBATCH --cpus-per-task=16

@@ -4,7 +4,8 @@
 # .deps/venv (scipy checks the report's statistics), and
 # Foxglove's official SceneUpdate and CompressedImage JSON schemas from npm's
 # @foxglove/schemas; Mesa's EGL for rendering image observations; openssl
-# for the TLS test's certificates.
+# for the TLS test's certificates; Slurm and munge for the single-node
+# Slurm cluster the Slurm test starts (scripts/slurm-cluster.sh).
 # Idempotent.
 set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
@@ -32,6 +33,10 @@ apt_install() {
 # software renderer where there is no GPU.
 if ! ldconfig -p | grep -q 'libEGL_mesa.so.0'; then
   apt_install libegl1 libegl-mesa0 libgl1-mesa-dri
+fi
+# The Slurm test's cluster: slurmctld, slurmd and munged on this machine.
+if ! command -v slurmctld >/dev/null || ! command -v munged >/dev/null; then
+  apt_install slurm-wlm munge
 fi
 # The mutual-TLS test makes its certificates with deploy/make-certs.sh.
 if ! command -v openssl >/dev/null; then

@@ -351,3 +351,193 @@ fn the_systemd_unit_passes_systemd_analyze_verify() {
         text(&out.stderr)
     );
 }
+
+/// A single-node Slurm cluster of the test's own (scripts/slurm-cluster.sh),
+/// stopped when dropped.
+struct Slurm {
+    dir: std::path::PathBuf,
+    conf: std::path::PathBuf,
+}
+
+impl Slurm {
+    fn up(dir: &std::path::Path) -> Result<Self, String> {
+        let script = workspace_root().join("scripts/slurm-cluster.sh");
+        let out = Command::new(&script)
+            .arg("up")
+            .arg(dir)
+            .output()
+            .map_err(|e| e.to_string())?;
+        if !out.status.success() {
+            return Err(text(&out.stderr).trim().to_owned());
+        }
+        Ok(Self {
+            dir: dir.to_owned(),
+            conf: dir.join("slurm.conf"),
+        })
+    }
+
+    fn cmd(&self, program: &str) -> Command {
+        let mut cmd = Command::new(program);
+        cmd.env("SLURM_CONF", &self.conf);
+        cmd
+    }
+
+    /// `sbatch deploy/slurm-workers.sbatch ENDPOINT --run RUN` from `cwd`,
+    /// one CPU a worker; returns the Slurm job id.
+    fn workers(
+        &self,
+        cwd: &std::path::Path,
+        options: &[&str],
+        endpoint: &str,
+        run: &str,
+    ) -> String {
+        let out = run_cmd(
+            self.cmd("sbatch")
+                .current_dir(cwd)
+                .env("ATA_WORKER", binary("ata-worker"))
+                .args(["--parsable", "--cpus-per-task=1"])
+                .args(options)
+                .arg(workspace_root().join("deploy/slurm-workers.sbatch"))
+                .args([endpoint, "--run", run]),
+        );
+        out.trim().split(';').next().unwrap_or("").to_owned()
+    }
+
+    /// Waits until Slurm job `job` has left the queue.
+    fn wait_gone(&self, job: &str, limit: std::time::Duration) {
+        let start = std::time::Instant::now();
+        loop {
+            let out = self
+                .cmd("squeue")
+                .args(["--noheader", "--jobs", job, "--format=%T"])
+                .output()
+                .unwrap();
+            if text(&out.stdout).trim().is_empty() {
+                return;
+            }
+            assert!(
+                start.elapsed() < limit,
+                "Slurm job {job} still {}",
+                text(&out.stdout)
+            );
+            std::thread::sleep(std::time::Duration::from_millis(200));
+        }
+    }
+}
+
+impl Drop for Slurm {
+    fn drop(&mut self) {
+        let _ = Command::new(workspace_root().join("scripts/slurm-cluster.sh"))
+            .arg("down")
+            .arg(&self.dir)
+            .status();
+    }
+}
+
+fn run_cmd(cmd: &mut Command) -> String {
+    let out = run(cmd, LIMIT);
+    assert!(
+        out.status.success(),
+        "{:?}: {}{}",
+        cmd,
+        text(&out.stdout),
+        text(&out.stderr)
+    );
+    text(&out.stdout)
+}
+
+/// Waits until the file at `path` contains `needle`; returns its text.
+fn wait_for_text(path: &std::path::Path, needle: &str, limit: std::time::Duration) -> String {
+    let start = std::time::Instant::now();
+    loop {
+        let now = std::fs::read_to_string(path).unwrap_or_default();
+        if now.contains(needle) {
+            return now;
+        }
+        assert!(
+            start.elapsed() < limit,
+            "no {needle:?} in {}:\n{now}",
+            path.display()
+        );
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    }
+}
+
+#[test]
+fn slurm_workers_complete_a_run_drain_on_scancel_and_hand_back_at_the_time_limit() {
+    use ata_common::runlog::JobEventKind;
+    use std::time::Duration;
+    let dir = tempfile::tempdir().unwrap();
+    let slurm = match Slurm::up(&dir.path().join("slurm")) {
+        Ok(slurm) => slurm,
+        Err(why) => {
+            eprintln!("skipped: no Slurm cluster can start here: {why}");
+            return;
+        }
+    };
+    let worker_log = |cwd: &std::path::Path, job: &str| {
+        cwd.join("logs").join(job).join(format!(
+            "{}-0.log",
+            ata_common::bus::hostname().split('.').next().unwrap_or("")
+        ))
+    };
+
+    // A run whose workers Slurm starts. `scancel --signal=TERM` drains the
+    // first: it finishes and delivers its job, takes no other, and exits,
+    // which ends its allocation; a second allocation runs the rest.
+    let exp = write_experiment(
+        dir.path(),
+        "name = \"slurm\"\nseed = 0\n[synthetic]\nsources = 2\ntargets = 1\npretrain_ms = 3000\nfinetune_ms = 200\n",
+    );
+    let (mut coord, endpoint) = coordinator(dir.path(), &exp, "s");
+    let first = slurm.workers(dir.path(), &["--time=5"], &endpoint, "s");
+    wait_for_text(&worker_log(dir.path(), &first), "leased", LIMIT);
+    run_cmd(slurm.cmd("scancel").args(["--signal=TERM", &first]));
+    slurm.wait_gone(&first, LIMIT);
+    let drained = wait_for_text(&worker_log(dir.path(), &first), "delivered", LIMIT);
+    assert!(drained.contains("SIGTERM: finishing"), "{drained}");
+    assert_eq!(drained.matches("leased job=").count(), 1, "{drained}");
+    let second = slurm.workers(dir.path(), &["--time=5"], &endpoint, "s");
+    assert!(coord.wait(LIMIT).success(), "{}", coord.output());
+    slurm.wait_gone(&second, LIMIT);
+    let log = read_log(&dir.path().join("runs/s/log-000.mcap"));
+    exactly_once(&log);
+    assert!(
+        !log.events.iter().any(|e| e.event == JobEventKind::Requeued),
+        "{:?}",
+        log.events
+    );
+
+    // An allocation shorter than its job: Slurm's warning (TERM 5 s before
+    // the limit) makes the worker stop taking jobs, the limit itself (TERM
+    // again, SIGKILL after KillWait) makes it hand its job back, and the
+    // coordinator re-queues it.
+    let long = dir.path().join("long");
+    std::fs::create_dir_all(&long).unwrap();
+    let exp = write_experiment(
+        &long,
+        "name = \"limit\"\nseed = 0\n[scheduler]\ngrace_ms = 1000\n[synthetic]\nsources = 1\ntargets = 0\npretrain_ms = 600000\nfinetune_ms = 0\n",
+    );
+    let (mut coord, endpoint) = coordinator(&long, &exp, "t");
+    let job = slurm.workers(&long, &["--time=1", "--signal=TERM@5"], &endpoint, "t");
+    wait_for_text(&worker_log(&long, &job), "leased", LIMIT);
+    slurm.wait_gone(&job, Duration::from_secs(240));
+    let handed = wait_for_text(&worker_log(&long, &job), "handed back", LIMIT);
+    assert!(handed.contains("leased job=pretrain.s0"), "{handed}");
+    wait_for_text(
+        &long.join("t.coordinator.log"),
+        "re-queued job=pretrain.s0",
+        LIMIT,
+    );
+    coord.signal("TERM");
+    coord.wait(LIMIT);
+    let log = read_log(&long.join("runs/t/log-000.mcap"));
+    assert!(log.results.is_empty());
+    assert!(
+        log.events
+            .iter()
+            .any(|e| e.event == JobEventKind::Requeued && e.job.to_string() == "pretrain.s0"),
+        "{:?}",
+        log.events
+    );
+}
