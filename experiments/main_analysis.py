@@ -1,5 +1,7 @@
 #!/usr/bin/env python3
-"""Does an affinity method order sources that share the target's spot?
+"""Two questions of the main run that `ata report` does not ask.
+
+1. Does an affinity method order sources that share the target's spot?
 
 The main run's design (experiments/main.toml) puts tasks on two spots, and
 transfer is mostly the spot: a source on the target's spot transfers, one on
@@ -16,8 +18,18 @@ replicates: per seed, the mean difference over the comparisons; then the
 mean over seeds with its Student t 95% interval, and a sign count over all
 comparisons (ties in transfer left out) with its two-sided binomial p.
 
-Usage: experiments/within_spot.py RUN_DIR_OR_SEGMENTS... (needs the `mcap`
-package: .deps/venv/bin/python)
+With --floor F, a comparison is kept only when both sources reached F on
+their own task before fine-tuning in that seed (the report's competence
+gate), so that a source that never learned its own task does not decide it.
+
+2. ATA against the average source rather than one random draw: per seed,
+the mean over targets of the transfer of the source ATA picked (top 1 by the
+method, as the run's ATA arm) minus the mean transfer of every other source
+to that target (what Random-1 is in expectation; the run's Random-1 is one
+draw per seed, so its paired interval carries the draw's variance too).
+
+Usage: experiments/main_analysis.py [--floor F] RUN_DIR_OR_SEGMENTS... (needs
+the `mcap` package: .deps/venv/bin/python)
 """
 
 import itertools
@@ -59,19 +71,23 @@ def load(paths):
             except Exception as e:  # noqa: BLE001 - the cut end of a live segment
                 print(f"note: {path} read up to {type(e).__name__}", file=sys.stderr)
     transfer = defaultdict(dict)  # (seed) -> (source, target) -> rate
+    own = defaultdict(dict)  # (seed) -> source -> own-task success before fine-tuning
     affinity = defaultdict(dict)  # (seed, method) -> (source, target) -> sign_safe
     for job, out in results.items():
         seed, kind, *rest = job.split(".")
         if kind == "eval" and len(rest) == 2 and "evaluate" in out:
             source, target = rest
+            e = out["evaluate"]
+            rate = e["successes"] / e["trials"]
             if source in SPOT and target in SPOT:
-                e = out["evaluate"]
-                transfer[seed][(source, target)] = e["successes"] / e["trials"]
+                transfer[seed][(source, target)] = rate
+            elif source.startswith("pre-") and source[4:] == target:
+                own[seed][target] = rate
         if kind == "affinity" and "affinity" in out:
             row = out["affinity"]
             for cell in row["row"]:
                 affinity[(seed, cell["method"])][(row["source"], cell["target"])] = cell["sign_safe"]
-    return transfer, affinity
+    return transfer, affinity, own
 
 
 def t_interval(xs):
@@ -92,7 +108,11 @@ def binomial_two_sided(k, n):
 
 
 def main():
-    transfer, affinity = load(segments(sys.argv[1:]))
+    args = sys.argv[1:]
+    floor = None
+    if args[:1] == ["--floor"]:
+        floor, args = float(args[1]), args[2:]
+    transfer, affinity, own = load(segments(args))
     methods = sorted({m for (_, m) in affinity})
     seeds = sorted(transfer)
     print("| method | comparisons (seeds x pairs) | preferred better / worse / tied | sign p | "
@@ -107,7 +127,8 @@ def main():
             targets = sorted({t for (_, t) in tr})
             for target in targets:
                 same = [s for s in SPOT if s != target and SPOT[s] == SPOT[target]
-                        and (s, target) in tr and (s, target) in aff]
+                        and (s, target) in tr and (s, target) in aff
+                        and (floor is None or own[seed].get(s, 0.0) >= floor)]
                 for a, b in itertools.combinations(sorted(same), 2):
                     if aff[(a, target)] == aff[(b, target)]:
                         continue
@@ -127,6 +148,31 @@ def main():
         print(f"| {method} | {wins + losses + ties} | {wins} / {losses} / {ties} | "
               f"{'-' if p is None else f'{p:.3f}'} | {', '.join(f'{x:+.3f}' for x in per_seed)} | "
               f"{mean:+.3f} {ci_text} |")
+    ata_against_the_average(transfer, affinity, methods, seeds)
+
+
+def ata_against_the_average(transfer, affinity, methods, seeds):
+    print()
+    print("| method | ATA's pick minus the average other source, per seed | mean over seeds [t 95%] |")
+    print("| --- | --- | --- |")
+    for method in methods:
+        per_seed = []
+        for seed in seeds:
+            aff = affinity.get((seed, method), {})
+            tr = transfer[seed]
+            gains = []
+            for target in sorted({t for (_, t) in tr}):
+                others = [s for s in SPOT if s != target and (s, target) in tr and (s, target) in aff]
+                if not others:
+                    continue
+                pick = max(others, key=lambda s: aff[(s, target)])
+                gains.append(tr[(pick, target)] - sum(tr[(s, target)] for s in others) / len(others))
+            if gains:
+                per_seed.append(sum(gains) / len(gains))
+        if per_seed:
+            mean, ci = t_interval(per_seed)
+            ci_text = f"[{ci[0]:+.3f}, {ci[1]:+.3f}]" if ci else "(one seed)"
+            print(f"| {method} | {', '.join(f'{x:+.3f}' for x in per_seed)} | {mean:+.3f} {ci_text} |")
 
 
 if __name__ == "__main__":

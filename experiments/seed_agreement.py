@@ -1,0 +1,68 @@
+#!/usr/bin/env python3
+"""The table of experiments/seed_agreement.sh.
+
+Reads OUT/{task}-{arm}-s{seed}.json (`ata-worker eval --json`) and prints,
+per source and arm, the per-seed success rates, their spread (best seed
+minus worst: the learner's gate asks at most 0.15) and the SD between seeds
+beyond rollout noise: sqrt(max(0, var over seeds - mean binomial variance
+p(1-p)/n)), the part of the disagreement that retraining, not the finite
+number of rollouts, makes. Then per arm: the largest spread, how many
+sources meet the gate, the mean excess SD, and the sources at 0.8 or more.
+
+Usage: seed_agreement.py OUT ARM..."""
+import argparse
+import json
+import math
+import statistics
+from pathlib import Path
+
+parser = argparse.ArgumentParser()
+parser.add_argument("out", type=Path)
+parser.add_argument("arms", nargs="+")
+parser.add_argument("--tasks", default="alphabet_soup,milk,butter,tomato_sauce,orange_juice")
+parser.add_argument("--seeds", default="0,1,2")
+args = parser.parse_args()
+seeds = [int(s) for s in args.seeds.split(",")]
+
+
+def result(label):
+    p = args.out / f"{label}.json"
+    if not p.exists():
+        return None
+    r = json.loads(p.read_text())
+    return r["successes"], r["trials"]
+
+
+def excess_sd(results):
+    rates = [k / n for k, n in results]
+    var = statistics.variance(rates)
+    noise = statistics.mean(p * (1 - p) / n for p, (_, n) in zip(rates, results))
+    return math.sqrt(max(0.0, var - noise))
+
+
+print("| task | arm | per seed | mean | spread | SD between seeds beyond rollout noise |")
+print("| --- | --- | --- | --- | --- | --- |")
+per_arm = {a: [] for a in args.arms}
+for t in args.tasks.split(","):
+    for arm in args.arms:
+        got = [result(f"{t}-{arm}-s{s}") for s in seeds]
+        have = [g for g in got if g is not None]
+        if len(have) < 2:
+            continue
+        rates = [k / n for k, n in have]
+        spread = max(rates) - min(rates)
+        ex = excess_sd(have)
+        per_arm[arm].append((spread, ex, rates))
+        shown = ", ".join("-" if g is None else f"{g[0] / g[1]:.2f}" for g in got)
+        print(f"| {t} | {arm} | {shown} | {statistics.mean(rates):.2f} | {spread:.2f} | {ex:.3f} |")
+
+print()
+print("| arm | sources | largest spread | spread at most 0.15 | mean excess SD | policies at 0.8 or more |")
+print("| --- | --- | --- | --- | --- | --- |")
+for arm, rows in per_arm.items():
+    if not rows:
+        continue
+    spreads = [r[0] for r in rows]
+    rates = [x for r in rows for x in r[2]]
+    print(f"| {arm} | {len(rows)} | {max(spreads):.2f} | {sum(s <= 0.15 + 1e-9 for s in spreads)} of {len(rows)} | "
+          f"{statistics.mean(r[1] for r in rows):.3f} | {sum(x >= 0.8 for x in rates)} of {len(rates)} |")

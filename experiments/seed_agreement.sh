@@ -1,0 +1,71 @@
+#!/usr/bin/env bash
+# Do sources trained with different seeds agree? The learner's first gate
+# (own-task success of three training seeds within 0.15) at the main run's
+# scale and recipe: the main run's five tasks, 3,600 optimiser steps,
+# padded windows, acting the mode; 50 rollouts per policy (evaluation seed
+# 1000, episodes no training run selects on), so that the rollouts' own
+# binomial noise (SD 0.057 at 0.8) is small beside what the seeds add.
+# experiments/seed_agreement.py prints the table: per source the rates, their spread, and the variance between seeds beyond
+# the rollouts' binomial variance.
+#
+# Arms:
+#   d30   30 demos (dataset seed 100): the main run's sources
+#   d60   60 demos (dataset seed 100), the same 3,600 steps
+#   s7200 30 demos, twice the steps
+#   sel   30 demos, 3,600 steps, and the checkpoint kept is the best of six
+#         evenly spaced ones by 10 rollouts of the task (training seed's
+#         episodes): LIBERO's way of choosing a policy
+#
+# Usage: experiments/seed_agreement.sh OUT_DIR ARM...
+set -euo pipefail
+source "$(dirname "${BASH_SOURCE[0]}")/../scripts/env.sh"
+cd "$root"
+out=${1:?usage: seed_agreement.sh OUT_DIR ARM...}
+shift
+[ $# -gt 0 ] || { echo "name at least one arm (d30 d60 s7200)" >&2; exit 2; }
+arms=("$@")
+mkdir -p "$out"
+# A copy, so a rebuild during the study does not change its binary (put a
+# worker there first to study that build instead).
+if [ ! -x "$out/ata-worker" ]; then
+  cargo build --locked --release -p ata-worker
+  cp "$CARGO_TARGET_DIR/release/ata-worker" "$out/ata-worker"
+fi
+w="$out/ata-worker"
+start=$(date +%s)
+tasks="alphabet_soup milk butter tomato_sauce orange_juice"
+
+arm_flags() { # arm -> "demos|steps|selects"
+  case $1 in
+    d30) echo "30|3600|" ;;
+    d60) echo "60|3600|" ;;
+    s7200) echo "30|7200|" ;;
+    sel) echo "30|3600|yes" ;;
+    *) echo "unknown arm $1" >&2; return 1 ;;
+  esac
+}
+for a in "${arms[@]}"; do arm_flags "$a" > /dev/null; done
+for a in "${arms[@]}"; do
+  IFS='|' read -r n _ _ < <(arm_flags "$a")
+  for t in $tasks; do
+    [ -f "$out/$t-d$n.mcap" ] || "$w" --threads 1 demos --task "$t" --count "$n" --seed 100 \
+      --out "$out/$t-d$n.mcap" > /dev/null
+  done
+done
+
+source_job() { # task arm seed
+  local t=$1 a=$2 s=$3 label="$1-$2-s$3" n steps selects select=()
+  IFS='|' read -r n steps selects < <(arm_flags "$a")
+  [ -n "$selects" ] && select=(--eval-task "$t" --eval-trials 10 --eval-points 6 --eval-sampling mode)
+  [ -f "$out/$label.ckpt" ] || "$w" --threads 1 train --demos "$out/$t-d$n.mcap" --steps "$steps" \
+    --pad-start --seed "$s" "${select[@]}" --curve "$out/$label.curve.json" \
+    --out "$out/$label.ckpt" > "$out/$label.train.log" 2>&1
+  [ -f "$out/$label.json" ] || "$w" --threads 1 eval --checkpoint "$out/$label.ckpt" --task "$t" \
+    --trials 50 --seed 1000 --sampling mode --json "$out/$label.json" > "$out/$label.eval.log" 2>&1
+}
+export -f source_job arm_flags
+export w out
+for s in 0 1 2; do for a in "${arms[@]}"; do for t in $tasks; do echo "$t $a $s"; done; done; done \
+  | xargs -P 2 -L 1 bash -c 'source_job $0 $1 $2'
+python3 "$root/experiments/seed_agreement.py" "$out" "${arms[@]}"
+echo "wall time: $(( $(date +%s) - start )) s"
