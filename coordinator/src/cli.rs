@@ -43,6 +43,9 @@ pub enum Command {
     /// Rebuild a run's report from MCAP segments alone, and optionally
     /// re-publish the logged messages on the bus at their original pace.
     Replay(ReplayArgs),
+    /// A run's results as flat CSV files (results, training curves,
+    /// affinity rows), one row per record, for a spreadsheet or pandas.
+    Export(ExportArgs),
     /// A zenoh router for runs spread over machines: coordinator and
     /// workers connect to it (`--connect`) and it routes between them. The
     /// same security rules as `ata run --listen`. Runs until SIGTERM or
@@ -145,6 +148,17 @@ pub struct StatusArgs {
 }
 
 #[derive(Debug, clap::Args)]
+pub struct ExportArgs {
+    /// A run directory (all its `log-*.mcap` segments are read) or one
+    /// MCAP segment.
+    pub run: PathBuf,
+    /// Write `results.csv`, `curves.csv` and `affinity.csv` into this
+    /// directory (created if missing).
+    #[arg(long, value_name = "DIR")]
+    pub csv: PathBuf,
+}
+
+#[derive(Debug, clap::Args)]
 pub struct RouterArgs {
     /// Where to listen (`--listen`, default tcp/127.0.0.1:7447), or a
     /// zenoh configuration (`--zenoh-config`, e.g. deploy/zenohd.json5 or
@@ -211,11 +225,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         Command::Resume(args) => finish(runtime.block_on(resume_run(&args))?),
         Command::Status(args) => runtime.block_on(status(&args)),
         Command::Report(args) => {
-            let segments = if args.run.is_dir() {
-                crate::runlog::segments(&args.run)?
-            } else {
-                vec![args.run.clone()]
-            };
+            let segments = run_segments(&args.run)?;
             let out = match &args.out {
                 Some(out) => out.clone(),
                 None if args.run.is_dir() => args.run.join("report"),
@@ -235,10 +245,29 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             }
             Ok(())
         }
+        Command::Export(args) => {
+            let count = crate::export::write_csv(&run_segments(&args.run)?, &args.csv)?;
+            println!(
+                "exported {count} results to {}",
+                args.csv.join("results.csv").display()
+            );
+            Ok(())
+        }
         Command::Router(args) => runtime.block_on(router(&args)),
         Command::Bench {
             command: BenchCommand::Dispatch(args),
         } => runtime.block_on(crate::bench::dispatch(&args)),
+    }
+}
+
+/// The log segments of a run directory, or the one segment given.
+fn run_segments(run: &std::path::Path) -> anyhow::Result<Vec<PathBuf>> {
+    if run.is_dir() {
+        crate::runlog::segments(run)
+    } else if run.is_file() {
+        Ok(vec![run.to_owned()])
+    } else {
+        bail!("{} is neither a run directory nor a run log", run.display())
     }
 }
 

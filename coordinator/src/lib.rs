@@ -16,6 +16,7 @@ pub mod bench;
 pub mod cli;
 pub mod display;
 pub mod experiment;
+pub mod export;
 pub mod local;
 pub mod plan;
 pub mod replay;

@@ -192,3 +192,84 @@ fn replay_publishes_the_log_on_the_bus() {
     assert_eq!(received["ata/p/replay/job/result"], 4);
     assert_eq!(received["ata/p/replay/run/manifest"], 1);
 }
+
+#[test]
+fn export_writes_one_row_per_recorded_result_and_curve_point() {
+    use ata_common::protocol::jobs::JobOutput;
+    // The README's main job, as committed: a real run's log.
+    let log_path = crate::harness::workspace_root().join("docs/quick/log-000.mcap");
+    let log = read_log(&log_path);
+    let dir = tempfile::tempdir().unwrap();
+    let out = run(
+        ata()
+            .arg("export")
+            .arg(&log_path)
+            .arg("--csv")
+            .arg(dir.path()),
+        LIMIT,
+    );
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let read = |name: &str| std::fs::read_to_string(dir.path().join(name)).unwrap();
+    let results = read("results.csv");
+    let mut lines = results.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    assert_eq!(header[..5], ["job", "seed", "kind", "group", "target"]);
+    let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
+    assert!(rows.iter().all(|r| r.len() == header.len()), "{results}");
+    // One row per recorded result (the first of each job), each job once.
+    let mut recorded: Vec<String> = log.results.iter().map(|r| r.job.to_string()).collect();
+    recorded.sort();
+    recorded.dedup();
+    let mut exported: Vec<String> = rows.iter().map(|r| r[0].to_owned()).collect();
+    exported.sort();
+    assert_eq!(exported, recorded);
+    // Every evaluation's counts and rate, as logged.
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    for r in &log.results {
+        if let JobOutput::Evaluate {
+            successes, trials, ..
+        } = &r.output
+        {
+            let row = rows.iter().find(|row| row[0] == r.job.as_str()).unwrap();
+            assert_eq!(row[col("successes")], successes.to_string());
+            assert_eq!(row[col("trials")], trials.to_string());
+            let rate: f64 = row[col("rate")].parse().unwrap();
+            assert!((rate - f64::from(*successes) / f64::from(*trials)).abs() < 1e-12);
+        }
+    }
+    let points: usize = log
+        .results
+        .iter()
+        .map(|r| match &r.output {
+            JobOutput::Train { curve, .. } => curve.len(),
+            _ => 0,
+        })
+        .sum();
+    assert!(points > 0);
+    assert_eq!(read("curves.csv").lines().count(), points + 1);
+    let rows_of_affinity: usize = log
+        .results
+        .iter()
+        .map(|r| match &r.output {
+            JobOutput::Affinity { row, .. } => row.len(),
+            _ => 0,
+        })
+        .sum();
+    assert!(rows_of_affinity > 0);
+    assert_eq!(read("affinity.csv").lines().count(), rows_of_affinity + 1);
+    // The same log, the same bytes.
+    let again = tempfile::tempdir().unwrap();
+    let out = run(
+        ata()
+            .arg("export")
+            .arg(&log_path)
+            .arg("--csv")
+            .arg(again.path()),
+        LIMIT,
+    );
+    assert!(out.status.success());
+    assert_eq!(
+        std::fs::read(again.path().join("results.csv")).unwrap(),
+        results.as_bytes()
+    );
+}
