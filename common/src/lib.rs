@@ -13,6 +13,7 @@
 //! ```
 
 pub mod bus;
+pub mod cli;
 pub mod dataset;
 pub mod foxglove;
 pub mod ids;

@@ -529,6 +529,13 @@ mod tests {
     use super::*;
 
     #[test]
+    fn every_flag_and_command_has_help_text() {
+        use clap::CommandFactory;
+        let missing = ata_common::cli::undocumented(&Args::command());
+        assert!(missing.is_empty(), "no help text: {missing:?}");
+    }
+
+    #[test]
     fn timestamps() {
         assert_eq!(timestamp(0), "19700101-000000");
         // 2026-12-12 14:15:03 UTC

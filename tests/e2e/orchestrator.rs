@@ -518,3 +518,32 @@ fn the_secure_config_lets_certified_allowed_workers_in_and_keeps_others_out() {
     let results = exactly_once(&log);
     assert!(results.values().all(|r| r.worker.as_str() == "member"));
 }
+
+#[test]
+fn a_bare_worker_says_where_it_connects_and_how_to_get_help() {
+    // Where nothing runs, a bare `ata-worker` waits for a router: it must
+    // say so at once rather than look hung.
+    let dir = tempfile::tempdir().unwrap();
+    let mut bare = Proc::spawn(
+        Command::new(binary("ata-worker"))
+            .args(["--threads", "1", "--cache"])
+            .arg(dir.path().join("cache")),
+        dir.path().join("bare.log"),
+    );
+    bare.wait_for_output(
+        "connecting to tcp/127.0.0.1:7447, to join the run of the first coordinator there",
+        LIMIT,
+    );
+    assert!(
+        bare.output().contains("`ata-worker --help`"),
+        "{}",
+        bare.output()
+    );
+    assert!(
+        bare.output().contains("device=cpu (burn flex)"),
+        "{}",
+        bare.output()
+    );
+    bare.signal("KILL");
+    bare.wait(LIMIT);
+}

@@ -131,6 +131,7 @@ pub struct TrainBenchArgs {
     /// Model size: small or paper.
     #[arg(long, default_value = "small")]
     pub size: String,
+    /// Training windows per optimiser step.
     #[arg(long, default_value_t = 32)]
     pub batch_size: usize,
     /// Timed training steps (after 10 warm-up steps) on each side.
@@ -259,6 +260,7 @@ pub struct EvalBenchArgs {
     /// episodes all run to the horizon).
     #[arg(long)]
     pub checkpoint: Option<std::path::PathBuf>,
+    /// Task to roll out.
     #[arg(long, default_value = "milk")]
     pub task: String,
     /// Episodes on each side.

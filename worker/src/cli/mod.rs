@@ -338,6 +338,13 @@ mod tests {
     use super::*;
 
     #[test]
+    fn every_flag_and_command_has_help_text() {
+        use clap::CommandFactory;
+        let missing = ata_common::cli::undocumented(&Args::command());
+        assert!(missing.is_empty(), "no help text: {missing:?}");
+    }
+
+    #[test]
     fn serve_options_and_commands_parse_apart() {
         let a = Args::try_parse_from([
             "ata-worker",

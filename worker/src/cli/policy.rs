@@ -57,6 +57,7 @@ pub struct TrainArgs {
     /// pass over the data cut short).
     #[arg(long, conflicts_with = "epochs")]
     pub steps: Option<u32>,
+    /// Training windows per optimiser step.
     #[arg(long, default_value_t = 32)]
     pub batch_size: usize,
     /// Peak learning rate.
@@ -66,8 +67,11 @@ pub struct TrainArgs {
     /// `--lr` keeps it constant).
     #[arg(long)]
     pub lr_min: Option<f64>,
+    /// Training seed: initial weights and batch order (and the
+    /// episodes of `--eval-task`'s evaluations).
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Compute backend.
     #[arg(long, value_enum, default_value = "cpu")]
     pub backend: Backend,
     /// Evaluate on this task after every epoch (and, with `--init`, before
@@ -96,8 +100,11 @@ pub struct EvalArgs {
     /// Task to roll out (see `ata-worker suite list`).
     #[arg(long)]
     pub task: String,
+    /// Rollouts (episodes) to run.
     #[arg(long, default_value_t = 50)]
     pub trials: u32,
+    /// Evaluation seed: the same seed meets the same episodes (object
+    /// placements) whatever the checkpoint.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
     /// Environments stepped side by side, one batched forward for all.
@@ -108,6 +115,7 @@ pub struct EvalArgs {
     /// `full`.
     #[arg(long, value_enum, default_value = "mode")]
     pub sampling: Sampling,
+    /// Compute backend.
     #[arg(long, value_enum, default_value = "cpu")]
     pub backend: Backend,
     /// Also write the report as JSON here.

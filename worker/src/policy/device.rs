@@ -42,7 +42,13 @@ fn wgpu_device() -> Result<Device, DeviceError> {
 pub fn describe(device: &Device) -> String {
     #[cfg(feature = "wgpu")]
     if let Some(identity) = device.identity() {
-        return format!("{device:?} ({})", identity.name);
+        return format!("wgpu ({})", identity.name);
     }
-    format!("{device:?}")
+    // burn names it `Device<Flex(Cpu)>`; say it as a user would.
+    let name = format!("{device:?}");
+    if name.contains("Flex") {
+        "cpu (burn flex)".to_owned()
+    } else {
+        name
+    }
 }

@@ -80,6 +80,21 @@ pub async fn run(
     pool: Arc<rayon::ThreadPool>,
 ) -> anyhow::Result<()> {
     let config = bus::config(&args.bus, Role::Worker)?;
+    // Said before opening the session, which waits until it reaches a
+    // router: a bare `ata-worker` where nothing runs yet would look hung.
+    let to = match (&args.bus.zenoh_config, args.bus.connect.as_slice()) {
+        (_, [_, ..]) => args.bus.connect.join(", "),
+        (Some(file), []) => format!("the endpoints of {}", file.display()),
+        (None, []) => bus::DEFAULT_ENDPOINT.to_owned(),
+    };
+    match &args.run {
+        Some(run) => tracing::info!(
+            "connecting to {to}, to join run {run}; `ata-worker --help` for the commands"
+        ),
+        None => tracing::info!(
+            "connecting to {to}, to join the run of the first coordinator there (--connect ENDPOINT for another, --run RUN for a named one; `ata-worker --help` for the commands)"
+        ),
+    }
     let session = bus::open(config).await?;
     let run = match &args.run {
         Some(name) => {
