@@ -316,6 +316,44 @@ mod tests {
         }
     }
 
+    /// Steps before the first close in which the open gripper moves less
+    /// than 7.5 mm: the expert slowing down, which a cloned policy can
+    /// take for the stop at the grasp.
+    fn slow_open_steps(ep: &Episode) -> usize {
+        ep.actions
+            .iter()
+            .take_while(|a| a[6] < 0.0)
+            .filter(|a| a[..3].iter().map(|x| x * x).sum::<f32>().sqrt() < 0.15)
+            .count()
+    }
+
+    #[test]
+    fn a_wider_approach_tolerance_passes_the_point_above_the_object_without_slowing() {
+        let mut env = Env::new(SuiteModel::new().unwrap(), SuiteConfig::default()).unwrap();
+        for task in ["milk", "tomato_sauce", "butter"] {
+            let task = Task::from_name(task).unwrap();
+            let seed = episode_seed(task, 0, 0);
+            // Without noise, so that only the rule differs.
+            let mut run = |approach_tolerance| {
+                let expert = ExpertConfig {
+                    noise: 0.0,
+                    rot_noise: 0.0,
+                    approach_tolerance,
+                    ..ExpertConfig::default()
+                };
+                let ep = run_expert(&mut env, task, seed, &expert, |_| {}).unwrap();
+                assert!(ep.success, "{task:?} {approach_tolerance}");
+                slow_open_steps(&ep)
+            };
+            let suite = run(crate::sim::expert::APPROACH_TOLERANCE);
+            let through = run(0.03);
+            assert!(
+                through < suite,
+                "{task:?}: {through} slow steps passing through, {suite} stopping above"
+            );
+        }
+    }
+
     #[test]
     fn a_dataset_written_before_the_grasp_rule_reads_as_waiting() {
         let old = r#"{"approach_height":0.08,"carry_height":0.25,"max_speed":0.6,"noise":0.1,"rot_noise":0.05}"#;

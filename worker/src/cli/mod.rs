@@ -117,6 +117,11 @@ pub struct DemosArgs {
     /// below the gripper's start pose; docs/learner.md).
     #[arg(long)]
     pub carry_height: Option<f64>,
+    /// How close the expert comes to the point above the object before it
+    /// descends, metres (default 0.01, the suite's: it slows to a near stop
+    /// there; 0.03 passes through at speed; docs/learner.md).
+    #[arg(long)]
+    pub approach_tolerance: Option<f64>,
     /// Height of the gripper's start pose, metres (the suite's default
     /// when not given); evaluate its policies with the same height.
     #[arg(long)]
@@ -276,6 +281,9 @@ fn demos(args: &DemosArgs) -> anyhow::Result<()> {
             carry_height: args
                 .carry_height
                 .unwrap_or(ExpertConfig::default().carry_height),
+            approach_tolerance: args
+                .approach_tolerance
+                .unwrap_or(ExpertConfig::default().approach_tolerance),
             ..ExpertConfig::default()
         },
         scene_episodes: args.scene,

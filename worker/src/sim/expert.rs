@@ -28,6 +28,21 @@ pub struct ExpertConfig {
     /// not written, so its datasets stay byte for byte what they were).
     #[serde(skip_serializing_if = "GraspRule::is_wait")]
     pub grasp: GraspRule,
+    /// How close to the point above the object the gripper must come
+    /// before it descends, metres (its yaw within 0.05 rad per centimetre
+    /// of it). The suite's 1 cm makes the expert slow to a near stop there, which a cloned policy mistakes for the stop at
+    /// the grasp and closes in mid-air (docs/learner.md); 3 cm or more
+    /// passes through at speed. Not written at the suite's value, so its
+    /// datasets stay byte for byte what they were.
+    #[serde(skip_serializing_if = "is_suite_approach_tolerance")]
+    pub approach_tolerance: f64,
+}
+
+/// The suite's approach tolerance (1 cm).
+pub const APPROACH_TOLERANCE: f64 = 0.01;
+
+fn is_suite_approach_tolerance(t: &f64) -> bool {
+    *t == APPROACH_TOLERANCE
 }
 
 /// When the expert lifts after closing its fingers (the protocol's, so a
@@ -43,6 +58,7 @@ impl Default for ExpertConfig {
             approach_height: 0.08,
             max_speed: 0.6,
             grasp: GraspRule::default(),
+            approach_tolerance: APPROACH_TOLERANCE,
         }
     }
 }
@@ -131,8 +147,17 @@ impl Expert {
                     object.pos[1],
                     object.pos[2] + grasp_dz + c.approach_height,
                 ];
-                if dist(ee, goal) < 0.01 && yaw_err.abs() < 0.05 {
+                // The yaw may be that much further off too: the descent
+                // goes on turning the fingers to the object.
+                let yaw_tolerance = 0.05 * c.approach_tolerance / APPROACH_TOLERANCE;
+                if dist(ee, goal) < c.approach_tolerance && yaw_err.abs() < yaw_tolerance {
                     self.phase = Phase::Descend { steps: 0 };
+                    // Passing through: the descent starts from this very
+                    // observation (the suite's expert takes one more step
+                    // towards the point above, as its datasets record).
+                    if c.approach_tolerance != APPROACH_TOLERANCE {
+                        return self.act(env, obs);
+                    }
                 }
                 (goal, -1.0, yaw_err)
             }
