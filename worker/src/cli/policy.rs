@@ -71,6 +71,11 @@ pub struct TrainArgs {
     /// episodes of `--eval-task`'s evaluations).
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Keep an exponential moving average of the weights with this decay
+    /// per step (e.g. 0.999) and evaluate and write it instead of the last
+    /// weights (docs/learner.md).
+    #[arg(long)]
+    pub ema: Option<f32>,
     /// Compute backend.
     #[arg(long, value_enum, default_value = "cpu")]
     pub backend: Backend,
@@ -206,6 +211,7 @@ pub fn run_train(args: &TrainArgs) -> anyhow::Result<()> {
         lr_min: args.lr_min.unwrap_or(args.lr / 10.0),
         seed: args.seed,
         eval_points: args.eval_points,
+        ema: args.ema,
         ..TrainConfig::default()
     };
     tracing::info!(device = %device::describe(&device), demos = set.demos.len(), windows = set.windows().len(), "training");

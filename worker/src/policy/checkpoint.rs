@@ -164,6 +164,28 @@ impl Checkpoint {
         })
     }
 
+    /// Every weight, parameter after parameter in traversal order.
+    pub fn weights(&self) -> Vec<f32> {
+        self.values.iter().flatten().copied().collect()
+    }
+
+    /// Moves these weights towards `other`'s: `self = decay * self +
+    /// (1 - decay) * other`, parameter by parameter (an exponential moving
+    /// average of a training run's weights).
+    pub fn blend_towards(&mut self, other: &Checkpoint, decay: f32) -> Result<(), CheckpointError> {
+        if self.params != other.params {
+            return Err(CheckpointError::Data(
+                "cannot average checkpoints of different parameters".to_owned(),
+            ));
+        }
+        for (mine, theirs) in self.values.iter_mut().zip(&other.values) {
+            for (a, b) in mine.iter_mut().zip(theirs) {
+                *a = decay * *a + (1.0 - decay) * b;
+            }
+        }
+        Ok(())
+    }
+
     /// Builds the model this checkpoint describes on `device`.
     pub fn build(&self, device: &Device) -> Result<BcTransformer, CheckpointError> {
         self.load_into(BcTransformer::new(&self.model, device), &self.model)

@@ -173,6 +173,12 @@ pub struct TrainConfig {
     /// Fractions of the budget at which to keep extra checkpoints.
     #[serde(default)]
     pub snapshots: Vec<f64>,
+    /// An exponential moving average of the weights with this decay per
+    /// step (0.999: about the last thousand steps), warmed up as
+    /// `min(decay, (1 + t) / (10 + t))`; the average, not the last
+    /// weights, is what is evaluated and kept. None: the last weights.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ema: Option<f32>,
 }
 
 impl Default for TrainConfig {
@@ -191,6 +197,7 @@ impl Default for TrainConfig {
             seed: 0,
             eval_points: 0,
             snapshots: Vec::new(),
+            ema: None,
         }
     }
 }

@@ -701,3 +701,60 @@ fn sampled_demos_are_k_distinct_and_follow_the_seed() {
     assert_eq!(a, sample_demos(&set, 2, 7));
     assert_eq!(sample_demos(&set, 9, 7).demos.len(), 5);
 }
+
+#[test]
+fn the_weight_average_is_the_hand_computed_average_of_every_step() {
+    let run = |ema: Option<f32>| {
+        let config = TrainConfig {
+            budget: super::training::Budget::Steps(6),
+            batch_size: 8,
+            lr: 3e-3,
+            lr_min: 3e-4,
+            seed: 3,
+            snapshots: (1..=6).map(|k| f64::from(k) / 6.0).collect(),
+            ema,
+            ..TrainConfig::default()
+        };
+        train(
+            &synthetic_set(4, 12),
+            &tiny(),
+            &config,
+            None,
+            &Device::flex(),
+            None,
+            |_| {},
+        )
+        .unwrap()
+    };
+    let plain = run(None);
+    let averaged = run(Some(0.5));
+    // The average does not change the training, only what is kept.
+    let losses =
+        |o: &super::training::TrainOutcome| o.curve.iter().map(|e| e.loss).collect::<Vec<_>>();
+    assert_eq!(losses(&plain), losses(&averaged));
+    assert_eq!(plain.snapshots.len(), 6);
+    assert_eq!(plain.checkpoint.to_bytes(), plain.snapshots[5].to_bytes());
+    // By hand: the first step's weights, then each step's blended in with
+    // the warmed-up decay min(0.5, (1 + t) / (10 + t)).
+    let mut expected = plain.snapshots[0].clone();
+    for (t, weights) in plain.snapshots.iter().enumerate().skip(1) {
+        let t = t as f32;
+        expected
+            .blend_towards(weights, 0.5_f32.min((1.0 + t) / (10.0 + t)))
+            .unwrap();
+    }
+    assert_eq!(averaged.checkpoint.to_bytes(), expected.to_bytes());
+    assert_ne!(averaged.checkpoint.to_bytes(), plain.checkpoint.to_bytes());
+}
+
+#[test]
+fn blending_checkpoints_moves_each_weight_by_the_decay() {
+    let mut a = quick_train(1, 1).checkpoint;
+    let b = quick_train(2, 1).checkpoint;
+    let (a0, b0) = (a.clone(), b.clone());
+    a.blend_towards(&b, 0.25).unwrap();
+    let values = |c: &super::checkpoint::Checkpoint| c.weights().to_vec();
+    for ((x, x0), y0) in values(&a).iter().zip(values(&a0)).zip(values(&b0)) {
+        assert!((x - (0.25 * x0 + 0.75 * y0)).abs() < 1e-6);
+    }
+}

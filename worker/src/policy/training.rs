@@ -218,6 +218,11 @@ pub fn train(
     mut evaluate: Option<&mut EpochEval<'_>>,
     mut progress: impl FnMut(Progress),
 ) -> Result<TrainOutcome, PolicyError> {
+    if config.ema.is_some_and(|d| !(0.0..1.0).contains(&d)) {
+        return Err(PolicyError::Config(
+            "the weight average's decay must be in [0, 1)".to_owned(),
+        ));
+    }
     if config.batch_size == 0 {
         return Err(PolicyError::Config(
             "batch_size must be at least 1".to_owned(),
@@ -294,6 +299,8 @@ pub fn train(
         });
     }
     let mut samples = 0usize;
+    // The moving average of the weights, with `config.ema`.
+    let mut ema: Option<Checkpoint> = None;
     for epoch in 1..=epochs {
         let epoch_start = Instant::now();
         Rng::new(derive_seed(config.seed, &["shuffle", &epoch.to_string()])).shuffle(&mut windows);
@@ -312,6 +319,16 @@ pub fn train(
             let (next, loss_value) =
                 train_step(model, &mut optim, input, actions, lr, config.grad_clip_norm)?;
             model = next;
+            if let Some(decay) = config.ema {
+                let now = Checkpoint::from_model(&model, model_config)?;
+                match ema.as_mut() {
+                    None => ema = Some(now),
+                    Some(average) => {
+                        let t = step as f32;
+                        average.blend_towards(&now, decay.min((1.0 + t) / (10.0 + t)))?;
+                    }
+                }
+            }
             step += 1;
             samples += chunk.len();
             loss_sum += loss_value;
@@ -329,7 +346,10 @@ pub fn train(
             });
         }
         let eval = match evaluate.as_mut() {
-            Some(f) if evaluated.contains(&epoch) => Some(f(&model.valid(), epoch)?),
+            Some(f) if evaluated.contains(&epoch) => Some(match &ema {
+                Some(average) => f(&average.build(device)?, epoch)?,
+                None => f(&model.valid(), epoch)?,
+            }),
             _ => None,
         };
         if let Some(report) = &eval {
@@ -338,11 +358,11 @@ pub fn train(
                 .as_ref()
                 .is_none_or(|(rate, _, _)| report.success_rate >= *rate)
             {
-                best = Some((
-                    report.success_rate,
-                    epoch,
-                    Checkpoint::from_model(&model, model_config)?,
-                ));
+                let kept = match &ema {
+                    Some(average) => average.clone(),
+                    None => Checkpoint::from_model(&model, model_config)?,
+                };
+                best = Some((report.success_rate, epoch, kept));
             }
         }
         curve.push(EpochReport {
@@ -354,9 +374,10 @@ pub fn train(
         });
     }
     let samples_per_second = samples as f64 / start.elapsed().as_secs_f64();
-    let (checkpoint, best_epoch) = match best {
-        Some((_, epoch, ckpt)) => (ckpt, Some(epoch)),
-        None => (Checkpoint::from_model(&model, model_config)?, None),
+    let (checkpoint, best_epoch) = match (best, ema) {
+        (Some((_, epoch, ckpt)), _) => (ckpt, Some(epoch)),
+        (None, Some(average)) => (average, None),
+        (None, None) => (Checkpoint::from_model(&model, model_config)?, None),
     };
     Ok(TrainOutcome {
         checkpoint,
