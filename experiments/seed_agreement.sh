@@ -15,6 +15,10 @@
 #   sel   30 demos, 3,600 steps, and the checkpoint kept is the best of six
 #         evenly spaced ones by 10 rollouts of the task (training seed's
 #         episodes): LIBERO's way of choosing a policy
+#   ema   30 demos, 3,600 steps, the weights' moving average kept
+#         (--ema 0.999: about the last thousand steps)
+#   blend 30 demos of an expert that passes the point above the object at
+#         speed (demos --approach-tolerance 0.03), 3,600 steps
 #
 # Usage: experiments/seed_agreement.sh OUT_DIR ARM...
 set -euo pipefail
@@ -35,30 +39,37 @@ w="$out/ata-worker"
 start=$(date +%s)
 tasks="alphabet_soup milk butter tomato_sauce orange_juice"
 
-arm_flags() { # arm -> "demos|steps|selects"
+arm_flags() { # arm -> "dataset|steps|selects|train flags"
   case $1 in
-    d30) echo "30|3600|" ;;
-    d60) echo "60|3600|" ;;
-    s7200) echo "30|7200|" ;;
-    sel) echo "30|3600|yes" ;;
+    d30) echo "d30|3600||" ;;
+    d60) echo "d60|3600||" ;;
+    s7200) echo "d30|7200||" ;;
+    sel) echo "d30|3600|yes|" ;;
+    ema) echo "d30|3600||--ema 0.999" ;;
+    blend) echo "blend|3600||" ;;
     *) echo "unknown arm $1" >&2; return 1 ;;
   esac
 }
 for a in "${arms[@]}"; do arm_flags "$a" > /dev/null; done
 for a in "${arms[@]}"; do
-  IFS='|' read -r n _ _ < <(arm_flags "$a")
+  IFS='|' read -r data _ _ _ < <(arm_flags "$a")
+  case $data in
+    blend) demos=(--count 30 --approach-tolerance 0.03) ;;
+    *) demos=(--count "${data#d}") ;;
+  esac
   for t in $tasks; do
-    [ -f "$out/$t-d$n.mcap" ] || "$w" --threads 1 demos --task "$t" --count "$n" --seed 100 \
-      --out "$out/$t-d$n.mcap" > /dev/null
+    [ -f "$out/$t-$data.mcap" ] || "$w" --threads 1 demos --task "$t" --seed 100 "${demos[@]}" \
+      --out "$out/$t-$data.mcap" > /dev/null
   done
 done
 
 source_job() { # task arm seed
-  local t=$1 a=$2 s=$3 label="$1-$2-s$3" n steps selects select=()
-  IFS='|' read -r n steps selects < <(arm_flags "$a")
+  local t=$1 a=$2 s=$3 label="$1-$2-s$3" data steps selects flags select=()
+  IFS='|' read -r data steps selects flags < <(arm_flags "$a")
   [ -n "$selects" ] && select=(--eval-task "$t" --eval-trials 10 --eval-points 6 --eval-sampling mode)
-  [ -f "$out/$label.ckpt" ] || "$w" --threads 1 train --demos "$out/$t-d$n.mcap" --steps "$steps" \
-    --pad-start --seed "$s" "${select[@]}" --curve "$out/$label.curve.json" \
+  # shellcheck disable=SC2086
+  [ -f "$out/$label.ckpt" ] || "$w" --threads 1 train --demos "$out/$t-$data.mcap" --steps "$steps" \
+    --pad-start --seed "$s" $flags "${select[@]}" --curve "$out/$label.curve.json" \
     --out "$out/$label.ckpt" > "$out/$label.train.log" 2>&1
   [ -f "$out/$label.json" ] || "$w" --threads 1 eval --checkpoint "$out/$label.ckpt" --task "$t" \
     --trials 50 --seed 1000 --sampling mode --json "$out/$label.json" > "$out/$label.eval.log" 2>&1
