@@ -332,25 +332,37 @@ fn to_bool(t: Tensor<2, Bool>) -> Vec<bool> {
         .unwrap()
 }
 
-fn quick_train(seed: u64, epochs: usize) -> super::training::TrainOutcome {
-    let config = TrainConfig {
-        budget: super::training::Budget::Epochs(epochs as u32),
+/// The tiny model's training config: batch 8, lr 3e-3 to 3e-4.
+fn quick_config(seed: u64, budget: super::training::Budget) -> TrainConfig {
+    TrainConfig {
+        budget,
         batch_size: 8,
         lr: 3e-3,
         lr_min: 3e-4,
         seed,
         ..TrainConfig::default()
-    };
+    }
+}
+
+/// Trains the tiny model on the synthetic set under `config`.
+fn train_tiny(config: &TrainConfig) -> super::training::TrainOutcome {
     train(
         &synthetic_set(4, 12),
         &tiny(),
-        &config,
+        config,
         None,
         &Device::flex(),
         None,
         |_| {},
     )
     .unwrap()
+}
+
+fn quick_train(seed: u64, epochs: usize) -> super::training::TrainOutcome {
+    train_tiny(&quick_config(
+        seed,
+        super::training::Budget::Epochs(epochs as u32),
+    ))
 }
 
 #[test]
@@ -705,26 +717,11 @@ fn sampled_demos_are_k_distinct_and_follow_the_seed() {
 #[test]
 fn the_weight_average_is_the_hand_computed_average_of_every_step() {
     let run = |ema: Option<f32>| {
-        let config = TrainConfig {
-            budget: super::training::Budget::Steps(6),
-            batch_size: 8,
-            lr: 3e-3,
-            lr_min: 3e-4,
-            seed: 3,
+        train_tiny(&TrainConfig {
             snapshots: (1..=6).map(|k| f64::from(k) / 6.0).collect(),
             ema,
-            ..TrainConfig::default()
-        };
-        train(
-            &synthetic_set(4, 12),
-            &tiny(),
-            &config,
-            None,
-            &Device::flex(),
-            None,
-            |_| {},
-        )
-        .unwrap()
+            ..quick_config(3, super::training::Budget::Steps(6))
+        })
     };
     let plain = run(None);
     let averaged = run(Some(0.5));
