@@ -19,6 +19,9 @@
 #         (--ema 0.999: about the last thousand steps)
 #   blend 30 demos of an expert that passes the point above the object at
 #         speed (demos --approach-tolerance 0.03), 3,600 steps
+#   grip  30 demos, 3,600 steps, the gripper as its own binary head
+#         (train --gripper-head)
+#   gema  grip and ema together
 #
 # Usage: experiments/seed_agreement.sh OUT_DIR ARM...
 set -euo pipefail
@@ -26,7 +29,7 @@ source "$(dirname "${BASH_SOURCE[0]}")/../scripts/env.sh"
 cd "$root"
 out=${1:?usage: seed_agreement.sh OUT_DIR ARM...}
 shift
-[ $# -gt 0 ] || { echo "name at least one arm (d30 d60 s7200)" >&2; exit 2; }
+[ $# -gt 0 ] || { echo "name at least one arm (d30 d60 s7200 sel ema blend grip gema)" >&2; exit 2; }
 arms=("$@")
 mkdir -p "$out"
 # A copy, so a rebuild during the study does not change its binary (put a
@@ -47,6 +50,8 @@ arm_flags() { # arm -> "dataset|steps|selects|train flags"
     sel) echo "d30|3600|yes|" ;;
     ema) echo "d30|3600||--ema 0.999" ;;
     blend) echo "blend|3600||" ;;
+    grip) echo "d30|3600||--gripper-head" ;;
+    gema) echo "d30|3600||--gripper-head --ema 0.999" ;;
     *) echo "unknown arm $1" >&2; return 1 ;;
   esac
 }

@@ -50,6 +50,10 @@ pub struct TrainArgs {
     /// the first steps are learnt as often as the others.
     #[arg(long)]
     pub pad_start: bool,
+    /// The gripper as its own binary head (a logistic output whether it
+    /// closes) beside a mixture of the motion alone (docs/learner.md).
+    #[arg(long)]
+    pub gripper_head: bool,
     /// Passes over the data.
     #[arg(long, default_value_t = 50)]
     pub epochs: u32,
@@ -172,6 +176,7 @@ pub fn run_train(args: &TrainArgs) -> anyhow::Result<()> {
     }
     model_config.chunk = args.chunk;
     model_config.pad_start = args.pad_start;
+    model_config.gripper_head = args.gripper_head;
     let model_config = model_config.with_relative_objects(args.relative_objects);
     let eval_task = args.eval_task.as_deref().map(Task::from_name).transpose()?;
     let device = device::device(args.backend)?;

@@ -53,6 +53,14 @@ pub struct ModelConfig {
     /// `pad_frame_stack`). Not written when off.
     #[serde(default, skip_serializing_if = "is_false")]
     pub pad_start: bool,
+    /// The gripper as its own binary head: the mixture models the six
+    /// motion dimensions, a logistic output whether the gripper closes
+    /// (trained by its log-likelihood beside the mixture's), and a
+    /// rollout closes when it says so more likely than not. Off: the
+    /// gripper is the mixture's seventh dimension (LIBERO's). Not written
+    /// when off.
+    #[serde(default, skip_serializing_if = "is_false")]
+    pub gripper_head: bool,
 }
 
 fn is_false(b: &bool) -> bool {
@@ -86,6 +94,7 @@ impl ModelConfig {
             chunk: 1,
             relative_objects: false,
             pad_start: false,
+            gripper_head: false,
         }
     }
 
@@ -116,6 +125,12 @@ impl ModelConfig {
 
     pub fn action_dim(&self) -> usize {
         ACTION_DIM
+    }
+
+    /// Action dimensions the mixture models: all of them, or the motion
+    /// alone beside a gripper head.
+    pub fn mixture_dim(&self) -> usize {
+        ACTION_DIM - usize::from(self.gripper_head)
     }
 
     /// The object features the model reads.

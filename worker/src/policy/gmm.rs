@@ -1,6 +1,7 @@
 //! The Gaussian-mixture action head (LIBERO / robomimic style): K modes,
 //! tanh means, softplus scales + 1e-4, mixture logits; trained by negative
-//! log-likelihood.
+//! log-likelihood. Optionally the gripper apart: a logistic output whether
+//! it closes, beside a mixture of the six motion dimensions.
 
 use ata_common::rng::Rng;
 use burn::nn::{Linear, LinearConfig};
@@ -19,6 +20,9 @@ pub struct GmmHead {
     means: Linear,
     scales: Linear,
     logits: Linear,
+    /// Whether the gripper closes, per predicted action (logits): with
+    /// [`ModelConfig::gripper_head`].
+    gripper: Option<Linear>,
     modes: usize,
     action_dim: usize,
     chunk: usize,
@@ -26,18 +30,21 @@ pub struct GmmHead {
 
 /// Mixture parameters: means and stds [batch, window * chunk, modes,
 /// action], logits [batch, window * chunk, modes]; with a chunk of c, rows
-/// t * c .. (t + 1) * c are the next c actions from window step t.
+/// t * c .. (t + 1) * c are the next c actions from window step t. With a
+/// gripper head the mixture's action dims are the motion's six, and
+/// `gripper` [batch, window * chunk] the logits that the gripper closes.
 #[derive(Debug, Clone)]
 pub struct GmmOutput {
     pub means: Tensor<4>,
     pub stds: Tensor<4>,
     pub logits: Tensor<3>,
+    pub gripper: Option<Tensor<2>>,
 }
 
 impl GmmHead {
     pub fn new(cfg: &ModelConfig, device: &Device) -> Self {
         let k = cfg.gmm_modes;
-        let a = cfg.action_dim();
+        let a = cfg.mixture_dim();
         let c = cfg.chunk.max(1);
         Self {
             trunk1: LinearConfig::new(cfg.embed, cfg.gmm_trunk).init(device),
@@ -45,6 +52,9 @@ impl GmmHead {
             means: LinearConfig::new(cfg.gmm_trunk, c * k * a).init(device),
             scales: LinearConfig::new(cfg.gmm_trunk, c * k * a).init(device),
             logits: LinearConfig::new(cfg.gmm_trunk, c * k).init(device),
+            gripper: cfg
+                .gripper_head
+                .then(|| LinearConfig::new(cfg.gmm_trunk, c).init(device)),
             modes: k,
             action_dim: a,
             chunk: c,
@@ -67,14 +77,53 @@ impl GmmHead {
             means: self.means.forward(h.clone()).tanh().reshape(shape),
             stds: activation::softplus(self.scales.forward(h.clone()), 1.0).reshape(shape)
                 + MIN_STD,
-            logits: self.logits.forward(h).reshape([b, rows, self.modes]),
+            logits: self
+                .logits
+                .forward(h.clone())
+                .reshape([b, rows, self.modes]),
+            gripper: self
+                .gripper
+                .as_ref()
+                .map(|g| g.forward(h).reshape([b, rows])),
         }
     }
 }
 
 impl GmmOutput {
     /// Log-likelihood of `actions` [batch, window, action]: [batch, window].
+    /// With a gripper head, the mixture's of the motion plus the gripper
+    /// head's of whether the gripper closes (action > 0).
     pub fn log_prob(&self, actions: Tensor<3>) -> Tensor<2> {
+        let (motion, closes) = self.split(actions);
+        let mixture = self.mixture_log_prob(motion);
+        match (&self.gripper, closes) {
+            (Some(logits), Some(closes)) => {
+                // log sigmoid(s * l) with s = +1 closing, -1 opening.
+                let sign = closes * 2.0 - 1.0;
+                mixture + activation::log_sigmoid(logits.clone() * sign)
+            }
+            _ => mixture,
+        }
+    }
+
+    /// The motion actions the mixture models and, with a gripper head,
+    /// whether the gripper closes (1) or opens (0): [batch, window].
+    fn split(&self, actions: Tensor<3>) -> (Tensor<3>, Option<Tensor<2>>) {
+        if self.gripper.is_none() {
+            return (actions, None);
+        }
+        let [b, t, a] = actions.dims();
+        let motion = actions.clone().slice([0..b, 0..t, 0..a - 1]);
+        let closes = actions
+            .slice([0..b, 0..t, a - 1..a])
+            .reshape([b, t])
+            .greater_elem(0.0)
+            .float();
+        (motion, Some(closes))
+    }
+
+    /// Log-likelihood of the mixture alone: [batch, window].
+    fn mixture_log_prob(&self, actions: Tensor<3>) -> Tensor<2> {
         let [b, t, k, a] = self.means.dims();
         let x = actions.unsqueeze_dim::<4>(2).expand([b, t, k, a]);
         let z = (x - self.means.clone()) / self.stds.clone();
@@ -95,8 +144,18 @@ impl GmmOutput {
     /// Squared error of the most likely mode's mean, summed over action
     /// dims and averaged over every step of every window (a loss bounded
     /// below by 0, whatever the mixture's scales): [1]. The mode is chosen
-    /// without gradient; ties share the weight.
+    /// without gradient; ties share the weight. A gripper head's part is
+    /// the squared error of its expected gripper action, tanh(l / 2).
     pub fn mode_squared_error(&self, actions: Tensor<3>) -> Tensor<1> {
+        let gripper = self.gripper.clone().map(|logits| {
+            let [b, t, a] = actions.dims();
+            let target = actions
+                .clone()
+                .slice([0..b, 0..t, a - 1..a])
+                .reshape([b, t]);
+            (logits * 0.5).tanh() - target
+        });
+        let (actions, _) = self.split(actions);
         let [b, t, k, a] = self.means.dims();
         let logits = self.logits.clone().detach();
         let max = logits.clone().max_dim(2).expand([b, t, k]);
@@ -105,7 +164,11 @@ impl GmmOutput {
         let mean = (self.means.clone() * weight.unsqueeze_dim::<4>(3).expand([b, t, k, a]))
             .sum_dim(2)
             .reshape([b, t, a]);
-        (mean - actions).square().sum_dim(2).mean()
+        let motion = (mean - actions).square().sum_dim(2).reshape([b, t]);
+        match gripper {
+            Some(g) => (motion + g.square()).mean(),
+            None => motion.mean(),
+        }
     }
 }
 
@@ -127,11 +190,28 @@ pub struct ActionMixture {
     pub means: Vec<[f32; 7]>,
     pub stds: Vec<[f32; 7]>,
     pub logits: Vec<f32>,
+    /// A gripper head's logit that the gripper closes; the modes' gripper
+    /// dimension is then unused.
+    pub gripper: Option<f32>,
 }
 
 impl ActionMixture {
-    /// An action in [-1, 1]^7.
+    /// An action in [-1, 1]^7. A gripper head closes (1) or opens (-1) as
+    /// it says more likely, or, sampling the full distribution, with its
+    /// probability.
     pub fn sample(&self, rng: &mut Rng, sampling: Sampling) -> [f64; 7] {
+        let mut action = self.sample_mixture(rng, sampling);
+        if let Some(logit) = self.gripper {
+            let closes = match sampling {
+                Sampling::Full => rng.unit() < 1.0 / (1.0 + f64::from(-logit).exp()),
+                Sampling::Mode | Sampling::LowNoise | Sampling::Mean => logit > 0.0,
+            };
+            action[6] = if closes { 1.0 } else { -1.0 };
+        }
+        action
+    }
+
+    fn sample_mixture(&self, rng: &mut Rng, sampling: Sampling) -> [f64; 7] {
         let max = self
             .logits
             .iter()
@@ -194,6 +274,7 @@ mod tests {
             ],
             stds: vec![[0.1; 7]; 2],
             logits: vec![3f32.ln(), 0.0],
+            gripper: None,
         };
         let mut rng = Rng::new(1);
         let mean = mix.sample(&mut rng, Sampling::Mean);

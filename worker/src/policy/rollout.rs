@@ -245,19 +245,24 @@ fn act(
     let means = last(out.means)?;
     let stds = last(out.stds)?;
     let logits = to_vec(out.logits.slice([0..n, rows.clone(), 0..k]))?;
+    let gripper = match out.gripper {
+        Some(g) => Some(to_vec(g.slice([0..n, rows.clone()]))?),
+        None => None,
+    };
+    // Beside a gripper head the modes have no gripper dimension: 0 there.
+    let per_mode = |x: &[f32], row: usize, m: usize| -> [f32; 7] {
+        std::array::from_fn(|d| if d < a { x[(row * k + m) * a + d] } else { 0.0 })
+    };
     Ok((0..n)
         .map(|i| {
             (0..c)
                 .map(|j| {
                     let row = i * c + j;
                     ActionMixture {
-                        means: (0..k)
-                            .map(|m| std::array::from_fn(|d| means[(row * k + m) * a + d]))
-                            .collect(),
-                        stds: (0..k)
-                            .map(|m| std::array::from_fn(|d| stds[(row * k + m) * a + d]))
-                            .collect(),
+                        means: (0..k).map(|m| per_mode(&means, row, m)).collect(),
+                        stds: (0..k).map(|m| per_mode(&stds, row, m)).collect(),
                         logits: logits[row * k..(row + 1) * k].to_vec(),
+                        gripper: gripper.as_ref().map(|g| g[row]),
                     }
                 })
                 .collect()

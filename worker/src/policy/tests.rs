@@ -10,6 +10,7 @@ use super::gmm::GmmOutput;
 use super::model::{PolicyInput, block_causal_mask};
 use super::to_vec;
 use super::training::{batch_input, init_model, train};
+use ata_common::rng::Rng;
 
 fn tiny() -> ModelConfig {
     ModelConfig {
@@ -28,6 +29,7 @@ fn tiny() -> ModelConfig {
         chunk: 1,
         relative_objects: false,
         pad_start: false,
+        gripper_head: false,
     }
 }
 
@@ -271,6 +273,7 @@ fn mixture_log_likelihood_matches_a_hand_computation() {
         means: Tensor::from_data(TensorData::new(means, [1, 1, 2, 7]), &device),
         stds: Tensor::from_data(TensorData::new(stds, [1, 1, 2, 7]), &device),
         logits: Tensor::from_data(TensorData::new(vec![0.0f32, 3f32.ln()], [1, 1, 2]), &device),
+        gripper: None,
     };
     let a = 0.2f64;
     let actions = Tensor::from_data(TensorData::new(vec![a as f32; 7], [1, 1, 7]), &device);
@@ -754,4 +757,107 @@ fn blending_checkpoints_moves_each_weight_by_the_decay() {
     for ((x, x0), y0) in values(&a).iter().zip(values(&a0)).zip(values(&b0)) {
         assert!((x - (0.25 * x0 + 0.75 * y0)).abs() < 1e-6);
     }
+}
+
+#[test]
+fn a_gripper_head_adds_the_log_likelihood_of_closing_to_the_motions() {
+    let device = Device::flex();
+    let cfg = ModelConfig {
+        gripper_head: true,
+        ..tiny()
+    };
+    assert_eq!(cfg.mixture_dim(), ACTION_DIM - 1);
+    // One mode of the six motion dims, and gripper logits ln 3 (closing
+    // with probability 0.75) at step 0 and -ln 3 at step 1.
+    let out = GmmOutput {
+        means: Tensor::from_data(TensorData::new(vec![0.1f32; 12], [1, 2, 1, 6]), &device),
+        stds: Tensor::from_data(TensorData::new(vec![0.5f32; 12], [1, 2, 1, 6]), &device),
+        logits: Tensor::from_data(TensorData::new(vec![0.0f32; 2], [1, 2, 1]), &device),
+        gripper: Some(Tensor::from_data(
+            TensorData::new(vec![3f32.ln(), -(3f32.ln())], [1, 2]),
+            &device,
+        )),
+    };
+    // Both steps close the gripper (1.0): likelihoods 0.75 and 0.25.
+    let mut acts = vec![0.3f32; 14];
+    acts[6] = 1.0;
+    acts[13] = 1.0;
+    let actions = Tensor::from_data(TensorData::new(acts, [1, 2, 7]), &device);
+    let got = to_vec(out.log_prob(actions.clone())).unwrap();
+    let log_n = |x: f64, m: f64, s: f64| {
+        -0.5 * ((x - m) / s).powi(2) - s.ln() - 0.5 * std::f64::consts::TAU.ln()
+    };
+    let motion = 6.0 * log_n(0.3, 0.1, 0.5);
+    for (g, p) in got.iter().zip([0.75f64, 0.25]) {
+        let want = motion + p.ln();
+        assert!((f64::from(*g) - want).abs() < 1e-4, "got {g}, want {want}");
+    }
+    // The bounded loss: the motion's squared error plus that of the
+    // expected gripper action, 2 * 0.75 - 1 = 0.5 (and -0.5), from 1.
+    let mse = f64::from(to_vec(out.mode_squared_error(actions)).unwrap()[0]);
+    let want = 6.0 * 0.2f64.powi(2) + (0.25 + 2.25) / 2.0;
+    assert!((mse - want).abs() < 1e-5, "got {mse}, want {want}");
+}
+
+#[test]
+fn a_gripper_head_trains_acts_its_decision_and_is_written_only_when_on() {
+    use super::gmm::{ActionMixture, Sampling};
+    let cfg = ModelConfig {
+        gripper_head: true,
+        object_dim: 10 * super::features::OBJECT_DIM,
+        ..tiny()
+    };
+    let mut set = synthetic_set(4, 12);
+    set.object_dim = cfg.object_dim;
+    for demo in &mut set.demos {
+        for step in &mut demo.steps {
+            step.objects = vec![0.0; cfg.object_dim];
+        }
+        // The gripper closes in the second half of each demo.
+        for (t, a) in demo.actions.iter_mut().enumerate() {
+            a[6] = if t >= 6 { 1.0 } else { -1.0 };
+        }
+    }
+    let out = train(
+        &set,
+        &cfg,
+        &quick_config(0, super::training::Budget::Epochs(120)),
+        None,
+        &Device::flex(),
+        None,
+        |_| {},
+    )
+    .unwrap();
+    let back = Checkpoint::from_bytes(&out.checkpoint.to_bytes()).unwrap();
+    assert!(back.model.gripper_head);
+    let device = Device::flex();
+    let model = back.build(&device).unwrap();
+    let (input, _) = batch_input(&set, &[(0, 0), (0, 8)], cfg.window, 1, &device);
+    let pred = model.forward(input);
+    assert_eq!(pred.means.dims(), [2, 4, 2, 6]);
+    let logits = to_vec(pred.gripper.unwrap()).unwrap();
+    // The last step of each window: open at step 3, closed at step 11.
+    assert!(logits[3] < 0.0 && logits[7] > 0.0, "{logits:?}");
+    assert_eq!(short_rollouts(&model, &back.model, "milk", 3), [3, 3]);
+    // Acting it: the head's sign, whatever the modes' unused seventh dim.
+    let mix = |gripper| ActionMixture {
+        means: vec![[0.5; 7]],
+        stds: vec![[0.1; 7]],
+        logits: vec![0.0],
+        gripper,
+    };
+    let mut rng = Rng::new(0);
+    assert_eq!(mix(Some(-0.2)).sample(&mut rng, Sampling::Mode)[6], -1.0);
+    assert_eq!(mix(Some(0.2)).sample(&mut rng, Sampling::Mean)[6], 1.0);
+    assert_eq!(mix(None).sample(&mut rng, Sampling::Mode)[6], 0.5);
+    let closed = (0..400)
+        .filter(|_| mix(Some(3f32.ln())).sample(&mut rng, Sampling::Full)[6] > 0.0)
+        .count();
+    assert!(
+        (260..340).contains(&closed),
+        "{closed}/400 closed at p = 0.75"
+    );
+    let plain = Checkpoint::from_model(&init_model(&tiny(), 0, &device), &tiny()).unwrap();
+    let text = String::from_utf8_lossy(&plain.to_bytes()).into_owned();
+    assert!(!text.contains("gripper_head"));
 }
