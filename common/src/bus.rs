@@ -184,7 +184,7 @@ pub fn exposed_endpoints(config: &zenoh::Config) -> Vec<String> {
         .is_some_and(|v| v.trim() != "null" && v.trim() != "\"\"");
     listen
         .into_iter()
-        .filter(|e| !is_local(e) && !(e.starts_with("tls/") && login))
+        .filter(|e| !(is_local(e) || (e.starts_with("tls/") && login)))
         .collect()
 }
 

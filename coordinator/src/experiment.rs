@@ -142,6 +142,14 @@ pub struct Scale {
     /// window of the first observation (docs/learner.md).
     #[serde(default)]
     pub pad_start: bool,
+    /// The gripper as its own binary head (a logistic output whether it
+    /// closes) beside a mixture of the motion (docs/learner.md).
+    #[serde(default)]
+    pub gripper_head: bool,
+    /// Every training job keeps a moving average of its weights with
+    /// this decay per step (0.999: about the last thousand steps) and
+    /// evaluates and keeps it (docs/learner.md); none: the last weights.
+    pub ema: Option<f32>,
     /// When the expert of the demonstrations lifts after closing:
     /// `"wait"` (default) or `"settle"` (docs/learner.md).
     #[serde(default)]
@@ -959,6 +967,11 @@ fn check_scale(s: &Scale) -> Result<(), ExperimentError> {
     }
     if s.pretrain_steps == Some(0) {
         return Err(invalid("scale.pretrain_steps", "must be at least 1"));
+    }
+    if let Some(decay) = s.ema
+        && !(decay > 0.0 && decay < 1.0)
+    {
+        return Err(invalid("scale.ema", format!("{decay} is not in (0, 1)")));
     }
     check_rate("scale.lr", s.lr)?;
     check_rate("scale.finetune_lr", s.finetune_lr)?;

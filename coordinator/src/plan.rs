@@ -202,6 +202,7 @@ impl Replicate {
         let matrix = self.affinity_matrix(paper, method, outputs);
         let tasks = &paper.scale.tasks;
         let mut ranked = Vec::new();
+        #[allow(clippy::needless_range_loop)] // column j of a matrix of rows
         for j in 0..tasks.len() {
             let column: Option<Vec<(usize, f64)>> = (0..tasks.len())
                 .filter(|&i| i != j)
@@ -234,6 +235,8 @@ impl Replicate {
             chunk: s.chunk,
             relative_objects: s.relative_objects,
             pad_start: s.pad_start,
+            gripper_head: s.gripper_head,
+            ema: s.ema,
             batch_size: s.batch_size,
             needs: Needs {
                 backend: s.backend,
@@ -601,6 +604,8 @@ struct Training {
     chunk: u32,
     relative_objects: bool,
     pad_start: bool,
+    gripper_head: bool,
+    ema: Option<f32>,
     batch_size: u32,
     needs: Needs,
     seed: u64,
@@ -691,6 +696,8 @@ impl Training {
                 chunk: self.chunk,
                 relative_objects: self.relative_objects,
                 pad_start: self.pad_start,
+                gripper_head: self.gripper_head,
+                ema: self.ema,
                 budget: schedule.budget,
                 batch_size: self.batch_size,
                 lr: schedule.lr,

@@ -204,6 +204,15 @@ pub struct TrainSpec {
     /// `pad_frame_stack`); off, the default, is not written.
     #[serde(default, skip_serializing_if = "is_false")]
     pub pad_start: bool,
+    /// The gripper as its own binary head beside a mixture of the motion;
+    /// off, the default, is not written.
+    #[serde(default, skip_serializing_if = "is_false")]
+    pub gripper_head: bool,
+    /// Keep an exponential moving average of the weights with this decay
+    /// per step, and evaluate and keep it; none, the default, is not
+    /// written.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ema: Option<f32>,
     pub budget: Budget,
     pub batch_size: u32,
     /// Peak learning rate; a cosine takes it to `lr_min` over the budget

@@ -401,7 +401,14 @@ fn learner_options_reach_every_job_and_their_defaults_are_not_written() {
     let plain = experiment(&["milk", "butter"], "[transfer_matrix]\n");
     for job in plan(&plain) {
         let json = serde_json::to_string(&job.spec).unwrap();
-        for field in ["chunk", "pad_start", "relative_objects", "grasp"] {
+        for field in [
+            "chunk",
+            "pad_start",
+            "relative_objects",
+            "gripper_head",
+            "ema",
+            "grasp",
+        ] {
             assert!(!json.contains(field), "{json}");
         }
         if let JobSpec::Train(t) = &job.spec {
@@ -411,11 +418,15 @@ fn learner_options_reach_every_job_and_their_defaults_are_not_written() {
     // The learner's other options reach their jobs the same way.
     let more = text.replace(
         "chunk = 10\n",
-        "chunk = 10\npad_start = true\nrelative_objects = true\ngrasp = \"settle\"\n",
+        "chunk = 10\npad_start = true\nrelative_objects = true\ngripper_head = true\nema = 0.999\ngrasp = \"settle\"\n",
     );
     for job in plan(&parse(&more)) {
         match &job.spec {
-            JobSpec::Train(t) => assert!(t.pad_start && t.relative_objects, "{}", job.id),
+            JobSpec::Train(t) => assert!(
+                t.pad_start && t.relative_objects && t.gripper_head && t.ema == Some(0.999),
+                "{}",
+                job.id
+            ),
             JobSpec::Demos(d) => assert_eq!(d.grasp, ata_common::protocol::jobs::GraspRule::Settle),
             _ => {}
         }
@@ -424,4 +435,8 @@ fn learner_options_reach_every_job_and_their_defaults_are_not_written() {
         .unwrap_err()
         .to_string();
     assert!(err.contains("scale.chunk"), "{err}");
+    let err = Experiment::parse(&text.replace("chunk = 10", "ema = 1.0"))
+        .unwrap_err()
+        .to_string();
+    assert!(err.contains("scale.ema"), "{err}");
 }

@@ -947,7 +947,7 @@ fn affinity_reliability(ctx: &Ctx<'_>, scores: &[Scored], md: &mut String) {
             .collect();
         let all_ranks: Vec<usize> = per_rep
             .iter()
-            .flat_map(|m| analysis::self_ranks(m))
+            .flat_map(analysis::self_ranks)
             .flatten()
             .collect();
         let highest = (!all_ranks.is_empty())

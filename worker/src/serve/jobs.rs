@@ -293,6 +293,7 @@ fn train_job(spec: &TrainSpec, ctx: &JobContext<'_>) -> Result<Produced, JobFail
     let mut model = ModelConfig {
         chunk: spec.chunk.max(1) as usize,
         pad_start: spec.pad_start,
+        gripper_head: spec.gripper_head,
         ..model_config(spec.model)
     }
     .with_relative_objects(spec.relative_objects);
@@ -323,6 +324,7 @@ fn train_job(spec: &TrainSpec, ctx: &JobContext<'_>) -> Result<Produced, JobFail
         seed: spec.seed,
         eval_points: spec.epoch_eval.as_ref().map_or(0, |e| e.points as usize),
         snapshots: spec.snapshots.clone(),
+        ema: spec.ema,
         ..TrainConfig::default()
     };
     let suite = SuiteModel::new().map_err(|e| job_error(chain(&e), true))?;
