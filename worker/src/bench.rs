@@ -272,7 +272,8 @@ pub struct EvalBenchArgs {
 }
 
 /// The same episodes evaluated with all environments batched into one
-/// forward per step, and one environment at a time.
+/// forward per step, on one thread and on the pool's (their physics
+/// stepped concurrently), and one environment at a time.
 pub fn eval(args: &EvalBenchArgs) -> anyhow::Result<()> {
     use crate::policy::rollout::{EvalSpec, evaluate};
     use crate::policy::{Checkpoint, ModelConfig};
@@ -296,25 +297,41 @@ pub fn eval(args: &EvalBenchArgs) -> anyhow::Result<()> {
         horizon: args.horizon,
         ..SuiteConfig::default()
     };
+    let threads = rayon::current_num_threads();
+    let one_thread = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;
+    // Batched on one thread, batched on the pool's threads, and one
+    // environment at a time on the pool's threads.
+    let runs = [(args.trials, 1), (args.trials, threads), (1, threads)];
     let mut rates = Vec::new();
-    for batch in [args.trials, 1] {
+    let mut reports = Vec::new();
+    for (batch, on) in runs {
         let spec = EvalSpec {
             trials: args.trials,
             batch,
             ..EvalSpec::default()
         };
+        let run = || evaluate(&model, &cfg, &device, &suite, &suite_config, task, &spec);
         let start = Instant::now();
-        let report = evaluate(&model, &cfg, &device, &suite, &suite_config, task, &spec)?;
+        let report = if on == 1 { one_thread.install(run) } else { run() }?;
         let secs = start.elapsed().as_secs_f64();
         let steps: u32 = report.lengths.iter().sum();
         println!(
-            "batch {batch:>3}: {} episodes, {steps} steps, {} successes, {secs:.2} s, {:.2} episodes/s",
+            "batch {batch:>3}, {on} thread(s): {} episodes, {steps} steps, {} successes, {secs:.2} s, {:.2} episodes/s",
             args.trials,
             report.successes,
             f64::from(args.trials) / secs
         );
         rates.push(f64::from(args.trials) / secs);
+        reports.push(report);
     }
-    println!("ratio batched/one-at-a-time: {:.2}", rates[0] / rates[1]);
+    println!(
+        "ratio {threads} threads/1 thread (batched): {:.2}; outcomes identical: {}",
+        rates[1] / rates[0],
+        if reports[0] == reports[1] { "yes" } else { "NO" }
+    );
+    println!("ratio batched/one-at-a-time ({threads} threads): {:.2}", rates[1] / rates[2]);
+    if reports[0] != reports[1] {
+        anyhow::bail!("the rollouts on {threads} threads differ from those on one");
+    }
     Ok(())
 }

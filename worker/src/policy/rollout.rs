@@ -1,5 +1,6 @@
 //! Closed-loop evaluation: many environments stepped side by side, one
-//! batched policy forward per control step.
+//! batched policy forward per control step, their physics concurrently on
+//! the thread pool.
 
 use std::collections::VecDeque;
 use std::sync::Arc;
@@ -16,7 +17,7 @@ use super::gmm::{ActionMixture, Sampling};
 use super::language::{HashedWords, InstructionEncoder};
 use super::model::{BcTransformer, PolicyInput};
 use super::{PolicyError, to_vec};
-use crate::sim::{Env, SuiteConfig, SuiteModel, Task};
+use crate::sim::{Env, SimError, StateEnv, StepOutcome, SuiteConfig, SuiteModel, Task};
 use crate::viz::SceneRecorder;
 use ata_common::foxglove::SceneUpdate;
 
@@ -78,7 +79,6 @@ pub struct RecordedRollout {
 struct Running {
     trial: usize,
     scene: SceneRecorder,
-    env: Env,
     history: Vec<StepFeatures>,
     rng: Rng,
     steps: u32,
@@ -86,6 +86,69 @@ struct Running {
     /// steps, oldest first; entry `i` of the chunk predicted `j` steps ago
     /// is for step `steps - j + i`.
     plans: VecDeque<Vec<[f64; 7]>>,
+}
+
+/// The environments of the running episodes, in the same order: without
+/// rendering they step concurrently on the thread pool (each episode's
+/// physics is its own, so the outcomes are those of stepping them one
+/// after another); rendering ones, whose EGL contexts stay on their
+/// thread, one after another.
+enum Envs {
+    State(Vec<StateEnv>),
+    Rendering(Vec<Env>),
+}
+
+impl Envs {
+    fn new() -> Self {
+        Self::State(Vec::new())
+    }
+
+    fn push(&mut self, env: Env) {
+        match self {
+            Self::State(envs) => match env.into_state() {
+                Ok(env) => envs.push(env),
+                Err(env) => {
+                    // The first rendering environment: all of them render.
+                    assert!(envs.is_empty(), "one evaluation renders all or none");
+                    *self = Self::Rendering(vec![env]);
+                }
+            },
+            Self::Rendering(envs) => envs.push(env),
+        }
+    }
+
+    fn get(&self, i: usize) -> &Env {
+        match self {
+            Self::State(envs) => envs[i].env(),
+            Self::Rendering(envs) => &envs[i],
+        }
+    }
+
+    /// One control step of every environment, each with its action.
+    fn step(&mut self, actions: &[[f64; 7]]) -> Result<Vec<StepOutcome>, SimError> {
+        use rayon::prelude::*;
+        match self {
+            Self::State(envs) => envs
+                .par_iter_mut()
+                .zip(actions)
+                .map(|(env, action)| env.env_mut().step(action))
+                .collect(),
+            Self::Rendering(envs) => envs
+                .iter_mut()
+                .zip(actions)
+                .map(|(env, action)| env.step(action))
+                .collect(),
+        }
+    }
+
+    /// Keeps the environments where `keep` is true.
+    fn retain(&mut self, keep: &[bool]) {
+        let mut flags = keep.iter();
+        match self {
+            Self::State(envs) => envs.retain(|_| *flags.next().unwrap_or(&false)),
+            Self::Rendering(envs) => envs.retain(|_| *flags.next().unwrap_or(&false)),
+        }
+    }
 }
 
 /// Temporal ensembling: adds the chunk predicted now to `plans` (the
@@ -153,16 +216,17 @@ pub fn evaluate_recorded(
     while next_trial < spec.trials as usize {
         let end = (next_trial + batch).min(spec.trials as usize);
         let mut running = Vec::with_capacity(end - next_trial);
+        let mut envs = Envs::new();
         for trial in next_trial..end {
             let seed = eval_episode_seed(task, spec.seed, trial as u64);
             let mut env = Env::new(suite.clone(), env_config.clone())?;
             let obs = env.reset(task, seed)?;
             let mut scene = SceneRecorder::new(trial < spec.record as usize);
             scene.capture(&env);
+            envs.push(env);
             running.push(Running {
                 trial,
                 scene,
-                env,
                 // With start padding, a full window of the first observation.
                 history: vec![
                     live_features(&obs, config.object_features());
@@ -176,17 +240,27 @@ pub fn evaluate_recorded(
         next_trial = end;
         while !running.is_empty() {
             let mixtures = act(model, device, &instruction, &running)?;
+            let actions: Vec<[f64; 7]> = running
+                .iter_mut()
+                .zip(mixtures)
+                .map(|(r, chunk)| {
+                    let plan = chunk
+                        .iter()
+                        .map(|mixture| mixture.sample(&mut r.rng, spec.sampling))
+                        .collect();
+                    ensemble(&mut r.plans, plan)
+                })
+                .collect();
+            let outcomes = envs.step(&actions)?;
             let mut still = Vec::with_capacity(running.len());
-            for (mut r, chunk) in running.into_iter().zip(mixtures) {
-                let plan = chunk
-                    .iter()
-                    .map(|mixture| mixture.sample(&mut r.rng, spec.sampling))
-                    .collect();
-                let action = ensemble(&mut r.plans, plan);
-                let outcome = r.env.step(&action)?;
+            let mut keep = Vec::with_capacity(running.len());
+            for (i, ((mut r, outcome), action)) in
+                running.into_iter().zip(outcomes).zip(&actions).enumerate()
+            {
                 tracing::trace!(trial = r.trial, step = r.steps, ?action, ee = ?outcome.obs.ee_pos, "rollout");
                 r.steps += 1;
-                r.scene.capture(&r.env);
+                r.scene.capture(envs.get(i));
+                keep.push(!outcome.done);
                 if outcome.done {
                     lengths[r.trial] = r.steps;
                     successes += u32::from(outcome.success);
@@ -206,6 +280,7 @@ pub fn evaluate_recorded(
                     still.push(r);
                 }
             }
+            envs.retain(&keep);
             running = still;
         }
     }

@@ -861,3 +861,49 @@ fn a_gripper_head_trains_acts_its_decision_and_is_written_only_when_on() {
     let text = String::from_utf8_lossy(&plain.to_bytes()).into_owned();
     assert!(!text.contains("gripper_head"));
 }
+
+#[test]
+fn rollouts_stepped_on_many_threads_are_those_stepped_on_one() {
+    use crate::policy::gmm::Sampling;
+    use crate::policy::rollout::{EvalSpec, evaluate_recorded};
+    use crate::sim::{SuiteConfig, SuiteModel, Task};
+    let cfg = ModelConfig {
+        object_dim: 10 * super::features::OBJECT_DIM,
+        ..tiny()
+    };
+    let device = Device::flex();
+    let model = init_model(&cfg, 3, &device);
+    let suite = SuiteModel::new().unwrap();
+    let suite_config = SuiteConfig {
+        horizon: 25,
+        ..SuiteConfig::default()
+    };
+    // Sampling the full mixture: every episode moves its own way.
+    let spec = EvalSpec {
+        trials: 5,
+        batch: 4,
+        record: 5,
+        sampling: Sampling::Full,
+        seed: 9,
+    };
+    let task = Task::from_name("butter").unwrap();
+    let run = |threads: usize| {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(threads)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            evaluate_recorded(&model, &cfg, &device, &suite, &suite_config, task, &spec).unwrap()
+        })
+    };
+    let (one, one_scenes) = run(1);
+    let (many, many_scenes) = run(3);
+    assert_eq!(one, many);
+    assert_eq!(one_scenes.len(), 5);
+    for (a, b) in one_scenes.iter().zip(&many_scenes) {
+        assert_eq!(a.scene.len(), b.scene.len());
+        assert!(a.scene == b.scene, "trial {} moved otherwise", a.trial);
+    }
+    // The episodes differ from one another: the comparison sees motion.
+    assert!(one_scenes[0].scene != one_scenes[1].scene);
+}

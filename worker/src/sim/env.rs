@@ -208,6 +208,39 @@ pub struct Env {
     cameras: Option<Cameras>,
 }
 
+/// An environment that renders nothing, so that it may move between
+/// threads: a rollout steps many of these side by side.
+#[derive(Debug)]
+pub struct StateEnv(Env);
+
+// SAFETY: `cameras` (an EGL context, tied to threads) is the only field of
+// `Env` that is not `Send`; a `StateEnv` is made only from an `Env` whose
+// `cameras` is `None`, and an `Env` never gains cameras after `Env::new`.
+// The rest (`MjData` of an `Arc<MjModel>`, plain values) is `Send`.
+#[allow(unsafe_code)]
+unsafe impl Send for StateEnv {}
+
+impl StateEnv {
+    pub fn env(&self) -> &Env {
+        &self.0
+    }
+
+    pub fn env_mut(&mut self) -> &mut Env {
+        &mut self.0
+    }
+}
+
+impl Env {
+    /// This environment as a [`StateEnv`], or itself back when it renders.
+    pub fn into_state(self) -> Result<StateEnv, Self> {
+        if self.cameras.is_some() {
+            Err(self)
+        } else {
+            Ok(StateEnv(self))
+        }
+    }
+}
+
 impl std::fmt::Debug for Env {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Env")

@@ -8,7 +8,7 @@ pub mod render;
 pub mod scene;
 pub mod suite;
 
-pub use env::{Env, Observation, SimError, StepOutcome, SuiteModel};
+pub use env::{Env, Observation, SimError, StateEnv, StepOutcome, SuiteModel};
 pub use expert::{Expert, ExpertConfig, GraspRule};
 pub use objects::{OBJECTS, ObjectSpec};
 pub use render::{Images, RenderError};
