@@ -111,7 +111,8 @@ pub fn sim(args: &SimBenchArgs) -> anyhow::Result<()> {
 
 /// The bare loop: write mocap and controls, call `mj_step` 25 times.
 fn raw_replay(env: &mut Env, commands: &[Command]) {
-    let model = env.suite().model().clone();
+    // The model the episode's data was made from: its task's variant.
+    let model = env.suite().task_model(env.task()).clone();
     let gripper_mocap = env.gripper_mocap();
     let data = env.data_mut();
     for c in commands {

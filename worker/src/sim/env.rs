@@ -60,10 +60,16 @@ struct ModelIds {
     gripper_geoms: Vec<usize>,
 }
 
-/// The compiled suite: one per process, shared by every environment.
+/// The compiled suite: one per process, shared by every environment. Each
+/// task steps a variant of it in which the four objects it does not use
+/// take no part in the physics (no contacts; gravity compensated, so they
+/// rest where they are parked): the same elements and indices, only the
+/// task's own six objects collide.
 #[derive(Debug)]
 pub struct SuiteModel {
     model: Arc<MjModel>,
+    /// Per task, in [`OBJECTS`] order.
+    per_task: Vec<Arc<MjModel>>,
     ids: ModelIds,
 }
 
@@ -126,15 +132,48 @@ impl SuiteModel {
             object_dof,
             gripper_geoms,
         };
+        let per_task = Task::all()
+            .map(|task| Arc::new(task_variant(&model, &ids, task)))
+            .collect();
         Ok(Arc::new(Self {
             model: Arc::new(model),
+            per_task,
             ids,
         }))
     }
 
+    /// The whole suite, every object colliding (what is drawn).
     pub fn model(&self) -> &Arc<MjModel> {
         &self.model
     }
+
+    /// The model `task`'s episodes step.
+    pub fn task_model(&self, task: Task) -> &Arc<MjModel> {
+        &self.per_task[task.target]
+    }
+}
+
+/// `model` with the objects absent from `task` out of the physics: their
+/// geoms collide with nothing and gravity is compensated on their bodies.
+fn task_variant(model: &MjModel, ids: &ModelIds, task: Task) -> MjModel {
+    let mut variant = model.clone();
+    let present = task.present_slots();
+    for (slot, &body) in ids.object_body.iter().enumerate() {
+        if present.contains(&slot) {
+            continue;
+        }
+        variant.body_gravcomp_mut()[body] = 1.0;
+        variant.body_contype_mut()[body] = 0;
+        variant.body_conaffinity_mut()[body] = 0;
+        let geoms: Vec<usize> = (0..model.geom_bodyid().len())
+            .filter(|&g| model.geom_bodyid()[g] as usize == body)
+            .collect();
+        for g in geoms {
+            variant.geom_contype_mut()[g] = 0;
+            variant.geom_conaffinity_mut()[g] = 0;
+        }
+    }
+    variant
 }
 
 /// Full-precision observation; [`Observation::record`] gives the stored form.
@@ -311,6 +350,10 @@ impl Env {
         let ids = self.suite.ids.clone();
         let cfg = self.config.clone();
         let mut rng = Rng::new(seed);
+        let model = self.suite.task_model(task);
+        if !std::ptr::eq(self.data.model(), &**model) {
+            self.data = MjData::new(model.clone());
+        }
         self.data.reset();
         self.task = task;
         self.step = 0;
@@ -602,6 +645,50 @@ mod tests {
         }
         assert!(obs.fingers.iter().all(|&f| f < 0.003), "{:?}", obs.fingers);
         assert!(e.gripper_speed() < 0.05);
+    }
+
+    #[test]
+    fn absent_objects_change_no_present_objects_trajectory() {
+        use crate::sim::{Expert, ExpertConfig};
+        let task = Task::from_name("butter").unwrap();
+        let absent: Vec<usize> = (0..OBJECTS.len())
+            .filter(|s| !task.present_slots().contains(s))
+            .collect();
+        assert_eq!(absent.len(), 4);
+        // The expert's whole episode, once with the absent objects parked
+        // and once with them heaped together in mid-air, overlapping: every
+        // observation the same, to the bit, and no contact of theirs.
+        let episode = |heap: bool| {
+            let mut e = env();
+            let mut obs = e.reset(task, 21).unwrap();
+            if heap {
+                for (k, &slot) in absent.iter().enumerate() {
+                    e.place_object(slot, [1.0, 1.0, -0.5 + 0.01 * k as f64], [1.0, 0.0, 0.0, 0.0]);
+                }
+            }
+            let bodies = e.suite.model.geom_bodyid().to_vec();
+            let absent_bodies: Vec<i32> =
+                absent.iter().map(|&s| e.suite.ids.object_body[s] as i32).collect();
+            let mut expert = Expert::new(ExpertConfig::default(), 21);
+            let mut trace = vec![obs.clone()];
+            for _ in 0..300 {
+                let out = e.step(&expert.act(&e, &obs)).unwrap();
+                for c in e.data().contact() {
+                    let pair = [bodies[c.geom[0] as usize], bodies[c.geom[1] as usize]];
+                    assert!(!pair.iter().any(|b| absent_bodies.contains(b)), "{pair:?}");
+                }
+                obs = out.obs;
+                trace.push(obs.clone());
+                if out.done {
+                    assert!(out.success);
+                    break;
+                }
+            }
+            trace
+        };
+        let parked = episode(false);
+        assert!(parked.len() > 50, "the expert finished in {} steps", parked.len());
+        assert!(parked == episode(true), "a present object moved otherwise");
     }
 
     #[test]

@@ -160,6 +160,15 @@ impl Task {
         ];
         std::array::from_fn(|k| ((self.target + 1 + 2 * k) % OBJECTS.len(), spots[k]))
     }
+
+    /// The object slots on the table: the target, then the distractors.
+    pub fn present_slots(&self) -> [usize; 1 + DISTRACTORS] {
+        let distractors = self.distractors();
+        std::array::from_fn(|k| match k {
+            0 => self.target,
+            k => distractors[k - 1].0,
+        })
+    }
 }
 
 #[cfg(test)]
