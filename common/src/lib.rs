@@ -24,3 +24,4 @@ pub mod rng;
 pub mod runlog;
 pub mod seed;
 pub mod stats;
+pub mod usage;

@@ -41,6 +41,12 @@ pub const ROLLOUT_SCENE: Topic = Topic {
     schema_name: "foxglove.SceneUpdate",
     schema: include_str!("schemas/SceneUpdate.json"),
 };
+/// A segment's core utilisation, written as it finishes.
+pub const CORE_USAGE: Topic = Topic {
+    name: "/run/usage",
+    schema_name: "ata.CoreUsage",
+    schema: include_str!("schemas/CoreUsage.json"),
+};
 pub const WORKER_EVENT: Topic = Topic {
     name: "/worker/event",
     schema_name: "ata.WorkerEvent",

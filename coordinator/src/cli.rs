@@ -443,6 +443,12 @@ fn print_summary(s: &RunSummary) {
             .map(|m| format!(" (first lease to last result {:.1} s)", m.as_secs_f64()))
             .unwrap_or_default()
     );
+    if let Some(u) = &s.usage {
+        println!(
+            "core utilisation {:.2}: {:.0} busy core-seconds over {} core(s) x {:.1} s",
+            u.utilisation, u.busy_core_s, u.cores, u.makespan_s
+        );
+    }
     println!("run log: {}", s.log.display());
     for (job, reason) in &s.failed {
         println!("failed: {job}: {reason}");

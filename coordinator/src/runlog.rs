@@ -189,6 +189,10 @@ impl RunLog {
         Ok(())
     }
 
+    pub fn usage(&mut self, usage: &ata_common::usage::CoreUsage) -> Result<(), RunLogError> {
+        self.write(&ata_common::runlog::CORE_USAGE, usage)
+    }
+
     pub fn worker_event(&mut self, event: &WorkerEvent) -> Result<(), RunLogError> {
         self.write(&WORKER_EVENT, event)
     }

@@ -11,6 +11,7 @@ use ata_common::bus::{self, BusArgs, Role};
 use ata_common::ids::{ArtifactHash, JobId, RunId, WorkerId};
 use ata_common::protocol::coordinator_to_worker::{FailureStatus, StatusReport, WorkerStatus};
 use ata_common::protocol::jobs::{JobOutput, RolloutRecording};
+use ata_common::usage::{CoreUsage, UsageTally};
 use ata_common::protocol::{
     Fetch, Hello, LeaseReply, Outcome, PROTOCOL_VERSION, ProtocolError, Report, ReportAck,
     StatusQuery, Upload, UploadAck, decode, encode, keys, version_of,
@@ -79,6 +80,8 @@ pub struct RunSummary {
     pub skipped: u32,
     pub total: u32,
     pub outputs: std::collections::BTreeMap<JobId, ata_common::protocol::JobOutput>,
+    /// Core utilisation over the makespan, when the workers told.
+    pub usage: Option<CoreUsage>,
 }
 
 struct Parked {
@@ -99,6 +102,7 @@ struct Coordinator {
     parked: Vec<Parked>,
     first_lease: Option<Instant>,
     last_result: Option<Instant>,
+    usage: UsageTally,
 }
 
 /// Marks the finished jobs of a stopped run done, adds the arms their
@@ -267,6 +271,7 @@ pub async fn run(params: RunParams) -> anyhow::Result<RunSummary> {
         parked: Vec::new(),
         first_lease: None,
         last_result: None,
+        usage: UsageTally::default(),
     };
     c.record_effects()?;
     let mut display = Display::new(c.scheduler.counts().total, live);
@@ -485,6 +490,7 @@ impl Coordinator {
                 return Ok(());
             }
         };
+        self.usage.host(&hello.host, hello.cores);
         let reply_msg = self.scheduler.hello(self.now(), &hello);
         self.record_effects()?;
         match reply_msg {
@@ -574,6 +580,10 @@ impl Coordinator {
                 return Ok(());
             }
         };
+        if let Some(ms) = report.process_cpu_ms {
+            self.usage
+                .cpu(&report.worker, report.incarnation, Duration::from_millis(ms));
+        }
         // The report of a lease this coordinator never gave (it restarted)
         // counts when the job waits for exactly that attempt.
         self.scheduler.adopt(
@@ -812,8 +822,21 @@ impl Coordinator {
 
     fn finish_log(&mut self) -> anyhow::Result<()> {
         self.record_effects()?;
+        if let Some(usage) = self.core_usage() {
+            self.log.usage(&usage)?;
+        }
         self.log.finish()?;
         Ok(())
+    }
+
+    fn makespan(&self) -> Option<Duration> {
+        self.first_lease
+            .zip(self.last_result)
+            .map(|(a, b)| b.saturating_duration_since(a))
+    }
+
+    fn core_usage(&self) -> Option<CoreUsage> {
+        self.usage.usage(self.makespan()?)
     }
 
     fn summary(&self) -> RunSummary {
@@ -824,10 +847,8 @@ impl Coordinator {
             run_dir: self.run_dir.clone(),
             log: self.log.path().to_owned(),
             wall: self.start.elapsed(),
-            makespan: self
-                .first_lease
-                .zip(self.last_result)
-                .map(|(a, b)| b.saturating_duration_since(a)),
+            makespan: self.makespan(),
+            usage: self.core_usage(),
             done: counts.get("done"),
             failed,
             skipped: counts.get("skipped"),

@@ -71,6 +71,7 @@ pub struct Log {
     pub results: Vec<JobResult>,
     pub events: Vec<JobEvent>,
     pub workers: Vec<WorkerEvent>,
+    pub usage: Vec<ata_common::usage::CoreUsage>,
 }
 
 pub fn read_log(path: &Path) -> Log {
@@ -79,6 +80,7 @@ pub fn read_log(path: &Path) -> Log {
         results: Vec::new(),
         events: Vec::new(),
         workers: Vec::new(),
+        usage: Vec::new(),
     };
     for m in read_all(path).unwrap() {
         match m.topic.as_str() {
@@ -91,6 +93,9 @@ pub fn read_log(path: &Path) -> Log {
             }
             t if t == runlog::WORKER_EVENT.name => {
                 log.workers.push(m.decode(&runlog::WORKER_EVENT).unwrap())
+            }
+            t if t == runlog::CORE_USAGE.name => {
+                log.usage.push(m.decode(&runlog::CORE_USAGE).unwrap())
             }
             _ => {}
         }
@@ -145,7 +150,19 @@ pub fn run_locally(
     for e in expect {
         assert!(stdout.contains(e), "{e:?} not in:\n{stdout}");
     }
-    exactly_once(&read_log(&dir.join(format!("runs/{run_id}/log-000.mcap"))))
+    let log = read_log(&dir.join(format!("runs/{run_id}/log-000.mcap")));
+    // The segment's core utilisation: said and logged, once, of this
+    // machine's cores, and what the workers' CPU time makes of them.
+    assert!(stdout.contains("core utilisation"), "{stdout}");
+    let [usage] = log.usage.as_slice() else {
+        panic!("{} usage records", log.usage.len());
+    };
+    let cores = std::thread::available_parallelism().unwrap().get() as u32;
+    assert_eq!(usage.cores, cores);
+    assert!(usage.busy_core_s > 0.0 && usage.utilisation > 0.0 && usage.utilisation <= 1.2, "{usage:?}");
+    let ratio = usage.busy_core_s / (f64::from(usage.cores) * usage.makespan_s);
+    assert!((ratio - usage.utilisation).abs() < 1e-9);
+    exactly_once(&log)
 }
 
 /// `tests/python/check_mcap.py PATH ARGS...` must pass.

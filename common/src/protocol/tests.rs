@@ -8,6 +8,7 @@ fn hello() -> Hello {
         worker: WorkerId::new("w-1").unwrap(),
         incarnation: Incarnation(0x1234),
         host: "h".into(),
+        cores: 2,
         pid: 7,
         backend: Backend::Cpu,
         free_slots: 1,

@@ -13,6 +13,9 @@ pub struct Hello {
     /// as another process refuses this one.
     pub incarnation: Incarnation,
     pub host: String,
+    /// Cores of the worker's machine (0 from a worker that does not say).
+    #[serde(default)]
+    pub cores: u32,
     pub pid: u32,
     pub backend: Backend,
     /// Slots free now; a request with 0 only re-announces `holding`.
@@ -54,6 +57,10 @@ pub struct Report {
     pub elapsed_ms: u64,
     /// The job's own log lines (the coordinator keeps them per job).
     pub log: String,
+    /// CPU time the worker's process has used since its first lease began,
+    /// when its platform tells: the run's core utilisation sums these.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub process_cpu_ms: Option<u64>,
 }
 
 /// One chunk of an artifact upload; the bytes are the message's tail.

@@ -47,6 +47,7 @@ fn hello(name: &str) -> Hello {
         worker: worker(name),
         incarnation: inc(name),
         host: "test".into(),
+        cores: 2,
         pid: 1,
         backend: Backend::Cpu,
         free_slots: 1,

@@ -329,6 +329,7 @@ impl Agent {
             worker: self.me.clone(),
             incarnation: self.incarnation,
             host: self.host.clone(),
+            cores: ata_common::usage::cores(),
             pid: std::process::id(),
             backend: self.args.backend,
             free_slots: free,
@@ -379,6 +380,7 @@ impl Agent {
     /// next lease overlaps the upload and the report.
     async fn run_job(self: Arc<Self>, lease: Lease, done: &mpsc::UnboundedSender<JobDone>) {
         let started = Instant::now();
+        CPU_AT_FIRST_LEASE.get_or_init(|| ata_common::usage::process_cpu().unwrap_or_default());
         tracing::info!(job = %lease.job, attempt = %lease.attempt, kind = lease.spec.kind(), "leased");
         let log = Arc::new(Mutex::new(Vec::<u8>::new()));
         let outcome = match self.fetch_inputs(&lease).await {
@@ -413,6 +415,7 @@ impl Agent {
             outcome,
             elapsed_ms: started.elapsed().as_millis() as u64,
             log,
+            process_cpu_ms: process_cpu_ms(),
         };
         let t = Instant::now();
         self.deliver(&report, &artifacts).await;
@@ -707,6 +710,7 @@ impl Agent {
                 }),
                 elapsed_ms: 0,
                 log: String::new(),
+                process_cpu_ms: process_cpu_ms(),
             };
             let payload = encode_as(self.args.protocol_version, &report, &[]);
             // One try each: the user wants out now.
@@ -757,4 +761,16 @@ impl std::io::Write for JobLog {
     fn flush(&mut self) -> std::io::Result<()> {
         Ok(())
     }
+}
+
+/// This process's CPU time when its first lease began: what starting up
+/// took is not the run's work.
+static CPU_AT_FIRST_LEASE: std::sync::OnceLock<std::time::Duration> = std::sync::OnceLock::new();
+
+/// This process's CPU time since its first lease, for the run's core
+/// utilisation.
+fn process_cpu_ms() -> Option<u64> {
+    let base = CPU_AT_FIRST_LEASE.get()?;
+    let now = ata_common::usage::process_cpu()?;
+    Some(now.saturating_sub(*base).as_millis() as u64)
 }
