@@ -16,6 +16,7 @@ use std::path::{Path, PathBuf};
 use anyhow::Context;
 use ata_common::ids::JobId;
 use ata_common::protocol::JobOutput;
+use ata_common::protocol::jobs::AffinityLoss;
 use ata_common::stats::{kendall, permutation_p_value, spearman, wilson95};
 
 use crate::experiment::{Experiment, Paper, Score};
@@ -399,8 +400,14 @@ pub fn build(run: &RunRecord) -> Option<Report> {
     if s.relative_objects {
         policy.push("object positions relative to the gripper".to_owned());
     }
+    if s.gripper_head {
+        policy.push("the gripper as its own binary head".to_owned());
+    }
+    if let Some(decay) = s.ema {
+        policy.push(format!("a moving average of the weights kept (decay {decay})"));
+    }
     if s.grasp != ata_common::protocol::jobs::GraspRule::Wait {
-        policy.push(format!("the {:?} expert", s.grasp).to_lowercase());
+        policy.push(format!("the {} expert", spelled(&s.grasp)));
     }
     let policy = if policy.is_empty() {
         String::new()
@@ -409,14 +416,14 @@ pub fn build(run: &RunRecord) -> Option<Report> {
     };
     let _ = writeln!(
         md,
-        "Tasks: {}. Seeds: {:?}. Scale: {} source demos, {} target demos, {training} ({} selection rollouts per epoch), {} evaluation rollouts, model `{:?}`.{policy}\n",
+        "Tasks: {}. Seeds: {:?}. Scale: {} source demos, {} target demos, {training} ({} selection rollouts per epoch), {} evaluation rollouts, model `{}`.{policy}\n",
         s.tasks.join(", "),
         run.experiment.seeds,
         s.source_demos,
         s.target_demos,
         s.epoch_eval_trials,
         s.eval_trials,
-        s.model
+        spelled(&s.model)
     );
     let finished = run.outputs.len();
     let _ = writeln!(
@@ -1076,7 +1083,8 @@ fn describe_method(m: &ata_common::protocol::jobs::AffinityMethod) -> String {
             step_size,
             optimizer,
         } => format!(
-            "look-ahead, {steps} {optimizer:?} steps of {step_size} on {}",
+            "look-ahead, {steps} {} steps of {step_size} on {}",
+            spelled(optimizer),
             data(d)
         ),
         AffinityKind::Tag { data: d, step_size } => format!(
@@ -1087,7 +1095,22 @@ fn describe_method(m: &ata_common::protocol::jobs::AffinityMethod) -> String {
             format!("cosine of the gradients of {} and of the target", data(d))
         }
     };
-    format!("{what}; parameters {:?}; loss {:?}", m.params, m.loss)
+    let loss = match m.loss {
+        AffinityLoss::Nll => "nll".to_owned(),
+        AffinityLoss::FlooredNll { min_std } => format!("floored_nll (min_std {min_std})"),
+        AffinityLoss::ModeMse => "mode_mse".to_owned(),
+    };
+    format!("{what}; parameters {}; loss {loss}", spelled(&m.params))
+}
+
+/// A value as the experiment file spells it (its serde name), not Rust's
+/// debug formatting.
+fn spelled<T: serde::Serialize>(value: &T) -> String {
+    match serde_json::to_value(value) {
+        Ok(serde_json::Value::String(s)) => s,
+        Ok(other) => other.to_string(),
+        Err(_) => String::new(),
+    }
 }
 
 fn score_title(score: Score) -> &'static str {
