@@ -73,6 +73,7 @@ async fn synthetic_run(
             binary,
             backend: Backend::Cpu,
             threads: 1,
+            slots: 1,
             extra_args: Vec::new(),
         }),
         live: false,

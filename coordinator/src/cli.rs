@@ -106,6 +106,11 @@ pub struct LocalArgs {
     /// CPU threads per local worker (default: cores / W).
     #[arg(long)]
     pub worker_threads: Option<usize>,
+    /// Jobs each local worker runs at once, sharing its threads: with
+    /// `--local 1 --worker-slots 2` a job alone has every core for its
+    /// parallel parts (rollouts, kernels), two jobs share them.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..))]
+    pub worker_slots: u32,
     /// The `ata-worker` binary for local workers (default: beside `ata`).
     #[arg(long)]
     pub worker_bin: Option<PathBuf>,
@@ -128,6 +133,7 @@ impl LocalArgs {
                 threads: self
                     .worker_threads
                     .unwrap_or_else(|| WorkerParams::threads_for(count)),
+                slots: self.worker_slots,
                 extra_args: self.worker_args.clone(),
             }),
             None => None,

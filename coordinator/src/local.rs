@@ -18,6 +18,8 @@ pub struct WorkerParams {
     pub backend: Backend,
     /// CPU threads per worker.
     pub threads: usize,
+    /// Jobs per worker at once.
+    pub slots: u32,
     /// Extra arguments for every worker (tests: `--protocol-version`).
     pub extra_args: Vec<String>,
 }
@@ -96,6 +98,8 @@ impl LocalWorkers {
                 .arg(params.backend.to_string())
                 .arg("--threads")
                 .arg(params.threads.to_string())
+                .arg("--slots")
+                .arg(params.slots.to_string())
                 .args(&params.extra_args)
                 .stdin(Stdio::null())
                 .stdout(log)
