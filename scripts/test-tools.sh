@@ -38,6 +38,10 @@ fi
 if ! command -v slurmctld >/dev/null || ! command -v munged >/dev/null; then
   apt_install slurm-wlm munge
 fi
+# The HTML report's test renders it in headless Chromium.
+if ! command -v chromium >/dev/null; then
+  apt_install chromium
+fi
 # The mutual-TLS test makes its certificates with deploy/make-certs.sh.
 if ! command -v openssl >/dev/null; then
   apt_install openssl

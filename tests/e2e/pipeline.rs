@@ -273,3 +273,78 @@ fn export_writes_one_row_per_recorded_result_and_curve_point() {
         results.as_bytes()
     );
 }
+
+/// `report.html` of the main job's committed run, opened in headless
+/// Chromium (Debian's `chromium`, which `scripts/test-tools.sh` installs):
+/// every figure is in the parsed page as an inline SVG, and its screenshot
+/// is not blank.
+#[test]
+fn the_html_report_renders_in_chromium_with_every_figure() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("report");
+    let root = crate::harness::workspace_root();
+    let made = run(
+        ata()
+            .arg("report")
+            .arg(root.join("docs/quick"))
+            .arg("--out")
+            .arg(&out),
+        LIMIT,
+    );
+    assert!(made.status.success(), "{}", text(&made.stderr));
+    let page = out.join("report.html");
+    let url = format!("file://{}", page.display());
+    let chromium = |args: &[&str]| {
+        let mut cmd = std::process::Command::new("chromium");
+        // --no-sandbox: the tests may run as root (CI containers).
+        cmd.args(["--headless", "--no-sandbox", "--disable-gpu", "--hide-scrollbars"])
+            .args(args)
+            .arg(&url)
+            .env("HOME", dir.path());
+        let out = run(&mut cmd, LIMIT);
+        assert!(out.status.success(), "{}", text(&out.stderr));
+        out
+    };
+    let dom = text(&chromium(&["--dump-dom"]).stdout);
+    let mut figures: Vec<String> = std::fs::read_dir(&out)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.ends_with(".svg"))
+        .collect();
+    figures.sort();
+    assert!(figures.len() >= 5, "{figures:?}");
+    for figure in &figures {
+        assert!(
+            dom.contains(&format!("<figure id=\"{figure}\"><svg")),
+            "{figure} is not in the page"
+        );
+    }
+    assert!(!dom.contains("<script"));
+    let shot = dir.path().join("shot.png");
+    chromium(&[
+        "--window-size=1280,2400",
+        &format!("--screenshot={}", shot.display()),
+    ]);
+    let decoder = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(&shot).unwrap()));
+    let mut reader = decoder.read_info().unwrap();
+    let mut buf = vec![0; reader.output_buffer_size().unwrap()];
+    let info = reader.next_frame(&mut buf).unwrap();
+    let channels = info.color_type.samples();
+    let pixels: Vec<&[u8]> = buf[..info.buffer_size()].chunks(channels).collect();
+    assert_eq!(pixels.len(), 1280 * 2400);
+    // Text, table shading and the heatmaps' blues: far from blank.
+    let inked = pixels.iter().filter(|p| p[..3].iter().any(|&c| c < 200)).count();
+    let colours: std::collections::BTreeSet<[u8; 3]> =
+        pixels.iter().map(|p| [p[0], p[1], p[2]]).collect();
+    assert!(
+        inked * 50 > pixels.len(),
+        "{inked} of {} pixels inked",
+        pixels.len()
+    );
+    assert!(colours.len() > 64, "{} colours", colours.len());
+    let blue = pixels
+        .iter()
+        .filter(|p| p[2] > 120 && p[0] < 90 && p[1] < 140)
+        .count();
+    assert!(blue > 1000, "{blue} heatmap-blue pixels: the figures are not drawn");
+}

@@ -5,6 +5,7 @@
 //! planner's own id functions ([`crate::plan::Replicate`]).
 
 pub mod analysis;
+pub mod html;
 pub mod svg;
 #[cfg(test)]
 mod tests;
@@ -62,13 +63,27 @@ pub struct Report {
 }
 
 impl Report {
-    /// Writes `report.md` and the figures into `dir`.
+    /// The self-contained HTML page of the report.
+    pub fn html(&self) -> String {
+        let title = self
+            .markdown
+            .lines()
+            .next()
+            .and_then(|l| l.strip_prefix("# "))
+            .unwrap_or("ata report");
+        html::page(title, &self.markdown, &self.figures)
+    }
+
+    /// Writes `report.md`, `report.html` and the figures into `dir`.
     pub fn write(&self, dir: &Path) -> anyhow::Result<PathBuf> {
         std::fs::create_dir_all(dir)
             .with_context(|| format!("while creating {}", dir.display()))?;
         let md = dir.join("report.md");
         std::fs::write(&md, &self.markdown)
             .with_context(|| format!("while writing {}", md.display()))?;
+        let page = dir.join("report.html");
+        std::fs::write(&page, self.html())
+            .with_context(|| format!("while writing {}", page.display()))?;
         for (name, svg) in &self.figures {
             let p = dir.join(name);
             std::fs::write(&p, svg).with_context(|| format!("while writing {}", p.display()))?;
