@@ -30,7 +30,7 @@ pub const AFFINITY_COLUMNS: &str =
     "job,seed,source,method,target,loss_before,loss_after,paper,sign_safe,linearity";
 
 /// The parts of a job id: seed (empty without one), kind, group, target.
-fn id_parts(job: &str) -> [String; 4] {
+pub(crate) fn id_parts(job: &str) -> [String; 4] {
     let mut parts: Vec<&str> = job.split('.').collect();
     let seed = match parts.first() {
         Some(first) if first.starts_with("seed-") => {

@@ -11,7 +11,6 @@ use ata_common::bus::{self, BusArgs, Role};
 use ata_common::ids::{ArtifactHash, JobId, RunId, WorkerId};
 use ata_common::protocol::coordinator_to_worker::{FailureStatus, StatusReport, WorkerStatus};
 use ata_common::protocol::jobs::{JobOutput, RolloutRecording};
-use ata_common::usage::{CoreUsage, UsageTally};
 use ata_common::protocol::{
     Fetch, Hello, LeaseReply, Outcome, PROTOCOL_VERSION, ProtocolError, Report, ReportAck,
     StatusQuery, Upload, UploadAck, decode, encode, keys, version_of,
@@ -19,6 +18,7 @@ use ata_common::protocol::{
 use ata_common::runlog::{
     CurveRecord, JobPlanned, JobResult, RunManifest, WorkerEvent, WorkerEventKind,
 };
+use ata_common::usage::{CoreUsage, UsageTally};
 use tokio::sync::mpsc;
 use zenoh::Session;
 use zenoh::query::Query;
@@ -581,8 +581,11 @@ impl Coordinator {
             }
         };
         if let Some(ms) = report.process_cpu_ms {
-            self.usage
-                .cpu(&report.worker, report.incarnation, Duration::from_millis(ms));
+            self.usage.cpu(
+                &report.worker,
+                report.incarnation,
+                Duration::from_millis(ms),
+            );
         }
         // The report of a lease this coordinator never gave (it restarted)
         // counts when the job waits for exactly that attempt.

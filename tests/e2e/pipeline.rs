@@ -74,6 +74,7 @@ fn the_pipeline_reports_the_same_live_replayed_and_rerun() {
         "## Success against affinity rank",
         "## Does affinity predict transfer, within targets?",
         "## Pooled over every pair",
+        "## Training curves",
     ] {
         assert!(report.contains(section), "{section} missing:\n{report}");
     }
@@ -84,6 +85,8 @@ fn the_pipeline_reports_the_same_live_replayed_and_rerun() {
         "affinity_lookahead_paper.svg",
         "rank_lookahead_sign_safe.svg",
         "rank_lookahead_paper.svg",
+        "curves_pretrain.svg",
+        "curves_finetune.svg",
     ] {
         let svg = std::fs::read_to_string(live.join(figure)).unwrap();
         assert!(
@@ -297,10 +300,15 @@ fn the_html_report_renders_in_chromium_with_every_figure() {
     let chromium = |args: &[&str]| {
         let mut cmd = std::process::Command::new("chromium");
         // --no-sandbox: the tests may run as root (CI containers).
-        cmd.args(["--headless", "--no-sandbox", "--disable-gpu", "--hide-scrollbars"])
-            .args(args)
-            .arg(&url)
-            .env("HOME", dir.path());
+        cmd.args([
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--hide-scrollbars",
+        ])
+        .args(args)
+        .arg(&url)
+        .env("HOME", dir.path());
         let out = run(&mut cmd, LIMIT);
         assert!(out.status.success(), "{}", text(&out.stderr));
         out
@@ -333,7 +341,10 @@ fn the_html_report_renders_in_chromium_with_every_figure() {
     let pixels: Vec<&[u8]> = buf[..info.buffer_size()].chunks(channels).collect();
     assert_eq!(pixels.len(), 1280 * 2400);
     // Text, table shading and the heatmaps' blues: far from blank.
-    let inked = pixels.iter().filter(|p| p[..3].iter().any(|&c| c < 200)).count();
+    let inked = pixels
+        .iter()
+        .filter(|p| p[..3].iter().any(|&c| c < 200))
+        .count();
     let colours: std::collections::BTreeSet<[u8; 3]> =
         pixels.iter().map(|p| [p[0], p[1], p[2]]).collect();
     assert!(
@@ -346,5 +357,8 @@ fn the_html_report_renders_in_chromium_with_every_figure() {
         .iter()
         .filter(|p| p[2] > 120 && p[0] < 90 && p[1] < 140)
         .count();
-    assert!(blue > 1000, "{blue} heatmap-blue pixels: the figures are not drawn");
+    assert!(
+        blue > 1000,
+        "{blue} heatmap-blue pixels: the figures are not drawn"
+    );
 }

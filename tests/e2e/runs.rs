@@ -159,7 +159,10 @@ pub fn run_locally(
     };
     let cores = std::thread::available_parallelism().unwrap().get() as u32;
     assert_eq!(usage.cores, cores);
-    assert!(usage.busy_core_s > 0.0 && usage.utilisation > 0.0 && usage.utilisation <= 1.2, "{usage:?}");
+    assert!(
+        usage.busy_core_s > 0.0 && usage.utilisation > 0.0 && usage.utilisation <= 1.2,
+        "{usage:?}"
+    );
     let ratio = usage.busy_core_s / (f64::from(usage.cores) * usage.makespan_s);
     assert!((ratio - usage.utilisation).abs() < 1e-9);
     exactly_once(&log)

@@ -67,7 +67,9 @@ pub fn page(title: &str, markdown: &str, figures: &[(String, String)]) -> String
 fn svg_element(svg: &str) -> &str {
     let svg = svg.trim();
     match svg.strip_prefix("<?xml") {
-        Some(rest) => rest.find("?>").map_or(svg, |end| rest[end + 2..].trim_start()),
+        Some(rest) => rest
+            .find("?>")
+            .map_or(svg, |end| rest[end + 2..].trim_start()),
         None => svg,
     }
 }
@@ -88,7 +90,8 @@ mod tests {
         let md = "# T & co\n\n| a | b |\n| --- | --- |\n| 1 | 2 |\n\n![the heat & map](h.svg)\n\n![elsewhere](other.png)\n";
         let figures = vec![(
             "h.svg".to_owned(),
-            "<?xml version=\"1.0\"?>\n<svg xmlns=\"http://www.w3.org/2000/svg\"><rect/></svg>\n".to_owned(),
+            "<?xml version=\"1.0\"?>\n<svg xmlns=\"http://www.w3.org/2000/svg\"><rect/></svg>\n"
+                .to_owned(),
         )];
         let page = page("r", md, &figures);
         assert!(page.starts_with("<!DOCTYPE html>"));

@@ -242,3 +242,149 @@ fn header(width: f64, height: f64) -> String {
         "<svg xmlns=\"http://www.w3.org/2000/svg\" width=\"{width:.0}\" height=\"{height:.0}\" viewBox=\"0 0 {width:.0} {height:.0}\" font-family=\"sans-serif\">\n<rect width=\"100%\" height=\"100%\" fill=\"#ffffff\"/>\n"
     )
 }
+
+/// One line of a line chart.
+#[derive(Debug, Clone)]
+pub struct Series {
+    pub points: Vec<(f64, f64)>,
+    pub color: &'static str,
+    pub width: f64,
+    /// Shown in the legend when given.
+    pub label: Option<String>,
+}
+
+/// Lines over a shared x and y range, with ticks at round values.
+pub fn lines(title: &str, x_title: &str, y_title: &str, series: &[Series]) -> String {
+    let (plot_w, plot_h) = (420.0, 240.0);
+    let (left, top) = (70.0, 50.0);
+    let width = left + plot_w + 180.0;
+    let height = top + plot_h + 60.0;
+    let all = || series.iter().flat_map(|s| s.points.iter());
+    let (x_lo, x_hi) = span(all().map(|p| p.0));
+    let (y_lo, y_hi) = span(all().map(|p| p.1));
+    let x_of = |x: f64| left + plot_w * (x - x_lo) / (x_hi - x_lo);
+    let y_of = |y: f64| top + plot_h * (1.0 - (y - y_lo) / (y_hi - y_lo));
+    let mut s = header(width, height);
+    let _ = writeln!(
+        s,
+        r#"<text x="{:.1}" y="24" font-size="15" text-anchor="middle">{}</text>"#,
+        left + plot_w / 2.0,
+        escape(title)
+    );
+    for v in ticks(y_lo, y_hi) {
+        let y = y_of(v);
+        let _ = writeln!(
+            s,
+            r##"<line x1="{left:.1}" y1="{y:.1}" x2="{:.1}" y2="{y:.1}" stroke="#e5e5e5"/>"##,
+            left + plot_w
+        );
+        let _ = writeln!(
+            s,
+            r#"<text x="{:.1}" y="{:.1}" font-size="10" text-anchor="end">{}</text>"#,
+            left - 6.0,
+            y + 3.0,
+            tick_label(v)
+        );
+    }
+    for v in ticks(x_lo, x_hi) {
+        let x = x_of(v);
+        let _ = writeln!(
+            s,
+            r#"<text x="{x:.1}" y="{:.1}" font-size="10" text-anchor="middle">{}</text>"#,
+            top + plot_h + 14.0,
+            tick_label(v)
+        );
+    }
+    let _ = writeln!(
+        s,
+        r##"<rect x="{left:.1}" y="{top:.1}" width="{plot_w:.1}" height="{plot_h:.1}" fill="none" stroke="#999999"/>"##
+    );
+    for line in series {
+        let path: Vec<String> = line
+            .points
+            .iter()
+            .map(|&(x, y)| format!("{:.1},{:.1}", x_of(x), y_of(y)))
+            .collect();
+        let _ = writeln!(
+            s,
+            r#"<polyline points="{}" fill="none" stroke="{}" stroke-width="{:.1}"/>"#,
+            path.join(" "),
+            line.color,
+            line.width
+        );
+    }
+    for (i, (label, color)) in series
+        .iter()
+        .filter_map(|l| l.label.as_ref().map(|t| (t, l.color)))
+        .enumerate()
+    {
+        let y = top + 16.0 * (i as f64 + 1.0);
+        let _ = writeln!(
+            s,
+            r#"<line x1="{:.1}" y1="{:.1}" x2="{:.1}" y2="{:.1}" stroke="{color}" stroke-width="2"/><text x="{:.1}" y="{:.1}" font-size="11">{}</text>"#,
+            left + plot_w + 10.0,
+            y - 4.0,
+            left + plot_w + 28.0,
+            y - 4.0,
+            left + plot_w + 34.0,
+            y,
+            escape(label)
+        );
+    }
+    let _ = writeln!(
+        s,
+        r#"<text x="{:.1}" y="{:.1}" font-size="12" text-anchor="middle">{}</text>"#,
+        left + plot_w / 2.0,
+        top + plot_h + 40.0,
+        escape(x_title)
+    );
+    let _ = writeln!(
+        s,
+        r#"<text x="16" y="{:.1}" font-size="12" text-anchor="middle" transform="rotate(-90 16 {:.1})">{}</text>"#,
+        top + plot_h / 2.0,
+        top + plot_h / 2.0,
+        escape(y_title)
+    );
+    s.push_str("</svg>\n");
+    s
+}
+
+/// The range of `values`, widened when they are all equal.
+fn span(values: impl Iterator<Item = f64>) -> (f64, f64) {
+    let (lo, hi) = values
+        .filter(|v| v.is_finite())
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), v| {
+            (lo.min(v), hi.max(v))
+        });
+    if !lo.is_finite() {
+        (0.0, 1.0)
+    } else if hi - lo < 1e-12 {
+        (lo - 0.5, hi + 0.5)
+    } else {
+        (lo, hi)
+    }
+}
+
+/// About five round tick values within [lo, hi].
+fn ticks(lo: f64, hi: f64) -> Vec<f64> {
+    let raw = (hi - lo) / 5.0;
+    let mag = 10f64.powf(raw.log10().floor());
+    let step = [1.0, 2.0, 5.0, 10.0]
+        .iter()
+        .map(|m| m * mag)
+        .find(|s| *s >= raw)
+        .unwrap_or(10.0 * mag);
+    let first = (lo / step).ceil() as i64;
+    let last = (hi / step).floor() as i64;
+    (first..=last).map(|k| k as f64 * step).collect()
+}
+
+fn tick_label(v: f64) -> String {
+    let s = format!("{v:.3}");
+    let s = s.trim_end_matches('0').trim_end_matches('.');
+    if s == "-0" {
+        "0".to_owned()
+    } else {
+        s.to_owned()
+    }
+}
