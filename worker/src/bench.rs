@@ -313,7 +313,11 @@ pub fn eval(args: &EvalBenchArgs) -> anyhow::Result<()> {
         };
         let run = || evaluate(&model, &cfg, &device, &suite, &suite_config, task, &spec);
         let start = Instant::now();
-        let report = if on == 1 { one_thread.install(run) } else { run() }?;
+        let report = if on == 1 {
+            one_thread.install(run)
+        } else {
+            run()
+        }?;
         let secs = start.elapsed().as_secs_f64();
         let steps: u32 = report.lengths.iter().sum();
         println!(
@@ -328,9 +332,16 @@ pub fn eval(args: &EvalBenchArgs) -> anyhow::Result<()> {
     println!(
         "ratio {threads} threads/1 thread (batched): {:.2}; outcomes identical: {}",
         rates[1] / rates[0],
-        if reports[0] == reports[1] { "yes" } else { "NO" }
+        if reports[0] == reports[1] {
+            "yes"
+        } else {
+            "NO"
+        }
     );
-    println!("ratio batched/one-at-a-time ({threads} threads): {:.2}", rates[1] / rates[2]);
+    println!(
+        "ratio batched/one-at-a-time ({threads} threads): {:.2}",
+        rates[1] / rates[2]
+    );
     if reports[0] != reports[1] {
         anyhow::bail!("the rollouts on {threads} threads differ from those on one");
     }

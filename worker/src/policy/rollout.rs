@@ -110,7 +110,7 @@ impl Envs {
                 Err(env) => {
                     // The first rendering environment: all of them render.
                     assert!(envs.is_empty(), "one evaluation renders all or none");
-                    *self = Self::Rendering(vec![env]);
+                    *self = Self::Rendering(vec![*env]);
                 }
             },
             Self::Rendering(envs) => envs.push(env),

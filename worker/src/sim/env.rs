@@ -271,9 +271,9 @@ impl StateEnv {
 
 impl Env {
     /// This environment as a [`StateEnv`], or itself back when it renders.
-    pub fn into_state(self) -> Result<StateEnv, Self> {
+    pub fn into_state(self) -> Result<StateEnv, Box<Self>> {
         if self.cameras.is_some() {
-            Err(self)
+            Err(Box::new(self))
         } else {
             Ok(StateEnv(self))
         }
@@ -663,12 +663,18 @@ mod tests {
             let mut obs = e.reset(task, 21).unwrap();
             if heap {
                 for (k, &slot) in absent.iter().enumerate() {
-                    e.place_object(slot, [1.0, 1.0, -0.5 + 0.01 * k as f64], [1.0, 0.0, 0.0, 0.0]);
+                    e.place_object(
+                        slot,
+                        [1.0, 1.0, -0.5 + 0.01 * k as f64],
+                        [1.0, 0.0, 0.0, 0.0],
+                    );
                 }
             }
             let bodies = e.suite.model.geom_bodyid().to_vec();
-            let absent_bodies: Vec<i32> =
-                absent.iter().map(|&s| e.suite.ids.object_body[s] as i32).collect();
+            let absent_bodies: Vec<i32> = absent
+                .iter()
+                .map(|&s| e.suite.ids.object_body[s] as i32)
+                .collect();
             let mut expert = Expert::new(ExpertConfig::default(), 21);
             let mut trace = vec![obs.clone()];
             for _ in 0..300 {
@@ -687,7 +693,11 @@ mod tests {
             trace
         };
         let parked = episode(false);
-        assert!(parked.len() > 50, "the expert finished in {} steps", parked.len());
+        assert!(
+            parked.len() > 50,
+            "the expert finished in {} steps",
+            parked.len()
+        );
         assert!(parked == episode(true), "a present object moved otherwise");
     }
 
