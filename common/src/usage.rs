@@ -67,10 +67,7 @@ impl UsageTally {
 
     /// A worker process's CPU time so far.
     pub fn cpu(&mut self, worker: &WorkerId, incarnation: Incarnation, cpu: Duration) {
-        let seen = self
-            .cpu
-            .entry((worker.clone(), incarnation))
-            .or_default();
+        let seen = self.cpu.entry((worker.clone(), incarnation)).or_default();
         *seen = (*seen).max(cpu);
     }
 
@@ -98,7 +95,8 @@ mod tests {
 
     #[test]
     fn cpu_time_is_read_past_a_name_with_spaces_and_parentheses() {
-        let stat = "4242 (ata (worker) 1) S 1 4242 4242 0 -1 4194560 100 0 0 0 250 50 0 0 20 0 3 0 7 0";
+        let stat =
+            "4242 (ata (worker) 1) S 1 4242 4242 0 -1 4194560 100 0 0 0 250 50 0 0 20 0 3 0 7 0";
         assert_eq!(cpu_of_stat(stat), Some(Duration::from_secs(3)));
         assert_eq!(cpu_of_stat("garbage"), None);
         // This process has used some.

@@ -39,7 +39,7 @@ pub enum CheckpointError {
         found: String,
         expected: String,
     },
-    #[error("cannot read a parameter's values")]
+    #[error("cannot read a parameter's values: {0}")]
     Data(String),
 }
 

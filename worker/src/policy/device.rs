@@ -13,7 +13,7 @@ pub enum DeviceError {
         "this ata-worker was built without the wgpu backend: rebuild with `cargo build --release -p ata-worker --features wgpu`"
     )]
     WgpuNotBuilt,
-    #[error("no wgpu device could be opened")]
+    #[error("no wgpu device could be opened: {0}")]
     Wgpu(String),
 }
 
