@@ -22,6 +22,8 @@
 #   grip  30 demos, 3,600 steps, the gripper as its own binary head
 #         (train --gripper-head)
 #   gema  grip and ema together
+#   d60e  60 demos (dataset seed 100), 3,600 steps, the weights' moving
+#         average kept (--ema 0.999)
 #
 # Usage: experiments/seed_agreement.sh OUT_DIR ARM...
 set -euo pipefail
@@ -29,7 +31,7 @@ source "$(dirname "${BASH_SOURCE[0]}")/../scripts/env.sh"
 cd "$root"
 out=${1:?usage: seed_agreement.sh OUT_DIR ARM...}
 shift
-[ $# -gt 0 ] || { echo "name at least one arm (d30 d60 s7200 sel ema blend grip gema)" >&2; exit 2; }
+[ $# -gt 0 ] || { echo "name at least one arm (d30 d60 s7200 sel ema blend grip gema d60e)" >&2; exit 2; }
 arms=("$@")
 mkdir -p "$out"
 # A copy, so a rebuild during the study does not change its binary (put a
@@ -52,6 +54,7 @@ arm_flags() { # arm -> "dataset|steps|selects|train flags"
     blend) echo "blend|3600||" ;;
     grip) echo "d30|3600||--gripper-head" ;;
     gema) echo "d30|3600||--gripper-head --ema 0.999" ;;
+    d60e) echo "d60|3600||--ema 0.999" ;;
     *) echo "unknown arm $1" >&2; return 1 ;;
   esac
 }
