@@ -1,7 +1,8 @@
 //! The MJCF of the suite: one model holds the table, the basket, the gripper
 //! and all ten objects. A task places its six objects on the table and parks
 //! the other four on the floor, out of reach, so every task shares one
-//! compiled model (and one `Arc<MjModel>` serves every environment).
+//! compiled model; each task steps a variant of it in which the parked four
+//! collide with nothing (`SuiteModel::task_model`). Bodies at rest sleep.
 
 use std::fmt::Write as _;
 
@@ -117,8 +118,13 @@ pub fn mjcf() -> String {
     format!(
         r#"<mujoco model="ata-libero-object">
   <compiler angle="radian" autolimits="true"/>
-  <!-- Elliptic cones with impratio 10 hold a grasp; default contacts slip. -->
-  <option timestep="{TIMESTEP}" integrator="implicitfast" cone="elliptic" impratio="10"/>
+  <!-- Elliptic cones with impratio 10 hold a grasp; default contacts slip.
+       Sleeping: a body at rest (a distractor on the table, an absent
+       object) leaves the simulation until something awake touches it,
+       about three times the physics steps per second. -->
+  <option timestep="{TIMESTEP}" integrator="implicitfast" cone="elliptic" impratio="10">
+    <flag sleep="enable"/>
+  </option>
   <size memory="4M"/>
   <visual>
     <!-- Shadows and multisampling off: 50x faster under Mesa's software renderer. -->
