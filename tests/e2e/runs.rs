@@ -159,10 +159,12 @@ pub fn run_locally(
     };
     let cores = std::thread::available_parallelism().unwrap().get() as u32;
     assert_eq!(usage.cores, cores);
-    assert!(
-        usage.busy_core_s > 0.0 && usage.utilisation > 0.0 && usage.utilisation <= 1.2,
-        "{usage:?}"
-    );
+    assert!((0.0..=1.2).contains(&usage.utilisation), "{usage:?}");
+    // CPU time counts in 10 ms ticks: a run of a fraction of a second may
+    // show none; one of seconds of training must.
+    if usage.makespan_s > 2.0 {
+        assert!(usage.busy_core_s > 0.0, "{usage:?}");
+    }
     let ratio = usage.busy_core_s / (f64::from(usage.cores) * usage.makespan_s);
     assert!((ratio - usage.utilisation).abs() < 1e-9);
     exactly_once(&log)
