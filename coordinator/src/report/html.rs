@@ -5,6 +5,8 @@
 
 use pulldown_cmark::{Event, Options, Parser, Tag, TagEnd, html};
 
+use super::svg::escape;
+
 /// The style sheet, inlined.
 const STYLE: &str = "body{font-family:system-ui,-apple-system,'Segoe UI',sans-serif;max-width:72rem;margin:2rem auto;padding:0 1rem;color:#1b1b1f;line-height:1.45}\
 table{border-collapse:collapse;margin:0.8rem 0;font-size:0.9rem}\
@@ -72,13 +74,6 @@ fn svg_element(svg: &str) -> &str {
             .map_or(svg, |end| rest[end + 2..].trim_start()),
         None => svg,
     }
-}
-
-fn escape(text: &str) -> String {
-    text.replace('&', "&amp;")
-        .replace('<', "&lt;")
-        .replace('>', "&gt;")
-        .replace('"', "&quot;")
 }
 
 #[cfg(test)]

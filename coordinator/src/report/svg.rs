@@ -17,10 +17,12 @@ const CELL: f64 = 64.0;
 const LEFT: f64 = 150.0;
 const TOP: f64 = 120.0;
 
-fn escape(text: &str) -> String {
+/// Text for XML and HTML, in element content and in quoted attributes.
+pub(super) fn escape(text: &str) -> String {
     text.replace('&', "&amp;")
         .replace('<', "&lt;")
         .replace('>', "&gt;")
+        .replace('"', "&quot;")
 }
 
 fn mix(a: (f64, f64, f64), b: (f64, f64, f64), t: f64) -> String {
