@@ -88,11 +88,7 @@ pub fn heatmap(h: &Heatmap<'_>) -> String {
     for (c, name) in cols.iter().enumerate() {
         let x = LEFT + CELL * (c as f64 + 0.5);
         let y = if c % 2 == 0 { TOP - 10.0 } else { TOP - 26.0 };
-        let _ = writeln!(
-            s,
-            r#"<text x="{x:.1}" y="{y:.1}" font-size="10" text-anchor="middle">{}</text>"#,
-            escape(name)
-        );
+        centred(&mut s, x, y, 10, name);
     }
     for (r, name) in rows.iter().enumerate() {
         let y = TOP + CELL * r as f64;
@@ -202,20 +198,14 @@ pub fn bars(
                 y - 4.0
             );
         }
-        let _ = writeln!(
-            s,
-            r#"<text x="{:.1}" y="{:.1}" font-size="11" text-anchor="middle">{}</text>"#,
-            x + 18.0,
-            top + plot_h + 16.0,
-            escape(label)
-        );
+        centred(&mut s, x + 18.0, top + plot_h + 16.0, 11, label);
     }
-    let _ = writeln!(
-        s,
-        r#"<text x="{:.1}" y="{:.1}" font-size="12" text-anchor="middle">{}</text>"#,
+    centred(
+        &mut s,
         left + plot_w / 2.0,
         top + plot_h + 40.0,
-        escape(x_title)
+        12,
+        x_title,
     );
     for (i, line) in lines.iter().enumerate() {
         let y = y_of(line.value);
@@ -237,6 +227,15 @@ pub fn bars(
     }
     s.push_str("</svg>\n");
     s
+}
+
+/// A label centred on (x, y).
+fn centred(s: &mut String, x: f64, y: f64, size: u32, text: &str) {
+    let _ = writeln!(
+        s,
+        r#"<text x="{x:.1}" y="{y:.1}" font-size="{size}" text-anchor="middle">{}</text>"#,
+        escape(text)
+    );
 }
 
 fn header(width: f64, height: f64) -> String {
@@ -333,12 +332,12 @@ pub fn lines(title: &str, x_title: &str, y_title: &str, series: &[Series]) -> St
             escape(label)
         );
     }
-    let _ = writeln!(
-        s,
-        r#"<text x="{:.1}" y="{:.1}" font-size="12" text-anchor="middle">{}</text>"#,
+    centred(
+        &mut s,
         left + plot_w / 2.0,
         top + plot_h + 40.0,
-        escape(x_title)
+        12,
+        x_title,
     );
     let _ = writeln!(
         s,
