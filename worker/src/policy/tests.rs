@@ -68,6 +68,19 @@ fn synthetic_set(demos: usize, len: usize) -> TrainingSet {
     }
 }
 
+/// [`synthetic_set`] with zero object features of `cfg`'s width, for a
+/// model that also rolls out in the suite (its ten object slots).
+fn rollout_sized_set(cfg: &ModelConfig) -> TrainingSet {
+    let mut set = synthetic_set(4, 12);
+    set.object_dim = cfg.object_dim;
+    for demo in &mut set.demos {
+        for step in &mut demo.steps {
+            step.objects = vec![0.0; cfg.object_dim];
+        }
+    }
+    set
+}
+
 /// Episode lengths of two rollouts of `model` on `task` cut at `horizon`
 /// steps: only the plumbing from live observations to actions runs.
 fn short_rollouts(
@@ -186,13 +199,7 @@ fn a_chunked_policy_trains_rolls_out_and_keeps_its_chunk_in_the_checkpoint() {
         object_dim: 10 * super::features::OBJECT_DIM,
         ..tiny()
     };
-    let mut set = synthetic_set(4, 12);
-    set.object_dim = cfg.object_dim;
-    for demo in &mut set.demos {
-        for step in &mut demo.steps {
-            step.objects = vec![0.0; cfg.object_dim];
-        }
-    }
+    let set = rollout_sized_set(&cfg);
     let config = TrainConfig {
         budget: super::training::Budget::Epochs(20),
         batch_size: 8,
@@ -807,12 +814,8 @@ fn a_gripper_head_trains_acts_its_decision_and_is_written_only_when_on() {
         object_dim: 10 * super::features::OBJECT_DIM,
         ..tiny()
     };
-    let mut set = synthetic_set(4, 12);
-    set.object_dim = cfg.object_dim;
+    let mut set = rollout_sized_set(&cfg);
     for demo in &mut set.demos {
-        for step in &mut demo.steps {
-            step.objects = vec![0.0; cfg.object_dim];
-        }
         // The gripper closes in the second half of each demo.
         for (t, a) in demo.actions.iter_mut().enumerate() {
             a[6] = if t >= 6 { 1.0 } else { -1.0 };
