@@ -30,7 +30,7 @@ use ata_common::ids::{RunId, TASK_NAMES, is_key_chunk};
 use ata_common::protocol::Backend;
 use ata_common::protocol::jobs::{
     AffinityEntry, AffinityKind, AffinityLoss, AffinityMethod, Budget, GraspRule, LookaheadData,
-    LookaheadOptimizer, ModelSize, ParamSubset, Sampling,
+    LookaheadOptimizer, ModelSize, ParamSubset, Sampling, Switches,
 };
 use serde::{Deserialize, Serialize};
 
@@ -154,6 +154,10 @@ pub struct Scale {
     /// `"wait"` (default) or `"settle"` (docs/learner.md).
     #[serde(default)]
     pub grasp: GraspRule,
+    /// Where the expert of the demonstrations changes phase: `"at_rest"`
+    /// (default) or `"in_motion"` (docs/learner.md).
+    #[serde(default)]
+    pub switches: Switches,
     #[serde(default = "default_batch")]
     pub batch_size: u32,
     #[serde(default = "default_lr")]

@@ -273,6 +273,7 @@ impl Replicate {
                     count: paper.dataset_demos(),
                     seed: derive_seed(self.seed, &["demos", task]),
                     grasp: paper.scale.grasp,
+                    switches: paper.scale.switches,
                 }),
                 deps: Vec::new(),
                 needs: Needs::default(),

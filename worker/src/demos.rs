@@ -354,6 +354,51 @@ mod tests {
         }
     }
 
+    /// How far the gripper moved in the step before each change of the
+    /// gripper command (metres), in order: the close at the grasp and the
+    /// open in the basket.
+    fn motion_at_gripper_changes(ep: &Episode) -> Vec<f32> {
+        let mut moved = Vec::new();
+        for t in 1..ep.actions.len() {
+            if (ep.actions[t][6] > 0.0) != (ep.actions[t - 1][6] > 0.0) {
+                let (a, b) = (ep.observations[t - 1].ee_pos, ep.observations[t].ee_pos);
+                moved.push((0..3).map(|i| (a[i] - b[i]).powi(2)).sum::<f32>().sqrt());
+            }
+        }
+        moved
+    }
+
+    #[test]
+    fn the_in_motion_expert_changes_its_grip_while_moving_and_the_suites_at_rest() {
+        let mut env = Env::new(SuiteModel::new().unwrap(), SuiteConfig::default()).unwrap();
+        for task in Task::all() {
+            for attempt in 0..2 {
+                let seed = episode_seed(task, 0, attempt);
+                let mut run = |switches| {
+                    let expert = ExpertConfig {
+                        switches,
+                        ..ExpertConfig::default()
+                    };
+                    let ep = run_expert(&mut env, task, seed, &expert, |_| {}).unwrap();
+                    assert!(ep.success, "{task:?} seed {seed} {switches:?}");
+                    let moved = motion_at_gripper_changes(&ep);
+                    assert!(moved.len() >= 2, "{task:?}: {moved:?}");
+                    moved
+                };
+                let at_rest = run(crate::sim::Switches::AtRest);
+                let in_motion = run(crate::sim::Switches::InMotion);
+                // At rest the gripper has all but stopped (under 2 mm a
+                // step) where it closes; in motion it still travels (3 mm
+                // a step or more) wherever its command changes.
+                assert!(at_rest[0] < 0.002, "{task:?} at rest: {at_rest:?}");
+                assert!(
+                    in_motion.iter().all(|&m| m > 0.003),
+                    "{task:?} in motion: {in_motion:?}"
+                );
+            }
+        }
+    }
+
     #[test]
     fn a_dataset_written_before_the_grasp_rule_reads_as_waiting() {
         let old = r#"{"approach_height":0.08,"carry_height":0.25,"max_speed":0.6,"noise":0.1,"rot_noise":0.05}"#;

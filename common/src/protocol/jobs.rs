@@ -155,6 +155,40 @@ pub struct DemosSpec {
     /// written.
     #[serde(default, skip_serializing_if = "GraspRule::is_wait")]
     pub grasp: GraspRule,
+    /// Where the expert changes phase; `at_rest`, the default, is not
+    /// written.
+    #[serde(default, skip_serializing_if = "Switches::is_at_rest")]
+    pub switches: Switches,
+}
+
+/// Where the scripted expert changes from one phase to the next.
+///
+/// `at_rest` (the default, the suite's original expert) switches once the
+/// gripper has all but stopped at a waypoint (within 6 mm of the grasp
+/// point, 1 cm of the point above the object and of the release point,
+/// 1.5 cm of the point above the basket): the last steps before each
+/// switch are near-identical, nearly motionless observations labelled with
+/// the old phase, and the first after it with the new one, so a cloned
+/// policy that lingers there keeps the old label (docs/learner.md traces
+/// its stalls and mid-air closes to these spots). `in_motion` switches
+/// while the gripper still moves towards the waypoint (3 cm above the
+/// object, 1.5 cm of the grasp point, 3 cm of the basket, 2.5 cm of the
+/// release point), the new phase's first action taken from that very
+/// observation and aiming at the same waypoint, and lifts as soon as the
+/// fingers stop on the object (as `GraspRule::Settle`), so no lingering
+/// state is ever labelled with the phase that is ending.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum Switches {
+    #[default]
+    AtRest,
+    InMotion,
+}
+
+impl Switches {
+    pub fn is_at_rest(&self) -> bool {
+        *self == Switches::AtRest
+    }
 }
 
 /// When the scripted expert lifts after closing its fingers.

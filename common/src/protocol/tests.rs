@@ -35,6 +35,7 @@ fn lease_round_trip() {
             count: 3,
             seed: 9,
             grasp: Default::default(),
+            switches: Default::default(),
         }),
         heartbeat_ms: 1000,
     });

@@ -408,6 +408,7 @@ fn learner_options_reach_every_job_and_their_defaults_are_not_written() {
             "gripper_head",
             "ema",
             "grasp",
+            "switches",
         ] {
             assert!(!json.contains(field), "{json}");
         }
@@ -418,7 +419,7 @@ fn learner_options_reach_every_job_and_their_defaults_are_not_written() {
     // The learner's other options reach their jobs the same way.
     let more = text.replace(
         "chunk = 10\n",
-        "chunk = 10\npad_start = true\nrelative_objects = true\ngripper_head = true\nema = 0.999\ngrasp = \"settle\"\n",
+        "chunk = 10\npad_start = true\nrelative_objects = true\ngripper_head = true\nema = 0.999\ngrasp = \"settle\"\nswitches = \"in_motion\"\n",
     );
     for job in plan(&parse(&more)) {
         match &job.spec {
@@ -427,7 +428,10 @@ fn learner_options_reach_every_job_and_their_defaults_are_not_written() {
                 "{}",
                 job.id
             ),
-            JobSpec::Demos(d) => assert_eq!(d.grasp, ata_common::protocol::jobs::GraspRule::Settle),
+            JobSpec::Demos(d) => {
+                assert_eq!(d.grasp, ata_common::protocol::jobs::GraspRule::Settle);
+                assert_eq!(d.switches, ata_common::protocol::jobs::Switches::InMotion);
+            }
             _ => {}
         }
     }

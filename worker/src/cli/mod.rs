@@ -13,7 +13,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 use crate::demos::{DatasetParams, episode_seed, run_expert, write_dataset};
 use ata_common::dataset::DemoDataset;
 
-use crate::sim::{Env, ExpertConfig, GraspRule, ImageObs, SuiteConfig, SuiteModel, Task};
+use crate::sim::{Env, ExpertConfig, GraspRule, ImageObs, SuiteConfig, SuiteModel, Switches, Task};
 
 /// The ata worker. Without a command it joins a run: it connects to the
 /// coordinator (`--connect`), pulls jobs, runs them (demonstrations,
@@ -122,6 +122,12 @@ pub struct DemosArgs {
     /// there; 0.03 passes through at speed; docs/learner.md).
     #[arg(long)]
     pub approach_tolerance: Option<f64>,
+    /// Where the expert changes phase: `at-rest` (once the gripper has all
+    /// but stopped at each waypoint, the suite's) or `in-motion` (while it
+    /// still moves towards it, so no lingering state is labelled with the
+    /// phase that ends; docs/learner.md).
+    #[arg(long, value_enum, default_value = "at-rest")]
+    pub switches: Switches,
     /// Height of the gripper's start pose, metres (the suite's default
     /// when not given); evaluate its policies with the same height.
     #[arg(long)]
@@ -284,6 +290,7 @@ fn demos(args: &DemosArgs) -> anyhow::Result<()> {
             approach_tolerance: args
                 .approach_tolerance
                 .unwrap_or(ExpertConfig::default().approach_tolerance),
+            switches: args.switches,
             ..ExpertConfig::default()
         },
         scene_episodes: args.scene,

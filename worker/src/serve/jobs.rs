@@ -123,6 +123,7 @@ fn demos(spec: &DemosSpec, ctx: &JobContext<'_>) -> Result<Produced, JobFailure>
         seed: spec.seed,
         expert: ExpertConfig {
             grasp: spec.grasp,
+            switches: spec.switches,
             ..ExpertConfig::default()
         },
         scene_episodes: 0,

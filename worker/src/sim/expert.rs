@@ -36,6 +36,11 @@ pub struct ExpertConfig {
     /// datasets stay byte for byte what they were.
     #[serde(skip_serializing_if = "is_suite_approach_tolerance")]
     pub approach_tolerance: f64,
+    /// Whether phases change at rest at each waypoint (the suite's) or
+    /// while the gripper still moves towards it; not written at the
+    /// suite's, so its datasets stay byte for byte what they were.
+    #[serde(skip_serializing_if = "Switches::is_at_rest")]
+    pub switches: Switches,
 }
 
 /// The suite's approach tolerance (1 cm).
@@ -49,6 +54,47 @@ fn is_suite_approach_tolerance(t: &f64) -> bool {
 /// demos job can name it).
 pub use ata_common::protocol::jobs::GraspRule;
 
+/// Where the expert changes phase (the protocol's, so a demos job can name
+/// it).
+pub use ata_common::protocol::jobs::Switches;
+
+/// Tolerances of the phase changes, metres: how close to its waypoint the
+/// gripper must come before the next phase starts.
+#[derive(Debug, Clone, Copy)]
+struct Tolerances {
+    /// To the point above the object (and whether the descent starts from
+    /// the observation that reaches it, rather than one step later).
+    approach: f64,
+    pass_through: bool,
+    /// To the grasp point.
+    grasp: f64,
+    /// To the point above the basket, at carrying height.
+    basket: f64,
+    /// To the release point in the basket.
+    release: f64,
+}
+
+impl Tolerances {
+    fn of(c: &ExpertConfig) -> Self {
+        match c.switches {
+            Switches::AtRest => Self {
+                approach: c.approach_tolerance,
+                pass_through: c.approach_tolerance != APPROACH_TOLERANCE,
+                grasp: 0.006,
+                basket: 0.015,
+                release: 0.01,
+            },
+            Switches::InMotion => Self {
+                approach: c.approach_tolerance.max(0.03),
+                pass_through: true,
+                grasp: 0.015,
+                basket: 0.03,
+                release: 0.025,
+            },
+        }
+    }
+}
+
 impl Default for ExpertConfig {
     fn default() -> Self {
         Self {
@@ -59,6 +105,7 @@ impl Default for ExpertConfig {
             max_speed: 0.6,
             grasp: GraspRule::default(),
             approach_tolerance: APPROACH_TOLERANCE,
+            switches: Switches::AtRest,
         }
     }
 }
@@ -138,6 +185,8 @@ impl Expert {
         };
         let [bx, by] = env.basket_xy();
         let c = self.config.clone();
+        let tol = Tolerances::of(&c);
+        let in_motion = c.switches == Switches::InMotion;
 
         let phase_before = self.phase;
         let (goal, grip, goal_yaw_err) = match self.phase {
@@ -149,13 +198,13 @@ impl Expert {
                 ];
                 // The yaw may be that much further off too: the descent
                 // goes on turning the fingers to the object.
-                let yaw_tolerance = 0.05 * c.approach_tolerance / APPROACH_TOLERANCE;
-                if dist(ee, goal) < c.approach_tolerance && yaw_err.abs() < yaw_tolerance {
+                let yaw_tolerance = 0.05 * tol.approach / APPROACH_TOLERANCE;
+                if dist(ee, goal) < tol.approach && yaw_err.abs() < yaw_tolerance {
                     self.phase = Phase::Descend { steps: 0 };
                     // Passing through: the descent starts from this very
                     // observation (the suite's expert takes one more step
                     // towards the point above, as its datasets record).
-                    if c.approach_tolerance != APPROACH_TOLERANCE {
+                    if tol.pass_through {
                         return self.act(env, obs);
                     }
                 }
@@ -167,7 +216,8 @@ impl Expert {
                     object.pos[1],
                     (object.pos[2] + grasp_dz).max(0.012),
                 ];
-                self.phase = if dist(ee, goal) < 0.006 || steps >= DESCEND_STEPS {
+                let close = dist(ee, goal) < tol.grasp || steps >= DESCEND_STEPS;
+                self.phase = if close {
                     Phase::Close {
                         steps: 0,
                         at: goal,
@@ -176,15 +226,24 @@ impl Expert {
                 } else {
                     Phase::Descend { steps: steps + 1 }
                 };
+                if close && in_motion {
+                    // The fingers start closing at this very observation,
+                    // and the gripper goes on to the grasp point.
+                    return self.act(env, obs);
+                }
                 (goal, -1.0, yaw_err)
             }
             Phase::Close { steps, at, fingers } => {
                 let settled = steps >= 1
                     && (0..2).all(|i| (obs.fingers[i] - fingers[i]).abs() < SETTLED)
                     && holding(obs, task.target);
-                let lift = match c.grasp {
-                    GraspRule::Settle => settled || steps + 1 >= GRIP_STEPS,
-                    GraspRule::Wait => steps + 1 >= GRIP_STEPS,
+                // In motion, the grasp never waits either: the fingers'
+                // stop on the object is the switch.
+                let settles = c.grasp == GraspRule::Settle || in_motion;
+                let lift = if settles {
+                    settled || steps + 1 >= GRIP_STEPS
+                } else {
+                    steps + 1 >= GRIP_STEPS
                 };
                 self.phase = if lift {
                     Phase::Lift
@@ -195,7 +254,7 @@ impl Expert {
                         fingers: obs.fingers,
                     }
                 };
-                if lift && c.grasp == GraspRule::Settle {
+                if lift && settles {
                     // The lift starts from this very observation.
                     tracing::debug!(fingers = ?obs.fingers, step = env.step_index(), "expert settled");
                     return self.act(env, obs);
@@ -208,6 +267,9 @@ impl Expert {
                     self.retry();
                 } else if ee[2] > c.carry_height - 0.02 {
                     self.phase = Phase::Transport;
+                    if in_motion {
+                        return self.act(env, obs);
+                    }
                 }
                 (goal, 1.0, 0.0)
             }
@@ -215,8 +277,11 @@ impl Expert {
                 let goal = [bx, by, c.carry_height];
                 if !holding(obs, task.target) {
                     self.retry();
-                } else if dist(ee, goal) < 0.015 {
+                } else if dist(ee, goal) < tol.basket {
                     self.phase = Phase::Lower;
+                    if in_motion {
+                        return self.act(env, obs);
+                    }
                 }
                 (goal, 1.0, 0.0)
             }
@@ -224,8 +289,11 @@ impl Expert {
                 // Let go with the object's bottom 2 cm above the basket floor.
                 let bottom_below_ee = grasp_z;
                 let goal = [bx, by, BASKET_FLOOR + bottom_below_ee + 0.02];
-                if dist(ee, goal) < 0.01 {
+                if dist(ee, goal) < tol.release {
                     self.phase = Phase::Release { steps: 0, at: goal };
+                    if in_motion {
+                        return self.act(env, obs);
+                    }
                 }
                 (goal, 1.0, 0.0)
             }

@@ -9,7 +9,7 @@ pub mod scene;
 pub mod suite;
 
 pub use env::{Env, Observation, SimError, StateEnv, StepOutcome, SuiteModel};
-pub use expert::{Expert, ExpertConfig, GraspRule};
+pub use expert::{Expert, ExpertConfig, GraspRule, Switches};
 pub use objects::{OBJECTS, ObjectSpec};
 pub use render::{Images, RenderError};
 pub use suite::{ImageObs, SuiteConfig, SuiteError, Task};
