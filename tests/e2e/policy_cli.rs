@@ -127,6 +127,19 @@ fn bad_policy_input_is_refused_clearly() {
     );
 
     let out = run(
+        worker().args([
+            "train", "--window", "0", "--demos", "x.mcap", "--out", "y.ckpt",
+        ]),
+        LIMIT,
+    );
+    assert!(!out.status.success());
+    assert!(
+        text(&out.stderr).contains("--window must be at least 1"),
+        "{}",
+        text(&out.stderr)
+    );
+
+    let out = run(
         worker()
             .args(["train", "--demos", "missing.mcap", "--out"])
             .arg(dir.path().join("z.ckpt")),

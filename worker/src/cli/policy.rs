@@ -54,6 +54,12 @@ pub struct TrainArgs {
     /// closes) beside a mixture of the motion alone (docs/learner.md).
     #[arg(long)]
     pub gripper_head: bool,
+    /// Time steps the transformer sees (default: the size's, 10 for both):
+    /// 1 acts on the current observation alone, so the policy cannot
+    /// copy its own recent motion instead of reading where it is
+    /// (docs/learner.md).
+    #[arg(long)]
+    pub window: Option<usize>,
     /// Passes over the data.
     #[arg(long, default_value_t = 50)]
     pub epochs: u32,
@@ -177,6 +183,12 @@ pub fn run_train(args: &TrainArgs) -> anyhow::Result<()> {
     model_config.chunk = args.chunk;
     model_config.pad_start = args.pad_start;
     model_config.gripper_head = args.gripper_head;
+    if let Some(window) = args.window {
+        if window == 0 {
+            bail!("--window must be at least 1");
+        }
+        model_config.window = window;
+    }
     let model_config = model_config.with_relative_objects(args.relative_objects);
     let eval_task = args.eval_task.as_deref().map(Task::from_name).transpose()?;
     let device = device::device(args.backend)?;
