@@ -8,6 +8,9 @@ beyond rollout noise: sqrt(max(0, var over seeds - mean binomial variance
 p(1-p)/n)), the part of the disagreement that retraining, not the finite
 number of rollouts, makes. Then per arm: the largest spread, how many
 sources meet the gate, the mean excess SD, and the sources at 0.8 or more.
+Last, each arm against the first one named, paired by training seed: per
+seed the mean over the tasks of the difference in success, then its mean
+over the seeds with a t interval (the seed is the replicate).
 
 Usage: seed_agreement.py OUT ARM..."""
 import argparse
@@ -66,3 +69,26 @@ for arm, rows in per_arm.items():
     rates = [x for r in rows for x in r[2]]
     print(f"| {arm} | {len(rows)} | {max(spreads):.2f} | {sum(s <= 0.15 + 1e-9 for s in spreads)} of {len(rows)} | "
           f"{statistics.mean(r[1] for r in rows):.3f} | {sum(x >= 0.8 for x in rates)} of {len(rates)} |")
+
+T975 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262}
+base = args.arms[0]
+tasks = args.tasks.split(",")
+lines = []
+for arm in args.arms[1:]:
+    diffs = []
+    for s in seeds:
+        pairs = [(result(f"{t}-{arm}-s{s}"), result(f"{t}-{base}-s{s}")) for t in tasks]
+        if any(a is None or b is None for a, b in pairs):
+            continue
+        diffs.append(statistics.mean(a[0] / a[1] - b[0] / b[1] for a, b in pairs))
+    if len(diffs) < 2:
+        continue
+    m = statistics.mean(diffs)
+    h = T975[len(diffs) - 1] * statistics.stdev(diffs) / math.sqrt(len(diffs))
+    shown = ", ".join(f"{d:+.3f}" for d in diffs)
+    lines.append(f"| {arm} - {base} | {len(diffs)} | {shown} | {m:+.3f} [{m - h:+.3f}, {m + h:+.3f}] |")
+if lines:
+    print()
+    print("| paired by seed | seeds | per seed (mean over tasks) | mean [t 95%] |")
+    print("| --- | --- | --- | --- |")
+    print("\n".join(lines))

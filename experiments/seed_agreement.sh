@@ -24,6 +24,12 @@
 #   gema  grip and ema together
 #   d60e  60 demos (dataset seed 100), 3,600 steps, the weights' moving
 #         average kept (--ema 0.999)
+#   motion 30 demos of an expert that changes phase while still moving
+#         (demos --switches in-motion), 3,600 steps
+#   mema  motion and ema together
+#   mw1   motion with a window of one step (train --window 1): the policy
+#         acts on the current observation alone
+#   w1    d30 with a window of one step
 #
 # Usage: experiments/seed_agreement.sh OUT_DIR ARM...
 set -euo pipefail
@@ -31,7 +37,7 @@ source "$(dirname "${BASH_SOURCE[0]}")/../scripts/env.sh"
 cd "$root"
 out=${1:?usage: seed_agreement.sh OUT_DIR ARM...}
 shift
-[ $# -gt 0 ] || { echo "name at least one arm (d30 d60 s7200 sel ema blend grip gema d60e)" >&2; exit 2; }
+[ $# -gt 0 ] || { echo "name at least one arm (d30 d60 s7200 sel ema blend grip gema d60e motion mema mw1 w1)" >&2; exit 2; }
 arms=("$@")
 mkdir -p "$out"
 # A copy, so a rebuild during the study does not change its binary (put a
@@ -55,6 +61,10 @@ arm_flags() { # arm -> "dataset|steps|selects|train flags"
     grip) echo "d30|3600||--gripper-head" ;;
     gema) echo "d30|3600||--gripper-head --ema 0.999" ;;
     d60e) echo "d60|3600||--ema 0.999" ;;
+    motion) echo "motion|3600||" ;;
+    mema) echo "motion|3600||--ema 0.999" ;;
+    mw1) echo "motion|3600||--window 1" ;;
+    w1) echo "d30|3600||--window 1" ;;
     *) echo "unknown arm $1" >&2; return 1 ;;
   esac
 }
@@ -63,6 +73,7 @@ for a in "${arms[@]}"; do
   IFS='|' read -r data _ _ _ < <(arm_flags "$a")
   case $data in
     blend) demos=(--count 30 --approach-tolerance 0.03) ;;
+    motion) demos=(--count 30 --switches in-motion) ;;
     *) demos=(--count "${data#d}") ;;
   esac
   for t in $tasks; do
