@@ -113,44 +113,31 @@ fn bad_policy_input_is_refused_clearly() {
         "{err}"
     );
 
-    let out = run(
-        worker().args([
-            "train", "--size", "huge", "--demos", "x.mcap", "--out", "y.ckpt",
-        ]),
-        LIMIT,
-    );
-    assert!(!out.status.success());
-    assert!(
-        text(&out.stderr).contains("known sizes: small, paper"),
-        "{}",
-        text(&out.stderr)
-    );
-
-    let out = run(
-        worker().args([
-            "train", "--window", "0", "--demos", "x.mcap", "--out", "y.ckpt",
-        ]),
-        LIMIT,
-    );
-    assert!(!out.status.success());
-    assert!(
-        text(&out.stderr).contains("--window must be at least 1"),
-        "{}",
-        text(&out.stderr)
-    );
-
-    let out = run(
-        worker()
-            .args(["train", "--demos", "missing.mcap", "--out"])
-            .arg(dir.path().join("z.ckpt")),
-        LIMIT,
-    );
-    assert!(!out.status.success());
-    assert!(
-        text(&out.stderr).contains("missing.mcap"),
-        "{}",
-        text(&out.stderr)
-    );
+    let z = dir.path().join("z.ckpt");
+    let z = z.to_str().unwrap();
+    for (args, expected) in [
+        (
+            &[
+                "train", "--size", "huge", "--demos", "x.mcap", "--out", "y.ckpt",
+            ][..],
+            "known sizes: small, paper",
+        ),
+        (
+            &[
+                "train", "--window", "0", "--demos", "x.mcap", "--out", "y.ckpt",
+            ],
+            "--window must be at least 1",
+        ),
+        (
+            &["train", "--demos", "missing.mcap", "--out", z],
+            "missing.mcap",
+        ),
+    ] {
+        let out = run(worker().args(args), LIMIT);
+        assert!(!out.status.success(), "{args:?}");
+        let err = text(&out.stderr);
+        assert!(err.contains(expected), "{args:?}: {err}");
+    }
 }
 
 #[test]
