@@ -240,11 +240,7 @@ impl Expert {
                 // In motion, the grasp never waits either: the fingers'
                 // stop on the object is the switch.
                 let settles = c.grasp == GraspRule::Settle || in_motion;
-                let lift = if settles {
-                    settled || steps + 1 >= GRIP_STEPS
-                } else {
-                    steps + 1 >= GRIP_STEPS
-                };
+                let lift = (settles && settled) || steps + 1 >= GRIP_STEPS;
                 self.phase = if lift {
                     Phase::Lift
                 } else {
