@@ -54,10 +54,9 @@ pub struct TrainArgs {
     /// closes) beside a mixture of the motion alone (docs/learner.md).
     #[arg(long)]
     pub gripper_head: bool,
-    /// Time steps the transformer sees (default: the size's, 10 for both):
-    /// 1 acts on the current observation alone, so the policy cannot
-    /// copy its own recent motion instead of reading where it is
-    /// (docs/learner.md).
+    /// Time steps the transformer sees (default: the size's, 10 for both);
+    /// 1 acts on the current observation alone (measured far worse:
+    /// docs/learner.md, fifth study).
     #[arg(long)]
     pub window: Option<usize>,
     /// Passes over the data.
