@@ -30,6 +30,10 @@
 #   mw1   motion with a window of one step (train --window 1): the policy
 #         acts on the current observation alone
 #   w1    d30 with a window of one step
+#   dart  motion demos whose executed motion is perturbed (demos --perturb
+#         0.3: a slowly varying offset of 1.5 cm SD), recording the
+#         expert's corrections: states off its path with the way back
+#   dart5 the same with --perturb 0.5
 #
 # Usage: experiments/seed_agreement.sh OUT_DIR ARM...
 set -euo pipefail
@@ -37,7 +41,7 @@ source "$(dirname "${BASH_SOURCE[0]}")/../scripts/env.sh"
 cd "$root"
 out=${1:?usage: seed_agreement.sh OUT_DIR ARM...}
 shift
-[ $# -gt 0 ] || { echo "name at least one arm (d30 d60 s7200 sel ema blend grip gema d60e motion mema mw1 w1)" >&2; exit 2; }
+[ $# -gt 0 ] || { echo "name at least one arm (d30 d60 s7200 sel ema blend grip gema d60e motion mema mw1 w1 dart dart5)" >&2; exit 2; }
 arms=("$@")
 mkdir -p "$out"
 # A copy, so a rebuild during the study does not change its binary (put a
@@ -65,6 +69,8 @@ arm_flags() { # arm -> "dataset|steps|selects|train flags"
     mema) echo "motion|3600||--ema 0.999" ;;
     mw1) echo "motion|3600||--window 1" ;;
     w1) echo "d30|3600||--window 1" ;;
+    dart) echo "dart|3600||" ;;
+    dart5) echo "dart5|3600||" ;;
     *) echo "unknown arm $1" >&2; return 1 ;;
   esac
 }
@@ -74,6 +80,8 @@ for a in "${arms[@]}"; do
   case $data in
     blend) demos=(--count 30 --approach-tolerance 0.03) ;;
     motion) demos=(--count 30 --switches in-motion) ;;
+    dart) demos=(--count 30 --switches in-motion --perturb 0.3) ;;
+    dart5) demos=(--count 30 --switches in-motion --perturb 0.5) ;;
     *) demos=(--count "${data#d}") ;;
   esac
   for t in $tasks; do

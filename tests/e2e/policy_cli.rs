@@ -129,6 +129,10 @@ fn bad_policy_input_is_refused_clearly() {
             "--window must be at least 1",
         ),
         (
+            &["demos", "--task", "milk", "--perturb", "1.5", "--out", z],
+            "--perturb must be between 0 and 1",
+        ),
+        (
             &["train", "--demos", "missing.mcap", "--out", z],
             "missing.mcap",
         ),

@@ -60,7 +60,7 @@ pub fn run_expert(
         observations.push(obs.record());
         images.extend(obs.images.take());
         actions.push(action.map(|a| a as f32));
-        let outcome = env.step(&action)?;
+        let outcome = env.step(&policy.execute(&action))?;
         on_step(env);
         obs = outcome.obs;
         if outcome.done {
@@ -366,6 +366,54 @@ mod tests {
             }
         }
         moved
+    }
+
+    /// The farthest any state of `ep` lies from every state of `path`
+    /// (metres, end effector): how far it left that path, whatever the
+    /// timing.
+    fn farthest_from(ep: &Episode, path: &Episode) -> f32 {
+        let d2 = |a: [f32; 3], b: [f32; 3]| (0..3).map(|i| (a[i] - b[i]).powi(2)).sum::<f32>();
+        ep.observations
+            .iter()
+            .map(|o| {
+                path.observations
+                    .iter()
+                    .map(|p| d2(o.ee_pos, p.ee_pos))
+                    .fold(f32::INFINITY, f32::min)
+                    .sqrt()
+            })
+            .fold(0.0, f32::max)
+    }
+
+    #[test]
+    fn a_perturbed_expert_leaves_its_path_and_records_the_way_back() {
+        let mut env = Env::new(SuiteModel::new().unwrap(), SuiteConfig::default()).unwrap();
+        for task in ["milk", "tomato_sauce", "butter"] {
+            let task = Task::from_name(task).unwrap();
+            for attempt in 0..2 {
+                let seed = episode_seed(task, 0, attempt);
+                let mut run = |perturb| {
+                    let expert = ExpertConfig {
+                        perturb,
+                        switches: crate::sim::Switches::InMotion,
+                        ..ExpertConfig::default()
+                    };
+                    run_expert(&mut env, task, seed, &expert, |_| {}).unwrap()
+                };
+                let plain = run(0.0);
+                let perturbed = run(0.3);
+                assert!(plain.success && perturbed.success, "{task:?} seed {seed}");
+                // Off the unperturbed path by 2 cm or more, and back on it:
+                // every recorded action is still the expert's own choice,
+                // within the action range.
+                let off = farthest_from(&perturbed, &plain);
+                assert!(off > 0.02, "{task:?} seed {seed}: {off}");
+                assert!(perturbed.actions.iter().flatten().all(|a| a.abs() <= 1.0));
+                // Unperturbed, the perturbation's stream is never drawn:
+                // the same seed gives the same episode.
+                assert_eq!(run(0.0), plain);
+            }
+        }
     }
 
     #[test]

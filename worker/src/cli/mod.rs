@@ -128,6 +128,12 @@ pub struct DemosArgs {
     /// phase that ends; docs/learner.md).
     #[arg(long, value_enum, default_value = "at-rest")]
     pub switches: Switches,
+    /// Perturb what the expert executes in free motion by a slowly varying
+    /// offset of this standard deviation (action units, 1.0 = 5 cm a step),
+    /// recording the action it chose: states off its path, labelled with
+    /// the way back (DART). Default 0 (none); docs/learner.md.
+    #[arg(long, default_value_t = 0.0)]
+    pub perturb: f64,
     /// Height of the gripper's start pose, metres (the suite's default
     /// when not given); evaluate its policies with the same height.
     #[arg(long)]
@@ -271,6 +277,12 @@ fn demos(args: &DemosArgs) -> anyhow::Result<()> {
     if args.count == 0 {
         bail!("--count must be at least 1");
     }
+    if !(args.perturb >= 0.0 && args.perturb <= 1.0) {
+        bail!(
+            "--perturb must be between 0 and 1 (action units), not {}",
+            args.perturb
+        );
+    }
     let suite = SuiteModel::new().context("while building the suite")?;
     let config = SuiteConfig {
         images: args.images,
@@ -291,6 +303,7 @@ fn demos(args: &DemosArgs) -> anyhow::Result<()> {
                 .approach_tolerance
                 .unwrap_or(ExpertConfig::default().approach_tolerance),
             switches: args.switches,
+            perturb: args.perturb,
             ..ExpertConfig::default()
         },
         scene_episodes: args.scene,

@@ -1,8 +1,10 @@
 //! The scripted expert that makes the demonstrations: a closed-loop state
 //! machine on privileged state (object and basket poses), with Gaussian
-//! action noise so demonstrations vary as human ones do.
+//! action noise so demonstrations vary as human ones do, and optionally
+//! perturbations of what it executes that its labels correct (DART).
 
 use ata_common::rng::Rng;
+use ata_common::seed::derive_seed;
 use serde::{Deserialize, Serialize};
 
 use super::env::{Env, Observation, POS_SCALE, ROT_SCALE};
@@ -41,6 +43,34 @@ pub struct ExpertConfig {
     /// suite's, so its datasets stay byte for byte what they were.
     #[serde(skip_serializing_if = "Switches::is_at_rest")]
     pub switches: Switches,
+    /// Standard deviation (action units: 1.0 = 5 cm) of a slowly varying
+    /// offset added to the translation the expert *executes* in free
+    /// motion (approach, transport, lowering into the basket), while
+    /// the demonstration records the action it chose: the data then holds
+    /// states off the expert's own path, each labelled with the way back
+    /// (DART, Laskey et al. 2017). 0, the default, executes what it
+    /// records, and is not written.
+    #[serde(skip_serializing_if = "is_zero")]
+    pub perturb: f64,
+}
+
+fn is_zero(x: &f64) -> bool {
+    *x == 0.0
+}
+
+/// Step-to-step correlation of the executed perturbation: about half a
+/// second (ten control steps) before it forgets its direction.
+const PERTURB_CORRELATION: f64 = 0.9;
+/// Distance (metres) over which the perturbation fades linearly to nothing
+/// as the gripper nears its waypoint's tolerance, so the expert reaches
+/// it and changes phase from an unperturbed approach instead of hovering
+/// off it, labelled with the phase that should end.
+const PERTURB_FADE: f64 = 0.05;
+
+/// The share of the perturbation executed at `margin` metres outside the
+/// waypoint's tolerance.
+fn fade(margin: f64) -> f64 {
+    (margin / PERTURB_FADE).clamp(0.0, 1.0)
 }
 
 /// The suite's approach tolerance (1 cm).
@@ -106,6 +136,7 @@ impl Default for ExpertConfig {
             grasp: GraspRule::default(),
             approach_tolerance: APPROACH_TOLERANCE,
             switches: Switches::AtRest,
+            perturb: 0.0,
         }
     }
 }
@@ -142,6 +173,12 @@ pub struct Expert {
     rng: Rng,
     phase: Phase,
     retries: u32,
+    /// The executed perturbation's own stream (so an unperturbed expert
+    /// draws exactly what it always drew), its current offset, and
+    /// how much of it the last action takes (0 outside free motion).
+    perturb_rng: Rng,
+    offset: [f64; 3],
+    perturb_share: f64,
 }
 
 /// Steps the fingers get to close (0.4 s) or open.
@@ -158,7 +195,33 @@ impl Expert {
             rng: Rng::new(seed),
             phase: Phase::Approach,
             retries: 0,
+            perturb_rng: Rng::new(derive_seed(seed, &["perturb"])),
+            offset: [0.0; 3],
+            perturb_share: 0.0,
         }
+    }
+
+    /// What the environment is given for the action `chosen` (the one
+    /// [`act`](Self::act) returned, and the demonstration records): the
+    /// same action, its translation offset in free motion when the
+    /// expert is perturbed (fading to none at the waypoint). Call
+    /// once per step.
+    pub fn execute(&mut self, chosen: &[f64; 7]) -> [f64; 7] {
+        let sd = self.config.perturb;
+        if sd == 0.0 {
+            return *chosen;
+        }
+        let rho = PERTURB_CORRELATION;
+        let innovation = sd * (1.0 - rho * rho).sqrt();
+        for o in &mut self.offset {
+            *o = rho * *o + innovation * self.perturb_rng.normal();
+        }
+        let mut executed = *chosen;
+        for i in 0..3 {
+            executed[i] = (chosen[i] + self.perturb_share * self.offset[i])
+                .clamp(-self.config.max_speed, self.config.max_speed);
+        }
+        executed
     }
 
     /// Times the expert lost its grasp and started over.
@@ -317,6 +380,15 @@ impl Expert {
         // demonstrator is careful.
         let noise = match phase_before {
             Phase::Approach | Phase::Lift | Phase::Transport => c.noise,
+            _ => 0.0,
+        };
+        self.perturb_share = match phase_before {
+            // Not the lift: a fresh grasp slips under a sideways jerk. And
+            // none left at the waypoint's tolerance, where the next phase
+            // starts.
+            Phase::Approach => fade(dist(ee, goal) - tol.approach),
+            Phase::Transport => fade(dist(ee, goal) - tol.basket),
+            Phase::Lower => fade(dist(ee, goal) - tol.release),
             _ => 0.0,
         };
         let mut action = [0.0; 7];
