@@ -453,7 +453,11 @@ pub fn build(run: &RunRecord) -> Option<Report> {
         "Success rates pool every target's evaluation rollouts: with one seed the interval is Wilson's 95% interval of the pooled counts, with several it is Student's t interval of the per-seed rates. Paper numbers are LIBERO-Object with 10 tasks and 50 rollouts per target; a row without one has no counterpart in the paper.\n"
     );
 
-    let table = |md: &mut String, title: &str, arms: &[Arm]| {
+    let table = |md: &mut String,
+                 figures: &mut Vec<(String, String)>,
+                 title: &str,
+                 figure: &str,
+                 arms: &[Arm]| {
         let _ = writeln!(md, "## {title}\n");
         let _ = writeln!(
             md,
@@ -490,6 +494,27 @@ pub fn build(run: &RunRecord) -> Option<Report> {
             let _ = writeln!(md, "| {} | {} |", arm.name, cells.join(" | "));
         }
         let _ = writeln!(md);
+        // The pooled rates as bars, their intervals as whiskers.
+        let estimates: Vec<Option<Estimate>> = arms.iter().map(|a| ctx.pooled(a).0).collect();
+        let name = format!("{figure}.svg");
+        let _ = writeln!(md, "![{title}]({name})\n");
+        figures.push((
+            name,
+            svg::bars(
+                title,
+                "arm (whiskers: the 95% interval of the table)",
+                &arms.iter().map(|a| a.name.clone()).collect::<Vec<_>>(),
+                &estimates
+                    .iter()
+                    .map(|e| e.map(|e| e.mean))
+                    .collect::<Vec<_>>(),
+                &estimates
+                    .iter()
+                    .map(|e| e.map(|e| (e.lo, e.hi)))
+                    .collect::<Vec<_>>(),
+                &[],
+            ),
+        ));
     };
 
     if let Some(c) = &paper.complement {
@@ -507,7 +532,9 @@ pub fn build(run: &RunRecord) -> Option<Report> {
         ];
         table(
             &mut md,
+            &mut figures,
             &format!("Table 1: training with {} target demos", c.target_demos),
+            "table_1",
             &arms,
         );
     }
@@ -523,7 +550,9 @@ pub fn build(run: &RunRecord) -> Option<Report> {
             .collect();
         table(
             &mut md,
+            &mut figures,
             "Table 2: learning from scratch with N demos",
+            "table_2",
             &arms,
         );
     }
@@ -574,7 +603,9 @@ pub fn build(run: &RunRecord) -> Option<Report> {
         }
         table(
             &mut md,
+            &mut figures,
             &format!("Table 3: few-shot adaptation ({few} target demos)"),
+            "table_3",
             &arms,
         );
         // Seeds are the replicates: each difference is taken within a seed.
@@ -618,7 +649,9 @@ pub fn build(run: &RunRecord) -> Option<Report> {
         ));
         table(
             &mut md,
+            &mut figures,
             "Table 4: how many similar tasks to pre-train on",
+            "table_4",
             &arms,
         );
         let _ = writeln!(
@@ -1250,7 +1283,30 @@ fn rank_sections(
                 "affinity rank of the source (1 = most similar)",
                 &labels,
                 &bars,
+                &[],
                 &lines,
+            ),
+        ));
+        // Every source's affinity against its transfer, a colour per target.
+        let groups: Vec<svg::Group> = (0..n)
+            .map(|j| svg::Group {
+                label: ctx.tasks()[j].clone(),
+                color: svg::PALETTE[j % svg::PALETTE.len()],
+                points: (0..n)
+                    .filter(|&i| i != j)
+                    .filter_map(|i| Some((scores[i][j]?, rates[i][j]?)))
+                    .collect(),
+            })
+            .collect();
+        let name = format!("scatter_{}.svg", sc.key);
+        let _ = writeln!(md, "![affinity against transfer, {}]({name})\n", sc.key);
+        figures.push((
+            name,
+            svg::scatter(
+                &format!("Transfer against affinity ({})", sc.key),
+                "affinity of the source to the target",
+                "transfer success",
+                &groups,
             ),
         ));
     }

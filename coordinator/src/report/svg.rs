@@ -61,8 +61,10 @@ pub fn heatmap(h: &Heatmap<'_>) -> String {
         scale,
         digits,
     } = *h;
-    let width = LEFT + CELL * cols.len() as f64 + 20.0;
-    let height = TOP + CELL * rows.len() as f64 + 40.0;
+    let plot_right = LEFT + CELL * cols.len() as f64;
+    // Wide enough for the colour bar and for the title.
+    let width = (plot_right + 90.0).max(text_width(title, 15.0) + 40.0);
+    let height = TOP + CELL * rows.len().max(2) as f64 + 40.0;
     let extent = values
         .iter()
         .flatten()
@@ -70,6 +72,15 @@ pub fn heatmap(h: &Heatmap<'_>) -> String {
         .filter(|v| v.is_finite())
         .fold(0.0f64, |m, v| m.max(v.abs()));
     let mut s = header(width, height);
+    color_bar(
+        &mut s,
+        plot_right + 24.0,
+        TOP,
+        CELL * rows.len().max(2) as f64,
+        scale,
+        extent,
+        digits,
+    );
     let _ = writeln!(
         s,
         r#"<text x="{:.1}" y="24" font-size="15" text-anchor="middle">{}</text>"#,
@@ -104,17 +115,7 @@ pub fn heatmap(h: &Heatmap<'_>) -> String {
             let value = values.get(r).and_then(|row| row.get(c)).copied().flatten();
             let (fill, label, dark) = match value {
                 Some(v) if v.is_finite() => {
-                    let (fill, t) = match scale {
-                        ColorScale::Unit => (mix(WHITE, BLUE, v), v),
-                        ColorScale::Diverging => {
-                            let t = if extent > 0.0 { v / extent } else { 0.0 };
-                            if t >= 0.0 {
-                                (mix(WHITE, BLUE, t), t)
-                            } else {
-                                (mix(WHITE, RED, -t), -t)
-                            }
-                        }
-                    };
+                    let (fill, t) = fill_of(scale, extent, v);
                     (fill, format!("{v:.digits$}"), t > 0.55)
                 }
                 Some(_) => ("#dddddd".to_owned(), "nan".to_owned(), false),
@@ -138,6 +139,70 @@ pub fn heatmap(h: &Heatmap<'_>) -> String {
     s
 }
 
+/// The colour of `v` under `scale` (diverging around 0 within `extent`), and
+/// how far it is from white (0 to 1), which decides the label's colour.
+fn fill_of(scale: ColorScale, extent: f64, v: f64) -> (String, f64) {
+    match scale {
+        ColorScale::Unit => (mix(WHITE, BLUE, v), v),
+        ColorScale::Diverging => {
+            let t = if extent > 0.0 { v / extent } else { 0.0 };
+            if t >= 0.0 {
+                (mix(WHITE, BLUE, t), t)
+            } else {
+                (mix(WHITE, RED, -t), -t)
+            }
+        }
+    }
+}
+
+/// Steps of a colour bar.
+const BAR_STEPS: usize = 20;
+
+/// A vertical colour bar `height` tall at (x, top), the largest value on
+/// top, labelled at its ends and middle.
+fn color_bar(
+    s: &mut String,
+    x: f64,
+    top: f64,
+    height: f64,
+    scale: ColorScale,
+    extent: f64,
+    digits: usize,
+) {
+    let (lo, hi) = match scale {
+        ColorScale::Unit => (0.0, 1.0),
+        ColorScale::Diverging => (-extent, extent),
+    };
+    let step = height / BAR_STEPS as f64;
+    for k in 0..BAR_STEPS {
+        // The step's middle value, from the top down.
+        let v = hi - (hi - lo) * (k as f64 + 0.5) / BAR_STEPS as f64;
+        let (fill, _) = fill_of(scale, extent, v);
+        let _ = writeln!(
+            s,
+            r#"<rect x="{x:.1}" y="{:.1}" width="14" height="{:.1}" fill="{fill}"/>"#,
+            top + step * k as f64,
+            step + 0.5
+        );
+    }
+    let _ = writeln!(
+        s,
+        r##"<rect x="{x:.1}" y="{top:.1}" width="14" height="{height:.1}" fill="none" stroke="#999999"/>"##
+    );
+    for (v, y) in [
+        (hi, top),
+        ((hi + lo) / 2.0, top + height / 2.0),
+        (lo, top + height),
+    ] {
+        let _ = writeln!(
+            s,
+            r#"<text x="{:.1}" y="{:.1}" font-size="10">{v:.digits$}</text>"#,
+            x + 18.0,
+            y + 3.5
+        );
+    }
+}
+
 /// A horizontal reference line of a bar chart.
 #[derive(Debug, Clone)]
 pub struct Line {
@@ -146,19 +211,27 @@ pub struct Line {
     pub color: &'static str,
 }
 
-/// Bars from 0 to 1 with dashed reference lines (the paper's figure 5).
+/// Bars from 0 to 1 with dashed reference lines (the paper's figure 5), each
+/// with its interval as a whisker where `intervals` gives one.
 pub fn bars(
     title: &str,
     x_title: &str,
     labels: &[String],
     values: &[Option<f64>],
+    intervals: &[Option<(f64, f64)>],
     lines: &[Line],
 ) -> String {
-    let plot_w = 60.0 * labels.len().max(1) as f64;
+    // Labels alternate between two lines, so each may take two slots.
+    let longest = labels
+        .iter()
+        .map(|l| text_width(l, 11.0))
+        .fold(0.0, f64::max);
+    let slot = (longest / 2.0 + 8.0).clamp(60.0, 200.0);
+    let plot_w = slot * labels.len().max(1) as f64;
     let plot_h = 240.0;
     let (left, top) = (60.0, 50.0);
-    let width = left + plot_w + 190.0;
-    let height = top + plot_h + 60.0;
+    let width = (left + plot_w + 190.0).max(text_width(title, 15.0) + 40.0);
+    let height = top + plot_h + 76.0;
     let y_of = |v: f64| top + plot_h * (1.0 - v.clamp(0.0, 1.0));
     let mut s = header(width, height);
     let _ = writeln!(
@@ -183,7 +256,7 @@ pub fn bars(
         );
     }
     for (i, (label, value)) in labels.iter().zip(values).enumerate() {
-        let x = left + 60.0 * i as f64 + 12.0;
+        let x = left + slot * i as f64 + (slot - 36.0) / 2.0;
         if let Some(v) = value {
             let y = y_of(*v);
             let _ = writeln!(
@@ -191,19 +264,33 @@ pub fn bars(
                 r##"<rect x="{x:.1}" y="{y:.1}" width="36" height="{:.1}" fill="#5b84c4"/>"##,
                 top + plot_h - y
             );
+            let whisker = intervals.get(i).copied().flatten();
+            if let Some((lo, hi)) = whisker {
+                let (y_lo, y_hi, mid) = (y_of(lo), y_of(hi), x + 18.0);
+                let _ = writeln!(
+                    s,
+                    r##"<path d="M{:.1},{y_hi:.1}H{:.1}M{mid:.1},{y_hi:.1}V{y_lo:.1}M{:.1},{y_lo:.1}H{:.1}" stroke="#1b1b1f" stroke-width="1.5" fill="none"/>"##,
+                    mid - 7.0,
+                    mid + 7.0,
+                    mid - 7.0,
+                    mid + 7.0
+                );
+            }
+            // The value above the bar, or above its whisker.
+            let label_y = whisker.map_or(y, |(_, hi)| y_of(hi).min(y)) - 4.0;
             let _ = writeln!(
                 s,
-                r#"<text x="{:.1}" y="{:.1}" font-size="10" text-anchor="middle">{v:.2}</text>"#,
-                x + 18.0,
-                y - 4.0
+                r#"<text x="{:.1}" y="{label_y:.1}" font-size="10" text-anchor="middle">{v:.2}</text>"#,
+                x + 18.0
             );
         }
-        centred(&mut s, x + 18.0, top + plot_h + 16.0, 11, label);
+        let stagger = if i % 2 == 0 { 16.0 } else { 31.0 };
+        centred(&mut s, x + 18.0, top + plot_h + stagger, 11, label);
     }
     centred(
         &mut s,
         left + plot_w / 2.0,
-        top + plot_h + 40.0,
+        top + plot_h + 56.0,
         12,
         x_title,
     );
@@ -227,6 +314,12 @@ pub fn bars(
     }
     s.push_str("</svg>\n");
     s
+}
+
+/// About how wide `text` is at `size` pixels in a sans-serif font: the
+/// figure's width is set before any viewer lays the text out.
+fn text_width(text: &str, size: f64) -> f64 {
+    text.chars().count() as f64 * size * 0.55
 }
 
 /// A label centred on (x, y).
@@ -330,6 +423,112 @@ pub fn lines(title: &str, x_title: &str, y_title: &str, series: &[Series]) -> St
             left + plot_w + 34.0,
             y,
             escape(label)
+        );
+    }
+    centred(
+        &mut s,
+        left + plot_w / 2.0,
+        top + plot_h + 40.0,
+        12,
+        x_title,
+    );
+    let _ = writeln!(
+        s,
+        r#"<text x="16" y="{:.1}" font-size="12" text-anchor="middle" transform="rotate(-90 16 {:.1})">{}</text>"#,
+        top + plot_h / 2.0,
+        top + plot_h / 2.0,
+        escape(y_title)
+    );
+    s.push_str("</svg>\n");
+    s
+}
+
+/// Points of one group of a scatter plot, drawn in one colour.
+#[derive(Debug, Clone)]
+pub struct Group {
+    pub label: String,
+    pub color: &'static str,
+    pub points: Vec<(f64, f64)>,
+}
+
+/// Colours of groups, in order (Tableau's ten).
+pub const PALETTE: [&str; 10] = [
+    "#4e79a7", "#f28e2b", "#e15759", "#76b7b2", "#59a14f", "#edc948", "#b07aa1", "#ff9da7",
+    "#9c755f", "#bab0ac",
+];
+
+/// Points over a shared x range and y from 0 to 1, a legend of the groups.
+pub fn scatter(title: &str, x_title: &str, y_title: &str, groups: &[Group]) -> String {
+    let (plot_w, plot_h) = (420.0, 240.0);
+    let (left, top) = (70.0, 50.0);
+    let width = left + plot_w + 180.0;
+    let height = top + plot_h + 60.0;
+    let all = || groups.iter().flat_map(|g| g.points.iter());
+    let (x_lo, x_hi) = span(all().map(|p| p.0));
+    // A margin, so no point sits on the frame.
+    let pad = (x_hi - x_lo) * 0.05;
+    let (x_lo, x_hi) = (x_lo - pad, x_hi + pad);
+    let (y_lo, y_hi) = (-0.05, 1.05);
+    let x_of = |x: f64| left + plot_w * (x - x_lo) / (x_hi - x_lo);
+    let y_of = |y: f64| top + plot_h * (1.0 - (y - y_lo) / (y_hi - y_lo));
+    let mut s = header(width, height);
+    let _ = writeln!(
+        s,
+        r#"<text x="{:.1}" y="24" font-size="15" text-anchor="middle">{}</text>"#,
+        left + plot_w / 2.0,
+        escape(title)
+    );
+    for v in ticks(0.0, 1.0) {
+        let y = y_of(v);
+        let _ = writeln!(
+            s,
+            r##"<line x1="{left:.1}" y1="{y:.1}" x2="{:.1}" y2="{y:.1}" stroke="#e5e5e5"/>"##,
+            left + plot_w
+        );
+        let _ = writeln!(
+            s,
+            r#"<text x="{:.1}" y="{:.1}" font-size="10" text-anchor="end">{}</text>"#,
+            left - 6.0,
+            y + 3.0,
+            tick_label(v)
+        );
+    }
+    for v in ticks(x_lo, x_hi) {
+        let _ = writeln!(
+            s,
+            r#"<text x="{:.1}" y="{:.1}" font-size="10" text-anchor="middle">{}</text>"#,
+            x_of(v),
+            top + plot_h + 14.0,
+            tick_label(v)
+        );
+    }
+    let _ = writeln!(
+        s,
+        r##"<rect x="{left:.1}" y="{top:.1}" width="{plot_w:.1}" height="{plot_h:.1}" fill="none" stroke="#999999"/>"##
+    );
+    for (i, g) in groups.iter().enumerate() {
+        for &(x, y) in g
+            .points
+            .iter()
+            .filter(|p| p.0.is_finite() && p.1.is_finite())
+        {
+            let _ = writeln!(
+                s,
+                r##"<circle cx="{:.1}" cy="{:.1}" r="4" fill="{}" fill-opacity="0.85" stroke="#ffffff"/>"##,
+                x_of(x),
+                y_of(y),
+                g.color
+            );
+        }
+        let y = top + 16.0 * (i as f64 + 1.0);
+        let _ = writeln!(
+            s,
+            r#"<circle cx="{:.1}" cy="{:.1}" r="4" fill="{}"/><text x="{:.1}" y="{y:.1}" font-size="11">{}</text>"#,
+            left + plot_w + 18.0,
+            y - 4.0,
+            g.color,
+            left + plot_w + 28.0,
+            escape(&g.label)
         );
     }
     centred(

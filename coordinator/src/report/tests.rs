@@ -148,14 +148,45 @@ fn tables_recompute_from_the_cells() {
     assert_eq!(
         names,
         [
+            "table_1.svg",
+            "table_2.svg",
+            "table_3.svg",
+            "table_4.svg",
             "transfer.svg",
             "affinity_lookahead_sign_safe.svg",
             "affinity_lookahead_paper.svg",
             "rank_lookahead_sign_safe.svg",
-            "rank_lookahead_paper.svg"
+            "scatter_lookahead_sign_safe.svg",
+            "rank_lookahead_paper.svg",
+            "scatter_lookahead_paper.svg"
         ]
     );
-    assert!(report.figures[0].1.contains(">0.90<"), "milk -> milk cell");
+    let figure = |name: &str| &report.figures.iter().find(|(n, _)| n == name).unwrap().1;
+    assert!(
+        figure("transfer.svg").contains(">0.90<"),
+        "milk -> milk cell"
+    );
+    // Heatmaps carry a colour bar: its twenty steps and its end labels.
+    let transfer = figure("transfer.svg");
+    assert_eq!(
+        transfer.matches(r#"width="14" height"#).count(),
+        21,
+        "{transfer}"
+    );
+    assert!(transfer.contains(">1.00</text>") && transfer.contains(">0.00</text>"));
+    // One point per off-diagonal pair (four targets, three sources each),
+    // and one legend mark per target.
+    let scatter = figure("scatter_lookahead_sign_safe.svg");
+    assert_eq!(scatter.matches("<circle").count(), 12 + 4, "{scatter}");
+    // Each arm of table 3 has its interval drawn as a whisker.
+    let table = figure("table_3.svg");
+    assert_eq!(
+        table
+            .matches(r##"stroke="#1b1b1f" stroke-width="1.5""##)
+            .count(),
+        4,
+        "{table}"
+    );
     // Within targets the affinity orders every target's sources exactly as
     // transfer does; the paper's formula exactly backwards.
     assert!(
