@@ -349,50 +349,13 @@ pub struct Series {
 
 /// Lines over a shared x and y range, with ticks at round values.
 pub fn lines(title: &str, x_title: &str, y_title: &str, series: &[Series]) -> String {
-    let (plot_w, plot_h) = (420.0, 240.0);
-    let (left, top) = (70.0, 50.0);
-    let width = left + plot_w + 180.0;
-    let height = top + plot_h + 60.0;
     let all = || series.iter().flat_map(|s| s.points.iter());
     let (x_lo, x_hi) = span(all().map(|p| p.0));
     let (y_lo, y_hi) = span(all().map(|p| p.1));
-    let x_of = |x: f64| left + plot_w * (x - x_lo) / (x_hi - x_lo);
-    let y_of = |y: f64| top + plot_h * (1.0 - (y - y_lo) / (y_hi - y_lo));
-    let mut s = header(width, height);
-    let _ = writeln!(
-        s,
-        r#"<text x="{:.1}" y="24" font-size="15" text-anchor="middle">{}</text>"#,
-        left + plot_w / 2.0,
-        escape(title)
-    );
-    for v in ticks(y_lo, y_hi) {
-        let y = y_of(v);
-        let _ = writeln!(
-            s,
-            r##"<line x1="{left:.1}" y1="{y:.1}" x2="{:.1}" y2="{y:.1}" stroke="#e5e5e5"/>"##,
-            left + plot_w
-        );
-        let _ = writeln!(
-            s,
-            r#"<text x="{:.1}" y="{:.1}" font-size="10" text-anchor="end">{}</text>"#,
-            left - 6.0,
-            y + 3.0,
-            tick_label(v)
-        );
-    }
-    for v in ticks(x_lo, x_hi) {
-        let x = x_of(v);
-        let _ = writeln!(
-            s,
-            r#"<text x="{x:.1}" y="{:.1}" font-size="10" text-anchor="middle">{}</text>"#,
-            top + plot_h + 14.0,
-            tick_label(v)
-        );
-    }
-    let _ = writeln!(
-        s,
-        r##"<rect x="{left:.1}" y="{top:.1}" width="{plot_w:.1}" height="{plot_h:.1}" fill="none" stroke="#999999"/>"##
-    );
+    let plot = Plot::new((x_lo, x_hi), (y_lo, y_hi));
+    let (left, top, plot_w) = (plot.left, plot.top, plot.w);
+    let (x_of, y_of) = (|x| plot.x_of(x), |y| plot.y_of(y));
+    let mut s = plot.open(title, (y_lo, y_hi));
     for line in series {
         let path: Vec<String> = line
             .points
@@ -425,21 +388,7 @@ pub fn lines(title: &str, x_title: &str, y_title: &str, series: &[Series]) -> St
             escape(label)
         );
     }
-    centred(
-        &mut s,
-        left + plot_w / 2.0,
-        top + plot_h + 40.0,
-        12,
-        x_title,
-    );
-    let _ = writeln!(
-        s,
-        r#"<text x="16" y="{:.1}" font-size="12" text-anchor="middle" transform="rotate(-90 16 {:.1})">{}</text>"#,
-        top + plot_h / 2.0,
-        top + plot_h / 2.0,
-        escape(y_title)
-    );
-    s.push_str("</svg>\n");
+    plot.close(&mut s, x_title, y_title);
     s
 }
 
@@ -459,53 +408,14 @@ pub const PALETTE: [&str; 10] = [
 
 /// Points over a shared x range and y from 0 to 1, a legend of the groups.
 pub fn scatter(title: &str, x_title: &str, y_title: &str, groups: &[Group]) -> String {
-    let (plot_w, plot_h) = (420.0, 240.0);
-    let (left, top) = (70.0, 50.0);
-    let width = left + plot_w + 180.0;
-    let height = top + plot_h + 60.0;
     let all = || groups.iter().flat_map(|g| g.points.iter());
     let (x_lo, x_hi) = span(all().map(|p| p.0));
     // A margin, so no point sits on the frame.
     let pad = (x_hi - x_lo) * 0.05;
-    let (x_lo, x_hi) = (x_lo - pad, x_hi + pad);
-    let (y_lo, y_hi) = (-0.05, 1.05);
-    let x_of = |x: f64| left + plot_w * (x - x_lo) / (x_hi - x_lo);
-    let y_of = |y: f64| top + plot_h * (1.0 - (y - y_lo) / (y_hi - y_lo));
-    let mut s = header(width, height);
-    let _ = writeln!(
-        s,
-        r#"<text x="{:.1}" y="24" font-size="15" text-anchor="middle">{}</text>"#,
-        left + plot_w / 2.0,
-        escape(title)
-    );
-    for v in ticks(0.0, 1.0) {
-        let y = y_of(v);
-        let _ = writeln!(
-            s,
-            r##"<line x1="{left:.1}" y1="{y:.1}" x2="{:.1}" y2="{y:.1}" stroke="#e5e5e5"/>"##,
-            left + plot_w
-        );
-        let _ = writeln!(
-            s,
-            r#"<text x="{:.1}" y="{:.1}" font-size="10" text-anchor="end">{}</text>"#,
-            left - 6.0,
-            y + 3.0,
-            tick_label(v)
-        );
-    }
-    for v in ticks(x_lo, x_hi) {
-        let _ = writeln!(
-            s,
-            r#"<text x="{:.1}" y="{:.1}" font-size="10" text-anchor="middle">{}</text>"#,
-            x_of(v),
-            top + plot_h + 14.0,
-            tick_label(v)
-        );
-    }
-    let _ = writeln!(
-        s,
-        r##"<rect x="{left:.1}" y="{top:.1}" width="{plot_w:.1}" height="{plot_h:.1}" fill="none" stroke="#999999"/>"##
-    );
+    let plot = Plot::new((x_lo - pad, x_hi + pad), (-0.05, 1.05));
+    let (left, top, plot_w) = (plot.left, plot.top, plot.w);
+    let (x_of, y_of) = (|x| plot.x_of(x), |y| plot.y_of(y));
+    let mut s = plot.open(title, (0.0, 1.0));
     for (i, g) in groups.iter().enumerate() {
         for &(x, y) in g
             .points
@@ -531,22 +441,99 @@ pub fn scatter(title: &str, x_title: &str, y_title: &str, groups: &[Group]) -> S
             escape(&g.label)
         );
     }
-    centred(
-        &mut s,
-        left + plot_w / 2.0,
-        top + plot_h + 40.0,
-        12,
-        x_title,
-    );
-    let _ = writeln!(
-        s,
-        r#"<text x="16" y="{:.1}" font-size="12" text-anchor="middle" transform="rotate(-90 16 {:.1})">{}</text>"#,
-        top + plot_h / 2.0,
-        top + plot_h / 2.0,
-        escape(y_title)
-    );
-    s.push_str("</svg>\n");
+    plot.close(&mut s, x_title, y_title);
     s
+}
+
+/// The frame of a line chart or scatter plot: a 420 x 240 plot area at
+/// (70, 50), 180 pixels on its right for the legend, mapping data ranges
+/// `x` and `y` onto it.
+struct Plot {
+    left: f64,
+    top: f64,
+    w: f64,
+    h: f64,
+    x: (f64, f64),
+    y: (f64, f64),
+}
+
+impl Plot {
+    fn new(x: (f64, f64), y: (f64, f64)) -> Self {
+        Self {
+            left: 70.0,
+            top: 50.0,
+            w: 420.0,
+            h: 240.0,
+            x,
+            y,
+        }
+    }
+
+    fn x_of(&self, x: f64) -> f64 {
+        self.left + self.w * (x - self.x.0) / (self.x.1 - self.x.0)
+    }
+
+    fn y_of(&self, y: f64) -> f64 {
+        self.top + self.h * (1.0 - (y - self.y.0) / (self.y.1 - self.y.0))
+    }
+
+    /// The figure up to its data: the title, grid lines and labels at the
+    /// round values of `y_ticks`, the x axis's labels, the frame.
+    fn open(&self, title: &str, y_ticks: (f64, f64)) -> String {
+        let Self {
+            left, top, w, h, ..
+        } = *self;
+        let mut s = header(left + w + 180.0, top + h + 60.0);
+        let _ = writeln!(
+            s,
+            r#"<text x="{:.1}" y="24" font-size="15" text-anchor="middle">{}</text>"#,
+            left + w / 2.0,
+            escape(title)
+        );
+        for v in ticks(y_ticks.0, y_ticks.1) {
+            let y = self.y_of(v);
+            let _ = writeln!(
+                s,
+                r##"<line x1="{left:.1}" y1="{y:.1}" x2="{:.1}" y2="{y:.1}" stroke="#e5e5e5"/>"##,
+                left + w
+            );
+            let _ = writeln!(
+                s,
+                r#"<text x="{:.1}" y="{:.1}" font-size="10" text-anchor="end">{}</text>"#,
+                left - 6.0,
+                y + 3.0,
+                tick_label(v)
+            );
+        }
+        for v in ticks(self.x.0, self.x.1) {
+            let _ = writeln!(
+                s,
+                r#"<text x="{:.1}" y="{:.1}" font-size="10" text-anchor="middle">{}</text>"#,
+                self.x_of(v),
+                top + h + 14.0,
+                tick_label(v)
+            );
+        }
+        let _ = writeln!(
+            s,
+            r##"<rect x="{left:.1}" y="{top:.1}" width="{w:.1}" height="{h:.1}" fill="none" stroke="#999999"/>"##
+        );
+        s
+    }
+
+    /// The axis titles and the end of the figure.
+    fn close(&self, s: &mut String, x_title: &str, y_title: &str) {
+        let (top, h) = (self.top, self.h);
+        centred(s, self.left + self.w / 2.0, top + h + 40.0, 12, x_title);
+        let _ = writeln!(
+            s,
+            r#"<text x="16" y="{:.1}" font-size="12" text-anchor="middle" transform="rotate(-90 16 {:.1})">{}</text>"#,
+            top + h / 2.0,
+            top + h / 2.0,
+            escape(y_title)
+        );
+        s.push_str("</svg>\n");
+    }
 }
 
 /// The range of `values`, widened when they are all equal.
