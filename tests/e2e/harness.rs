@@ -52,7 +52,11 @@ impl Drop for KillOnDrop {
 }
 
 /// Runs `cmd` to completion, failing the test if it takes longer than `limit`.
+/// Its pipes are drained while it runs: a child that writes more than a
+/// pipe holds (64 KiB: chromium's `--dump-dom` of a report) would otherwise
+/// wait on the test forever.
 pub fn run(cmd: &mut Command, limit: Duration) -> Output {
+    use std::io::Read;
     let child = cmd
         .stdin(Stdio::null())
         .stdout(Stdio::piped())
@@ -60,30 +64,41 @@ pub fn run(cmd: &mut Command, limit: Duration) -> Output {
         .spawn()
         .unwrap_or_else(|e| panic!("cannot spawn {cmd:?}: {e}"));
     let mut guard = KillOnDrop(child);
+    let drain = |pipe: Option<Box<dyn Read + Send>>| {
+        std::thread::spawn(move || {
+            let mut bytes = Vec::new();
+            if let Some(mut pipe) = pipe {
+                let _ = pipe.read_to_end(&mut bytes);
+            }
+            bytes
+        })
+    };
+    let stdout = drain(
+        guard
+            .0
+            .stdout
+            .take()
+            .map(|p| Box::new(p) as Box<dyn Read + Send>),
+    );
+    let stderr = drain(
+        guard
+            .0
+            .stderr
+            .take()
+            .map(|p| Box::new(p) as Box<dyn Read + Send>),
+    );
     let start = Instant::now();
-    loop {
+    let status = loop {
         match guard.0.try_wait().expect("try_wait") {
-            Some(_) => break,
+            Some(status) => break status,
             None if start.elapsed() > limit => panic!("{cmd:?} ran past {limit:?}"),
             None => std::thread::sleep(Duration::from_millis(20)),
         }
-    }
-    // The child has exited: collecting its pipes cannot block for long.
-    let KillOnDrop(child) = &mut guard;
-    let mut stdout = Vec::new();
-    let mut stderr = Vec::new();
-    use std::io::Read;
-    if let Some(mut out) = child.stdout.take() {
-        let _ = out.read_to_end(&mut stdout);
-    }
-    if let Some(mut err) = child.stderr.take() {
-        let _ = err.read_to_end(&mut stderr);
-    }
-    let status = child.wait().expect("wait");
+    };
     Output {
         status,
-        stdout,
-        stderr,
+        stdout: stdout.join().expect("stdout reader"),
+        stderr: stderr.join().expect("stderr reader"),
     }
 }
 

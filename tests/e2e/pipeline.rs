@@ -330,7 +330,8 @@ fn the_html_report_renders_in_chromium_with_every_figure() {
     assert!(!dom.contains("<script"));
     let shot = dir.path().join("shot.png");
     chromium(&[
-        "--window-size=1280,2400",
+        // Tall enough to reach the heatmaps below the arm tables' bars.
+        "--window-size=1280,4800",
         &format!("--screenshot={}", shot.display()),
     ]);
     let decoder = png::Decoder::new(std::io::BufReader::new(std::fs::File::open(&shot).unwrap()));
@@ -339,7 +340,7 @@ fn the_html_report_renders_in_chromium_with_every_figure() {
     let info = reader.next_frame(&mut buf).unwrap();
     let channels = info.color_type.samples();
     let pixels: Vec<&[u8]> = buf[..info.buffer_size()].chunks(channels).collect();
-    assert_eq!(pixels.len(), 1280 * 2400);
+    assert_eq!(pixels.len(), 1280 * 4800);
     // Text, table shading and the heatmaps' blues: far from blank.
     let inked = pixels
         .iter()
