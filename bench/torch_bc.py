@@ -1,9 +1,10 @@
 """The BC-Transformer of worker/src/policy/model.rs in PyTorch, for
 `ata-worker bench train`: the same tokens, attention widths, block-causal
-mask, pre-LayerNorm blocks, GMM head and AdamW step, timed on the CPU.
+mask, pre-LayerNorm blocks, GMM head and AdamW step, timed on the CPU or,
+with --device cuda, on a GPU (synchronised before the clock stops).
 
-Usage: torch_bc.py --config '<ModelConfig JSON>' --batch 32 --steps 200 --threads 1
-Prints one JSON line: {"samples_per_second": ..., "threads": ..., "torch": ...}.
+Usage: torch_bc.py --config '<ModelConfig JSON>' --batch 32 --steps 200 --threads 1 [--device cuda]
+Prints one JSON line: {"samples_per_second": ..., "threads": ..., "torch": ..., "device": ...}.
 """
 
 import argparse
@@ -98,12 +99,15 @@ def main():
     ap.add_argument("--steps", type=int, default=200)
     ap.add_argument("--warmup", type=int, default=10)
     ap.add_argument("--threads", type=int, default=1)
+    ap.add_argument("--device", default="cpu")
     a = ap.parse_args()
+    dev = torch.device(a.device)
+    sync = torch.cuda.synchronize if dev.type == "cuda" else (lambda: None)
     torch.set_num_threads(a.threads)
     torch.manual_seed(0)
     c = json.loads(a.config)
     t, b, d = c["window"], a.batch, c["embed"]
-    model = Policy(c)
+    model = Policy(c).to(dev)
     opt = torch.optim.AdamW(model.parameters(), lr=1e-4, weight_decay=1e-4, eps=1e-5)
     pos = torch.arange(t)[:, None].float()
     freq = torch.pow(10000.0, -2.0 * torch.arange(d // 2).float() / d)
@@ -113,6 +117,8 @@ def main():
     blocked = step_of[None, :] > step_of[:, None]
     ins, pro = torch.randn(b, t, c["instruction_dim"]), torch.randn(b, t, PROPRIO)
     obj, act = torch.randn(b, t, c["object_dim"]), torch.rand(b, t, ACTION) * 2 - 1
+    time_enc, blocked = time_enc.to(dev), blocked.to(dev)
+    ins, pro, obj, act = ins.to(dev), pro.to(dev), obj.to(dev), act.to(dev)
 
     def step():
         loss = nll(*model(ins, pro, obj, time_enc, blocked), act)
@@ -123,11 +129,14 @@ def main():
 
     for _ in range(a.warmup):
         step()
+    sync()
     start = time.perf_counter()
     for _ in range(a.steps):
         step()
+    sync()
     secs = time.perf_counter() - start
-    print(json.dumps({"samples_per_second": a.steps * b / secs, "threads": a.threads, "torch": torch.__version__}))
+    name = torch.cuda.get_device_name(dev) if dev.type == "cuda" else "cpu"
+    print(json.dumps({"samples_per_second": a.steps * b / secs, "threads": a.threads, "torch": torch.__version__, "device": name}))
 
 
 if __name__ == "__main__":

@@ -3,11 +3,11 @@
 #   deploy/launch-ssh.sh HOSTS_FILE COORDINATOR_ENDPOINT [-- EXTRA_WORKER_ARGS...]
 # HOSTS_FILE: one host per line (`#` comments allowed), optionally followed
 # by how many workers to start there and their backend:
-#   gpu-node-1 1 wgpu
+#   gpu-node-1 4 wgpu
 #   cpu-node-7 2
-# (a wgpu worker uses the host's default GPU: there is no per-GPU device
-# option yet, so start one wgpu worker per host; build it with
-# `--features wgpu`).
+# (wgpu workers open one GPU each: the N-th of them `--device N-1`, so give
+# a GPU host as many as it has GPUs; build the worker with `--features
+# wgpu`).
 # Each worker runs `ata-worker --connect ENDPOINT --id HOST-N` from
 # ATA_REMOTE_DIR (default: ~/ata, a checkout with the release binaries
 # built, and deploy/certs copied there for the secure config) and writes
@@ -43,8 +43,9 @@ grep -v '^\s*\(#\|$\)' "$hosts_file" | while read -r host count backend; do
     *)
       for i in $(seq 1 "$count"); do
         id="$host-$i"
+        gpu=""; [ "$backend" = wgpu ] && gpu="--device $((i - 1))"
         ssh -n "$host" "cd $remote_dir && mkdir -p logs && \
-          nohup $bin --connect $action --id $id --backend $backend $* \
+          nohup $bin $gpu --connect $action --id $id --backend $backend $* \
           > logs/$id.log 2>&1 < /dev/null &"
         echo "$host: started worker $id ($backend)"
       done

@@ -13,7 +13,10 @@
 # limit hands running jobs back at once (the workers get SIGTERM twice) and
 # the coordinator re-queues them. --signal below warns the workers 10
 # minutes before the time limit: keep the allocation longer than that.
-# On a GPU partition add --gpus-per-node=1 (one worker per node on wgpu).
+# On a GPU partition, one wgpu worker per GPU: --gpus-per-node=G
+# --ntasks-per-node=G (--cpus-per-task shared out accordingly); task N of a
+# node opens the node's N-th discrete GPU (`--device N`: Vulkan does not
+# read CUDA_VISIBLE_DEVICES).
 #SBATCH --job-name=ata-workers
 #SBATCH --ntasks-per-node=1
 #SBATCH --cpus-per-task=16
@@ -27,7 +30,8 @@ backend=cpu
 [ -n "${SLURM_GPUS_ON_NODE:-}" ] && backend=wgpu
 srun --kill-on-bad-exit=0 bash -c '
   id="$(hostname -s)-$SLURM_PROCID"
-  exec "${ATA_WORKER:-target/release/ata-worker}" --threads "$SLURM_CPUS_PER_TASK" \
+  gpu=(); [ "$1" = wgpu ] && gpu=(--device "$SLURM_LOCALID")
+  exec "${ATA_WORKER:-target/release/ata-worker}" --threads "$SLURM_CPUS_PER_TASK" "${gpu[@]}" \
     --connect "$0" --id "$id" --backend "$1" --cache "${TMPDIR:-/tmp}/ata-cache-$id" "${@:2}" \
     > "logs/$SLURM_JOB_ID/$id.log" 2>&1
 ' "$endpoint" "$backend" "$@"

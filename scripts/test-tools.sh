@@ -3,7 +3,8 @@
 # people's code: the `mcap`, `jsonschema` and `scipy` Python packages in
 # .deps/venv (scipy checks the report's statistics), and
 # Foxglove's official SceneUpdate and CompressedImage JSON schemas from npm's
-# @foxglove/schemas; Mesa's EGL for rendering image observations; openssl
+# @foxglove/schemas; Mesa's EGL for rendering image observations and its
+# software Vulkan driver for the wgpu backend's tests; openssl
 # for the TLS test's certificates; Slurm and munge for the single-node
 # Slurm cluster the Slurm test starts (scripts/slurm-cluster.sh).
 # Idempotent.
@@ -33,6 +34,11 @@ apt_install() {
 # software renderer where there is no GPU.
 if ! ldconfig -p | grep -q 'libEGL_mesa.so.0'; then
   apt_install libegl1 libegl-mesa0 libgl1-mesa-dri
+fi
+# The wgpu backend's tests run on a Vulkan driver: Mesa's software one
+# (lavapipe) where there is no GPU, and the Vulkan loader.
+if ! ls /usr/share/vulkan/icd.d/lvp_icd.*.json >/dev/null 2>&1 || ! ldconfig -p | grep -q 'libvulkan.so.1'; then
+  apt_install mesa-vulkan-drivers libvulkan1
 fi
 # The Slurm test's cluster: slurmctld, slurmd and munged on this machine.
 if ! command -v slurmctld >/dev/null || ! command -v munged >/dev/null; then

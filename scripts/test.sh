@@ -1,16 +1,24 @@
 #!/usr/bin/env bash
 # The whole test suite, on a fresh machine too: fetches MuJoCo and the test
 # tools when missing, checks formatting, builds every binary (the end-to-end
-# tests spawn them), runs clippy with warnings as errors, type-checks the
-# wgpu backend, then runs every test of the workspace.
+# tests spawn them), runs clippy with warnings as errors, then runs every
+# test of the workspace. One build, with the worker's wgpu backend in it:
+# its tests (CPU against wgpu, checkpoints across backends, a run with a
+# wgpu worker) execute on Mesa's software Vulkan driver where there is no
+# GPU; every other test runs on the CPU backend, the default.
 set -euo pipefail
 source "$(dirname "${BASH_SOURCE[0]}")/env.sh"
 "$root/scripts/test-tools.sh"
 cd "$root"
+features=(--features ata-worker/wgpu,ata-e2e/wgpu)
+# The Vulkan loader wants a runtime directory (it prints an error per
+# device it opens without one).
+if [ -z "${XDG_RUNTIME_DIR:-}" ]; then
+  XDG_RUNTIME_DIR=$(mktemp -d)
+  export XDG_RUNTIME_DIR
+fi
 cargo fmt --all --check
-cargo build --locked --workspace --bins
+cargo build --locked --workspace --bins "${features[@]}"
 # Lints as errors, every target (tests and benches too).
-cargo clippy --locked --workspace --all-targets -- -D warnings
-# The GPU path must keep compiling even where no GPU is: type-check it.
-cargo check --locked -p ata-worker --features wgpu
-cargo test --locked --workspace
+cargo clippy --locked --workspace --all-targets "${features[@]}" -- -D warnings
+cargo test --locked --workspace "${features[@]}"

@@ -143,5 +143,8 @@ pub struct WorkerEvent {
     pub event: WorkerEventKind,
     pub host: Option<String>,
     pub backend: Option<String>,
+    /// The device the worker's backend opened (the adapter for wgpu).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub device: Option<String>,
     pub reason: Option<String>,
 }

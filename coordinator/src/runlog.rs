@@ -176,12 +176,14 @@ impl RunLog {
                     event,
                     host,
                     backend,
+                    device,
                     reason,
                 } => self.worker_event(&WorkerEvent {
                     worker: worker.to_string(),
                     event: *event,
                     host: host.clone(),
                     backend: backend.map(|b| b.to_string()),
+                    device: device.clone(),
                     reason: reason.clone(),
                 })?,
             }

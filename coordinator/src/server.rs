@@ -531,6 +531,7 @@ impl Coordinator {
             event: WorkerEventKind::Refused,
             host: None,
             backend: None,
+            device: None,
             reason: Some(reason.clone()),
         })?;
         reply(query, encode(&LeaseReply::Refused { reason }, &[])).await;

@@ -13,3 +13,5 @@ mod pipeline;
 mod policy_cli;
 mod runs;
 mod stats;
+#[cfg(feature = "wgpu")]
+mod wgpu;

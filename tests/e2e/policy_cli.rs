@@ -145,6 +145,37 @@ fn bad_policy_input_is_refused_clearly() {
 }
 
 #[test]
+#[cfg(feature = "wgpu")]
+fn a_gpu_that_is_not_there_is_refused_naming_the_ones_that_are() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = run(
+        worker()
+            .args([
+                "--device",
+                "no-such-adapter",
+                "eval",
+                "--task",
+                "milk",
+                "--backend",
+                "wgpu",
+            ])
+            .arg("--checkpoint")
+            .arg(dir.path().join("none.ckpt")),
+        LIMIT,
+    );
+    assert!(!out.status.success());
+    // The device is opened before anything is read.
+    let err = text(&out.stderr);
+    assert!(
+        err.contains("no-such-adapter") && err.contains("this machine has"),
+        "{err}"
+    );
+}
+
+/// A worker built without the wgpu feature (scripts/test.sh builds it
+/// with, so this runs in a plain `cargo test`).
+#[test]
+#[cfg(not(feature = "wgpu"))]
 fn wgpu_without_the_feature_says_how_to_get_it() {
     let dir = tempfile::tempdir().unwrap();
     let out = run(

@@ -141,6 +141,14 @@ pub struct TrainBenchArgs {
     /// Python with PyTorch installed (the reference side).
     #[arg(long, default_value = "python3")]
     pub python: std::path::PathBuf,
+    /// Backend of the burn side: `cpu` (flex) or `wgpu` (a worker built
+    /// with `--features wgpu`).
+    #[arg(long, value_enum, default_value = "cpu")]
+    pub backend: crate::policy::Backend,
+    /// Device of the PyTorch side: `cpu` or `cuda` (beside `--backend wgpu`
+    /// on a GPU machine: bench/gpu.sh).
+    #[arg(long, default_value = "cpu")]
+    pub torch_device: String,
 }
 
 /// Training samples per second of the burn model and of the same
@@ -161,7 +169,8 @@ pub fn train(args: &TrainBenchArgs) -> anyhow::Result<()> {
         );
     };
     let threads = rayon::current_num_threads();
-    let device = Device::flex().autodiff();
+    let plain = crate::policy::device::device(args.backend)?;
+    let device = plain.clone().autodiff();
     let mut model = init_model(&cfg, 0, &device);
     let mut optim = AdamWConfig::new().with_weight_decay(1e-4).init();
     let (b, t) = (args.batch_size, cfg.window);
@@ -190,6 +199,8 @@ pub fn train(args: &TrainBenchArgs) -> anyhow::Result<()> {
         };
         let actions = Tensor::from_data(TensorData::new(act.clone(), [b, t, ACTION_DIM]), &device);
         // The trainer's own step: forward, NLL, backward, clipping, AdamW.
+        // The step reads its loss back, as the trainer does: on a GPU the
+        // clock then stops when the work is done, not when it is queued.
         let (model, _loss) = train_step(
             model,
             &mut optim,
@@ -221,6 +232,8 @@ pub fn train(args: &TrainBenchArgs) -> anyhow::Result<()> {
             &args.steps.to_string(),
             "--threads",
             &threads.to_string(),
+            "--device",
+            &args.torch_device,
         ])
         .env("OMP_WAIT_POLICY", "PASSIVE")
         .output()
@@ -244,10 +257,15 @@ pub fn train(args: &TrainBenchArgs) -> anyhow::Result<()> {
         crate::policy::Checkpoint::from_model(&model, &cfg)?.num_params(),
         args.steps
     );
-    println!("burn flex:        {burn_rate:>10.0} samples/s");
     println!(
-        "PyTorch {:<8} {torch_rate:>10.0} samples/s",
-        reply["torch"].as_str().unwrap_or("?")
+        "burn {:<12} {burn_rate:>10.0} samples/s  ({})",
+        args.backend.to_string(),
+        crate::policy::device::describe(&plain)
+    );
+    println!(
+        "PyTorch {:<9} {torch_rate:>10.0} samples/s  ({})",
+        reply["torch"].as_str().unwrap_or("?"),
+        reply["device"].as_str().unwrap_or("cpu")
     );
     println!("ratio burn/torch: {:>10.3}", burn_rate / torch_rate);
     Ok(())

@@ -11,6 +11,7 @@ fn hello() -> Hello {
         cores: 2,
         pid: 7,
         backend: Backend::Cpu,
+        device: Some("cpu (burn flex)".into()),
         free_slots: 1,
         cached: vec![ArtifactHash::of(b"a")],
         holding: Vec::new(),

@@ -18,6 +18,11 @@ pub struct Hello {
     pub cores: u32,
     pub pid: u32,
     pub backend: Backend,
+    /// The device the backend opened, as the worker names it (for wgpu the
+    /// adapter and what its kernels compile for); absent from a worker that
+    /// does not say.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub device: Option<String>,
     /// Slots free now; a request with 0 only re-announces `holding`.
     pub free_slots: u32,
     /// Artifacts in the worker's cache, so jobs go where their inputs are.

@@ -152,6 +152,7 @@ struct Worker {
     /// The one process that holds this id; another is refused while it lives.
     incarnation: Incarnation,
     backend: Backend,
+    device: Option<String>,
     host: String,
     pid: u32,
     liveness: Liveness,
@@ -172,6 +173,7 @@ pub enum Effect {
         event: WorkerEventKind,
         host: Option<String>,
         backend: Option<Backend>,
+        device: Option<String>,
         reason: Option<String>,
     },
 }
@@ -665,6 +667,7 @@ impl Scheduler {
                     event: WorkerEventKind::Refused,
                     host: Some(hello.host.clone()),
                     backend: Some(hello.backend),
+                    device: hello.device.clone(),
                     reason: Some(reason.clone()),
                 });
                 return LeaseReply::Refused { reason };
@@ -689,6 +692,7 @@ impl Scheduler {
                 event,
                 host: Some(hello.host.clone()),
                 backend: Some(hello.backend),
+                device: hello.device.clone(),
                 reason: None,
             });
         }
@@ -697,6 +701,7 @@ impl Scheduler {
             Worker {
                 incarnation: hello.incarnation,
                 backend: hello.backend,
+                device: hello.device.clone(),
                 host: hello.host.clone(),
                 pid: hello.pid,
                 liveness: Liveness::Alive,
@@ -995,6 +1000,7 @@ impl Scheduler {
                 event: WorkerEventKind::Lost,
                 host: Some(w.host.clone()),
                 backend: Some(w.backend),
+                device: w.device.clone(),
                 reason: None,
             });
         }

@@ -50,6 +50,7 @@ fn hello(name: &str) -> Hello {
         cores: 2,
         pid: 1,
         backend: Backend::Cpu,
+        device: None,
         free_slots: 1,
         cached: Vec::new(),
         holding: Vec::new(),

@@ -25,6 +25,11 @@ pub struct Args {
     /// Threads for the CPU backend's pool (default: all cores).
     #[arg(long, global = true)]
     pub threads: Option<usize>,
+    /// The GPU the wgpu backend opens: `default` (wgpu's choice), `N` (the
+    /// N-th discrete GPU, from 0: one worker per GPU) or part of an
+    /// adapter's name (`H100`, `llvmpipe`).
+    #[arg(long, global = true, default_value = "default", value_name = "N|NAME")]
+    pub device: String,
     #[command(flatten)]
     pub serve: crate::serve::ServeArgs,
     #[command(subcommand)]
@@ -163,6 +168,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         pool = pool.num_threads(n);
     }
     let pool = pool.build().context("while building the thread pool")?;
+    crate::policy::device::choose(&args.device);
     if args.command.is_some() && args.serve.is_given() {
         bail!(
             "--connect, --listen, --zenoh-config, --backend, --slots, --run, --id and --cache before a command only apply when joining a run (no command); a command takes its own options after its name"

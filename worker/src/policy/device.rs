@@ -25,12 +25,76 @@ pub fn device(backend: Backend) -> Result<Device, DeviceError> {
     }
 }
 
+/// The adapter `--device` asked for, set once at start-up (see [`choose`]).
+static CHOICE: std::sync::OnceLock<String> = std::sync::OnceLock::new();
+
+/// Which adapter the wgpu backend opens for this process: `default` (wgpu's
+/// choice: a discrete GPU first), `N` (the N-th discrete GPU, from 0) or
+/// part of an adapter's name (`llvmpipe`, `H100`). The first call wins.
+pub fn choose(spec: &str) {
+    let _ = CHOICE.set(spec.to_owned());
+}
+
 #[cfg(feature = "wgpu")]
 fn wgpu_device() -> Result<Device, DeviceError> {
-    Device::wgpu_options()
-        .device_kind(burn::tensor::DeviceKind::DefaultDevice)
-        .init()
-        .map_err(|e| DeviceError::Wgpu(e.to_string()))
+    open_wgpu(CHOICE.get().map_or("default", String::as_str))
+}
+
+/// The wgpu device that `spec` (as [`choose`] takes it) names.
+#[cfg(feature = "wgpu")]
+pub fn open_wgpu(spec: &str) -> Result<Device, DeviceError> {
+    use burn::tensor::DeviceKind;
+    // wgpu registers an adapter's runtime once per process and refuses a
+    // second registration ("Service already initialized"), while a worker
+    // opens its device for every job: each kind is opened once and kept.
+    static OPENED: std::sync::Mutex<Vec<(String, Result<Device, String>)>> =
+        std::sync::Mutex::new(Vec::new());
+    let open = |kind: DeviceKind| {
+        let key = format!("{kind:?}");
+        let mut opened = OPENED.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some((_, got)) = opened.iter().find(|(k, _)| *k == key) {
+            return got.clone().map_err(DeviceError::Wgpu);
+        }
+        let got = Device::wgpu_options()
+            .device_kind(kind)
+            .init()
+            .map_err(|e| e.to_string());
+        opened.push((key, got.clone()));
+        got.map_err(DeviceError::Wgpu)
+    };
+    if spec == "default" {
+        return open(DeviceKind::DefaultDevice);
+    }
+    if let Ok(n) = spec.parse::<usize>() {
+        return open(DeviceKind::DiscreteGpu(n))
+            .map_err(|e| DeviceError::Wgpu(format!("--device {n} (discrete GPU {n}): {e}")));
+    }
+    // By name: every adapter this machine has, in wgpu's kinds.
+    let kinds = (0..8)
+        .map(DeviceKind::DiscreteGpu)
+        .chain((0..4).map(DeviceKind::IntegratedGpu))
+        .chain((0..2).map(DeviceKind::VirtualGpu))
+        .chain([DeviceKind::Cpu]);
+    let wanted = spec.to_lowercase();
+    let mut seen = Vec::new();
+    for kind in kinds {
+        let Ok(device) = open(kind) else { continue };
+        let Some(name) = device.identity().map(|i| i.name) else {
+            continue;
+        };
+        if name.to_lowercase().contains(&wanted) {
+            return Ok(device);
+        }
+        seen.push(name);
+    }
+    Err(DeviceError::Wgpu(format!(
+        "no adapter named like {spec:?}; this machine has: {}",
+        if seen.is_empty() {
+            "none".to_owned()
+        } else {
+            seen.join(", ")
+        }
+    )))
 }
 
 #[cfg(not(feature = "wgpu"))]
@@ -42,7 +106,10 @@ fn wgpu_device() -> Result<Device, DeviceError> {
 pub fn describe(device: &Device) -> String {
     #[cfg(feature = "wgpu")]
     if let Some(identity) = device.identity() {
-        return format!("wgpu ({})", identity.name);
+        return format!(
+            "wgpu ({}, kernels for {})",
+            identity.name, identity.fingerprint
+        );
     }
     // burn names it `Device<Flex(Cpu)>`; say it as a user would.
     let name = format!("{device:?}");

@@ -16,6 +16,9 @@ pub mod training;
 
 #[cfg(test)]
 mod tests;
+#[cfg(test)]
+#[cfg(feature = "wgpu")]
+mod wgpu_tests;
 
 use burn::prelude::*;
 

@@ -12,7 +12,7 @@ use super::to_vec;
 use super::training::{batch_input, init_model, train};
 use ata_common::rng::Rng;
 
-fn tiny() -> ModelConfig {
+pub(super) fn tiny() -> ModelConfig {
     ModelConfig {
         embed: 16,
         layers: 1,
@@ -34,7 +34,7 @@ fn tiny() -> ModelConfig {
 }
 
 /// A small synthetic set: the action is a function of the proprioception.
-fn synthetic_set(demos: usize, len: usize) -> TrainingSet {
+pub(super) fn synthetic_set(demos: usize, len: usize) -> TrainingSet {
     let mut out = Vec::new();
     for d in 0..demos {
         let steps: Vec<StepFeatures> = (0..len)
@@ -343,7 +343,7 @@ fn to_bool(t: Tensor<2, Bool>) -> Vec<bool> {
 }
 
 /// The tiny model's training config: batch 8, lr 3e-3 to 3e-4.
-fn quick_config(seed: u64, budget: super::training::Budget) -> TrainConfig {
+pub(super) fn quick_config(seed: u64, budget: super::training::Budget) -> TrainConfig {
     TrainConfig {
         budget,
         batch_size: 8,

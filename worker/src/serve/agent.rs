@@ -36,6 +36,9 @@ struct Agent {
     /// This process, told apart from any other under the same id.
     incarnation: Incarnation,
     host: String,
+    /// The backend's device as [`crate::policy::device::describe`] names it, told to the
+    /// coordinator with every hello.
+    device: String,
     args: ServeArgs,
     cache: Arc<ArtifactCache>,
     pool: Arc<rayon::ThreadPool>,
@@ -76,6 +79,7 @@ enum LeaseError {
 
 pub async fn run(
     args: ServeArgs,
+    device: String,
     cache: Arc<ArtifactCache>,
     pool: Arc<rayon::ThreadPool>,
 ) -> anyhow::Result<()> {
@@ -127,6 +131,7 @@ pub async fn run(
         me,
         incarnation,
         host,
+        device,
         args,
         cache,
         pool,
@@ -332,6 +337,7 @@ impl Agent {
             cores: ata_common::usage::cores(),
             pid: std::process::id(),
             backend: self.args.backend,
+            device: Some(self.device.clone()),
             free_slots: free,
             cached: self.cache.list(),
             holding: self.held(),

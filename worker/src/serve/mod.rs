@@ -61,7 +61,8 @@ impl ServeArgs {
 pub fn serve(args: &ServeArgs, pool: Arc<rayon::ThreadPool>) -> anyhow::Result<()> {
     // A missing backend is said before joining anything.
     let dev = device::device(args.backend)?;
-    tracing::info!(device = %device::describe(&dev), "backend ready");
+    let described = device::describe(&dev);
+    tracing::info!(device = %described, "backend ready");
     let dir = args
         .cache
         .clone()
@@ -72,5 +73,5 @@ pub fn serve(args: &ServeArgs, pool: Arc<rayon::ThreadPool>) -> anyhow::Result<(
         .enable_all()
         .build()
         .context("while starting the async runtime")?;
-    runtime.block_on(agent::run(args.clone(), cache, pool))
+    runtime.block_on(agent::run(args.clone(), described, cache, pool))
 }
