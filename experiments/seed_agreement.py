@@ -12,7 +12,9 @@ Last, each arm against the first one named, paired by training seed: per
 seed the mean over the tasks of the difference in success, then its mean
 over the seeds with a t interval (the seed is the replicate).
 
-Usage: seed_agreement.py OUT ARM..."""
+Usage: seed_agreement.py OUT ARM... [--also DIR]...
+(--also: more directories to read results from, after OUT: an arm of an
+earlier study compared with this one's.)"""
 import argparse
 import json
 import math
@@ -24,16 +26,18 @@ parser.add_argument("out", type=Path)
 parser.add_argument("arms", nargs="+")
 parser.add_argument("--tasks", default="alphabet_soup,milk,butter,tomato_sauce,orange_juice")
 parser.add_argument("--seeds", default="0,1,2")
+parser.add_argument("--also", type=Path, action="append", default=[])
 args = parser.parse_args()
 seeds = [int(s) for s in args.seeds.split(",")]
 
 
 def result(label):
-    p = args.out / f"{label}.json"
-    if not p.exists():
-        return None
-    r = json.loads(p.read_text())
-    return r["successes"], r["trials"]
+    for d in [args.out, *args.also]:
+        p = d / f"{label}.json"
+        if p.exists():
+            r = json.loads(p.read_text())
+            return r["successes"], r["trials"]
+    return None
 
 
 def excess_sd(results):

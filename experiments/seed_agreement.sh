@@ -34,6 +34,7 @@
 #         0.3: a slowly varying offset of 1.5 cm SD), recording the
 #         expert's corrections: states off its path with the way back
 #   dart5 the same with --perturb 0.5
+#   dart7 the same with --perturb 0.7
 #
 # Usage: experiments/seed_agreement.sh OUT_DIR ARM...
 set -euo pipefail
@@ -41,7 +42,7 @@ source "$(dirname "${BASH_SOURCE[0]}")/../scripts/env.sh"
 cd "$root"
 out=${1:?usage: seed_agreement.sh OUT_DIR ARM...}
 shift
-[ $# -gt 0 ] || { echo "name at least one arm (d30 d60 s7200 sel ema blend grip gema d60e motion mema mw1 w1 dart dart5)" >&2; exit 2; }
+[ $# -gt 0 ] || { echo "name at least one arm (d30 d60 s7200 sel ema blend grip gema d60e motion mema mw1 w1 dart dart5 dart7)" >&2; exit 2; }
 arms=("$@")
 mkdir -p "$out"
 # A copy, so a rebuild during the study does not change its binary (put a
@@ -71,6 +72,7 @@ arm_flags() { # arm -> "dataset|steps|selects|train flags"
     w1) echo "d30|3600||--window 1" ;;
     dart) echo "dart|3600||" ;;
     dart5) echo "dart5|3600||" ;;
+    dart7) echo "dart7|3600||" ;;
     *) echo "unknown arm $1" >&2; return 1 ;;
   esac
 }
@@ -82,6 +84,7 @@ for a in "${arms[@]}"; do
     motion) demos=(--count 30 --switches in-motion) ;;
     dart) demos=(--count 30 --switches in-motion --perturb 0.3) ;;
     dart5) demos=(--count 30 --switches in-motion --perturb 0.5) ;;
+    dart7) demos=(--count 30 --switches in-motion --perturb 0.7) ;;
     *) demos=(--count "${data#d}") ;;
   esac
   for t in $tasks; do
