@@ -36,7 +36,8 @@
 #   dart5 the same with --perturb 0.5
 #   dart7 the same with --perturb 0.7
 #
-# Usage: experiments/seed_agreement.sh OUT_DIR ARM...
+# Usage: [SEEDS="3 4 5"] experiments/seed_agreement.sh OUT_DIR ARM...
+# (SEEDS: the training seeds, default 0 1 2.)
 set -euo pipefail
 source "$(dirname "${BASH_SOURCE[0]}")/../scripts/env.sh"
 cd "$root"
@@ -106,7 +107,7 @@ source_job() { # task arm seed
 }
 export -f source_job arm_flags
 export w out
-for s in 0 1 2; do for a in "${arms[@]}"; do for t in $tasks; do echo "$t $a $s"; done; done; done \
+for s in ${SEEDS:-0 1 2}; do for a in "${arms[@]}"; do for t in $tasks; do echo "$t $a $s"; done; done; done \
   | xargs -P 2 -L 1 bash -c 'source_job $0 $1 $2'
-python3 "$root/experiments/seed_agreement.py" "$out" "${arms[@]}"
+python3 "$root/experiments/seed_agreement.py" "$out" "${arms[@]}" --seeds "$(echo ${SEEDS:-0 1 2} | tr ' ' ,)"
 echo "wall time: $(( $(date +%s) - start )) s"
