@@ -35,6 +35,10 @@
 #         expert's corrections: states off its path with the way back
 #   dart5 the same with --perturb 0.5
 #   dart7 the same with --perturb 0.7
+#   dart5m dart5 with a floor of 0.05 under every mode's standard
+#         deviation (train --min-std 0.05; LIBERO's is 1e-4)
+#   dart5c dart5 with chunks of 10 actions, temporal ensembling
+#         (train --chunk 10)
 #
 # Usage: [SEEDS="3 4 5"] experiments/seed_agreement.sh OUT_DIR ARM...
 # (SEEDS: the training seeds, default 0 1 2.)
@@ -43,7 +47,7 @@ source "$(dirname "${BASH_SOURCE[0]}")/../scripts/env.sh"
 cd "$root"
 out=${1:?usage: seed_agreement.sh OUT_DIR ARM...}
 shift
-[ $# -gt 0 ] || { echo "name at least one arm (d30 d60 s7200 sel ema blend grip gema d60e motion mema mw1 w1 dart dart5 dart7)" >&2; exit 2; }
+[ $# -gt 0 ] || { echo "name at least one arm (d30 d60 s7200 sel ema blend grip gema d60e motion mema mw1 w1 dart dart5 dart7 dart5m dart5c)" >&2; exit 2; }
 arms=("$@")
 mkdir -p "$out"
 # A copy, so a rebuild during the study does not change its binary (put a
@@ -74,6 +78,8 @@ arm_flags() { # arm -> "dataset|steps|selects|train flags"
     dart) echo "dart|3600||" ;;
     dart5) echo "dart5|3600||" ;;
     dart7) echo "dart7|3600||" ;;
+    dart5m) echo "dart5|3600||--min-std 0.05" ;;
+    dart5c) echo "dart5|3600||--chunk 10" ;;
     *) echo "unknown arm $1" >&2; return 1 ;;
   esac
 }

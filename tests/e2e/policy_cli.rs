@@ -129,6 +129,18 @@ fn bad_policy_input_is_refused_clearly() {
             "--window must be at least 1",
         ),
         (
+            &[
+                "train",
+                "--min-std",
+                "0",
+                "--demos",
+                "x.mcap",
+                "--out",
+                "y.ckpt",
+            ],
+            "--min-std must be above 0 and below 1",
+        ),
+        (
             &["demos", "--task", "milk", "--perturb", "1.5", "--out", z],
             "--perturb must be between 0 and 1",
         ),

@@ -59,6 +59,10 @@ pub struct TrainArgs {
     /// docs/learner.md, fifth study).
     #[arg(long)]
     pub window: Option<usize>,
+    /// Smallest standard deviation of a mixture mode, in action units
+    /// (1.0 = 5 cm a step; LIBERO's 1e-4 by default).
+    #[arg(long, default_value_t = crate::policy::config::DEFAULT_MIN_STD)]
+    pub min_std: f64,
     /// Passes over the data.
     #[arg(long, default_value_t = 50)]
     pub epochs: u32,
@@ -188,6 +192,13 @@ pub fn run_train(args: &TrainArgs) -> anyhow::Result<()> {
         }
         model_config.window = window;
     }
+    if !(args.min_std > 0.0 && args.min_std < 1.0) {
+        bail!(
+            "--min-std must be above 0 and below 1 (action units), not {}",
+            args.min_std
+        );
+    }
+    model_config.min_std = args.min_std;
     let model_config = model_config.with_relative_objects(args.relative_objects);
     let eval_task = args.eval_task.as_deref().map(Task::from_name).transpose()?;
     let device = device::device(args.backend)?;

@@ -61,6 +61,27 @@ pub struct ModelConfig {
     /// when off.
     #[serde(default, skip_serializing_if = "is_false")]
     pub gripper_head: bool,
+    /// Smallest standard deviation of a mixture mode, in action units
+    /// (1.0 = 5 cm a step). LIBERO's 1e-4 lets a mode fit the gripper's
+    /// two exact values (-1, +1) with a spike worth about 8 nats a step;
+    /// a floor near the demos' own noise (0.1 in translation) keeps any
+    /// dimension from dominating the loss. Not written when 1e-4.
+    #[serde(
+        default = "default_min_std",
+        skip_serializing_if = "is_default_min_std"
+    )]
+    pub min_std: f64,
+}
+
+/// LIBERO's floor under a mode's standard deviation.
+pub const DEFAULT_MIN_STD: f64 = 1e-4;
+
+fn default_min_std() -> f64 {
+    DEFAULT_MIN_STD
+}
+
+fn is_default_min_std(x: &f64) -> bool {
+    *x == DEFAULT_MIN_STD
 }
 
 fn is_false(b: &bool) -> bool {
@@ -95,6 +116,7 @@ impl ModelConfig {
             relative_objects: false,
             pad_start: false,
             gripper_head: false,
+            min_std: DEFAULT_MIN_STD,
         }
     }
 

@@ -1,5 +1,5 @@
 //! The Gaussian-mixture action head (LIBERO / robomimic style): K modes,
-//! tanh means, softplus scales + 1e-4, mixture logits; trained by negative
+//! tanh means, softplus scales plus a floor (1e-4 unless configured), mixture logits; trained by negative
 //! log-likelihood. Optionally the gripper apart: a logistic output whether
 //! it closes, beside a mixture of the six motion dimensions.
 
@@ -9,9 +9,6 @@ use burn::prelude::*;
 use burn::tensor::activation;
 
 use super::config::ModelConfig;
-
-/// Smallest standard deviation of a mode.
-pub const MIN_STD: f64 = 1e-4;
 
 #[derive(Module, Debug)]
 pub struct GmmHead {
@@ -26,6 +23,8 @@ pub struct GmmHead {
     modes: usize,
     action_dim: usize,
     chunk: usize,
+    /// Smallest standard deviation of a mode ([`ModelConfig::min_std`]).
+    min_std: f64,
 }
 
 /// Mixture parameters: means and stds [batch, window * chunk, modes,
@@ -58,6 +57,7 @@ impl GmmHead {
             modes: k,
             action_dim: a,
             chunk: c,
+            min_std: cfg.min_std,
         }
     }
 
@@ -76,7 +76,7 @@ impl GmmHead {
         GmmOutput {
             means: self.means.forward(h.clone()).tanh().reshape(shape),
             stds: activation::softplus(self.scales.forward(h.clone()), 1.0).reshape(shape)
-                + MIN_STD,
+                + self.min_std,
             logits: self
                 .logits
                 .forward(h.clone())

@@ -30,6 +30,7 @@ pub(super) fn tiny() -> ModelConfig {
         relative_objects: false,
         pad_start: false,
         gripper_head: false,
+        min_std: super::config::DEFAULT_MIN_STD,
     }
 }
 
@@ -909,4 +910,32 @@ fn rollouts_stepped_on_many_threads_are_those_stepped_on_one() {
     }
     // The episodes differ from one another: the comparison sees motion.
     assert!(one_scenes[0].scene != one_scenes[1].scene);
+}
+
+#[test]
+fn a_mode_is_never_narrower_than_its_floor_and_the_floor_is_written_only_when_set() {
+    let device = Device::flex();
+    let wide = ModelConfig {
+        min_std: 0.05,
+        ..tiny()
+    };
+    let ckpt = Checkpoint::from_model(&init_model(&wide, 0, &device), &wide).unwrap();
+    let back = Checkpoint::from_bytes(&ckpt.to_bytes()).unwrap();
+    assert_eq!(back.model.min_std, 0.05);
+    let set = synthetic_set(2, 12);
+    let (input, _) = batch_input(&set, &[(0, 0), (1, 2)], wide.window, 1, &device);
+    let floor = |cfg: &ModelConfig| {
+        let model = init_model(cfg, 0, &device);
+        let stds = to_vec(model.forward(input.clone()).stds).unwrap();
+        stds.iter().copied().fold(f32::INFINITY, f32::min)
+    };
+    // The same weights (seed 0): only the floor moves the scales.
+    let (narrow, floored) = (floor(&tiny()), floor(&back.model));
+    assert!(floored >= 0.05, "{floored}");
+    assert!(
+        (floored - narrow - (0.05 - 1e-4) as f32).abs() < 1e-5,
+        "{narrow} {floored}"
+    );
+    let plain = Checkpoint::from_model(&init_model(&tiny(), 0, &device), &tiny()).unwrap();
+    assert!(!String::from_utf8_lossy(&plain.to_bytes()).contains("min_std"));
 }
