@@ -126,6 +126,17 @@ impl<W: Write + Seek> JsonWriter<W> {
         log_time_ns: u64,
         message: &T,
     ) -> Result<(), McapIoError> {
+        let data = encode(topic, message)?;
+        self.write_encoded(topic, log_time_ns, &data)
+    }
+
+    /// Writes a message already encoded by [`encode`].
+    pub fn write_encoded(
+        &mut self,
+        topic: &Topic,
+        log_time_ns: u64,
+        data: &[u8],
+    ) -> Result<(), McapIoError> {
         let channel_id = match self.channels.get(topic.name) {
             Some(&id) => id,
             None => {
@@ -141,10 +152,6 @@ impl<W: Write + Seek> JsonWriter<W> {
                 id
             }
         };
-        let data = serde_json::to_vec(message).map_err(|source| McapIoError::Encode {
-            topic: topic.name,
-            source,
-        })?;
         self.sequence += 1;
         self.inner.write_to_known_channel(
             &mcap::records::MessageHeader {
@@ -153,7 +160,7 @@ impl<W: Write + Seek> JsonWriter<W> {
                 log_time: log_time_ns,
                 publish_time: log_time_ns,
             },
-            &data,
+            data,
         )?;
         Ok(())
     }
@@ -172,6 +179,14 @@ impl<W: Write + Seek> JsonWriter<W> {
         self.inner.finish()?;
         Ok(self.inner.into_inner())
     }
+}
+
+/// A message's bytes on `topic`: its JSON.
+pub fn encode<T: Serialize>(topic: &Topic, message: &T) -> Result<Vec<u8>, McapIoError> {
+    serde_json::to_vec(message).map_err(|source| McapIoError::Encode {
+        topic: topic.name,
+        source,
+    })
 }
 
 /// One message as read back, with its topic and schema name.

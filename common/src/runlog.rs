@@ -53,6 +53,18 @@ pub const WORKER_EVENT: Topic = Topic {
     schema: include_str!("schemas/WorkerEvent.json"),
 };
 
+/// Every topic of the run log, in the order a live view advertises them.
+pub const TOPICS: [Topic; 8] = [
+    MANIFEST,
+    PLAN,
+    JOB_EVENT,
+    JOB_RESULT,
+    CURVE,
+    ROLLOUT_SCENE,
+    CORE_USAGE,
+    WORKER_EVENT,
+];
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RunManifest {
     pub run: String,

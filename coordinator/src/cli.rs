@@ -41,7 +41,8 @@ pub enum Command {
     /// from its run log.
     Report(ReportArgs),
     /// Rebuild a run's report from MCAP segments alone, and optionally
-    /// re-publish the logged messages on the bus at their original pace.
+    /// play the logged messages again at their original pace: on the bus
+    /// (`--publish`) or to Foxglove (`--foxglove`).
     Replay(ReplayArgs),
     /// A run's results as flat CSV files (results, training curves,
     /// affinity rows), one row per record, for a spreadsheet or pandas.
@@ -79,6 +80,11 @@ pub struct RunArgs {
     pub workers: LocalArgs,
     #[command(flatten)]
     pub bus: BusArgs,
+    /// Serve the run log live on a Foxglove WebSocket server at HOST:PORT
+    /// (e.g. 127.0.0.1:8765; port 0 picks one): open it in Foxglove with
+    /// deploy/foxglove-layout.json.
+    #[arg(long, value_name = "HOST:PORT")]
+    pub foxglove: Option<String>,
 }
 
 #[derive(Debug, clap::Args)]
@@ -91,6 +97,10 @@ pub struct ResumeArgs {
     /// from RUN_DIR/bus.json, so its workers reconnect by themselves).
     #[command(flatten)]
     pub bus: BusArgs,
+    /// Serve the new segment live on a Foxglove WebSocket server at
+    /// HOST:PORT, as `ata run --foxglove`.
+    #[arg(long, value_name = "HOST:PORT")]
+    pub foxglove: Option<String>,
 }
 
 /// Workers started on this machine.
@@ -195,7 +205,13 @@ pub struct ReplayArgs {
     /// `ata/RUN/replay/TOPIC`, spaced by their log times.
     #[arg(long)]
     pub publish: bool,
-    /// With --publish: play this many times faster (0: as fast as possible).
+    /// Play the logged messages to Foxglove on a WebSocket server at
+    /// HOST:PORT, spaced by their log times (at --speed), from the moment
+    /// a client subscribes.
+    #[arg(long, value_name = "HOST:PORT")]
+    pub foxglove: Option<String>,
+    /// With --publish or --foxglove: play this many times faster (0: as
+    /// fast as possible).
     #[arg(long, default_value_t = 1.0)]
     pub speed: f64,
     #[command(flatten)]
@@ -246,6 +262,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 .clone()
                 .unwrap_or_else(|| args.logs[0].with_file_name("replay"));
             write_report(&record, &out)?;
+            if let Some(addr) = &args.foxglove {
+                runtime.block_on(crate::replay::to_foxglove(&args.logs, args.speed, addr))?;
+            }
             if args.publish {
                 runtime.block_on(crate::replay::publish(&args.logs, args.speed, &args.bus))?;
             }
@@ -392,6 +411,7 @@ pub async fn run_experiment(args: &RunArgs) -> anyhow::Result<(Experiment, RunSu
         local,
         live: std::io::stderr().is_terminal(),
         resume: None,
+        foxglove: args.foxglove.clone(),
     })
     .await?;
     Ok((experiment, summary))
@@ -431,6 +451,7 @@ pub async fn resume_run(args: &ResumeArgs) -> anyhow::Result<(Experiment, RunSum
         local: args.workers.params()?,
         live: std::io::stderr().is_terminal(),
         resume: Some(stopped.resume),
+        foxglove: args.foxglove.clone(),
     })
     .await?;
     Ok((experiment, summary))

@@ -1,6 +1,6 @@
-//! `ata replay --publish`: the logged messages of a run re-emitted on the
-//! bus in log-time order, spaced as they were logged (or faster), for live
-//! consumers, as `rosbag play` does.
+//! `ata replay --publish` and `--foxglove`: the logged messages of a run
+//! re-emitted in log-time order, spaced as they were logged (or faster),
+//! on the bus or to Foxglove, as `rosbag play` does.
 
 use std::path::PathBuf;
 use std::time::Duration;
@@ -12,12 +12,8 @@ use ata_common::mcap_io;
 use ata_common::protocol::keys;
 use ata_common::runlog::{MANIFEST, RunManifest};
 
-/// Publishes every message of `logs` on `ata/RUN/replay/TOPIC`; returns
-/// how many. `speed` 2 plays twice as fast, 0 as fast as possible.
-pub async fn publish(logs: &[PathBuf], speed: f64, bus_args: &BusArgs) -> anyhow::Result<usize> {
-    if !(speed >= 0.0 && speed.is_finite()) {
-        anyhow::bail!("--speed {speed}: give a factor of 0 (no waiting) or more");
-    }
+/// The messages of `logs` in log-time order, and the run's manifest.
+fn read_sorted(logs: &[PathBuf]) -> anyhow::Result<(Vec<mcap_io::RawMessage>, RunManifest)> {
     let mut messages = Vec::new();
     for path in logs {
         messages.extend(
@@ -30,6 +26,64 @@ pub async fn publish(logs: &[PathBuf], speed: f64, bus_args: &BusArgs) -> anyhow
         .find(|m| m.topic == MANIFEST.name)
         .context("the logs hold no run manifest")?;
     let manifest: RunManifest = manifest.decode(&MANIFEST)?;
+    Ok((messages, manifest))
+}
+
+fn check_speed(speed: f64) -> anyhow::Result<()> {
+    if !(speed >= 0.0 && speed.is_finite()) {
+        anyhow::bail!("--speed {speed}: give a factor of 0 (no waiting) or more");
+    }
+    Ok(())
+}
+
+/// Waits until `log_time` comes round on a clock started at `start` for
+/// the log time `first`, at `speed` (0: no waiting).
+async fn pace(start: tokio::time::Instant, first: u64, log_time: u64, speed: f64) {
+    if speed > 0.0 {
+        let offset = Duration::from_nanos(((log_time - first) as f64 / speed) as u64);
+        tokio::time::sleep_until(start + offset).await;
+    }
+}
+
+/// How long `ata replay --foxglove` waits for a client to subscribe.
+const FOXGLOVE_WAIT: Duration = Duration::from_secs(600);
+
+/// Plays every message of `logs` to Foxglove clients of a WebSocket
+/// server on `addr`, once a client has subscribed; returns how many.
+pub async fn to_foxglove(logs: &[PathBuf], speed: f64, addr: &str) -> anyhow::Result<usize> {
+    check_speed(speed)?;
+    let (messages, manifest) = read_sorted(logs)?;
+    let view = crate::live::LiveView::start(addr, &format!("ata replay {}", manifest.run)).await?;
+    eprintln!(
+        "Foxglove: open a connection to {} to replay {} messages of run {}",
+        view.url(),
+        messages.len(),
+        manifest.run
+    );
+    if !view.wait_for_subscriber(FOXGLOVE_WAIT).await {
+        anyhow::bail!(
+            "no Foxglove client subscribed to {} within {} s",
+            view.url(),
+            FOXGLOVE_WAIT.as_secs()
+        );
+    }
+    let start = tokio::time::Instant::now();
+    let first = messages.first().map(|m| m.log_time_ns).unwrap_or(0);
+    for m in &messages {
+        pace(start, first, m.log_time_ns, speed).await;
+        view.publish(&m.topic, m.log_time_ns, &m.data);
+    }
+    // The server sends from per-client queues: give them time to drain.
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    eprintln!("replayed {} messages to Foxglove", messages.len());
+    Ok(messages.len())
+}
+
+/// Publishes every message of `logs` on `ata/RUN/replay/TOPIC`; returns
+/// how many. `speed` 2 plays twice as fast, 0 as fast as possible.
+pub async fn publish(logs: &[PathBuf], speed: f64, bus_args: &BusArgs) -> anyhow::Result<usize> {
+    check_speed(speed)?;
+    let (messages, manifest) = read_sorted(logs)?;
     let run = RunId::new(manifest.run.as_str()).context("the manifest's run id is not a key")?;
     let session = bus::open(bus::config(bus_args, Role::Coordinator)?).await?;
     let endpoints = bus::endpoints(&session).await;
@@ -43,10 +97,7 @@ pub async fn publish(logs: &[PathBuf], speed: f64, bus_args: &BusArgs) -> anyhow
     let start = tokio::time::Instant::now();
     let first = messages.first().map(|m| m.log_time_ns).unwrap_or(0);
     for m in &messages {
-        if speed > 0.0 {
-            let offset = Duration::from_nanos(((m.log_time_ns - first) as f64 / speed) as u64);
-            tokio::time::sleep_until(start + offset).await;
-        }
+        pace(start, first, m.log_time_ns, speed).await;
         session
             .put(keys::replay(&run, &m.topic), m.data.clone())
             .await

@@ -57,6 +57,8 @@ pub struct RunLog {
     dir: PathBuf,
     path: PathBuf,
     writer: Option<JsonWriter<BufWriter<File>>>,
+    /// Every message written also goes to this Foxglove server.
+    live: Option<std::sync::Arc<crate::live::LiveView>>,
 }
 
 impl std::fmt::Debug for RunLog {
@@ -91,7 +93,14 @@ impl RunLog {
             dir: dir.to_owned(),
             path,
             writer: Some(writer),
+            live: None,
         })
+    }
+
+    /// Sends every message written from now on to `live` as well.
+    pub fn with_live_view(mut self, live: std::sync::Arc<crate::live::LiveView>) -> Self {
+        self.live = Some(live);
+        self
     }
 
     pub fn path(&self) -> &Path {
@@ -103,16 +112,30 @@ impl RunLog {
         topic: &ata_common::mcap_io::Topic,
         message: &T,
     ) -> Result<(), RunLogError> {
-        let path = &self.path;
-        match self.writer.as_mut() {
-            Some(w) => w
-                .write(topic, unix_ns(), message)
-                .map_err(|source| RunLogError::Mcap {
-                    path: path.clone(),
-                    source,
-                }),
-            None => Ok(()),
+        self.write_at(topic, unix_ns(), message)
+    }
+
+    /// Writes `message` at `log_time` into the segment and to the live
+    /// view, encoded once for both.
+    fn write_at<T: serde::Serialize>(
+        &mut self,
+        topic: &ata_common::mcap_io::Topic,
+        log_time: u64,
+        message: &T,
+    ) -> Result<(), RunLogError> {
+        let Some(w) = self.writer.as_mut() else {
+            return Ok(());
+        };
+        let mcap = |source| RunLogError::Mcap {
+            path: self.path.clone(),
+            source,
+        };
+        let data = ata_common::mcap_io::encode(topic, message).map_err(mcap)?;
+        w.write_encoded(topic, log_time, &data).map_err(mcap)?;
+        if let Some(live) = &self.live {
+            live.publish(topic.name, log_time, &data);
         }
+        Ok(())
     }
 
     pub fn manifest(&mut self, manifest: &RunManifest) -> Result<(), RunLogError> {
@@ -129,17 +152,7 @@ impl RunLog {
 
     /// One step of a recorded rollout, at its own log time.
     pub fn scene(&mut self, log_time: u64, update: &serde_json::Value) -> Result<(), RunLogError> {
-        let path = &self.path;
-        match self.writer.as_mut() {
-            Some(w) => {
-                w.write(&ROLLOUT_SCENE, log_time, update)
-                    .map_err(|source| RunLogError::Mcap {
-                        path: path.clone(),
-                        source,
-                    })
-            }
-            None => Ok(()),
-        }
+        self.write_at(&ROLLOUT_SCENE, log_time, update)
     }
 
     pub fn curve(&mut self, point: &CurveRecord) -> Result<(), RunLogError> {

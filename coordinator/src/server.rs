@@ -55,6 +55,8 @@ pub struct RunParams {
     pub live: bool,
     /// Going on with a run whose coordinator stopped (`ata resume`).
     pub resume: Option<Resume>,
+    /// Serve the run log live to Foxglove on this `HOST:PORT`.
+    pub foxglove: Option<String>,
 }
 
 /// What a resumed coordinator starts from: the old segments' results and
@@ -142,6 +144,7 @@ pub async fn run(params: RunParams) -> anyhow::Result<RunSummary> {
         local,
         live,
         resume,
+        foxglove,
     } = params;
     let segment = resume.as_ref().map_or(0, |r| r.segment);
     // The bus first: a refused listen endpoint leaves no run behind. With
@@ -152,6 +155,11 @@ pub async fn run(params: RunParams) -> anyhow::Result<RunSummary> {
     }
     let bus_config = bus::config(&bus_args, Role::Coordinator)?;
     let insecure_listen = bus::exposed_endpoints(&bus_config);
+    // The Foxglove server too: a port already taken leaves no run behind.
+    let live_view = match &foxglove {
+        Some(addr) => Some(crate::live::LiveView::start(addr, &format!("ata run {run}")).await?),
+        None => None,
+    };
     if resume.is_none() {
         std::fs::create_dir_all(&run_dir)
             .with_context(|| format!("while creating the run directory {}", run_dir.display()))?;
@@ -169,6 +177,10 @@ pub async fn run(params: RunParams) -> anyhow::Result<RunSummary> {
     }
     let plan: Vec<PlannedJob> = scheduler.planned().into_iter().cloned().collect();
     let mut log = RunLog::create(&run_dir, segment)?;
+    if let Some(view) = live_view {
+        eprintln!("Foxglove: open a connection to {}", view.url());
+        log = log.with_live_view(std::sync::Arc::new(view));
+    }
     log.manifest(&RunManifest {
         run: run.to_string(),
         segment,

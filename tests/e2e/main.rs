@@ -7,6 +7,7 @@
 mod demos_cli;
 mod deploy;
 mod faults;
+mod foxglove;
 mod harness;
 mod orchestrator;
 mod pipeline;
