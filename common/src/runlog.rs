@@ -65,6 +65,11 @@ pub const TOPICS: [Topic; 8] = [
     WORKER_EVENT,
 ];
 
+/// The catalogue topic called `name`.
+pub fn topic(name: &str) -> Option<&'static Topic> {
+    TOPICS.iter().find(|t| t.name == name)
+}
+
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RunManifest {
     pub run: String,

@@ -12,7 +12,6 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::Context as _;
-use ata_common::mcap_io::Topic;
 use ata_common::runlog::TOPICS;
 use foxglove::{ChannelBuilder, Context, PartialMetadata, RawChannel, Schema, WebSocketServer};
 
@@ -136,14 +135,10 @@ impl LiveView {
     }
 }
 
-/// The catalogue topic called `name`.
-pub fn topic(name: &str) -> Option<&'static Topic> {
-    TOPICS.iter().find(|t| t.name == name)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
+    use ata_common::runlog::topic;
 
     #[test]
     fn addresses_parse_with_loopback_by_default() {

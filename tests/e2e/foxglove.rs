@@ -8,7 +8,7 @@ use std::net::TcpStream;
 use std::path::Path;
 use std::process::Command;
 
-use ata_common::runlog::TOPICS;
+use ata_common::runlog::{self, TOPICS};
 use tungstenite::client::IntoClientRequest;
 use tungstenite::stream::MaybeTlsStream;
 use tungstenite::{Message, WebSocket};
@@ -78,7 +78,7 @@ fn connect_and_subscribe(url: &str) -> (Socket, BTreeMap<u64, Advertised>) {
     expected.sort();
     assert_eq!(seen, expected);
     for c in channels.values() {
-        let topic = TOPICS.iter().find(|t| t.name == c.topic).unwrap();
+        let topic = runlog::topic(&c.topic).unwrap();
         assert_eq!(
             (c.schema_name.as_str(), c.schema.as_str()),
             (topic.schema_name, topic.schema)
@@ -183,7 +183,7 @@ fn a_replay_reaches_a_foxglove_client_whole_and_valid() {
     let pairs: Vec<_> = first
         .iter()
         .map(|(topic, message)| {
-            let schema = TOPICS.iter().find(|t| t.name == topic).unwrap().schema;
+            let schema = runlog::topic(topic).unwrap().schema;
             (schema.to_owned(), message.clone())
         })
         .collect();
@@ -237,11 +237,7 @@ fn a_running_coordinator_serves_its_log_live_to_foxglove() {
             .map(|m| m.data)
             .collect();
     assert!(results.iter().all(|r| logged.contains(r)));
-    let schema = TOPICS
-        .iter()
-        .find(|t| t.name == "/job/result")
-        .unwrap()
-        .schema;
+    let schema = runlog::JOB_RESULT.schema;
     validate(dir.path(), &[(schema.to_owned(), results[0].clone())]);
 }
 
