@@ -58,7 +58,7 @@ pub struct RunLog {
     path: PathBuf,
     writer: Option<JsonWriter<BufWriter<File>>>,
     /// Every message written also goes to this Foxglove server.
-    live: Option<std::sync::Arc<crate::live::LiveView>>,
+    live: Option<crate::live::LiveView>,
 }
 
 impl std::fmt::Debug for RunLog {
@@ -98,7 +98,7 @@ impl RunLog {
     }
 
     /// Sends every message written from now on to `live` as well.
-    pub fn with_live_view(mut self, live: std::sync::Arc<crate::live::LiveView>) -> Self {
+    pub fn with_live_view(mut self, live: crate::live::LiveView) -> Self {
         self.live = Some(live);
         self
     }

@@ -179,7 +179,7 @@ pub async fn run(params: RunParams) -> anyhow::Result<RunSummary> {
     let mut log = RunLog::create(&run_dir, segment)?;
     if let Some(view) = live_view {
         eprintln!("Foxglove: open a connection to {}", view.url());
-        log = log.with_live_view(std::sync::Arc::new(view));
+        log = log.with_live_view(view);
     }
     log.manifest(&RunManifest {
         run: run.to_string(),
