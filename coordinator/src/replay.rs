@@ -36,13 +36,23 @@ fn check_speed(speed: f64) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Waits until `log_time` comes round on a clock started at `start` for
-/// the log time `first`, at `speed` (0: no waiting).
-async fn pace(start: tokio::time::Instant, first: u64, log_time: u64, speed: f64) {
-    if speed > 0.0 {
-        let offset = Duration::from_nanos(((log_time - first) as f64 / speed) as u64);
-        tokio::time::sleep_until(start + offset).await;
+/// Hands every message to `send` in order, each when its log time comes
+/// round on a clock started now, at `speed` (0: no waiting).
+async fn play(
+    messages: &[mcap_io::RawMessage],
+    speed: f64,
+    mut send: impl AsyncFnMut(&mcap_io::RawMessage) -> anyhow::Result<()>,
+) -> anyhow::Result<()> {
+    let start = tokio::time::Instant::now();
+    let first = messages.first().map(|m| m.log_time_ns).unwrap_or(0);
+    for m in messages {
+        if speed > 0.0 {
+            let offset = Duration::from_nanos(((m.log_time_ns - first) as f64 / speed) as u64);
+            tokio::time::sleep_until(start + offset).await;
+        }
+        send(m).await?;
     }
+    Ok(())
 }
 
 /// How long `ata replay --foxglove` waits for a client to subscribe.
@@ -67,12 +77,11 @@ pub async fn to_foxglove(logs: &[PathBuf], speed: f64, addr: &str) -> anyhow::Re
             FOXGLOVE_WAIT.as_secs()
         );
     }
-    let start = tokio::time::Instant::now();
-    let first = messages.first().map(|m| m.log_time_ns).unwrap_or(0);
-    for m in &messages {
-        pace(start, first, m.log_time_ns, speed).await;
+    play(&messages, speed, async |m| {
         view.publish(&m.topic, m.log_time_ns, &m.data);
-    }
+        Ok(())
+    })
+    .await?;
     // The server sends from per-client queues: give them time to drain.
     tokio::time::sleep(Duration::from_millis(500)).await;
     eprintln!("replayed {} messages to Foxglove", messages.len());
@@ -94,19 +103,19 @@ pub async fn publish(logs: &[PathBuf], speed: f64, bus_args: &BusArgs) -> anyhow
     );
     // Give subscribers that connect at start-up a moment to match.
     tokio::time::sleep(Duration::from_millis(500)).await;
-    let start = tokio::time::Instant::now();
-    let first = messages.first().map(|m| m.log_time_ns).unwrap_or(0);
-    for m in &messages {
-        pace(start, first, m.log_time_ns, speed).await;
+    play(&messages, speed, async |m| {
+        let key = keys::replay(&run, &m.topic);
         session
-            .put(keys::replay(&run, &m.topic), m.data.clone())
+            .put(key.clone(), m.data.clone())
             .await
             .map_err(|source| bus::BusError::Zenoh {
                 what: "put",
-                key: keys::replay(&run, &m.topic),
+                key,
                 source,
             })?;
-    }
+        Ok(())
+    })
+    .await?;
     let _ = session.close().await;
     eprintln!("replayed {} messages", messages.len());
     Ok(messages.len())
