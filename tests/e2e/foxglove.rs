@@ -6,14 +6,13 @@
 use std::collections::BTreeMap;
 use std::net::TcpStream;
 use std::path::Path;
-use std::process::Command;
 
 use ata_common::runlog::{self, TOPICS};
 use tungstenite::client::IntoClientRequest;
 use tungstenite::stream::MaybeTlsStream;
 use tungstenite::{Message, WebSocket};
 
-use crate::harness::{Proc, run, test_tool, text, workspace_root};
+use crate::harness::{Proc, run, text, workspace_root};
 use crate::runs::{LIMIT, ata, write_experiment};
 
 type Socket = WebSocket<MaybeTlsStream<TcpStream>>;
@@ -122,18 +121,9 @@ fn validate(dir: &Path, pairs: &[(String, Vec<u8>)]) {
                  for s, m in zip(a[::2], a[1::2]):\n\
                  \x20   jsonschema.validate(json.load(open(m)), json.load(open(s)))\n\
                  print('valid', len(a) // 2)\n";
-    let out = run(
-        Command::new(test_tool("venv/bin/python"))
-            .args(["-c", check])
-            .args(&files),
-        LIMIT,
-    );
-    assert!(
-        out.status.success(),
-        "{}{}",
-        text(&out.stdout),
-        text(&out.stderr)
-    );
+    crate::runs::python(|cmd| {
+        cmd.args(["-c", check]).args(&files);
+    });
 }
 
 #[test]

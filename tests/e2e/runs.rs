@@ -172,13 +172,19 @@ pub fn run_locally(
 
 /// `tests/python/check_mcap.py PATH ARGS...` must pass.
 pub fn python_check(path: &Path, args: &[&std::ffi::OsStr]) {
-    let out = run(
-        Command::new(test_tool("venv/bin/python"))
-            .arg(workspace_root().join("tests/python/check_mcap.py"))
+    python(|cmd| {
+        cmd.arg(workspace_root().join("tests/python/check_mcap.py"))
             .arg(path)
-            .args(args),
-        LIMIT,
-    );
+            .args(args);
+    });
+}
+
+/// Runs the test venv's Python with the arguments `args` adds, and fails
+/// the test with its output unless it succeeds.
+pub fn python(args: impl FnOnce(&mut Command)) {
+    let mut cmd = Command::new(test_tool("venv/bin/python"));
+    args(&mut cmd);
+    let out = run(&mut cmd, LIMIT);
     assert!(
         out.status.success(),
         "{}{}",

@@ -242,18 +242,7 @@ pub fn bars(
     );
     for tick in 0..=5 {
         let v = f64::from(tick) / 5.0;
-        let y = y_of(v);
-        let _ = writeln!(
-            s,
-            r##"<line x1="{left:.1}" y1="{y:.1}" x2="{:.1}" y2="{y:.1}" stroke="#e5e5e5"/>"##,
-            left + plot_w
-        );
-        let _ = writeln!(
-            s,
-            r#"<text x="{:.1}" y="{:.1}" font-size="10" text-anchor="end">{v:.1}</text>"#,
-            left - 6.0,
-            y + 3.0
-        );
+        grid_line(&mut s, left, plot_w, y_of(v), &format!("{v:.1}"));
     }
     for (i, (label, value)) in labels.iter().zip(values).enumerate() {
         let x = left + slot * i as f64 + (slot - 36.0) / 2.0;
@@ -328,6 +317,22 @@ fn centred(s: &mut String, x: f64, y: f64, size: u32, text: &str) {
         s,
         r#"<text x="{x:.1}" y="{y:.1}" font-size="{size}" text-anchor="middle">{}</text>"#,
         escape(text)
+    );
+}
+
+/// A horizontal grid line across a plot `width` wide from `left`, at `y`,
+/// labelled on its left.
+fn grid_line(s: &mut String, left: f64, width: f64, y: f64, label: &str) {
+    let _ = writeln!(
+        s,
+        r##"<line x1="{left:.1}" y1="{y:.1}" x2="{:.1}" y2="{y:.1}" stroke="#e5e5e5"/>"##,
+        left + width
+    );
+    let _ = writeln!(
+        s,
+        r#"<text x="{:.1}" y="{:.1}" font-size="10" text-anchor="end">{label}</text>"#,
+        left - 6.0,
+        y + 3.0
     );
 }
 
@@ -491,19 +496,7 @@ impl Plot {
             escape(title)
         );
         for v in ticks(y_ticks.0, y_ticks.1) {
-            let y = self.y_of(v);
-            let _ = writeln!(
-                s,
-                r##"<line x1="{left:.1}" y1="{y:.1}" x2="{:.1}" y2="{y:.1}" stroke="#e5e5e5"/>"##,
-                left + w
-            );
-            let _ = writeln!(
-                s,
-                r#"<text x="{:.1}" y="{:.1}" font-size="10" text-anchor="end">{}</text>"#,
-                left - 6.0,
-                y + 3.0,
-                tick_label(v)
-            );
+            grid_line(&mut s, left, w, self.y_of(v), &tick_label(v));
         }
         for v in ticks(self.x.0, self.x.1) {
             let _ = writeln!(
