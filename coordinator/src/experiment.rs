@@ -150,6 +150,10 @@ pub struct Scale {
     /// this decay per step (0.999: about the last thousand steps) and
     /// evaluates and keeps it (docs/learner.md); none: the last weights.
     pub ema: Option<f32>,
+    /// Floor under the standard deviation of every mode of the action
+    /// mixture, in (0, 1) (docs/learner.md, seventh study); none: the
+    /// model's default, 1e-4 (LIBERO's).
+    pub min_std: Option<f64>,
     /// When the expert of the demonstrations lifts after closing:
     /// `"wait"` (default) or `"settle"` (docs/learner.md).
     #[serde(default)]
@@ -158,6 +162,12 @@ pub struct Scale {
     /// (default) or `"in_motion"` (docs/learner.md).
     #[serde(default)]
     pub switches: Switches,
+    /// SD in [0, 1] (action units) of a slowly varying offset added to what
+    /// the expert of the demonstrations executes, its recorded actions
+    /// correcting it: states off its path with the way back (DART;
+    /// docs/learner.md, sixth study, where 0.5 is `dart5`); 0: none.
+    #[serde(default)]
+    pub perturb: f64,
     #[serde(default = "default_batch")]
     pub batch_size: u32,
     #[serde(default = "default_lr")]
@@ -976,6 +986,20 @@ fn check_scale(s: &Scale) -> Result<(), ExperimentError> {
         && !(decay > 0.0 && decay < 1.0)
     {
         return Err(invalid("scale.ema", format!("{decay} is not in (0, 1)")));
+    }
+    if let Some(min_std) = s.min_std
+        && !(min_std > 0.0 && min_std < 1.0)
+    {
+        return Err(invalid(
+            "scale.min_std",
+            format!("{min_std} is not in (0, 1)"),
+        ));
+    }
+    if !(0.0..=1.0).contains(&s.perturb) {
+        return Err(invalid(
+            "scale.perturb",
+            format!("{} is not in [0, 1]", s.perturb),
+        ));
     }
     check_rate("scale.lr", s.lr)?;
     check_rate("scale.finetune_lr", s.finetune_lr)?;

@@ -117,6 +117,10 @@ fn is_one(n: &u32) -> bool {
     *n == 1
 }
 
+fn is_zero(x: &f64) -> bool {
+    *x == 0.0
+}
+
 fn is_false(b: &bool) -> bool {
     !*b
 }
@@ -146,7 +150,7 @@ pub enum JobSpec {
     Sleep(SleepSpec),
 }
 
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct DemosSpec {
     pub task: TaskId,
     pub count: u32,
@@ -159,6 +163,11 @@ pub struct DemosSpec {
     /// written.
     #[serde(default, skip_serializing_if = "Switches::is_at_rest")]
     pub switches: Switches,
+    /// SD (action units) of the slowly varying offset added to what the
+    /// expert executes, its labels correcting it (DART; docs/learner.md,
+    /// sixth study); 0, the default, is not written.
+    #[serde(default, skip_serializing_if = "is_zero")]
+    pub perturb: f64,
 }
 
 /// Where the scripted expert changes from one phase to the next.
@@ -247,6 +256,11 @@ pub struct TrainSpec {
     /// written.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub ema: Option<f32>,
+    /// Floor under every mode's standard deviation of a model trained from
+    /// scratch (a fine-tune keeps its checkpoint's); none, the model's
+    /// default, is not written.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub min_std: Option<f64>,
     pub budget: Budget,
     pub batch_size: u32,
     /// Peak learning rate; a cosine takes it to `lr_min` over the budget

@@ -37,6 +37,7 @@ fn lease_round_trip() {
             seed: 9,
             grasp: Default::default(),
             switches: Default::default(),
+            perturb: 0.0,
         }),
         heartbeat_ms: 1000,
     });

@@ -409,6 +409,8 @@ fn learner_options_reach_every_job_and_their_defaults_are_not_written() {
             "ema",
             "grasp",
             "switches",
+            "perturb",
+            "min_std",
         ] {
             assert!(!json.contains(field), "{json}");
         }
@@ -419,18 +421,23 @@ fn learner_options_reach_every_job_and_their_defaults_are_not_written() {
     // The learner's other options reach their jobs the same way.
     let more = text.replace(
         "chunk = 10\n",
-        "chunk = 10\npad_start = true\nrelative_objects = true\ngripper_head = true\nema = 0.999\ngrasp = \"settle\"\nswitches = \"in_motion\"\n",
+        "chunk = 10\npad_start = true\nrelative_objects = true\ngripper_head = true\nema = 0.999\nmin_std = 0.05\ngrasp = \"settle\"\nswitches = \"in_motion\"\nperturb = 0.5\n",
     );
     for job in plan(&parse(&more)) {
         match &job.spec {
             JobSpec::Train(t) => assert!(
-                t.pad_start && t.relative_objects && t.gripper_head && t.ema == Some(0.999),
+                t.pad_start
+                    && t.relative_objects
+                    && t.gripper_head
+                    && t.ema == Some(0.999)
+                    && t.min_std == Some(0.05),
                 "{}",
                 job.id
             ),
             JobSpec::Demos(d) => {
                 assert_eq!(d.grasp, ata_common::protocol::jobs::GraspRule::Settle);
                 assert_eq!(d.switches, ata_common::protocol::jobs::Switches::InMotion);
+                assert_eq!(d.perturb, 0.5);
             }
             _ => {}
         }
@@ -443,4 +450,15 @@ fn learner_options_reach_every_job_and_their_defaults_are_not_written() {
         .unwrap_err()
         .to_string();
     assert!(err.contains("scale.ema"), "{err}");
+    for (bad, field) in [
+        ("min_std = 0.0", "scale.min_std"),
+        ("min_std = 1.0", "scale.min_std"),
+        ("perturb = -0.1", "scale.perturb"),
+        ("perturb = 1.5", "scale.perturb"),
+    ] {
+        let err = Experiment::parse(&text.replace("chunk = 10", bad))
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains(field), "{bad}: {err}");
+    }
 }

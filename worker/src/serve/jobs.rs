@@ -124,6 +124,7 @@ fn demos(spec: &DemosSpec, ctx: &JobContext<'_>) -> Result<Produced, JobFailure>
         expert: ExpertConfig {
             grasp: spec.grasp,
             switches: spec.switches,
+            perturb: spec.perturb,
             ..ExpertConfig::default()
         },
         scene_episodes: 0,
@@ -291,11 +292,13 @@ fn train_job(spec: &TrainSpec, ctx: &JobContext<'_>) -> Result<Produced, JobFail
     for data in &spec.data {
         datasets.push((load_dataset(ctx, data)?, Some(data.demos as usize)));
     }
+    let base = model_config(spec.model);
     let mut model = ModelConfig {
         chunk: spec.chunk.max(1) as usize,
         pad_start: spec.pad_start,
         gripper_head: spec.gripper_head,
-        ..model_config(spec.model)
+        min_std: spec.min_std.unwrap_or(base.min_std),
+        ..base
     }
     .with_relative_objects(spec.relative_objects);
     let init = match &spec.init {
@@ -523,4 +526,85 @@ fn sleep(spec: &SleepSpec, ctx: &JobContext<'_>) -> Result<Produced, JobFailure>
         },
         artifacts: vec![hash],
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use ata_common::protocol::jobs::{Budget, GraspRule, Switches};
+
+    use super::*;
+
+    fn run(spec: JobSpec, cache: &ArtifactCache) -> Produced {
+        let ctx = JobContext {
+            cache,
+            attempt: Attempt(1),
+            backend: Backend::Cpu,
+            news: &|_| {},
+        };
+        execute(&spec, &ctx).unwrap()
+    }
+
+    /// The experiment file's `perturb` and `min_std` reach the expert and
+    /// the model: a perturbed dataset differs from the plain one of the
+    /// same seed, and a checkpoint trained from scratch carries the floor
+    /// asked for (the model's default without one).
+    #[test]
+    fn perturb_reaches_the_expert_and_min_std_the_model() {
+        let dir = tempfile::tempdir().unwrap();
+        let cache = ArtifactCache::open(dir.path()).unwrap();
+        let dataset = |perturb| {
+            let produced = run(
+                JobSpec::Demos(DemosSpec {
+                    task: TaskId::new("milk"),
+                    count: 1,
+                    seed: 3,
+                    grasp: GraspRule::Wait,
+                    switches: Switches::InMotion,
+                    perturb,
+                }),
+                &cache,
+            );
+            match produced.output {
+                JobOutput::Demos { dataset, .. } => dataset,
+                other => panic!("{other:?}"),
+            }
+        };
+        let plain = dataset(0.0);
+        let perturbed = dataset(0.5);
+        assert_ne!(plain, perturbed);
+        assert_eq!(plain, dataset(0.0), "demos are deterministic");
+        let floor = |min_std| {
+            let produced = run(
+                JobSpec::Train(TrainSpec {
+                    init: None,
+                    data: vec![TrainData {
+                        dataset: ArtifactRef::Hash(perturbed.clone()),
+                        demos: 1,
+                    }],
+                    model: ModelSize::Small,
+                    chunk: 1,
+                    relative_objects: false,
+                    pad_start: false,
+                    gripper_head: false,
+                    ema: None,
+                    min_std,
+                    budget: Budget::Steps(2),
+                    batch_size: 8,
+                    lr: 1e-4,
+                    lr_min: 1e-5,
+                    seed: 0,
+                    epoch_eval: None,
+                    snapshots: Vec::new(),
+                }),
+                &cache,
+            );
+            let JobOutput::Train { checkpoint, .. } = produced.output else {
+                panic!("{:?}", produced.output);
+            };
+            let bytes = cache.read(&checkpoint).unwrap().unwrap();
+            Checkpoint::from_bytes(&bytes).unwrap().model.min_std
+        };
+        assert_eq!(floor(Some(0.05)), 0.05);
+        assert_eq!(floor(None), ModelConfig::small().min_std);
+    }
 }
