@@ -277,6 +277,48 @@ fn export_writes_one_row_per_recorded_result_and_curve_point() {
     );
 }
 
+/// Every run committed under docs/ with its log segments (the pilots, the
+/// main run, the main job) rebuilds its committed report, every file byte
+/// for byte, from its logs alone: the numbers the write-ups quote stay
+/// traceable to a run log whatever the report code becomes.
+#[test]
+fn committed_runs_rebuild_their_committed_reports() {
+    let docs = crate::harness::workspace_root().join("docs");
+    let mut checked = Vec::new();
+    for entry in std::fs::read_dir(&docs).unwrap() {
+        let run_dir = entry.unwrap().path();
+        if !run_dir.join("log-000.mcap").exists() {
+            continue;
+        }
+        let dir = tempfile::tempdir().unwrap();
+        let out = dir.path().join("report");
+        let made = run(
+            ata().arg("report").arg(&run_dir).arg("--out").arg(&out),
+            LIMIT,
+        );
+        assert!(made.status.success(), "{}", text(&made.stderr));
+        let name = run_dir.file_name().unwrap().to_string_lossy().into_owned();
+        let want = files_of(&run_dir.join("report"));
+        let got = files_of(&out);
+        let names = |f: &[(String, Vec<u8>)]| f.iter().map(|(n, _)| n.clone()).collect::<Vec<_>>();
+        assert_eq!(names(&got), names(&want), "{name}");
+        for ((file, got), (_, want)) in got.iter().zip(&want) {
+            assert!(
+                got == want,
+                "docs/{name}/report/{file} is not what its logs give"
+            );
+        }
+        checked.push(name);
+    }
+    // Not vacuous: the main job's run and the main run are among them.
+    assert!(
+        ["quick", "main-run"]
+            .iter()
+            .all(|n| checked.iter().any(|c| c == n)),
+        "{checked:?}"
+    );
+}
+
 /// `report.html` of the main job's committed run, opened in headless
 /// Chromium (Debian's `chromium`, which `scripts/test-tools.sh` installs):
 /// every figure is in the parsed page as an inline SVG, and its screenshot

@@ -105,13 +105,6 @@ pub struct Estimate {
     pub seeds: usize,
 }
 
-/// Two-sided 97.5% quantiles of Student's t for 1 to 30 degrees of freedom.
-const T975: [f64; 30] = [
-    12.706, 4.303, 3.182, 2.776, 2.571, 2.447, 2.365, 2.306, 2.262, 2.228, 2.201, 2.179, 2.160,
-    2.145, 2.131, 2.120, 2.110, 2.101, 2.093, 2.086, 2.080, 2.074, 2.069, 2.064, 2.060, 2.056,
-    2.052, 2.048, 2.045, 2.042,
-];
-
 impl Estimate {
     /// From (successes, trials) per seed; `None` without any.
     pub fn of(per_seed: &[(u32, u32)]) -> Option<Self> {
@@ -139,7 +132,7 @@ impl Estimate {
             .collect();
         let mean = rates.iter().sum::<f64>() / n as f64;
         let var = rates.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / (n - 1) as f64;
-        let t = T975.get(n - 2).copied().unwrap_or(1.96);
+        let t = ata_common::stats::t_quantile(0.975, (n - 1) as f64);
         let half = t * (var / n as f64).sqrt();
         Some(Self {
             mean,
