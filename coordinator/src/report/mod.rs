@@ -353,23 +353,36 @@ impl Ctx<'_> {
     }
 }
 
-/// The paper's numbers (LIBERO-Object, 10 tasks; see DESIGN.md).
-fn paper_lfs(demos: u32) -> Option<f64> {
-    match demos {
-        5 => Some(0.01),
-        10 => Some(0.15),
-        25 => Some(0.66),
-        50 => Some(0.81),
-        _ => None,
-    }
-}
+/// The paper's numbers (LIBERO-Object, 10 tasks, 20 rollouts each; see
+/// DESIGN.md), each typed once: the reports print them beside the run's.
+mod paper {
+    /// Table 2: LFS by the target's demos.
+    const LFS: [(u32, f64); 4] = [(5, 0.01), (10, 0.15), (25, 0.66), (50, 0.81)];
+    /// Table 3 (10 target demos): LFS, Multi, Random 3, ATA.
+    pub const FEW_SHOT_LFS: f64 = 0.145;
+    pub const MULTI: f64 = 0.625;
+    /// Tables 3 and 4: three random sources.
+    pub const RANDOM_3: f64 = 0.455;
+    /// Table 3's ATA: its top source.
+    pub const ATA: f64 = 0.775;
+    /// Table 4: ATA's top k.
+    const TOP: [(u32, f64); 3] = [(1, ATA), (3, 0.740), (5, 0.605)];
 
-fn paper_top(k: u32) -> Option<f64> {
-    match k {
-        1 => Some(0.775),
-        3 => Some(0.740),
-        5 => Some(0.605),
-        _ => None,
+    fn lookup(table: &[(u32, f64)], n: u32) -> Option<f64> {
+        table.iter().find(|(k, _)| *k == n).map(|(_, v)| *v)
+    }
+
+    pub fn lfs(demos: u32) -> Option<f64> {
+        lookup(&LFS, demos)
+    }
+
+    pub fn top(k: u32) -> Option<f64> {
+        lookup(&TOP, k)
+    }
+
+    /// Random with `n` sources (the paper drew three).
+    pub fn random(n: u32) -> Option<f64> {
+        (n == 3).then_some(RANDOM_3)
     }
 }
 
@@ -536,7 +549,7 @@ pub fn build(run: &RunRecord) -> Option<Report> {
             .demos
             .iter()
             .map(|&n| {
-                ctx.arm(format!("LFS-{n}"), paper_lfs(n), move |rep, t| {
+                ctx.arm(format!("LFS-{n}"), paper::lfs(n), move |rep, t| {
                     Some(rep.lfs_eval(n, t))
                 })
             })
@@ -572,27 +585,29 @@ pub fn build(run: &RunRecord) -> Option<Report> {
         let mut arms = vec![
             ctx.arm(
                 format!("LFS ({few} demos)"),
-                (few == 10).then_some(0.145),
+                (few == 10).then_some(paper::FEW_SHOT_LFS),
                 |rep, t| Some(rep.lfs_eval(few, t)),
             ),
-            ctx.arm(multi, Some(0.625), |rep, t| {
+            ctx.arm(multi, Some(paper::MULTI), |rep, t| {
                 Some(rep.few_shot_eval(paper, &others(paper, t), t))
             }),
             ctx.arm(
                 format!("Random-{}", ata.random),
-                (ata.random == 3).then_some(0.455),
+                paper::random(ata.random),
                 random,
             ),
             ctx.arm(
                 format!("ATA (top {}, {}, {})", ata.k, ata.method, ata.score.name()),
-                (ata.k == 1).then_some(0.775),
+                (ata.k == 1).then_some(paper::ATA),
                 top_k(ata.k),
             ),
         ];
         if ata.multi_equal_epochs {
-            arms.push(ctx.arm("Multi (equal epochs)", Some(0.625), |rep, t| {
-                Some(rep.equal_epochs_eval(paper, &others(paper, t), t))
-            }));
+            arms.push(
+                ctx.arm("Multi (equal epochs)", Some(paper::MULTI), |rep, t| {
+                    Some(rep.equal_epochs_eval(paper, &others(paper, t), t))
+                }),
+            );
         }
         table(
             &mut md,
@@ -633,11 +648,11 @@ pub fn build(run: &RunRecord) -> Option<Report> {
         let mut arms: Vec<Arm> = ata
             .top
             .iter()
-            .map(|&k| ctx.arm(format!("Top {k}"), paper_top(k), top_k(k)))
+            .map(|&k| ctx.arm(format!("Top {k}"), paper::top(k), top_k(k)))
             .collect();
         arms.push(ctx.arm(
             format!("Random {}", ata.random),
-            (ata.random == 3).then_some(0.455),
+            paper::random(ata.random),
             random,
         ));
         table(
