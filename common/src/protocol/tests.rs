@@ -137,3 +137,18 @@ fn random_and_mutated_messages_never_panic() {
         decode_all(&bytes);
     }
 }
+
+/// docs/orchestrator.md's wire format names the version this build speaks.
+#[test]
+fn the_documented_protocol_version_is_this_one() {
+    let doc = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../docs/orchestrator.md"
+    ))
+    .unwrap();
+    let stated = format!("{{\"protocol\": {PROTOCOL_VERSION}, \"body\": ...}}");
+    assert!(
+        doc.contains(&stated),
+        "docs/orchestrator.md does not show `{stated}`: update it with the version"
+    );
+}
