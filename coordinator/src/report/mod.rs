@@ -411,32 +411,7 @@ pub fn build(run: &RunRecord) -> Option<Report> {
             s.pretrain_epochs, s.finetune_epochs
         ),
     };
-    let mut policy = Vec::new();
-    if s.pad_start {
-        policy.push("training windows padded before each demo's start".to_owned());
-    }
-    if s.chunk > 1 {
-        policy.push(format!("chunks of {} actions", s.chunk));
-    }
-    if s.relative_objects {
-        policy.push("object positions relative to the gripper".to_owned());
-    }
-    if s.gripper_head {
-        policy.push("the gripper as its own binary head".to_owned());
-    }
-    if let Some(decay) = s.ema {
-        policy.push(format!(
-            "a moving average of the weights kept (decay {decay})"
-        ));
-    }
-    if s.grasp != ata_common::protocol::jobs::GraspRule::Wait {
-        policy.push(format!("the {} expert", spelled(&s.grasp)));
-    }
-    let policy = if policy.is_empty() {
-        String::new()
-    } else {
-        format!(" Policy: {}.", policy.join(", "))
-    };
+    let policy = recipe(s);
     let _ = writeln!(
         md,
         "Tasks: {}. Seeds: {:?}. Scale: {} source demos, {} target demos, {training} ({} selection rollouts per epoch), {} evaluation rollouts, model `{}`.{policy}\n",
@@ -797,6 +772,52 @@ pub fn build(run: &RunRecord) -> Option<Report> {
         markdown: md,
         figures,
     })
+}
+
+/// The header's words for every learner and expert option the run sets
+/// (nothing for the defaults, so older reports keep their bytes).
+fn recipe(s: &crate::experiment::Scale) -> String {
+    use ata_common::protocol::jobs::{GraspRule, Switches};
+    let mut policy = Vec::new();
+    if s.pad_start {
+        policy.push("training windows padded before each demo's start".to_owned());
+    }
+    if s.chunk > 1 {
+        policy.push(format!("chunks of {} actions", s.chunk));
+    }
+    if s.relative_objects {
+        policy.push("object positions relative to the gripper".to_owned());
+    }
+    if s.gripper_head {
+        policy.push("the gripper as its own binary head".to_owned());
+    }
+    if let Some(decay) = s.ema {
+        policy.push(format!(
+            "a moving average of the weights kept (decay {decay})"
+        ));
+    }
+    if let Some(min_std) = s.min_std {
+        policy.push(format!(
+            "a floor of {min_std} under every mode's standard deviation"
+        ));
+    }
+    if s.grasp != GraspRule::Wait {
+        policy.push(format!("the {} expert", spelled(&s.grasp)));
+    }
+    if s.switches != Switches::AtRest {
+        policy.push("an expert that changes phase while still moving".to_owned());
+    }
+    if s.perturb > 0.0 {
+        policy.push(format!(
+            "the expert's executed motion perturbed with its labels correcting it (DART, SD {})",
+            s.perturb
+        ));
+    }
+    if policy.is_empty() {
+        String::new()
+    } else {
+        format!(" Policy: {}.", policy.join(", "))
+    }
 }
 
 /// One affinity matrix of the report: a method under one formula.

@@ -318,3 +318,21 @@ fn the_report_from_a_written_log_equals_the_one_from_memory() {
     assert_eq!(read.outputs, run.outputs);
     assert_eq!(build(&read), build(&run));
 }
+
+/// The header says every learner and expert option a run sets: the
+/// within-spot run's recipe in full, and nothing for the defaults.
+#[test]
+fn the_header_names_the_recipe() {
+    let text = include_str!("../../../experiments/within_spot.toml");
+    let e = Experiment::parse(text).unwrap();
+    let words = recipe(&e.paper().unwrap().scale);
+    for phrase in [
+        "training windows padded",
+        "a floor of 0.05 under every mode's standard deviation",
+        "changes phase while still moving",
+        "(DART, SD 0.5)",
+    ] {
+        assert!(words.contains(phrase), "{phrase}: {words}");
+    }
+    assert_eq!(recipe(&experiment("seed = 0").paper().unwrap().scale), "");
+}
