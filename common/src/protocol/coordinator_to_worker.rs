@@ -12,7 +12,7 @@ use crate::ids::{ArtifactHash, Attempt, JobId, WorkerId};
 #[serde(rename_all = "snake_case")]
 pub enum LeaseReply {
     /// Run this job (every input resolved to a hash).
-    Job(Lease),
+    Job(Box<Lease>),
     /// Nothing for this worker now; ask again after `retry_ms`.
     Wait { retry_ms: u64 },
     /// The run is over: exit.

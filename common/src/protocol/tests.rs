@@ -28,7 +28,7 @@ fn round_trip_with_tail() {
 
 #[test]
 fn lease_round_trip() {
-    let reply = LeaseReply::Job(Lease {
+    let reply = LeaseReply::Job(Box::new(Lease {
         job: JobId::from_parts(&["demos", "milk"]).unwrap(),
         attempt: Attempt(2),
         spec: JobSpec::Demos(DemosSpec {
@@ -40,7 +40,7 @@ fn lease_round_trip() {
             perturb: 0.0,
         }),
         heartbeat_ms: 1000,
-    });
+    }));
     let (back, _): (LeaseReply, _) = decode(&encode(&reply, &[])).unwrap();
     assert_eq!(back, reply);
     let sleep = JobSpec::Sleep(SleepSpec {

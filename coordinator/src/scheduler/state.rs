@@ -850,12 +850,12 @@ impl Scheduler {
         job.leases += 1;
         let attempt = Attempt(job.leases);
         self.grant(id, worker, attempt, now, None);
-        LeaseReply::Job(Lease {
+        LeaseReply::Job(Box::new(Lease {
             job: id.clone(),
             attempt,
             spec,
             heartbeat_ms: self.config.heartbeat_ms,
-        })
+        }))
     }
 
     /// Progress of a job: the lease is alive (if this process holds it).

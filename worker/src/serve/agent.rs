@@ -269,7 +269,7 @@ impl Agent {
                                     running += 1;
                                     // Busy: only re-announce now and then.
                                     next_hello = if running < slots { now } else { now + BUSY_HELLO };
-                                    self.start(lease, done_tx.clone());
+                                    self.start(*lease, done_tx.clone());
                                 }
                                 LeaseReply::Wait { retry_ms } => {
                                     let free = slots.saturating_sub(running);
