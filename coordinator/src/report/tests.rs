@@ -3,6 +3,7 @@ use crate::plan::{follow_up, plan};
 use ata_common::ids::TaskId;
 use ata_common::protocol::jobs::AffinityEntry;
 use ata_common::runlog::{JobPlanned, JobResult, RunManifest};
+use ata_common::stats::wilson95;
 use std::collections::BTreeSet;
 
 const TASKS: [&str; 4] = ["milk", "butter", "ketchup", "cream_cheese"];
