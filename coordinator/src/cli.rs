@@ -35,6 +35,9 @@ pub enum Command {
     /// state from the run log, finished jobs kept, the rest re-queued,
     /// running workers' results accepted.
     Resume(ResumeArgs),
+    /// Print the jobs an experiment plans, without running anything: a
+    /// count per kind, or every job as the run log records it (`--json`).
+    Plan(PlanArgs),
     /// Ask a running coordinator how its run is going.
     Status(StatusArgs),
     /// Write the paper's tables and figures of a run (Markdown and SVG)
@@ -152,6 +155,16 @@ impl LocalArgs {
 }
 
 #[derive(Debug, clap::Args)]
+pub struct PlanArgs {
+    /// Experiment file (see `experiments/`)
+    pub experiment: PathBuf,
+    /// One JSON line per planned job (id, kind, dependencies, spec), as
+    /// the run log's `/job/plan` records it: diff two builds' plans.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, clap::Args)]
 pub struct StatusArgs {
     /// A run directory (its `bus.json` says where the coordinator is) or a
     /// run id (then give `--connect`).
@@ -245,6 +258,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
     match args.command {
         Command::Run(args) => finish(runtime.block_on(run_experiment(&args))?),
         Command::Resume(args) => finish(runtime.block_on(resume_run(&args))?),
+        Command::Plan(args) => {
+            let experiment = Experiment::read(&args.experiment)?;
+            print!("{}", plan_text(&experiment, args.json)?);
+            Ok(())
+        }
         Command::Status(args) => runtime.block_on(status(&args)),
         Command::Report(args) => {
             let segments = run_segments(&args.run)?;
@@ -283,6 +301,38 @@ pub fn run(args: Args) -> anyhow::Result<()> {
             command: BenchCommand::Dispatch(args),
         } => runtime.block_on(crate::bench::dispatch(&args)),
     }
+}
+
+/// `ata plan`: the planned jobs, counted by kind or as JSON lines.
+fn plan_text(experiment: &Experiment, json: bool) -> anyhow::Result<String> {
+    let plan = crate::plan::plan(experiment);
+    let mut out = String::new();
+    if json {
+        for job in &plan {
+            out.push_str(&serde_json::to_string(&job.logged())?);
+            out.push('\n');
+        }
+        return Ok(out);
+    }
+    let mut kinds: std::collections::BTreeMap<&str, usize> = Default::default();
+    for job in &plan {
+        *kinds.entry(job.spec.kind()).or_default() += 1;
+    }
+    out.push_str(&format!(
+        "{}: {} jobs for seeds {:?}\n",
+        experiment.config.name,
+        plan.len(),
+        experiment.seeds
+    ));
+    for (kind, n) in kinds {
+        out.push_str(&format!("  {kind:<9} {n}\n"));
+    }
+    if experiment.paper().is_some_and(|p| p.ata.is_some()) {
+        out.push_str(
+            "and, during the run, ATA's arms: planned once a seed's affinity matrix is complete, as they depend on its ranking\n",
+        );
+    }
+    Ok(out)
 }
 
 /// The log segments of a run directory, or the one segment given.
@@ -566,6 +616,32 @@ mod tests {
         use clap::CommandFactory;
         let missing = ata_common::cli::undocumented(&Args::command());
         assert!(missing.is_empty(), "no help text: {missing:?}");
+    }
+
+    /// `ata plan --json` is the plan the run log would record, line by
+    /// line; the summary counts it by kind.
+    #[test]
+    fn plan_prints_every_job_the_run_would_plan() {
+        let experiment = Experiment::parse(include_str!("../../experiments/quick.toml")).unwrap();
+        let plan = crate::plan::plan(&experiment);
+        let json = plan_text(&experiment, true).unwrap();
+        let lines: Vec<ata_common::runlog::JobPlanned> = json
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect();
+        assert_eq!(lines, plan.iter().map(|j| j.logged()).collect::<Vec<_>>());
+        let summary = plan_text(&experiment, false).unwrap();
+        assert!(
+            summary.starts_with(&format!("quick: {} jobs for seeds", plan.len())),
+            "{summary}"
+        );
+        let counted: usize = summary
+            .lines()
+            .skip(1)
+            .filter_map(|l| l.split_whitespace().nth(1)?.parse::<usize>().ok())
+            .sum();
+        assert_eq!(counted, plan.len(), "{summary}");
+        assert!(summary.contains("ATA's arms"), "{summary}");
     }
 
     #[test]

@@ -15,9 +15,7 @@ use ata_common::protocol::{
     Fetch, Hello, LeaseReply, Outcome, PROTOCOL_VERSION, ProtocolError, Report, ReportAck,
     StatusQuery, Upload, UploadAck, decode, encode, keys, version_of,
 };
-use ata_common::runlog::{
-    CurveRecord, JobPlanned, JobResult, RunManifest, WorkerEvent, WorkerEventKind,
-};
+use ata_common::runlog::{CurveRecord, JobResult, RunManifest, WorkerEvent, WorkerEventKind};
 use ata_common::usage::{CoreUsage, UsageTally};
 use tokio::sync::mpsc;
 use zenoh::Session;
@@ -196,12 +194,7 @@ pub async fn run(params: RunParams) -> anyhow::Result<RunSummary> {
         insecure_listen,
     })?;
     for job in &plan {
-        log.planned(&JobPlanned {
-            job: job.id.clone(),
-            kind: job.spec.kind().to_owned(),
-            deps: job.deps.clone(),
-            spec: job.spec.clone(),
-        })?;
+        log.planned(&job.logged())?;
     }
     let store = ArtifactStore::open(&run_dir.join("artifacts"))?;
 
@@ -687,12 +680,7 @@ impl Coordinator {
             .extend(jobs.clone())
             .context("while planning the jobs that follow the affinity")?;
         for job in jobs.iter().filter(|j| added.contains(&j.id)) {
-            self.log.planned(&JobPlanned {
-                job: job.id.clone(),
-                kind: job.spec.kind().to_owned(),
-                deps: job.deps.clone(),
-                spec: job.spec.clone(),
-            })?;
+            self.log.planned(&job.logged())?;
         }
         if !added.is_empty() {
             tracing::info!(

@@ -319,6 +319,48 @@ fn committed_runs_rebuild_their_committed_reports() {
     );
 }
 
+/// The experiment of every committed run, planned by this build (`ata plan
+/// --json`), gives exactly the jobs its run logged when it started: ids,
+/// dependencies and specs. A change to the planner or to a spec's fields
+/// that would make an old experiment file run other jobs fails here.
+#[test]
+fn committed_runs_plan_today_the_jobs_they_logged() {
+    let docs = crate::harness::workspace_root().join("docs");
+    let mut checked = 0;
+    for entry in std::fs::read_dir(&docs).unwrap() {
+        let first = entry.unwrap().path().join("log-000.mcap");
+        if !first.exists() {
+            continue;
+        }
+        let mut manifest = None;
+        let mut logged = std::collections::BTreeMap::new();
+        for m in ata_common::mcap_io::read_all(&first).unwrap() {
+            if m.topic == ata_common::runlog::MANIFEST.name {
+                manifest = Some(m.decode(&ata_common::runlog::MANIFEST).unwrap());
+            } else if m.topic == ata_common::runlog::PLAN.name {
+                let p: ata_common::runlog::JobPlanned =
+                    m.decode(&ata_common::runlog::PLAN).unwrap();
+                logged.insert(p.job.clone(), p);
+            }
+        }
+        let manifest: ata_common::runlog::RunManifest = manifest.expect("a manifest");
+        let dir = tempfile::tempdir().unwrap();
+        let exp = write_experiment(dir.path(), &manifest.experiment_toml);
+        let out = run(ata().arg("plan").arg("--json").arg(&exp), LIMIT);
+        assert!(out.status.success(), "{}", text(&out.stderr));
+        let planned: Vec<ata_common::runlog::JobPlanned> = text(&out.stdout)
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect();
+        assert_eq!(planned.len(), manifest.jobs as usize, "{}", first.display());
+        for job in &planned {
+            assert_eq!(logged.get(&job.job), Some(job), "{}", first.display());
+        }
+        checked += 1;
+    }
+    assert!(checked >= 4, "{checked} committed runs");
+}
+
 /// `report.html` of the main job's committed run, opened in headless
 /// Chromium (Debian's `chromium`, which `scripts/test-tools.sh` installs):
 /// every figure is in the parsed page as an inline SVG, and its screenshot

@@ -44,6 +44,18 @@ pub struct PlannedJob {
     pub needs: Needs,
 }
 
+impl PlannedJob {
+    /// The job as the run log records its plan.
+    pub fn logged(&self) -> ata_common::runlog::JobPlanned {
+        ata_common::runlog::JobPlanned {
+            job: self.id.clone(),
+            kind: self.spec.kind().to_owned(),
+            deps: self.deps.clone(),
+            spec: self.spec.clone(),
+        }
+    }
+}
+
 #[derive(Debug, Clone)]
 pub struct SchedulerConfig {
     /// Attempts a job may fail by its own fault before it fails for good.
