@@ -29,8 +29,8 @@ use std::path::{Path, PathBuf};
 use ata_common::ids::{RunId, TASK_NAMES, is_key_chunk};
 use ata_common::protocol::Backend;
 use ata_common::protocol::jobs::{
-    AffinityEntry, AffinityKind, AffinityLoss, AffinityMethod, Budget, GraspRule, LookaheadData,
-    LookaheadOptimizer, ModelSize, ParamSubset, Sampling, Switches,
+    AffinityEntry, AffinityKind, AffinityLoss, AffinityMethod, Budget, GraspRule, Instructions,
+    LookaheadData, LookaheadOptimizer, ModelSize, ParamSubset, Sampling, Switches,
 };
 use serde::{Deserialize, Serialize};
 
@@ -154,6 +154,11 @@ pub struct Scale {
     /// mixture, in (0, 1) (docs/learner.md, seventh study); none: the
     /// model's default, 1e-4 (LIBERO's).
     pub min_std: Option<f64>,
+    /// How every policy embeds its instruction: `"hashed"` (default,
+    /// hashed words) or `"minilm"` (all-MiniLM-L6-v2 sentence embeddings;
+    /// docs/policy.md).
+    #[serde(default)]
+    pub instructions: Instructions,
     /// When the expert of the demonstrations lifts after closing:
     /// `"wait"` (default) or `"settle"` (docs/learner.md).
     #[serde(default)]

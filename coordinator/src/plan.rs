@@ -238,6 +238,7 @@ impl Replicate {
             gripper_head: s.gripper_head,
             ema: s.ema,
             min_std: s.min_std,
+            instructions: s.instructions,
             batch_size: s.batch_size,
             needs: Needs {
                 backend: s.backend,
@@ -610,6 +611,7 @@ struct Training {
     gripper_head: bool,
     ema: Option<f32>,
     min_std: Option<f64>,
+    instructions: ata_common::protocol::jobs::Instructions,
     batch_size: u32,
     needs: Needs,
     seed: u64,
@@ -703,6 +705,7 @@ impl Training {
                 gripper_head: self.gripper_head,
                 ema: self.ema,
                 min_std: self.min_std,
+                instructions: self.instructions,
                 budget: schedule.budget,
                 batch_size: self.batch_size,
                 lr: schedule.lr,

@@ -70,6 +70,27 @@ impl ArtifactRef {
     }
 }
 
+/// How a policy embeds its task's instruction.
+///
+/// `hashed` (the default) hashes words and word pairs into a vector: no
+/// model file, deterministic. `minilm` looks the instruction up in a table
+/// of all-MiniLM-L6-v2 sentence embeddings shipped with the worker
+/// (`scripts/instruction-table.sh` rebuilds it from a PyPI package whose
+/// hash it pins), so that instructions about alike objects embed alike.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "snake_case")]
+pub enum Instructions {
+    #[default]
+    Hashed,
+    Minilm,
+}
+
+impl Instructions {
+    pub fn is_hashed(&self) -> bool {
+        *self == Instructions::Hashed
+    }
+}
+
 /// How a policy acts its action mixture in closed loop.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
@@ -261,6 +282,11 @@ pub struct TrainSpec {
     /// default, is not written.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub min_std: Option<f64>,
+    /// The instruction encoder of a model trained from scratch (a
+    /// fine-tune keeps its checkpoint's); `hashed`, the default, is not
+    /// written.
+    #[serde(default, skip_serializing_if = "Instructions::is_hashed")]
+    pub instructions: Instructions,
     pub budget: Budget,
     pub batch_size: u32,
     /// Peak learning rate; a cosine takes it to `lr_min` over the budget

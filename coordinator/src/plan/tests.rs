@@ -411,6 +411,7 @@ fn learner_options_reach_every_job_and_their_defaults_are_not_written() {
             "switches",
             "perturb",
             "min_std",
+            "instructions",
         ] {
             assert!(!json.contains(field), "{json}");
         }
@@ -421,7 +422,7 @@ fn learner_options_reach_every_job_and_their_defaults_are_not_written() {
     // The learner's other options reach their jobs the same way.
     let more = text.replace(
         "chunk = 10\n",
-        "chunk = 10\npad_start = true\nrelative_objects = true\ngripper_head = true\nema = 0.999\nmin_std = 0.05\ngrasp = \"settle\"\nswitches = \"in_motion\"\nperturb = 0.5\n",
+        "chunk = 10\npad_start = true\nrelative_objects = true\ngripper_head = true\nema = 0.999\nmin_std = 0.05\ninstructions = \"minilm\"\ngrasp = \"settle\"\nswitches = \"in_motion\"\nperturb = 0.5\n",
     );
     for job in plan(&parse(&more)) {
         match &job.spec {
@@ -430,7 +431,8 @@ fn learner_options_reach_every_job_and_their_defaults_are_not_written() {
                     && t.relative_objects
                     && t.gripper_head
                     && t.ema == Some(0.999)
-                    && t.min_std == Some(0.05),
+                    && t.min_std == Some(0.05)
+                    && t.instructions == ata_common::protocol::jobs::Instructions::Minilm,
                 "{}",
                 job.id
             ),

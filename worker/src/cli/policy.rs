@@ -6,12 +6,12 @@ use std::time::Instant;
 
 use anyhow::{Context, bail};
 use ata_common::dataset::DemoDataset;
+use ata_common::protocol::jobs::Instructions;
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::policy::device::{self, Backend};
 use crate::policy::features::TrainingSet;
 use crate::policy::gmm::Sampling;
-use crate::policy::language::HashedWords;
 use crate::policy::rollout::{EvalSpec, RecordedRollout, evaluate, evaluate_recorded};
 use crate::policy::training::{Budget, EpochEval, EpochReport, train};
 use crate::policy::{Checkpoint, ModelConfig, TrainConfig};
@@ -63,6 +63,10 @@ pub struct TrainArgs {
     /// (1.0 = 5 cm a step; LIBERO's 1e-4 by default).
     #[arg(long, default_value_t = crate::policy::config::DEFAULT_MIN_STD)]
     pub min_std: f64,
+    /// How the policy embeds its instruction: hashed words, or the shipped
+    /// all-MiniLM-L6-v2 sentence embeddings (docs/policy.md).
+    #[arg(long, value_enum, default_value_t = Instructions::Hashed)]
+    pub instructions: Instructions,
     /// Passes over the data.
     #[arg(long, default_value_t = 50)]
     pub epochs: u32,
@@ -199,7 +203,9 @@ pub fn run_train(args: &TrainArgs) -> anyhow::Result<()> {
         );
     }
     model_config.min_std = args.min_std;
-    let model_config = model_config.with_relative_objects(args.relative_objects);
+    let model_config = model_config
+        .with_instructions(args.instructions)
+        .with_relative_objects(args.relative_objects);
     let eval_task = args.eval_task.as_deref().map(Task::from_name).transpose()?;
     let device = device::device(args.backend)?;
     let mut datasets = Vec::new();
@@ -210,13 +216,7 @@ pub fn run_train(args: &TrainArgs) -> anyhow::Result<()> {
         datasets.push((ds, count));
     }
     let refs: Vec<(&DemoDataset, Option<usize>)> = datasets.iter().map(|(d, c)| (d, *c)).collect();
-    let set = TrainingSet::from_datasets(
-        &refs,
-        &HashedWords {
-            dim: model_config.instruction_dim,
-        },
-        &model_config,
-    )?;
+    let set = TrainingSet::from_datasets(&refs, &model_config)?;
     let init = match &args.init {
         Some(path) => {
             let bytes =

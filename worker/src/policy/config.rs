@@ -1,5 +1,6 @@
 //! Policy and training configuration (serde; burn's optimizer config embeds).
 
+use ata_common::protocol::jobs::Instructions;
 use burn::optim::AdamWConfig;
 use serde::{Deserialize, Serialize};
 
@@ -71,6 +72,11 @@ pub struct ModelConfig {
         skip_serializing_if = "is_default_min_std"
     )]
     pub min_std: f64,
+    /// How the instruction is embedded (`instruction_dim` wide): hashed
+    /// words, or the shipped all-MiniLM-L6-v2 table
+    /// ([`super::language::encoder`]). Not written when hashed.
+    #[serde(default, skip_serializing_if = "Instructions::is_hashed")]
+    pub instructions: Instructions,
 }
 
 /// LIBERO's floor under a mode's standard deviation.
@@ -117,6 +123,19 @@ impl ModelConfig {
             pad_start: false,
             gripper_head: false,
             min_std: DEFAULT_MIN_STD,
+            instructions: Instructions::Hashed,
+        }
+    }
+
+    /// With `instructions` as its encoder, `instruction_dim` its width.
+    pub fn with_instructions(self, instructions: Instructions) -> Self {
+        Self {
+            instruction_dim: match instructions {
+                Instructions::Hashed => self.instruction_dim,
+                Instructions::Minilm => super::language::MINILM_DIM,
+            },
+            instructions,
+            ..self
         }
     }
 

@@ -5,7 +5,7 @@
 
 use ata_common::dataset::{DemoDataset, ObservationRecord};
 
-use super::language::{HashedWords, InstructionEncoder};
+use super::language::LanguageError;
 use crate::sim::ImageObs;
 
 /// Positions are divided by this (metres): the workspace is about +-0.3 m.
@@ -121,6 +121,8 @@ pub struct TrainingSet {
 /// Why a training set could not be assembled.
 #[derive(Debug, thiserror::Error)]
 pub enum FeaturesError {
+    #[error(transparent)]
+    Language(#[from] LanguageError),
     #[error("dataset of {task} has {found} object slots, the others {expected}")]
     Slots {
         task: String,
@@ -148,12 +150,13 @@ pub enum FeaturesError {
 }
 
 impl TrainingSet {
-    /// The first `count` demos of each dataset (all of them when `None`).
+    /// The first `count` demos of each dataset (all of them when `None`),
+    /// instructions embedded by `model`'s encoder.
     pub fn from_datasets(
         datasets: &[(&DemoDataset, Option<usize>)],
-        encoder: &HashedWords,
         model: &super::config::ModelConfig,
     ) -> Result<Self, FeaturesError> {
+        let encoder = super::language::encoder(model)?;
         let images = model.images;
         let features = model.object_features();
         let mut set = TrainingSet {
@@ -188,7 +191,7 @@ impl TrainingSet {
                 None => {
                     set.tasks.push(name.clone());
                     set.instructions
-                        .push(encoder.encode(&ds.manifest.instruction));
+                        .push(encoder.encode(&ds.manifest.instruction)?);
                     set.tasks.len() - 1
                 }
             };

@@ -38,6 +38,8 @@ pub enum PolicyError {
     Features(#[from] features::FeaturesError),
     #[error(transparent)]
     Device(#[from] device::DeviceError),
+    #[error(transparent)]
+    Language(#[from] language::LanguageError),
     #[error("cannot read a tensor back from the device: {0}")]
     Readback(String),
     #[error("invalid training configuration: {0}")]

@@ -14,7 +14,6 @@ use serde::{Deserialize, Serialize};
 use super::config::ModelConfig;
 use super::features::{StepFeatures, live_features};
 use super::gmm::{ActionMixture, Sampling};
-use super::language::{HashedWords, InstructionEncoder};
 use super::model::{BcTransformer, PolicyInput};
 use super::{PolicyError, to_vec};
 use crate::sim::{Env, SimError, StateEnv, StepOutcome, SuiteConfig, SuiteModel, Task};
@@ -205,10 +204,7 @@ pub fn evaluate_recorded(
         images: config.images,
         ..suite_config.clone()
     };
-    let instruction = HashedWords {
-        dim: config.instruction_dim,
-    }
-    .encode(&task.instruction());
+    let instruction = super::language::encoder(config)?.encode(&task.instruction())?;
     let mut lengths = vec![0u32; spec.trials as usize];
     let mut successes = 0;
     let batch = spec.batch.max(1) as usize;

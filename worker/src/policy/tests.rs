@@ -31,6 +31,7 @@ pub(super) fn tiny() -> ModelConfig {
         pad_start: false,
         gripper_head: false,
         min_std: super::config::DEFAULT_MIN_STD,
+        instructions: Default::default(),
     }
 }
 

@@ -16,7 +16,6 @@ use super::cache::ArtifactCache;
 use crate::demos::{DatasetParams, write_dataset};
 use crate::policy::device;
 use crate::policy::features::TrainingSet;
-use crate::policy::language::HashedWords;
 use crate::policy::rollout::{EvalSpec, evaluate, evaluate_recorded};
 use crate::policy::training::{EpochEval, train};
 use crate::policy::{Checkpoint, ModelConfig, TrainConfig};
@@ -197,12 +196,9 @@ fn affinity_job(spec: &AffinitySpec, ctx: &JobContext<'_>) -> Result<Produced, J
     let Some(first) = checkpoints.first() else {
         return Err(job_error("an affinity job needs a checkpoint", false));
     };
-    let words = HashedWords {
-        dim: first.model.instruction_dim,
-    };
     let set_of = |data: &TrainData| -> Result<TrainingSet, JobFailure> {
         let ds = load_dataset(ctx, data)?;
-        TrainingSet::from_datasets(&[(&ds, Some(data.demos as usize))], &words, &first.model)
+        TrainingSet::from_datasets(&[(&ds, Some(data.demos as usize))], &first.model)
             .map_err(|e| job_error(chain(&e), false))
     };
     let source = set_of(&spec.source)?;
@@ -300,6 +296,7 @@ fn train_job(spec: &TrainSpec, ctx: &JobContext<'_>) -> Result<Produced, JobFail
         min_std: spec.min_std.unwrap_or(base.min_std),
         ..base
     }
+    .with_instructions(spec.instructions)
     .with_relative_objects(spec.relative_objects);
     let init = match &spec.init {
         Some(input) => {
@@ -312,14 +309,7 @@ fn train_job(spec: &TrainSpec, ctx: &JobContext<'_>) -> Result<Produced, JobFail
         None => None,
     };
     let refs: Vec<(&DemoDataset, Option<usize>)> = datasets.iter().map(|(d, c)| (d, *c)).collect();
-    let set = TrainingSet::from_datasets(
-        &refs,
-        &HashedWords {
-            dim: model.instruction_dim,
-        },
-        &model,
-    )
-    .map_err(|e| job_error(chain(&e), false))?;
+    let set = TrainingSet::from_datasets(&refs, &model).map_err(|e| job_error(chain(&e), false))?;
     let config = TrainConfig {
         budget: spec.budget,
         batch_size: spec.batch_size as usize,
@@ -530,7 +520,7 @@ fn sleep(spec: &SleepSpec, ctx: &JobContext<'_>) -> Result<Produced, JobFailure>
 
 #[cfg(test)]
 mod tests {
-    use ata_common::protocol::jobs::{Budget, GraspRule, Switches};
+    use ata_common::protocol::jobs::{Budget, GraspRule, Instructions, Switches};
 
     use super::*;
 
@@ -544,12 +534,12 @@ mod tests {
         execute(&spec, &ctx).unwrap()
     }
 
-    /// The experiment file's `perturb` and `min_std` reach the expert and
-    /// the model: a perturbed dataset differs from the plain one of the
-    /// same seed, and a checkpoint trained from scratch carries the floor
-    /// asked for (the model's default without one).
+    /// The experiment file's `perturb`, `min_std` and `instructions` reach
+    /// the expert and the model: a perturbed dataset differs from the plain
+    /// one of the same seed, and a checkpoint trained from scratch carries
+    /// the floor and the encoder asked for (the model's defaults without).
     #[test]
-    fn perturb_reaches_the_expert_and_min_std_the_model() {
+    fn perturb_reaches_the_expert_min_std_and_the_instructions_the_model() {
         let dir = tempfile::tempdir().unwrap();
         let cache = ArtifactCache::open(dir.path()).unwrap();
         let dataset = |perturb| {
@@ -573,7 +563,7 @@ mod tests {
         let perturbed = dataset(0.5);
         assert_ne!(plain, perturbed);
         assert_eq!(plain, dataset(0.0), "demos are deterministic");
-        let floor = |min_std| {
+        let trained = |min_std, instructions| {
             let produced = run(
                 JobSpec::Train(TrainSpec {
                     init: None,
@@ -588,6 +578,7 @@ mod tests {
                     gripper_head: false,
                     ema: None,
                     min_std,
+                    instructions,
                     budget: Budget::Steps(2),
                     batch_size: 8,
                     lr: 1e-4,
@@ -602,9 +593,34 @@ mod tests {
                 panic!("{:?}", produced.output);
             };
             let bytes = cache.read(&checkpoint).unwrap().unwrap();
-            Checkpoint::from_bytes(&bytes).unwrap().model.min_std
+            (checkpoint, Checkpoint::from_bytes(&bytes).unwrap().model)
         };
-        assert_eq!(floor(Some(0.05)), 0.05);
-        assert_eq!(floor(None), ModelConfig::small().min_std);
+        let hashed = Instructions::Hashed;
+        assert_eq!(trained(Some(0.05), hashed).1.min_std, 0.05);
+        assert_eq!(
+            trained(None, hashed).1.min_std,
+            ModelConfig::small().min_std
+        );
+        // The MiniLM encoder: written into the checkpoint at its width, and
+        // the evaluation of that checkpoint reads its instruction with it.
+        let (checkpoint, model) = trained(None, Instructions::Minilm);
+        assert_eq!(model.instructions, Instructions::Minilm);
+        assert_eq!(model.instruction_dim, crate::policy::language::MINILM_DIM);
+        let produced = run(
+            JobSpec::Evaluate(EvaluateSpec {
+                checkpoint: ArtifactRef::Hash(checkpoint),
+                task: TaskId::new("milk"),
+                trials: 1,
+                seed: 0,
+                sampling: Default::default(),
+                record: 0,
+            }),
+            &cache,
+        );
+        assert!(
+            matches!(produced.output, JobOutput::Evaluate { trials: 1, .. }),
+            "{:?}",
+            produced.output
+        );
     }
 }
