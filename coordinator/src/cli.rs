@@ -204,6 +204,10 @@ pub struct ReportArgs {
     /// Where to write `report.md` and the figures (default: RUN_DIR/report).
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Also write a PNG copy of every figure beside its SVG, at twice its
+    /// size, its labels in this machine's fonts (for slides and papers).
+    #[arg(long)]
+    pub png: bool,
 }
 
 #[derive(Debug, clap::Args)]
@@ -241,10 +245,12 @@ pub fn init_tracing(args: &Args) {
     // visible (a refused login is logged by the client that tried it; the
     // router logs it only at debug, with every accepted link).
     const REFUSALS: &str = "zenoh::net::routing::interceptor::access_control=info";
+    // resvg skips the zero-height bars of a 0.00 rate with a warning each.
+    const RASTER: &str = "usvg=error";
     let filter = if live {
-        format!("warn,{REFUSALS}")
+        format!("warn,{REFUSALS},{RASTER}")
     } else {
-        format!("info,zenoh=warn,{REFUSALS}")
+        format!("info,zenoh=warn,{REFUSALS},{RASTER}")
     };
     ata_common::logging::init(&filter);
 }
@@ -271,7 +277,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 None if args.run.is_dir() => args.run.join("report"),
                 None => args.run.with_file_name("report"),
             };
-            write_report(&RunRecord::from_logs(&segments)?, &out)
+            write_report(&RunRecord::from_logs(&segments)?, &out, args.png)
         }
         Command::Replay(args) => {
             let record = RunRecord::from_logs(&args.logs)?;
@@ -279,7 +285,7 @@ pub fn run(args: Args) -> anyhow::Result<()> {
                 .out
                 .clone()
                 .unwrap_or_else(|| args.logs[0].with_file_name("replay"));
-            write_report(&record, &out)?;
+            write_report(&record, &out, false)?;
             if let Some(addr) = &args.foxglove {
                 runtime.block_on(crate::replay::to_foxglove(&args.logs, args.speed, addr))?;
             }
@@ -395,7 +401,7 @@ fn finish((experiment, summary): (Experiment, RunSummary)) -> anyhow::Result<()>
         planned: summary.total as usize,
         outputs: summary.outputs.clone(),
     };
-    write_report(&record, &summary.run_dir.join("report"))?;
+    write_report(&record, &summary.run_dir.join("report"), false)?;
     if !summary.failed.is_empty() {
         bail!("{} job(s) failed", summary.failed.len());
     }
@@ -404,11 +410,15 @@ fn finish((experiment, summary): (Experiment, RunSummary)) -> anyhow::Result<()>
 
 /// Writes the report of `record` into `out` and prints where; a synthetic
 /// experiment has none.
-fn write_report(record: &RunRecord, out: &std::path::Path) -> anyhow::Result<()> {
+fn write_report(record: &RunRecord, out: &std::path::Path, png: bool) -> anyhow::Result<()> {
     match crate::report::build(record) {
         Some(report) => {
             let path = report.write(out)?;
             println!("report: {}", path.display());
+            if png {
+                let n = report.write_png(out)?;
+                println!("{n} PNG figures beside it");
+            }
         }
         None => println!(
             "no report: {} is a synthetic experiment",

@@ -15,6 +15,7 @@ mod context;
 mod curves;
 pub mod html;
 mod paper;
+pub mod png;
 pub mod svg;
 mod tables;
 #[cfg(test)]
@@ -105,6 +106,20 @@ impl Report {
             std::fs::write(&p, svg).with_context(|| format!("while writing {}", p.display()))?;
         }
         Ok(md)
+    }
+
+    /// Writes a PNG copy of every figure into `dir` (`NAME.png` beside
+    /// `NAME.svg`); how many.
+    pub fn write_png(&self, dir: &Path) -> anyhow::Result<usize> {
+        let raster = png::Rasteriser::with_system_fonts()?;
+        for (name, svg) in &self.figures {
+            let p = dir.join(Path::new(name).with_extension("png"));
+            let bytes = raster
+                .png(svg)
+                .with_context(|| format!("while rasterising {name}"))?;
+            std::fs::write(&p, bytes).with_context(|| format!("while writing {}", p.display()))?;
+        }
+        Ok(self.figures.len())
     }
 }
 
