@@ -365,15 +365,17 @@ fn a_full_disk_stops_the_coordinator_with_the_reason_and_nothing_unwritten_is_ac
     let err = text(&out.stderr);
     assert!(!out.status.success(), "{err}");
     assert!(err.contains("No space left on device"), "{err}");
-    // Every result the log holds has its artifact, whole, in the store.
+    // Every result the log holds has its artifact, whole, in the store
+    // (the fine-tunes have none: one may finish between the pre-trainings
+    // before the disk fills, as the scheduler's timing has it).
     let run_dir = small.join("full");
     let (results, _, _) = segment(&run_dir.join("log-000.mcap"));
     assert!(results.len() < 12, "{} results", results.len());
     for r in &results {
-        let hash = r
-            .output
-            .artifact()
-            .expect("a sleep job with bytes has an artifact");
+        let Some(hash) = r.output.artifact() else {
+            assert!(r.job.as_str().contains("finetune"), "{} has no artifact", r.job);
+            continue;
+        };
         let bytes = std::fs::read(run_dir.join("artifacts").join(hash.to_string())).unwrap();
         assert_eq!(
             &ata_common::ids::ArtifactHash::of(&bytes),
