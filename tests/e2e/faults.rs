@@ -373,7 +373,11 @@ fn a_full_disk_stops_the_coordinator_with_the_reason_and_nothing_unwritten_is_ac
     assert!(results.len() < 12, "{} results", results.len());
     for r in &results {
         let Some(hash) = r.output.artifact() else {
-            assert!(r.job.as_str().contains("finetune"), "{} has no artifact", r.job);
+            assert!(
+                r.job.as_str().contains("finetune"),
+                "{} has no artifact",
+                r.job
+            );
             continue;
         };
         let bytes = std::fs::read(run_dir.join("artifacts").join(hash.to_string())).unwrap();

@@ -156,52 +156,36 @@ impl Ctx<'_> {
         Estimate::of(&per_seed)
     }
 
-    /// `rate[source][target]` of the transfer matrix, mean over replicates.
-    pub(super) fn transfer_rates(&self) -> Vec<Vec<Option<f64>>> {
+    /// `cell(source, target)` for every cell of a source-by-target matrix.
+    fn each_pair(&self, cell: impl Fn(&String, &String) -> Option<f64>) -> Matrix {
         let tasks = self.tasks();
         tasks
             .iter()
-            .map(|source| {
-                tasks
-                    .iter()
-                    .map(|target| {
-                        let per_seed: Vec<(u32, u32)> = self
-                            .reps
-                            .iter()
-                            .filter_map(|rep| {
-                                counts(
-                                    self.outputs,
-                                    &rep.few_shot_eval(
-                                        self.paper,
-                                        std::slice::from_ref(source),
-                                        target,
-                                    ),
-                                )
-                            })
-                            .collect();
-                        Estimate::of(&per_seed).map(|e| e.mean)
-                    })
-                    .collect()
-            })
+            .map(|source| tasks.iter().map(|target| cell(source, target)).collect())
             .collect()
+    }
+
+    /// `rate[source][target]` of the transfer matrix, mean over replicates.
+    pub(super) fn transfer_rates(&self) -> Vec<Vec<Option<f64>>> {
+        self.each_pair(|source, target| {
+            let per_seed: Vec<(u32, u32)> = self
+                .reps
+                .iter()
+                .filter_map(|rep| {
+                    let job = rep.few_shot_eval(self.paper, std::slice::from_ref(source), target);
+                    counts(self.outputs, &job)
+                })
+                .collect();
+            Estimate::of(&per_seed).map(|e| e.mean)
+        })
     }
 
     /// One replicate's transfer matrix: success rates.
     pub(super) fn transfer_of(&self, rep: &Replicate) -> Matrix {
-        let tasks = self.tasks();
-        tasks
-            .iter()
-            .map(|source| {
-                tasks
-                    .iter()
-                    .map(|target| {
-                        let job =
-                            rep.few_shot_eval(self.paper, std::slice::from_ref(source), target);
-                        counts(self.outputs, &job).map(|(k, n)| f64::from(k) / f64::from(n.max(1)))
-                    })
-                    .collect()
-            })
-            .collect()
+        self.each_pair(|source, target| {
+            let job = rep.few_shot_eval(self.paper, std::slice::from_ref(source), target);
+            counts(self.outputs, &job).map(|(k, n)| f64::from(k) / f64::from(n.max(1)))
+        })
     }
 
     /// One replicate's affinity matrix by `method` and `score`.
