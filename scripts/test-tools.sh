@@ -48,6 +48,10 @@ fi
 if ! command -v chromium >/dev/null; then
   apt_install chromium
 fi
+# The PNG figures' test sets their labels in a system font.
+if [ ! -f /usr/share/fonts/truetype/dejavu/DejaVuSans.ttf ]; then
+  apt_install fonts-dejavu-core
+fi
 # The mutual-TLS test makes its certificates with deploy/make-certs.sh.
 if ! command -v openssl >/dev/null; then
   apt_install openssl
