@@ -7,7 +7,7 @@ const LFS: [(u32, f64); 4] = [(5, 0.01), (10, 0.15), (25, 0.66), (50, 0.81)];
 pub const FEW_SHOT_LFS: f64 = 0.145;
 pub const MULTI: f64 = 0.625;
 /// Tables 3 and 4: three random sources.
-pub const RANDOM_3: f64 = 0.455;
+const RANDOM_3: f64 = 0.455;
 /// Table 3's ATA: its top source.
 pub const ATA: f64 = 0.775;
 /// Table 4: ATA's top k.
