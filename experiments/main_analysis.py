@@ -41,10 +41,13 @@ from collections import defaultdict
 
 from mcap.reader import NonSeekingReader
 
+# Each task's target spot, as common/src/ids.rs's TASK_LAYOUT has it (the
+# worker's catalogue asserts the same). This table once had cream cheese
+# and chocolate pudding swapped; the main run's tasks were unaffected.
 SPOT = {
-    "alphabet_soup": "A", "milk": "A", "butter": "A", "cream_cheese": "A",
+    "alphabet_soup": "A", "milk": "A", "butter": "A", "chocolate_pudding": "A",
     "ketchup": "A", "tomato_sauce": "B", "orange_juice": "B",
-    "salad_dressing": "B", "bbq_sauce": "B", "chocolate_pudding": "B",
+    "salad_dressing": "B", "bbq_sauce": "B", "cream_cheese": "B",
 }
 T95 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262}
 
