@@ -87,6 +87,19 @@ pub struct RunManifest {
     /// TLS and a login (`--insecure`).
     #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub insecure_listen: Vec<String>,
+    /// Finished jobs taken from an earlier run instead of being run again
+    /// (`ata run --reuse`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub reused: Option<Reused>,
+}
+
+/// Where a run's reused results came from (`ata run --reuse`).
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Reused {
+    /// The earlier run's id.
+    pub run: String,
+    /// How many of its results this run took.
+    pub jobs: u32,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

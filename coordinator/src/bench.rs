@@ -78,6 +78,7 @@ async fn synthetic_run(
         }),
         live: false,
         resume: None,
+        reuse: None,
         foxglove: None,
     })
     .await?;

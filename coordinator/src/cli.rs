@@ -88,6 +88,14 @@ pub struct RunArgs {
     /// deploy/foxglove-layout.json.
     #[arg(long, value_name = "HOST:PORT")]
     pub foxglove: Option<String>,
+    /// Take the finished jobs of an earlier run instead of running them
+    /// again, wherever they are the same job (same id, spec and
+    /// dependencies, every dependency taken too), with their artifacts:
+    /// re-evaluate a run's policies with more rollouts, or add an affinity
+    /// method, without training anything twice. The new run's log holds
+    /// the taken results, so it stands alone.
+    #[arg(long, value_name = "EARLIER_RUN_DIR")]
+    pub reuse: Option<PathBuf>,
 }
 
 #[derive(Debug, clap::Args)]
@@ -396,11 +404,14 @@ pub fn timestamp(unix_s: u64) -> String {
 /// failure exit status when a job failed for good.
 fn finish((experiment, summary): (Experiment, RunSummary)) -> anyhow::Result<()> {
     print_summary(&summary);
-    let record = RunRecord {
-        experiment,
-        planned: summary.total as usize,
-        outputs: summary.outputs.clone(),
-    };
+    // From the log, as `ata report` reads it: one way to a report.
+    let record = RunRecord::from_logs(&crate::runlog::segments(&summary.run_dir)?)?;
+    anyhow::ensure!(
+        record.experiment.text == experiment.text
+            && record.outputs.keys().eq(summary.outputs.keys()),
+        "the run log of {} does not hold the results this coordinator accepted",
+        summary.run_dir.display()
+    );
     write_report(&record, &summary.run_dir.join("report"), false)?;
     if !summary.failed.is_empty() {
         bail!("{} job(s) failed", summary.failed.len());
@@ -457,6 +468,10 @@ pub async fn run_experiment(args: &RunArgs) -> anyhow::Result<(Experiment, RunSu
         );
     }
     let local = args.workers.params()?;
+    let reuse = match &args.reuse {
+        Some(dir) => Some(crate::reuse::Donor::read(dir)?),
+        None => None,
+    };
     eprintln!(
         "run {run}: {} jobs, directory {}",
         plan.len(),
@@ -471,6 +486,7 @@ pub async fn run_experiment(args: &RunArgs) -> anyhow::Result<(Experiment, RunSu
         local,
         live: std::io::stderr().is_terminal(),
         resume: None,
+        reuse,
         foxglove: args.foxglove.clone(),
     })
     .await?;
@@ -511,6 +527,7 @@ pub async fn resume_run(args: &ResumeArgs) -> anyhow::Result<(Experiment, RunSum
         local: args.workers.params()?,
         live: std::io::stderr().is_terminal(),
         resume: Some(stopped.resume),
+        reuse: None,
         foxglove: args.foxglove.clone(),
     })
     .await?;

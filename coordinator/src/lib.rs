@@ -23,6 +23,7 @@ pub mod plan;
 pub mod replay;
 pub mod report;
 pub mod resume;
+pub mod reuse;
 pub mod runlog;
 pub mod scheduler;
 pub mod server;

@@ -279,7 +279,8 @@ pub struct LoggedRun {
     pub manifest: RunManifest,
     /// A segment number no manifest has used yet.
     pub next_segment: u32,
-    pub planned: std::collections::BTreeSet<JobId>,
+    /// Every planned job, as its segment logged it.
+    pub planned: std::collections::BTreeMap<JobId, JobPlanned>,
     /// The first recorded result of every job.
     pub results: std::collections::BTreeMap<JobId, JobResult>,
     /// The highest attempt number leased, per job.
@@ -294,7 +295,7 @@ pub fn read_segments(paths: &[PathBuf]) -> anyhow::Result<LoggedRun> {
     use anyhow::Context;
     let mut manifest: Option<RunManifest> = None;
     let mut next_segment = paths.len() as u32;
-    let mut planned = std::collections::BTreeSet::new();
+    let mut planned = std::collections::BTreeMap::new();
     let mut results = std::collections::BTreeMap::new();
     let mut last_leases = std::collections::BTreeMap::new();
     let mut cuts = Vec::new();
@@ -311,7 +312,7 @@ pub fn read_segments(paths: &[PathBuf]) -> anyhow::Result<LoggedRun> {
                 manifest.get_or_insert(found);
             } else if m.topic == PLAN.name {
                 let job: JobPlanned = m.decode(&PLAN)?;
-                planned.insert(job.job);
+                planned.insert(job.job.clone(), job);
             } else if m.topic == JOB_RESULT.name {
                 let r: JobResult = m.decode(&JOB_RESULT)?;
                 results.entry(r.job.clone()).or_insert(r);

@@ -53,6 +53,8 @@ pub struct RunParams {
     pub live: bool,
     /// Going on with a run whose coordinator stopped (`ata resume`).
     pub resume: Option<Resume>,
+    /// An earlier run whose same jobs are taken, not run (`ata run --reuse`).
+    pub reuse: Option<crate::reuse::Donor>,
     /// Serve the run log live to Foxglove on this `HOST:PORT`.
     pub foxglove: Option<String>,
 }
@@ -132,6 +134,37 @@ fn restore(scheduler: &mut Scheduler, experiment: &Experiment, r: &Resume) -> an
     Ok(())
 }
 
+/// Marks done the jobs an earlier run finished that are the same job here
+/// ([`crate::reuse`]), adding the arms their results made possible and
+/// taking those too where they are the same; returns the results taken.
+fn take(
+    scheduler: &mut Scheduler,
+    experiment: &Experiment,
+    donor: &crate::reuse::Donor,
+) -> anyhow::Result<Vec<JobResult>> {
+    let mut taken = Vec::new();
+    loop {
+        let fresh: Vec<JobResult> = donor
+            .matching(&scheduler.planned())
+            .into_iter()
+            .filter(|r| !matches!(scheduler.state(&r.job), Some(JobState::Done(_))))
+            .collect();
+        if fresh.is_empty() {
+            return Ok(taken);
+        }
+        let results: Vec<_> = fresh
+            .iter()
+            .map(|x| (x.job.clone(), x.attempt, x.worker.clone(), x.output.clone()))
+            .collect();
+        scheduler.restore(&results, &Default::default());
+        taken.extend(fresh);
+        let more = plan::follow_up(experiment, &scheduler.outputs());
+        scheduler
+            .extend(more)
+            .context("while planning the jobs that follow the affinity")?;
+    }
+}
+
 pub async fn run(params: RunParams) -> anyhow::Result<RunSummary> {
     let RunParams {
         experiment,
@@ -142,6 +175,7 @@ pub async fn run(params: RunParams) -> anyhow::Result<RunSummary> {
         local,
         live,
         resume,
+        reuse,
         foxglove,
     } = params;
     let segment = resume.as_ref().map_or(0, |r| r.segment);
@@ -173,7 +207,17 @@ pub async fn run(params: RunParams) -> anyhow::Result<RunSummary> {
     if let Some(r) = &resume {
         restore(&mut scheduler, &experiment, r)?;
     }
+    let reused = match &reuse {
+        Some(donor) => take(&mut scheduler, &experiment, donor)?,
+        None => Vec::new(),
+    };
     let plan: Vec<PlannedJob> = scheduler.planned().into_iter().cloned().collect();
+    // The earlier run's artifacts before the log: a missing one leaves no
+    // log behind, so the same command can be given again once it is found.
+    let store = ArtifactStore::open(&run_dir.join("artifacts"))?;
+    if let Some(donor) = &reuse {
+        donor.copy_artifacts(&reused, store.dir())?;
+    }
     let mut log = RunLog::create(&run_dir, segment)?;
     if let Some(view) = live_view {
         eprintln!("Foxglove: open a connection to {}", view.url());
@@ -192,11 +236,26 @@ pub async fn run(params: RunParams) -> anyhow::Result<RunSummary> {
         started_unix_ms: crate::runlog::unix_ns() / 1_000_000,
         jobs: plan.len() as u32,
         insecure_listen,
+        reused: reuse.as_ref().map(|d| ata_common::runlog::Reused {
+            run: d.run.clone(),
+            jobs: reused.len() as u32,
+        }),
     })?;
     for job in &plan {
         log.planned(&job.logged())?;
     }
-    let store = ArtifactStore::open(&run_dir.join("artifacts"))?;
+    if let Some(donor) = &reuse {
+        for r in &reused {
+            log.result(r)?;
+        }
+        log.flush()?;
+        eprintln!(
+            "reused {} of {} jobs from run {}",
+            reused.len(),
+            plan.len(),
+            donor.run
+        );
+    }
 
     let session = bus::open(bus_config).await?;
     let endpoints = bus::endpoints(&session).await;

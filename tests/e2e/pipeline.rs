@@ -7,7 +7,9 @@ use std::path::Path;
 use std::time::Duration;
 
 use crate::harness::{Proc, run, test_tool, text};
-use crate::runs::{LIMIT, ata, python_check, read_log, run_locally, write_experiment};
+use crate::runs::{
+    LIMIT, ata, python_check, read_log, run_locally, run_locally_with, write_experiment,
+};
 
 /// Two tasks, every part, one epoch, two rollouts.
 pub const TINY: &str = r#"name = "tiny"
@@ -134,6 +136,70 @@ fn the_pipeline_reports_the_same_live_replayed_and_rerun() {
     // The ATA arms were planned after the affinity, in the log too.
     let planned = read_log(&log).planned.len();
     assert_eq!(planned, 32);
+
+    // Three rollouts per evaluation instead of two, reusing run a: every
+    // evaluation runs again, nothing else does, and what is taken is run
+    // a's result unchanged, its artifacts in the new run's store.
+    let more = dir.path().join("more");
+    std::fs::create_dir_all(&more).unwrap();
+    let exp3 = write_experiment(&more, &TINY.replace("eval_trials = 2", "eval_trials = 3"));
+    let earlier = dir.path().join("runs/a");
+    let again = run_locally_with(
+        dir.path(),
+        &exp3,
+        "c",
+        &["--reuse".as_ref(), earlier.as_os_str()],
+        &["32/32 jobs done"],
+    );
+    let log_c = read_log(&dir.path().join("runs/c/log-000.mcap"));
+    let leased: std::collections::BTreeSet<String> = log_c
+        .events
+        .iter()
+        .filter(|e| e.event == ata_common::runlog::JobEventKind::Leased)
+        .map(|e| e.job.to_string())
+        .collect();
+    let evals: std::collections::BTreeSet<String> = results
+        .keys()
+        .filter(|j| j.starts_with("eval."))
+        .cloned()
+        .collect();
+    assert_eq!(leased, evals, "only the evaluations ran again");
+    for (job, r) in &again {
+        if evals.contains(job) {
+            let ata_common::protocol::JobOutput::Evaluate { trials, .. } = &r.output else {
+                panic!("{r:?}")
+            };
+            assert_eq!(*trials, 3, "{job}");
+        } else {
+            assert_eq!(
+                serde_json::to_string(r).unwrap(),
+                serde_json::to_string(&results[job]).unwrap()
+            );
+            if let Some(hash) = r.output.artifact() {
+                let bytes = std::fs::read(dir.path().join("runs/c/artifacts").join(hash.as_str()));
+                assert_eq!(ata_common::ids::ArtifactHash::of(&bytes.unwrap()), *hash);
+            }
+        }
+    }
+    let report_c = std::fs::read_to_string(dir.path().join("runs/c/report/report.md")).unwrap();
+    let taken = 32 - evals.len();
+    let line = format!("{taken} of them were taken from the earlier run a (`ata run --reuse`)");
+    assert!(report_c.contains(&line), "{report_c}");
+    let manifest: ata_common::runlog::RunManifest =
+        ata_common::mcap_io::read_all(&dir.path().join("runs/c/log-000.mcap"))
+            .unwrap()
+            .into_iter()
+            .find(|m| m.topic == ata_common::runlog::MANIFEST.name)
+            .unwrap()
+            .decode(&ata_common::runlog::MANIFEST)
+            .unwrap();
+    assert_eq!(
+        manifest.reused,
+        Some(ata_common::runlog::Reused {
+            run: "a".into(),
+            jobs: taken as u32
+        })
+    );
 }
 
 #[test]

@@ -129,10 +129,22 @@ pub fn run_locally(
     run_id: &str,
     expect: &[&str],
 ) -> BTreeMap<String, JobResult> {
+    run_locally_with(dir, experiment, run_id, &[], expect)
+}
+
+/// [`run_locally`] with more arguments to `ata run`.
+pub fn run_locally_with(
+    dir: &Path,
+    experiment: &Path,
+    run_id: &str,
+    extra: &[&std::ffi::OsStr],
+    expect: &[&str],
+) -> BTreeMap<String, JobResult> {
     let out = run(
         ata()
             .arg("run")
             .arg(experiment)
+            .args(extra)
             .args([
                 "--local",
                 "2",

@@ -48,6 +48,8 @@ pub struct RunRecord {
     /// Jobs planned (including those planned after the affinity).
     pub planned: usize,
     pub outputs: BTreeMap<JobId, JobOutput>,
+    /// Results taken from an earlier run (`ata run --reuse`).
+    pub reused: Option<ata_common::runlog::Reused>,
 }
 
 impl RunRecord {
@@ -63,6 +65,7 @@ impl RunRecord {
         Ok(Self {
             experiment,
             planned: logged.planned.len(),
+            reused: logged.manifest.reused.clone(),
             outputs: logged
                 .results
                 .into_iter()
@@ -161,9 +164,19 @@ pub fn build(run: &RunRecord) -> Option<Report> {
         spelled(&s.model)
     );
     let finished = run.outputs.len();
+    let reused = run
+        .reused
+        .as_ref()
+        .map(|r| {
+            format!(
+                " {} of them were taken from the earlier run {} (`ata run --reuse`): the same jobs, not run again.",
+                r.jobs, r.run
+            )
+        })
+        .unwrap_or_default();
     let _ = writeln!(
         md,
-        "Jobs with a result: {finished} of {} planned.\n",
+        "Jobs with a result: {finished} of {} planned.{reused}\n",
         run.planned
     );
     let _ = writeln!(

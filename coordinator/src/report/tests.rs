@@ -77,6 +77,7 @@ fn finished_run(e: &Experiment, other: u32) -> RunRecord {
         experiment: e.clone(),
         planned,
         outputs,
+        reused: None,
     }
 }
 
@@ -290,6 +291,7 @@ fn the_report_from_a_written_log_equals_the_one_from_memory() {
         started_unix_ms: 0,
         jobs: 0,
         insecure_listen: Vec::new(),
+        reused: None,
     })
     .unwrap();
     let mut jobs = plan(&e);

@@ -1,0 +1,235 @@
+//! `ata run --reuse EARLIER_RUN`: a new run that takes the finished jobs of
+//! an earlier one instead of running them again, wherever they are the same
+//! job. Re-evaluating a run's policies with more rollouts, or adding an
+//! affinity method, then costs the new jobs alone.
+//!
+//! A job is the same when its id, its kind, its dependencies and its spec
+//! are equal to what the earlier run logged, and every job it depends on is
+//! taken too: a spec names its inputs by the job that made them, so equal
+//! specs over taken inputs are the same computation. The taken results are
+//! written into the new run's log (the new run stands alone: report,
+//! replay, export and resume read it without the earlier one) and their
+//! artifacts are copied into its store, each checked against its hash.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, bail};
+use ata_common::ids::{ArtifactHash, JobId};
+use ata_common::runlog::{JobPlanned, JobResult};
+
+use crate::scheduler::PlannedJob;
+
+/// An earlier run whose finished jobs a new run may take.
+#[derive(Debug)]
+pub struct Donor {
+    pub run: String,
+    dir: PathBuf,
+    planned: BTreeMap<JobId, JobPlanned>,
+    results: BTreeMap<JobId, JobResult>,
+}
+
+impl Donor {
+    /// Reads every log segment of the run in `dir`.
+    pub fn read(dir: &Path) -> anyhow::Result<Self> {
+        let logged = crate::runlog::read_segments(&crate::runlog::segments(dir)?)
+            .with_context(|| format!("while reading the run to reuse, {}", dir.display()))?;
+        Ok(Self {
+            run: logged.manifest.run,
+            dir: dir.to_owned(),
+            planned: logged.planned,
+            results: logged.results,
+        })
+    }
+
+    /// The earlier results of the jobs in `plan` that are the same job
+    /// there (see the module's documentation), in `plan`'s order.
+    pub fn matching(&self, plan: &[&PlannedJob]) -> Vec<JobResult> {
+        let by_id: BTreeMap<&JobId, &PlannedJob> = plan.iter().map(|j| (&j.id, *j)).collect();
+        let mut taken: BTreeMap<&JobId, bool> = BTreeMap::new();
+        plan.iter()
+            .filter(|j| self.same(&j.id, &by_id, &mut taken))
+            .map(|j| self.results[&j.id].clone())
+            .collect()
+    }
+
+    fn same<'a>(
+        &self,
+        id: &'a JobId,
+        plan: &BTreeMap<&'a JobId, &'a PlannedJob>,
+        taken: &mut BTreeMap<&'a JobId, bool>,
+    ) -> bool {
+        if let Some(&known) = taken.get(id) {
+            return known;
+        }
+        // Plans are acyclic (the scheduler checks), so this ends; marking
+        // the job first keeps a malformed log from recursing forever.
+        taken.insert(id, false);
+        let Some(job) = plan.get(id) else {
+            return false;
+        };
+        let same = self.results.contains_key(id)
+            && self.planned.get(id) == Some(&job.logged())
+            && job.deps.iter().all(|d| self.same(d, plan, taken));
+        taken.insert(id, same);
+        same
+    }
+
+    /// Copies the artifacts `results` name into the store at `store`,
+    /// checking each against its hash; an artifact already there is kept.
+    /// Fails, naming the artifact and its job, when one is missing or
+    /// damaged in the earlier run.
+    pub fn copy_artifacts(&self, results: &[JobResult], store: &Path) -> anyhow::Result<u64> {
+        let mut copied = 0;
+        let mut seen = BTreeSet::new();
+        for r in results {
+            for hash in r.output.artifacts() {
+                if !seen.insert(hash.clone()) || store.join(hash.as_str()).exists() {
+                    continue;
+                }
+                let from = self.dir.join("artifacts").join(hash.as_str());
+                let bytes = std::fs::read(&from).with_context(|| {
+                    format!(
+                        "job {} of run {} names artifact {}, which {} does not hold",
+                        r.job,
+                        self.run,
+                        hash.short(),
+                        from.display()
+                    )
+                })?;
+                let got = ArtifactHash::of(&bytes);
+                if &got != hash {
+                    bail!(
+                        "artifact {} of job {} in {} is damaged (its bytes hash to {})",
+                        hash.short(),
+                        r.job,
+                        from.display(),
+                        got.short()
+                    );
+                }
+                let to = store.join(hash.as_str());
+                let tmp = store.join(format!(".{}.partial", hash.as_str()));
+                std::fs::write(&tmp, &bytes)
+                    .and_then(|()| std::fs::rename(&tmp, &to))
+                    .with_context(|| format!("while writing {}", to.display()))?;
+                copied += bytes.len() as u64;
+            }
+        }
+        Ok(copied)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ata_common::ids::{Attempt, WorkerId};
+    use ata_common::protocol::JobOutput;
+
+    use crate::experiment::Experiment;
+
+    const SYNTHETIC: &str = "name = \"s\"\nseed = 1\n[synthetic]\nsources = 2\ntargets = 2\npretrain_ms = 5\nfinetune_ms = 5\n";
+
+    fn result(job: &JobId) -> JobResult {
+        JobResult {
+            job: job.clone(),
+            attempt: Attempt(1),
+            worker: WorkerId::new("w").unwrap(),
+            elapsed_ms: 1,
+            output: JobOutput::Sleep { artifact: None },
+        }
+    }
+
+    fn donor(plan: &[PlannedJob], finished: impl Fn(&JobId) -> bool) -> Donor {
+        Donor {
+            run: "earlier".into(),
+            dir: PathBuf::from("/nonexistent"),
+            planned: plan.iter().map(|j| (j.id.clone(), j.logged())).collect(),
+            results: plan
+                .iter()
+                .filter(|j| finished(&j.id))
+                .map(|j| (j.id.clone(), result(&j.id)))
+                .collect(),
+        }
+    }
+
+    /// The same plan takes every finished job; a job whose spec changed is
+    /// run again, and so is everything that depends on it, even where
+    /// their own specs did not change.
+    #[test]
+    fn only_the_same_jobs_over_taken_inputs_are_taken() {
+        let e = Experiment::parse(SYNTHETIC).unwrap();
+        let plan = crate::plan::plan(&e);
+        let refs: Vec<&PlannedJob> = plan.iter().collect();
+        let all = donor(&plan, |_| true);
+        assert_eq!(all.matching(&refs).len(), plan.len());
+
+        let changed = plan.iter().find(|j| j.deps.is_empty()).unwrap().id.clone();
+        let dependents: BTreeSet<JobId> = plan
+            .iter()
+            .filter(|j| j.deps.contains(&changed))
+            .map(|j| j.id.clone())
+            .collect();
+        assert!(!dependents.is_empty());
+        let mut earlier = donor(&plan, |_| true);
+        let mut old = earlier.planned[&changed].clone();
+        old.kind = "something else".into();
+        earlier.planned.insert(changed.clone(), old);
+        let taken: BTreeSet<JobId> = earlier.matching(&refs).into_iter().map(|r| r.job).collect();
+        assert!(!taken.contains(&changed));
+        assert!(taken.is_disjoint(&dependents));
+        assert_eq!(taken.len(), plan.len() - 1 - dependents.len());
+
+        let unfinished = donor(&plan, |id| id != &changed);
+        let taken: BTreeSet<JobId> = unfinished
+            .matching(&refs)
+            .into_iter()
+            .map(|r| r.job)
+            .collect();
+        assert!(!taken.contains(&changed) && taken.is_disjoint(&dependents));
+    }
+
+    #[test]
+    fn a_missing_or_damaged_artifact_is_an_error_naming_its_job() {
+        let dir = tempfile::tempdir().unwrap();
+        let store = dir.path().join("new");
+        std::fs::create_dir_all(dir.path().join("old/artifacts")).unwrap();
+        std::fs::create_dir_all(&store).unwrap();
+        let bytes = b"a checkpoint".to_vec();
+        let hash = ArtifactHash::of(&bytes);
+        let job = JobId::from_parts(&["seed-0", "pretrain", "milk"]).unwrap();
+        let r = JobResult {
+            output: JobOutput::Demos {
+                dataset: hash.clone(),
+                demos: 1,
+                episodes: 1,
+                mean_steps: 1.0,
+            },
+            ..result(&job)
+        };
+        let earlier = Donor {
+            run: "earlier".into(),
+            dir: dir.path().join("old"),
+            planned: BTreeMap::new(),
+            results: BTreeMap::new(),
+        };
+        let missing = earlier.copy_artifacts(std::slice::from_ref(&r), &store);
+        let text = format!("{:#}", missing.unwrap_err());
+        assert!(
+            text.contains("seed-0.pretrain.milk") && text.contains("does not hold"),
+            "{text}"
+        );
+
+        let at = dir.path().join("old/artifacts").join(hash.as_str());
+        std::fs::write(&at, b"another checkpoint").unwrap();
+        let damaged = earlier.copy_artifacts(std::slice::from_ref(&r), &store);
+        assert!(format!("{:#}", damaged.unwrap_err()).contains("damaged"));
+        assert!(!store.join(hash.as_str()).exists());
+
+        std::fs::write(&at, &bytes).unwrap();
+        let copied = earlier
+            .copy_artifacts(std::slice::from_ref(&r), &store)
+            .unwrap();
+        assert_eq!(copied, bytes.len() as u64);
+        assert_eq!(std::fs::read(store.join(hash.as_str())).unwrap(), bytes);
+    }
+}
