@@ -273,6 +273,25 @@ pub async fn open(config: zenoh::Config) -> Result<Session, BusError> {
         .map_err(|source| BusError::Open { source })
 }
 
+/// A queryable on `key` whose queries arrive on a channel
+/// (`recv_async`), as the coordinator's loop takes them.
+pub async fn queryable(
+    session: &Session,
+    key: &str,
+) -> Result<
+    zenoh::query::Queryable<zenoh::handlers::FifoChannelHandler<zenoh::query::Query>>,
+    BusError,
+> {
+    session
+        .declare_queryable(key)
+        .await
+        .map_err(|source| BusError::Zenoh {
+            what: "queryable",
+            key: key.to_owned(),
+            source,
+        })
+}
+
 /// Sends one query to `key` and returns the first reply's payload, or
 /// `None` when nobody answered within `timeout` (the queryable is gone, or
 /// not there yet): callers retry what must arrive.

@@ -182,6 +182,43 @@ pub struct SceneUpdate {
     pub entities: Vec<SceneEntity>,
 }
 
+/// A job's recorded rollouts as scene updates on the run log's clock from
+/// `start_ns`: one update per recorded step, a second between rollouts,
+/// every entity stamped with its update's time and tagged (metadata
+/// `rollout`) with the job, the trial and its outcome, so recordings of
+/// different jobs and trials never share a log time or an entity.
+pub fn rollout_scenes(
+    job: &str,
+    recording: crate::protocol::jobs::RolloutRecording,
+    start_ns: u64,
+) -> Vec<(u64, serde_json::Value)> {
+    let mut clock = start_ns;
+    let mut scenes = Vec::new();
+    for rollout in recording.rollouts {
+        let outcome = if rollout.success {
+            "success"
+        } else {
+            "failure"
+        };
+        let tag = format!("{job} trial {} ({outcome})", rollout.trial);
+        for mut update in rollout.scene {
+            if let Some(entities) = update.get_mut("entities").and_then(|e| e.as_array_mut()) {
+                for entity in entities {
+                    let t = Time::from_ns(clock);
+                    entity["timestamp"] = serde_json::json!({"sec": t.sec, "nsec": t.nsec});
+                    if let Some(meta) = entity.get_mut("metadata").and_then(|m| m.as_array_mut()) {
+                        meta.push(serde_json::json!({"key": "rollout", "value": tag}));
+                    }
+                }
+            }
+            scenes.push((clock, update));
+            clock += recording.step_ns;
+        }
+        clock += 1_000_000_000;
+    }
+    scenes
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -215,5 +252,43 @@ mod tests {
         assert_eq!(v["timestamp"]["nsec"], 500_000_000);
         assert_eq!(v["cubes"][0]["pose"]["orientation"]["w"], 0.5);
         assert_eq!(v["cubes"][0]["pose"]["orientation"]["x"], 0.1);
+    }
+
+    /// Two trials of two steps: four updates, strictly later each, the
+    /// second trial a second after the first, every entity stamped with
+    /// its update's time and tagged with job, trial and outcome.
+    #[test]
+    fn rollout_scenes_never_overlap_and_tag_every_entity() {
+        use crate::protocol::jobs::{RecordedScene, RolloutRecording};
+        let update =
+            serde_json::json!({"deletions": [], "entities": [{"id": "milk", "metadata": []}]});
+        let recording = RolloutRecording {
+            step_ns: 50_000_000,
+            rollouts: [(0, true), (1, false)]
+                .map(|(trial, success)| RecordedScene {
+                    trial,
+                    success,
+                    scene: vec![update.clone(), update.clone()],
+                })
+                .to_vec(),
+        };
+        let scenes = rollout_scenes("seed-0.eval.milk", recording, 3_000_000_000);
+        let times: Vec<u64> = scenes.iter().map(|(t, _)| *t).collect();
+        assert_eq!(
+            times,
+            [3_000_000_000, 3_050_000_000, 4_100_000_000, 4_150_000_000]
+        );
+        for (t, update) in &scenes {
+            let entity = &update["entities"][0];
+            assert_eq!(entity["timestamp"]["sec"], t / 1_000_000_000);
+            assert_eq!(entity["timestamp"]["nsec"], t % 1_000_000_000);
+            let tag = entity["metadata"][0]["value"].as_str().unwrap();
+            let want = if *t < 4_000_000_000 {
+                "seed-0.eval.milk trial 0 (success)"
+            } else {
+                "seed-0.eval.milk trial 1 (failure)"
+            };
+            assert_eq!(tag, want);
+        }
     }
 }

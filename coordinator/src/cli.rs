@@ -505,7 +505,7 @@ pub async fn resume_run(args: &ResumeArgs) -> anyhow::Result<(Experiment, RunSum
     }
     let mut bus = args.bus.clone();
     if bus.listen.is_empty() && bus.zenoh_config.is_none() {
-        match server::read_bus_file(&args.run_dir) {
+        match crate::runlog::BusFile::read(&args.run_dir) {
             Ok((_, endpoints)) if !endpoints.is_empty() => bus.listen = endpoints,
             _ => {}
         }
@@ -563,7 +563,7 @@ async fn status(args: &StatusArgs) -> anyhow::Result<()> {
     let as_dir = PathBuf::from(&args.run);
     let mut bus_args = args.bus.clone();
     let run = if as_dir.join("bus.json").exists() {
-        let (run, endpoints) = server::read_bus_file(&as_dir)?;
+        let (run, endpoints) = crate::runlog::BusFile::read(&as_dir)?;
         if bus_args.connect.is_empty() && bus_args.zenoh_config.is_none() {
             bus_args.connect = endpoints;
         }

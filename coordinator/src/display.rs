@@ -7,22 +7,25 @@ use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use crate::scheduler::{Scheduler, StateCounts};
 
 /// Seconds left, from the pace so far (jobs of a run differ in length, so
-/// this is rough until a good share is done).
-pub fn eta(counts: &StateCounts, elapsed_s: f64) -> Option<f64> {
+/// this is rough until a good share is done). `carried` jobs were closed
+/// before this coordinator started (resumed or reused): they say nothing of
+/// its pace.
+pub fn eta(counts: &StateCounts, elapsed_s: f64, carried: u32) -> Option<f64> {
     let closed = counts.get("done") + counts.get("failed") + counts.get("skipped");
-    if closed == 0 {
+    let here = closed.saturating_sub(carried);
+    if here == 0 {
         return None;
     }
     let open = counts.total.saturating_sub(closed);
-    Some(elapsed_s * f64::from(open) / f64::from(closed))
+    Some(elapsed_s * f64::from(open) / f64::from(here))
 }
 
 /// One line: jobs by state, workers, ETA, failures.
-pub fn line(s: &Scheduler, elapsed: Duration) -> String {
+pub fn line(s: &Scheduler, elapsed: Duration, carried: u32) -> String {
     let c = s.counts();
     let workers = s.workers();
     let alive = workers.iter().filter(|w| w.2).count();
-    let eta = eta(&c, elapsed.as_secs_f64())
+    let eta = eta(&c, elapsed.as_secs_f64(), carried)
         .map(|e| format!(" · eta {}", fmt_secs(e)))
         .unwrap_or_default();
     let mut text = format!(
@@ -61,10 +64,12 @@ pub struct Display {
     /// Without a terminal, a plain log line this often.
     last_plain: Duration,
     live: bool,
+    /// Jobs closed before this coordinator started.
+    carried: u32,
 }
 
 impl Display {
-    pub fn new(total: u32, live: bool) -> Self {
+    pub fn new(total: u32, carried: u32, live: bool) -> Self {
         let bar = ProgressBar::with_draw_target(
             Some(u64::from(total)),
             if live {
@@ -82,12 +87,13 @@ impl Display {
             bar,
             last_plain: Duration::ZERO,
             live,
+            carried,
         }
     }
 
     pub fn update(&mut self, s: &Scheduler, elapsed: Duration) {
         let c = s.counts();
-        let line = line(s, elapsed);
+        let line = line(s, elapsed, self.carried);
         if self.live && !self.bar.is_hidden() {
             // The plan grows when the arms that follow the affinity come in.
             self.bar.set_length(u64::from(c.total));
@@ -114,9 +120,13 @@ mod tests {
             total: 10,
             ..StateCounts::default()
         };
-        assert_eq!(eta(&c, 5.0), None);
+        assert_eq!(eta(&c, 5.0, 0), None);
         c.by_state.insert("done", 5);
-        assert_eq!(eta(&c, 5.0), Some(5.0));
+        assert_eq!(eta(&c, 5.0, 0), Some(5.0));
+        // Four of the five were done before (resumed or reused): one job
+        // in 5 s here, five to go.
+        assert_eq!(eta(&c, 5.0, 4), Some(25.0));
+        assert_eq!(eta(&c, 5.0, 5), None);
         assert_eq!(fmt_secs(59.4), "59s");
         assert_eq!(fmt_secs(61.0), "1m01s");
         assert_eq!(fmt_secs(3700.0), "1h01m");

@@ -17,6 +17,7 @@ pub mod cli;
 pub mod display;
 pub mod experiment;
 pub mod export;
+pub mod fetch;
 pub mod live;
 pub mod local;
 pub mod plan;

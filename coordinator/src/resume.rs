@@ -6,10 +6,12 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
-use ata_common::ids::RunId;
+use ata_common::ids::{JobId, RunId};
+use ata_common::runlog::JobResult;
 
 use crate::experiment::Experiment;
-use crate::server::Resume;
+use crate::plan;
+use crate::scheduler::Scheduler;
 
 /// A stopped run, as its log tells it.
 #[derive(Debug)]
@@ -44,4 +46,44 @@ impl StoppedRun {
             cuts: logged.cuts,
         })
     }
+}
+
+/// What a resumed coordinator starts from: the old segments' results and
+/// last lease numbers, and the number of its own new segment.
+#[derive(Debug, Clone, Default)]
+pub struct Resume {
+    pub segment: u32,
+    pub results: Vec<JobResult>,
+    pub last_leases: std::collections::BTreeMap<JobId, u32>,
+}
+
+/// Marks the finished jobs of a stopped run done, adds the arms their
+/// results made possible, and marks those done too where they finished.
+pub fn restore(
+    scheduler: &mut Scheduler,
+    experiment: &Experiment,
+    r: &Resume,
+) -> anyhow::Result<()> {
+    let results: Vec<_> = r
+        .results
+        .iter()
+        .map(|x| (x.job.clone(), x.attempt, x.worker.clone(), x.output.clone()))
+        .collect();
+    let mut restored = scheduler.restore(&results, &r.last_leases);
+    loop {
+        let more = plan::follow_up(experiment, &scheduler.outputs());
+        let added = scheduler
+            .extend(more)
+            .context("while planning the jobs that follow the affinity")?;
+        if added.is_empty() {
+            break;
+        }
+        restored += scheduler.restore(&results, &r.last_leases);
+    }
+    tracing::info!(
+        restored,
+        planned = scheduler.counts().total,
+        "resumed: finished jobs are not run again"
+    );
+    Ok(())
 }

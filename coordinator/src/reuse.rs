@@ -18,7 +18,9 @@ use anyhow::{Context, bail};
 use ata_common::ids::{ArtifactHash, JobId};
 use ata_common::runlog::{JobPlanned, JobResult};
 
-use crate::scheduler::PlannedJob;
+use crate::experiment::Experiment;
+use crate::plan;
+use crate::scheduler::{JobState, PlannedJob, Scheduler};
 
 /// An earlier run whose finished jobs a new run may take.
 #[derive(Debug)]
@@ -116,6 +118,37 @@ impl Donor {
             }
         }
         Ok(copied)
+    }
+}
+
+/// Marks done the jobs an earlier run finished that are the same job here
+/// (see the module's documentation), adding the arms their results made possible and
+/// taking those too where they are the same; returns the results taken.
+pub fn take(
+    scheduler: &mut Scheduler,
+    experiment: &Experiment,
+    donor: &Donor,
+) -> anyhow::Result<Vec<JobResult>> {
+    let mut taken = Vec::new();
+    loop {
+        let fresh: Vec<JobResult> = donor
+            .matching(&scheduler.planned())
+            .into_iter()
+            .filter(|r| !matches!(scheduler.state(&r.job), Some(JobState::Done(_))))
+            .collect();
+        if fresh.is_empty() {
+            return Ok(taken);
+        }
+        let results: Vec<_> = fresh
+            .iter()
+            .map(|x| (x.job.clone(), x.attempt, x.worker.clone(), x.output.clone()))
+            .collect();
+        scheduler.restore(&results, &Default::default());
+        taken.extend(fresh);
+        let more = plan::follow_up(experiment, &scheduler.outputs());
+        scheduler
+            .extend(more)
+            .context("while planning the jobs that follow the affinity")?;
     }
 }
 

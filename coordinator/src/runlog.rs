@@ -271,6 +271,46 @@ pub fn segments(run_dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
     Ok(segments)
 }
 
+/// Creates a new run's directory and writes its experiment file there.
+pub fn create_run_dir(run_dir: &Path, experiment_toml: &str) -> anyhow::Result<()> {
+    use anyhow::Context;
+    std::fs::create_dir_all(run_dir)
+        .with_context(|| format!("while creating the run directory {}", run_dir.display()))?;
+    let path = run_dir.join("experiment.toml");
+    std::fs::write(&path, experiment_toml)
+        .with_context(|| format!("while writing {}", path.display()))
+}
+
+/// `RUN_DIR/bus.json`: the run and the endpoints its coordinator listens
+/// on, written by the coordinator, read by `ata status` and `ata resume`.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct BusFile {
+    pub run: String,
+    pub endpoints: Vec<String>,
+}
+
+impl BusFile {
+    pub fn write(&self, run_dir: &Path) -> anyhow::Result<()> {
+        use anyhow::Context;
+        let path = run_dir.join("bus.json");
+        std::fs::write(&path, serde_json::to_vec_pretty(self)?)
+            .with_context(|| format!("while writing {}", path.display()))
+    }
+
+    /// The run's id (checked) and its coordinator's endpoints.
+    pub fn read(run_dir: &Path) -> anyhow::Result<(ata_common::ids::RunId, Vec<String>)> {
+        use anyhow::Context;
+        let path = run_dir.join("bus.json");
+        let text = std::fs::read_to_string(&path)
+            .with_context(|| format!("while reading {}", path.display()))?;
+        let file: Self = serde_json::from_str(&text)
+            .with_context(|| format!("while parsing {}", path.display()))?;
+        let run = ata_common::ids::RunId::new(file.run.as_str())
+            .with_context(|| format!("{}: {:?} is not a run id", path.display(), file.run))?;
+        Ok((run, file.endpoints))
+    }
+}
+
 /// What a run's log segments say, read back by `ata report`, `ata replay`
 /// and `ata resume`.
 #[derive(Debug)]

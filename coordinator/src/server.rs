@@ -2,8 +2,7 @@
 //! downloads and status; liveliness of workers; progress; the clock. It
 //! feeds the pure [`Scheduler`] and writes what it decides to the run log.
 
-use std::path::{Path, PathBuf};
-use std::sync::Arc;
+use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
@@ -12,13 +11,12 @@ use ata_common::ids::{ArtifactHash, JobId, RunId, WorkerId};
 use ata_common::protocol::coordinator_to_worker::{FailureStatus, StatusReport, WorkerStatus};
 use ata_common::protocol::jobs::{JobOutput, RolloutRecording};
 use ata_common::protocol::{
-    Fetch, Hello, LeaseReply, Outcome, PROTOCOL_VERSION, ProtocolError, Report, ReportAck,
-    StatusQuery, Upload, UploadAck, decode, encode, keys, version_of,
+    Hello, LeaseReply, Outcome, PROTOCOL_VERSION, ProtocolError, Report, ReportAck, StatusQuery,
+    Upload, UploadAck, decode, encode, keys, version_of,
 };
 use ata_common::runlog::{CurveRecord, JobResult, RunManifest, WorkerEvent, WorkerEventKind};
 use ata_common::usage::{CoreUsage, UsageTally};
 use tokio::sync::mpsc;
-use zenoh::Session;
 use zenoh::query::Query;
 use zenoh::sample::SampleKind;
 
@@ -26,9 +24,9 @@ use crate::display::Display;
 use crate::experiment::Experiment;
 use crate::local::{LocalWorkers, WorkerParams};
 use crate::plan;
-use crate::runlog::{RunLog, job_log_path};
+use crate::runlog::{BusFile, RunLog, job_log_path};
 use crate::scheduler::{Effect, JobState, Millis, PlannedJob, ReportDecision, Scheduler};
-use crate::store::{ArtifactStore, read_chunk};
+use crate::store::ArtifactStore;
 
 /// A parked lease query is answered `Wait` after this long (workers wait
 /// up to 10 s for an answer).
@@ -52,20 +50,11 @@ pub struct RunParams {
     /// Draw a live status line on the terminal.
     pub live: bool,
     /// Going on with a run whose coordinator stopped (`ata resume`).
-    pub resume: Option<Resume>,
+    pub resume: Option<crate::resume::Resume>,
     /// An earlier run whose same jobs are taken, not run (`ata run --reuse`).
     pub reuse: Option<crate::reuse::Donor>,
     /// Serve the run log live to Foxglove on this `HOST:PORT`.
     pub foxglove: Option<String>,
-}
-
-/// What a resumed coordinator starts from: the old segments' results and
-/// last lease numbers, and the number of its own new segment.
-#[derive(Debug, Clone, Default)]
-pub struct Resume {
-    pub segment: u32,
-    pub results: Vec<JobResult>,
-    pub last_leases: std::collections::BTreeMap<JobId, u32>,
 }
 
 /// How a run ended.
@@ -105,64 +94,8 @@ struct Coordinator {
     first_lease: Option<Instant>,
     last_result: Option<Instant>,
     usage: UsageTally,
-}
-
-/// Marks the finished jobs of a stopped run done, adds the arms their
-/// results made possible, and marks those done too where they finished.
-fn restore(scheduler: &mut Scheduler, experiment: &Experiment, r: &Resume) -> anyhow::Result<()> {
-    let results: Vec<_> = r
-        .results
-        .iter()
-        .map(|x| (x.job.clone(), x.attempt, x.worker.clone(), x.output.clone()))
-        .collect();
-    let mut restored = scheduler.restore(&results, &r.last_leases);
-    loop {
-        let more = plan::follow_up(experiment, &scheduler.outputs());
-        let added = scheduler
-            .extend(more)
-            .context("while planning the jobs that follow the affinity")?;
-        if added.is_empty() {
-            break;
-        }
-        restored += scheduler.restore(&results, &r.last_leases);
-    }
-    tracing::info!(
-        restored,
-        planned = scheduler.counts().total,
-        "resumed: finished jobs are not run again"
-    );
-    Ok(())
-}
-
-/// Marks done the jobs an earlier run finished that are the same job here
-/// ([`crate::reuse`]), adding the arms their results made possible and
-/// taking those too where they are the same; returns the results taken.
-fn take(
-    scheduler: &mut Scheduler,
-    experiment: &Experiment,
-    donor: &crate::reuse::Donor,
-) -> anyhow::Result<Vec<JobResult>> {
-    let mut taken = Vec::new();
-    loop {
-        let fresh: Vec<JobResult> = donor
-            .matching(&scheduler.planned())
-            .into_iter()
-            .filter(|r| !matches!(scheduler.state(&r.job), Some(JobState::Done(_))))
-            .collect();
-        if fresh.is_empty() {
-            return Ok(taken);
-        }
-        let results: Vec<_> = fresh
-            .iter()
-            .map(|x| (x.job.clone(), x.attempt, x.worker.clone(), x.output.clone()))
-            .collect();
-        scheduler.restore(&results, &Default::default());
-        taken.extend(fresh);
-        let more = plan::follow_up(experiment, &scheduler.outputs());
-        scheduler
-            .extend(more)
-            .context("while planning the jobs that follow the affinity")?;
-    }
+    /// Jobs closed before this coordinator started (resumed or reused).
+    carried: u32,
 }
 
 pub async fn run(params: RunParams) -> anyhow::Result<RunSummary> {
@@ -193,22 +126,15 @@ pub async fn run(params: RunParams) -> anyhow::Result<RunSummary> {
         None => None,
     };
     if resume.is_none() {
-        std::fs::create_dir_all(&run_dir)
-            .with_context(|| format!("while creating the run directory {}", run_dir.display()))?;
-        std::fs::write(run_dir.join("experiment.toml"), &experiment.text).with_context(|| {
-            format!(
-                "while writing {}",
-                run_dir.join("experiment.toml").display()
-            )
-        })?;
+        crate::runlog::create_run_dir(&run_dir, &experiment.text)?;
     }
     let mut scheduler = Scheduler::new(experiment.scheduler_config(), plan)
         .context("while planning the experiment")?;
     if let Some(r) = &resume {
-        restore(&mut scheduler, &experiment, r)?;
+        crate::resume::restore(&mut scheduler, &experiment, r)?;
     }
     let reused = match &reuse {
-        Some(donor) => take(&mut scheduler, &experiment, donor)?,
+        Some(donor) => crate::reuse::take(&mut scheduler, &experiment, donor)?,
         None => Vec::new(),
     };
     let plan: Vec<PlannedJob> = scheduler.planned().into_iter().cloned().collect();
@@ -259,13 +185,11 @@ pub async fn run(params: RunParams) -> anyhow::Result<RunSummary> {
 
     let session = bus::open(bus_config).await?;
     let endpoints = bus::endpoints(&session).await;
-    std::fs::write(
-        run_dir.join("bus.json"),
-        serde_json::to_vec_pretty(
-            &serde_json::json!({ "run": run.as_str(), "endpoints": endpoints }),
-        )?,
-    )
-    .context("while writing bus.json")?;
+    BusFile {
+        run: run.to_string(),
+        endpoints: endpoints.clone(),
+    }
+    .write(&run_dir)?;
     tracing::info!(run = %run, endpoints = ?endpoints, dir = %run_dir.display(), "coordinator listening");
 
     let zerr =
@@ -275,22 +199,10 @@ pub async fn run(params: RunParams) -> anyhow::Result<RunSummary> {
         .declare_token(keys::coordinator_token(&run))
         .await
         .map_err(zerr("liveliness token", keys::coordinator_token(&run)))?;
-    let lease_q = session
-        .declare_queryable(keys::lease(&run))
-        .await
-        .map_err(zerr("queryable", keys::lease(&run)))?;
-    let report_q = session
-        .declare_queryable(keys::report(&run))
-        .await
-        .map_err(zerr("queryable", keys::report(&run)))?;
-    let upload_q = session
-        .declare_queryable(keys::upload(&run))
-        .await
-        .map_err(zerr("queryable", keys::upload(&run)))?;
-    let status_q = session
-        .declare_queryable(keys::status(&run))
-        .await
-        .map_err(zerr("queryable", keys::status(&run)))?;
+    let lease_q = bus::queryable(&session, &keys::lease(&run)).await?;
+    let report_q = bus::queryable(&session, &keys::report(&run)).await?;
+    let upload_q = bus::queryable(&session, &keys::upload(&run)).await?;
+    let status_q = bus::queryable(&session, &keys::status(&run)).await?;
     let tokens = session
         .liveliness()
         .declare_subscriber(keys::all_worker_tokens(&run))
@@ -301,7 +213,7 @@ pub async fn run(params: RunParams) -> anyhow::Result<RunSummary> {
         .declare_subscriber(keys::all_progress(&run))
         .await
         .map_err(zerr("subscriber", keys::all_progress(&run)))?;
-    let fetch_task = spawn_fetch_server(&session, &run, store.dir().to_owned()).await?;
+    let fetch_task = crate::fetch::spawn(&session, &run, store.dir().to_owned()).await?;
 
     let mut workers = match &local {
         Some(params) => {
@@ -336,9 +248,12 @@ pub async fn run(params: RunParams) -> anyhow::Result<RunSummary> {
         first_lease: None,
         last_result: None,
         usage: UsageTally::default(),
+        carried: 0,
     };
     c.record_effects()?;
-    let mut display = Display::new(c.scheduler.counts().total, live);
+    let counts = c.scheduler.counts();
+    c.carried = counts.get("done") + counts.get("failed") + counts.get("skipped");
+    let mut display = Display::new(counts.total, c.carried, live);
     let mut tick = tokio::time::interval(TICK);
     let (exit_tx, mut exit_rx) = mpsc::unbounded_channel::<(WorkerId, String)>();
     if let Some(w) = workers.as_mut() {
@@ -424,62 +339,6 @@ pub async fn run(params: RunParams) -> anyhow::Result<RunSummary> {
         );
     }
     Ok(c.summary())
-}
-
-/// Downloads are served off the main loop: they only read immutable files.
-async fn spawn_fetch_server(
-    session: &Session,
-    run: &RunId,
-    dir: PathBuf,
-) -> anyhow::Result<tokio::task::JoinHandle<()>> {
-    let key = keys::all_fetches(run);
-    let queryable =
-        session
-            .declare_queryable(&key)
-            .await
-            .map_err(|source| bus::BusError::Zenoh {
-                what: "queryable",
-                key: key.clone(),
-                source,
-            })?;
-    let dir = Arc::new(dir);
-    Ok(tokio::spawn(async move {
-        while let Ok(query) = queryable.recv_async().await {
-            let dir = dir.clone();
-            tokio::spawn(async move {
-                let payload = query
-                    .payload()
-                    .map(|p| p.to_bytes().into_owned())
-                    .unwrap_or_default();
-                let reply = match decode::<Fetch>(&payload) {
-                    Ok((fetch, _)) => {
-                        let read = tokio::task::spawn_blocking(move || {
-                            read_chunk(&dir, &fetch.hash, fetch.index)
-                        })
-                        .await;
-                        match read {
-                            Ok(Ok((reply, bytes))) => encode(&reply, &bytes),
-                            Ok(Err(err)) => {
-                                tracing::error!(error = %format!("{:#}", anyhow::Error::from(err)), "artifact read failed");
-                                encode(&ata_common::protocol::FetchReply::Missing, &[])
-                            }
-                            Err(err) => {
-                                tracing::error!(error = %err, "artifact read task failed");
-                                encode(&ata_common::protocol::FetchReply::Missing, &[])
-                            }
-                        }
-                    }
-                    Err(err) => {
-                        tracing::warn!(error = %err, "undecodable fetch request");
-                        return;
-                    }
-                };
-                if let Err(err) = query.reply(query.key_expr().clone(), reply).await {
-                    tracing::debug!(error = %err, "fetch reply not sent");
-                }
-            });
-        }
-    }))
 }
 
 fn payload_of(query: &Query) -> Vec<u8> {
@@ -766,35 +625,11 @@ impl Coordinator {
                 return Ok(());
             }
         };
-        let mut clock = crate::runlog::unix_ns();
-        for rollout in recording.rollouts {
-            let tag = format!(
-                "{job} trial {} ({})",
-                rollout.trial,
-                if rollout.success {
-                    "success"
-                } else {
-                    "failure"
-                }
-            );
-            for mut update in rollout.scene {
-                if let Some(entities) = update.get_mut("entities").and_then(|e| e.as_array_mut()) {
-                    for entity in entities {
-                        entity["timestamp"] = serde_json::json!({
-                            "sec": clock / 1_000_000_000,
-                            "nsec": clock % 1_000_000_000,
-                        });
-                        if let Some(meta) =
-                            entity.get_mut("metadata").and_then(|m| m.as_array_mut())
-                        {
-                            meta.push(serde_json::json!({"key": "rollout", "value": tag}));
-                        }
-                    }
-                }
-                self.log.scene(clock, &update)?;
-                clock += recording.step_ns;
-            }
-            clock += 1_000_000_000;
+        let start = crate::runlog::unix_ns();
+        for (log_time, update) in
+            ata_common::foxglove::rollout_scenes(job.as_str(), recording, start)
+        {
+            self.log.scene(log_time, &update)?;
         }
         Ok(())
     }
@@ -879,7 +714,7 @@ impl Coordinator {
                 })
                 .collect(),
             elapsed_s: elapsed,
-            eta_s: crate::display::eta(&counts, elapsed),
+            eta_s: crate::display::eta(&counts, elapsed, self.carried),
         }
     }
 
@@ -919,21 +754,4 @@ impl Coordinator {
             outputs: self.scheduler.outputs(),
         }
     }
-}
-
-/// Where `ata status` finds a run: its directory's `bus.json`.
-pub fn read_bus_file(run_dir: &Path) -> anyhow::Result<(RunId, Vec<String>)> {
-    let path = run_dir.join("bus.json");
-    let text = std::fs::read_to_string(&path)
-        .with_context(|| format!("while reading {}", path.display()))?;
-    #[derive(serde::Deserialize)]
-    struct BusFile {
-        run: String,
-        endpoints: Vec<String>,
-    }
-    let file: BusFile =
-        serde_json::from_str(&text).with_context(|| format!("while parsing {}", path.display()))?;
-    let run = RunId::new(file.run.as_str())
-        .with_context(|| format!("{}: {:?} is not a run id", path.display(), file.run))?;
-    Ok((run, file.endpoints))
 }
