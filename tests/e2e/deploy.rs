@@ -77,13 +77,27 @@ fn the_ssh_launcher_starts_workers_per_host_and_collects_their_logs() {
         workers.iter().all(|w| w.starts_with("node-a-")),
         "{workers:?}"
     );
-    // Workers exit when the run is done; their logs come back per host.
-    std::thread::sleep(std::time::Duration::from_secs(3));
+    // Workers exit when the run is done; their logs come back per host,
+    // collected again until both say they exited.
     let collected = dir.path().join("collected");
-    launch(&["--collect", collected.to_str().unwrap()]);
-    for id in ["node-a-1", "node-a-2"] {
-        let log = std::fs::read_to_string(collected.join(format!("node-a/{id}.log"))).unwrap();
-        assert!(log.contains("joined"), "{id}: {log}");
+    let start = std::time::Instant::now();
+    loop {
+        launch(&["--collect", collected.to_str().unwrap()]);
+        let logs: Vec<String> = ["node-a-1", "node-a-2"]
+            .iter()
+            .map(|id| {
+                std::fs::read_to_string(collected.join(format!("node-a/{id}.log")))
+                    .unwrap_or_default()
+            })
+            .collect();
+        if logs.iter().all(|l| l.contains("exiting")) {
+            for log in &logs {
+                assert!(log.contains("joined"), "{log}");
+            }
+            break;
+        }
+        assert!(start.elapsed() < LIMIT, "workers did not exit: {logs:?}");
+        std::thread::sleep(std::time::Duration::from_millis(200));
     }
 }
 
@@ -289,8 +303,9 @@ fn a_network_outage_shorter_than_the_grace_period_runs_nothing_twice() {
             .arg(dir.path().join("cache")),
         dir.path().join("far.log"),
     );
+    // Mid-job (the job lasts 8 s), the link goes down for 4 s: an outage
+    // inside the 10 s grace period, not a synchronisation.
     w.wait_for_output("leased", LIMIT);
-    std::thread::sleep(std::time::Duration::from_secs(1));
     let dev = format!("ata{tag}w1");
     ip(&["-n", &hosts.names[1], "link", "set", &dev, "down"]).unwrap();
     std::thread::sleep(std::time::Duration::from_secs(4));

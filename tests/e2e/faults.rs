@@ -455,8 +455,9 @@ fn run_through_a_restarted_router(grace_ms: u64, down: Duration) -> crate::runs:
     );
     coord.wait_for_output("coordinator listening", LIMIT);
     let mut w = worker(dir.path(), &endpoint, "w", &["--run", "r"]);
+    // Mid-job (the job lasts 8 s) the router dies and stays down for
+    // `down`: the outage's length, not a synchronisation.
     w.wait_for_output("leased", LIMIT);
-    std::thread::sleep(Duration::from_secs(1));
     first.signal("KILL");
     first.wait(LIMIT);
     std::thread::sleep(down);

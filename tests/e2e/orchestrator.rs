@@ -5,7 +5,6 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 use std::process::Command;
-use std::time::Duration;
 
 use ata_common::protocol::PROTOCOL_VERSION;
 use ata_common::runlog::{self, JobEvent, JobEventKind, WorkerEvent};
@@ -134,8 +133,8 @@ fn kill_9_of_a_worker_mid_job_re_leases_the_job_and_loses_nothing() {
     let (mut coord, endpoint) = coordinator(dir.path(), &exp, "r3");
     let mut victim = worker(dir.path(), &endpoint, "victim", &[]);
     victim.wait_for_output("leased", LIMIT);
-    let _survivor = worker(dir.path(), &endpoint, "survivor", &[]);
-    std::thread::sleep(Duration::from_millis(300));
+    let mut survivor = worker(dir.path(), &endpoint, "survivor", &[]);
+    survivor.wait_for_output("joined", LIMIT);
     victim.signal("KILL");
     victim.wait(LIMIT);
     assert!(coord.wait(LIMIT).success(), "{}", coord.output());
@@ -478,35 +477,15 @@ fn the_secure_config_lets_certified_allowed_workers_in_and_keeps_others_out() {
         // Logged in, but the access-control list allows `guest` nothing.
         secure_worker("guest", &shipped, Some("guest")),
     ];
-    std::thread::sleep(Duration::from_secs(4));
-    for name in ["no-cert", "no-password", "guest"] {
-        assert!(
-            !coord.output().contains(&format!("worker={name}")),
-            "{name} got in:\n{}",
-            coord.output()
-        );
-    }
-    // Each refusal is logged in zenoh's words: the ACL's on the
-    // coordinator, the refused login on the client that tried it.
-    assert!(
-        coord
-            .output()
-            .contains("did not match any configured ACL subject"),
-        "the ACL denial is not logged:\n{}",
-        coord.output()
+    // Each refusal is logged in zenoh's words as it happens: the ACL's on
+    // the coordinator, the refused login on the client that tried it.
+    coord.wait_for_output("did not match any configured ACL subject", LIMIT);
+    strangers[1].wait_for_output(
+        "Received a close message (reason 0) in response to an InitSyn",
+        LIMIT,
     );
-    assert!(
-        strangers[1]
-            .output()
-            .contains("Received a close message (reason 0) in response to an InitSyn"),
-        "the refused login is not logged:\n{}",
-        strangers[1].output()
-    );
-    for s in &mut strangers {
-        s.signal("KILL");
-        s.wait(LIMIT);
-    }
-
+    // The member does the whole run while the strangers go on trying: none
+    // of them joins at any point of it.
     let member = secure_worker("member", &shipped, Some("worker"));
     assert!(
         coord.wait(LIMIT).success(),
@@ -514,6 +493,17 @@ fn the_secure_config_lets_certified_allowed_workers_in_and_keeps_others_out() {
         coord.output(),
         member.output()
     );
+    for name in ["no-cert", "no-password", "guest"] {
+        assert!(
+            !coord.output().contains(&format!("worker={name}")),
+            "{name} got in:\n{}",
+            coord.output()
+        );
+    }
+    for s in &mut strangers {
+        s.signal("KILL");
+        s.wait(LIMIT);
+    }
     let log = read_log(&dir.path().join("runs/tls/log-000.mcap"));
     let results = exactly_once(&log);
     assert!(results.values().all(|r| r.worker.as_str() == "member"));
