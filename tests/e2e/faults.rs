@@ -242,16 +242,22 @@ fn two_runs_on_one_bus_never_see_each_others_jobs() {
 
 /// `soak`: 2,000 short jobs while workers join, leave (SIGTERM) and are
 /// killed (SIGKILL) at random: every result exactly once, and the
-/// coordinator's memory flat. Minutes long, so not in the default run:
-/// `cargo test -p ata-e2e soak -- --ignored --nocapture`.
+/// coordinator's memory flat. About 20 s on the 2-core machine (2000 jobs
+/// in 18 s, 13 workers started, 6 killed, 4 stopped, RSS 28.3 MB at 500
+/// jobs and 29.0 MB at its peak after), so it runs with the others.
 #[test]
-#[ignore = "minutes long: run with --ignored"]
 fn soak_2000_jobs_with_workers_joining_leaving_and_killed() {
+    soak(2000);
+}
+
+fn soak(jobs: u32) {
     use ata_common::rng::Rng;
     let dir = tempfile::tempdir().unwrap();
     let exp = write_experiment(
         dir.path(),
-        "name = \"soak\"\nseed = 0\n[scheduler]\ngrace_ms = 500\n[synthetic]\nsources = 2000\ntargets = 0\npretrain_ms = 20\nfinetune_ms = 0\n",
+        &format!(
+            "name = \"soak\"\nseed = 0\n[scheduler]\ngrace_ms = 500\n[synthetic]\nsources = {jobs}\ntargets = 0\npretrain_ms = 20\nfinetune_ms = 0\n"
+        ),
     );
     let (mut coord, endpoint) = coordinator(dir.path(), &exp, "soak");
     let rss_kb = |pid: u32| -> u64 {
@@ -307,19 +313,20 @@ fn soak_2000_jobs_with_workers_joining_leaving_and_killed() {
         w.wait(LIMIT);
     }
     let results = exactly_once(&read_log(&log));
-    assert_eq!(results.len(), 2000);
+    assert_eq!(results.len(), jobs as usize);
+    eprintln!(
+        "soak: {jobs} jobs in {:.0} s, {started} workers started, {kills} killed, {leaves} stopped",
+        start.elapsed().as_secs_f64()
+    );
     // Memory: after the first quarter of the jobs, the coordinator's RSS
     // grows by less than 20% to the end.
     let after_quarter: Vec<u64> = samples
         .iter()
-        .filter(|(done, rss)| *done >= 500 && *rss > 0)
+        .filter(|(done, rss)| *done >= jobs as usize / 4 && *rss > 0)
         .map(|(_, rss)| *rss)
         .collect();
     let (first, peak) = (after_quarter[0], *after_quarter.iter().max().unwrap());
-    eprintln!(
-        "soak: 2000 jobs in {:.0} s, {started} workers started, {kills} killed, {leaves} stopped; coordinator RSS {first} kB at 500 jobs, peak {peak} kB after",
-        start.elapsed().as_secs_f64()
-    );
+    eprintln!("soak: coordinator RSS {first} kB at a quarter of the jobs, peak {peak} kB after");
     assert!(
         peak * 10 < first * 12,
         "RSS grew from {first} kB to {peak} kB"
