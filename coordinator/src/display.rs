@@ -11,7 +11,7 @@ use crate::scheduler::{Scheduler, StateCounts};
 /// before this coordinator started (resumed or reused): they say nothing of
 /// its pace.
 pub fn eta(counts: &StateCounts, elapsed_s: f64, carried: u32) -> Option<f64> {
-    let closed = counts.get("done") + counts.get("failed") + counts.get("skipped");
+    let closed = counts.closed();
     let here = closed.saturating_sub(carried);
     if here == 0 {
         return None;
@@ -30,11 +30,11 @@ pub fn line(s: &Scheduler, elapsed: Duration, carried: u32) -> String {
         .unwrap_or_default();
     let mut text = format!(
         "{} done · {} running · {} ready · {} waiting · {} failed · {alive} worker{}{eta}",
-        c.get("done"),
-        c.get("leased"),
-        c.get("ready"),
-        c.get("blocked"),
-        c.get("failed") + c.get("skipped"),
+        c.done,
+        c.leased,
+        c.ready,
+        c.blocked,
+        c.failed + c.skipped,
         if alive == 1 { "" } else { "s" },
     );
     let failures = s.failures();
@@ -97,11 +97,11 @@ impl Display {
         if self.live && !self.bar.is_hidden() {
             // The plan grows when the arms that follow the affinity come in.
             self.bar.set_length(u64::from(c.total));
-            self.bar.set_position(u64::from(c.get("done")));
+            self.bar.set_position(u64::from(c.done));
             self.bar.set_message(line);
         } else if elapsed >= self.last_plain + Duration::from_secs(10) {
             self.last_plain = elapsed;
-            tracing::info!("{}/{} · {line}", c.get("done"), c.total);
+            tracing::info!("{}/{} · {line}", c.done, c.total);
         }
     }
 
@@ -121,7 +121,7 @@ mod tests {
             ..StateCounts::default()
         };
         assert_eq!(eta(&c, 5.0, 0), None);
-        c.by_state.insert("done", 5);
+        c.done = 5;
         assert_eq!(eta(&c, 5.0, 0), Some(5.0));
         // Four of the five were done before (resumed or reused): one job
         // in 5 s here, five to go.

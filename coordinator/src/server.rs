@@ -252,7 +252,7 @@ pub async fn run(params: RunParams) -> anyhow::Result<RunSummary> {
     };
     c.record_effects()?;
     let counts = c.scheduler.counts();
-    c.carried = counts.get("done") + counts.get("failed") + counts.get("skipped");
+    c.carried = counts.closed();
     let mut display = Display::new(counts.total, c.carried, live);
     let mut tick = tokio::time::interval(TICK);
     let (exit_tx, mut exit_rx) = mpsc::unbounded_channel::<(WorkerId, String)>();
@@ -686,11 +686,7 @@ impl Coordinator {
         StatusReport {
             run: self.run.to_string(),
             experiment: self.experiment_name.clone(),
-            jobs: counts
-                .by_state
-                .iter()
-                .map(|(k, v)| ((*k).to_owned(), *v))
-                .collect(),
+            jobs: counts.by_name(),
             workers: self
                 .scheduler
                 .workers()
@@ -747,9 +743,9 @@ impl Coordinator {
             wall: self.start.elapsed(),
             makespan: self.makespan(),
             usage: self.core_usage(),
-            done: counts.get("done"),
+            done: counts.done,
             failed,
-            skipped: counts.get("skipped"),
+            skipped: counts.skipped,
             total: counts.total,
             outputs: self.scheduler.outputs(),
         }

@@ -203,15 +203,50 @@ pub enum ReportDecision {
 }
 
 /// Jobs per state, for status lines.
-#[derive(Debug, Clone, Default, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct StateCounts {
-    pub by_state: BTreeMap<&'static str, u32>,
+    pub blocked: u32,
+    pub ready: u32,
+    pub leased: u32,
+    pub done: u32,
+    pub failed: u32,
+    pub skipped: u32,
     pub total: u32,
 }
 
 impl StateCounts {
-    pub fn get(&self, state: &str) -> u32 {
-        self.by_state.get(state).copied().unwrap_or(0)
+    fn add(&mut self, state: &JobState) {
+        *match state {
+            JobState::Blocked => &mut self.blocked,
+            JobState::Ready => &mut self.ready,
+            JobState::Leased(_) => &mut self.leased,
+            JobState::Done(_) => &mut self.done,
+            JobState::Failed { .. } => &mut self.failed,
+            JobState::Skipped { .. } => &mut self.skipped,
+        } += 1;
+        self.total += 1;
+    }
+
+    /// Jobs that will not run again: done, failed for good or skipped.
+    pub fn closed(&self) -> u32 {
+        self.done + self.failed + self.skipped
+    }
+
+    /// The states that have jobs, by [`JobState::name`] (the status
+    /// reply's wire form).
+    pub fn by_name(&self) -> BTreeMap<String, u32> {
+        [
+            ("blocked", self.blocked),
+            ("ready", self.ready),
+            ("leased", self.leased),
+            ("done", self.done),
+            ("failed", self.failed),
+            ("skipped", self.skipped),
+        ]
+        .into_iter()
+        .filter(|(_, n)| *n > 0)
+        .map(|(k, n)| (k.to_owned(), n))
+        .collect()
     }
 }
 
@@ -567,8 +602,7 @@ impl Scheduler {
     pub fn counts(&self) -> StateCounts {
         let mut counts = StateCounts::default();
         for job in self.jobs.values() {
-            *counts.by_state.entry(job.state.name()).or_default() += 1;
-            counts.total += 1;
+            counts.add(&job.state);
         }
         counts
     }
