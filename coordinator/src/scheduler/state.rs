@@ -279,71 +279,19 @@ pub enum PlanError {
 }
 
 impl Scheduler {
-    /// Takes a plan; jobs without dependencies are ready at once.
+    /// Takes a plan; jobs without dependencies are ready at once. The
+    /// same checks as [`Self::extend`] (it is an extension of nothing).
     pub fn new(config: SchedulerConfig, plan: Vec<PlannedJob>) -> Result<Self, PlanError> {
-        let mut jobs = BTreeMap::new();
-        for (order, planned) in plan.into_iter().enumerate() {
-            let id = planned.id.clone();
-            let job = Job {
-                planned,
-                order,
-                state: JobState::Blocked,
-                leases: 0,
-                failures: Vec::new(),
-                infra_requeues: 0,
-                dependents: Vec::new(),
-            };
-            if jobs.insert(id.clone(), job).is_some() {
-                return Err(PlanError::Duplicate(id));
-            }
-        }
-        let mut edges = Vec::new();
-        for (id, job) in &jobs {
-            for dep in &job.planned.deps {
-                if !jobs.contains_key(dep) {
-                    return Err(PlanError::MissingDep {
-                        job: id.clone(),
-                        dep: dep.clone(),
-                    });
-                }
-                edges.push((dep.clone(), id.clone()));
-            }
-            for input in job.planned.spec.inputs() {
-                if let Some(input) = input.producer()
-                    && !job.planned.deps.contains(input)
-                {
-                    return Err(PlanError::UndeclaredInput {
-                        job: id.clone(),
-                        input: input.clone(),
-                    });
-                }
-            }
-        }
-        for (dep, id) in edges {
-            if let Some(job) = jobs.get_mut(&dep) {
-                job.dependents.push(id);
-            }
-        }
-        check_acyclic(&jobs)?;
-        let open = jobs.len();
         let mut scheduler = Self {
             config,
-            jobs,
+            jobs: BTreeMap::new(),
             ready: BTreeSet::new(),
             leased: BTreeSet::new(),
-            open,
+            open: 0,
             workers: BTreeMap::new(),
             effects: Vec::new(),
         };
-        let roots: Vec<JobId> = scheduler
-            .jobs
-            .iter()
-            .filter(|(_, j)| j.planned.deps.is_empty())
-            .map(|(id, _)| id.clone())
-            .collect();
-        for id in roots {
-            scheduler.make_ready(&id);
-        }
+        scheduler.extend(plan)?;
         Ok(scheduler)
     }
 
@@ -382,8 +330,16 @@ impl Scheduler {
                 }
             }
         }
-        // New jobs only depend on earlier ones or each other: order them so
-        // that every dependency comes first (a cycle is an error).
+        // Queue order is plan order, whatever order they are added in.
+        let base = self.jobs.len();
+        let position: BTreeMap<JobId, usize> = fresh
+            .iter()
+            .enumerate()
+            .map(|(i, p)| (p.id.clone(), base + i))
+            .collect();
+        // New jobs only depend on earlier ones or each other: add them so
+        // that every dependency comes first (what is left over when nothing
+        // more can be placed is on a cycle).
         let mut ordered: Vec<PlannedJob> = Vec::with_capacity(fresh.len());
         let mut pending = fresh;
         while !pending.is_empty() {
@@ -402,42 +358,38 @@ impl Scheduler {
         let mut added = Vec::new();
         for planned in ordered {
             let id = planned.id.clone();
-            let order = self.jobs.len();
             for dep in &planned.deps {
                 if let Some(d) = self.jobs.get_mut(dep) {
                     d.dependents.push(id.clone());
                 }
             }
-            let failed_dep = planned.deps.iter().find(|d| {
-                matches!(
-                    self.jobs.get(*d).map(|j| &j.state),
-                    Some(JobState::Failed { .. } | JobState::Skipped { .. })
-                )
-            });
-            let all_done = planned
+            let failed_dep = planned
                 .deps
                 .iter()
-                .all(|d| matches!(self.jobs.get(d).map(|j| &j.state), Some(JobState::Done(_))));
-            let state = match failed_dep {
-                Some(dep) => JobState::Skipped {
-                    because: dep.clone(),
-                },
-                None => JobState::Blocked,
-            };
-            let skipped = matches!(state, JobState::Skipped { .. });
+                .find(|d| {
+                    matches!(
+                        self.jobs.get(*d).map(|j| &j.state),
+                        Some(JobState::Failed { .. } | JobState::Skipped { .. })
+                    )
+                })
+                .cloned();
             self.jobs.insert(
                 id.clone(),
                 Job {
                     planned,
-                    order,
-                    state,
+                    order: position[&id],
+                    state: JobState::Blocked,
                     leases: 0,
                     failures: Vec::new(),
                     infra_requeues: 0,
                     dependents: Vec::new(),
                 },
             );
-            if skipped {
+            // The one place a job enters the open count; every change after
+            // this goes through `set_state`.
+            self.open += 1;
+            if let Some(dep) = failed_dep {
+                self.set_state(&id, JobState::Skipped { because: dep });
                 self.effects.push(Effect::Job {
                     job: id.clone(),
                     attempt: Attempt(0),
@@ -445,11 +397,8 @@ impl Scheduler {
                     worker: None,
                     reason: Some("a dependency failed".into()),
                 });
-            } else {
-                self.open += 1;
-                if all_done {
-                    self.make_ready(&id);
-                }
+            } else if self.unblocked(&id) {
+                self.make_ready(&id);
             }
             added.push(id);
         }
@@ -474,17 +423,15 @@ impl Scheduler {
             if matches!(job.state, JobState::Done(_)) {
                 continue;
             }
-            if job.state.is_open() {
-                self.open -= 1;
-            }
-            self.ready.remove(&(job.order, id.clone()));
-            self.leased.remove(id);
-            job.state = JobState::Done(Done {
-                worker: worker.clone(),
-                attempt: *attempt,
-                output: output.clone(),
-            });
             job.leases = job.leases.max(attempt.0);
+            self.set_state(
+                id,
+                JobState::Done(Done {
+                    worker: worker.clone(),
+                    attempt: *attempt,
+                    output: output.clone(),
+                }),
+            );
             restored += 1;
         }
         for (id, leases) in last_leases {
@@ -494,14 +441,9 @@ impl Scheduler {
         }
         let unblocked: Vec<JobId> = self
             .jobs
-            .iter()
-            .filter(|(_, j)| {
-                j.state == JobState::Blocked
-                    && j.planned.deps.iter().all(|d| {
-                        matches!(self.jobs.get(d).map(|x| &x.state), Some(JobState::Done(_)))
-                    })
-            })
-            .map(|(id, _)| id.clone())
+            .keys()
+            .filter(|id| self.unblocked(id))
+            .cloned()
             .collect();
         for id in unblocked {
             self.make_ready(&id);
@@ -551,20 +493,21 @@ impl Scheduler {
         now: Millis,
         reason: Option<String>,
     ) {
-        let Some(job) = self.jobs.get_mut(id) else {
+        if !self.jobs.contains_key(id) {
             return;
-        };
-        self.ready.remove(&(job.order, id.clone()));
-        self.leased.insert(id.clone());
-        job.state = JobState::Leased(Leased {
-            worker: worker.clone(),
-            incarnation,
-            attempt,
-            since: now,
-            last_heard: now,
-            // An adopted lease was already running.
-            started: reason.is_some(),
-        });
+        }
+        self.set_state(
+            id,
+            JobState::Leased(Leased {
+                worker: worker.clone(),
+                incarnation,
+                attempt,
+                since: now,
+                last_heard: now,
+                // An adopted lease was already running.
+                started: reason.is_some(),
+            }),
+        );
         self.effects.push(Effect::Job {
             job: id.clone(),
             attempt,
@@ -872,14 +815,16 @@ impl Scheduler {
                     // plan error that `new` cannot see; fail the job clearly.
                     None => {
                         let reason = format!("input {dep} produced no artifact");
-                        self.ready.remove(&(job.order, id.clone()));
-                        job.state = JobState::Failed {
-                            reason: reason.clone(),
-                        };
-                        self.open -= 1;
+                        let attempt = Attempt(job.leases);
+                        self.set_state(
+                            id,
+                            JobState::Failed {
+                                reason: reason.clone(),
+                            },
+                        );
                         self.effects.push(Effect::Job {
                             job: id.clone(),
-                            attempt: Attempt(job.leases),
+                            attempt,
                             event: JobEventKind::Failed,
                             worker: None,
                             reason: Some(reason),
@@ -959,13 +904,15 @@ impl Scheduler {
         };
         match outcome {
             Outcome::Finished(output) => {
-                self.leased.remove(job);
-                self.open -= 1;
-                entry.state = JobState::Done(Done {
-                    worker: worker.clone(),
-                    attempt,
-                    output,
-                });
+                let dependents = entry.dependents.clone();
+                self.set_state(
+                    job,
+                    JobState::Done(Done {
+                        worker: worker.clone(),
+                        attempt,
+                        output,
+                    }),
+                );
                 self.effects.push(Effect::Job {
                     job: job.clone(),
                     attempt,
@@ -973,18 +920,8 @@ impl Scheduler {
                     worker: Some(worker),
                     reason: None,
                 });
-                let dependents = entry.dependents.clone();
                 for dependent in dependents {
-                    let ready = self.jobs.get(&dependent).is_some_and(|d| {
-                        d.state == JobState::Blocked
-                            && d.planned.deps.iter().all(|dep| {
-                                matches!(
-                                    self.jobs.get(dep).map(|j| &j.state),
-                                    Some(JobState::Done(_))
-                                )
-                            })
-                    });
-                    if ready {
+                    if self.unblocked(&dependent) {
                         self.make_ready(&dependent);
                     }
                 }
@@ -1009,7 +946,6 @@ impl Scheduler {
         let Some(job) = self.jobs.get_mut(id) else {
             return;
         };
-        self.leased.remove(id);
         job.failures.push((attempt, failure.message.clone()));
         if failure.retryable && (job.failures.len() as u32) < max {
             let reason = format!(
@@ -1024,10 +960,12 @@ impl Scheduler {
                 .iter()
                 .map(|(a, m)| format!("attempt {a}: {m}"))
                 .collect();
-            job.state = JobState::Failed {
-                reason: reasons.join("; "),
-            };
-            self.open -= 1;
+            self.set_state(
+                id,
+                JobState::Failed {
+                    reason: reasons.join("; "),
+                },
+            );
             self.skip_dependents(id);
         }
     }
@@ -1103,13 +1041,14 @@ impl Scheduler {
             JobState::Leased(l) => l.attempt,
             _ => return,
         };
-        self.leased.remove(id);
         job.infra_requeues += 1;
         if job.infra_requeues > max {
-            job.state = JobState::Failed {
-                reason: format!("given up after {max} infrastructure failures, last: {reason}"),
-            };
-            self.open -= 1;
+            self.set_state(
+                id,
+                JobState::Failed {
+                    reason: format!("given up after {max} infrastructure failures, last: {reason}"),
+                },
+            );
             self.effects.push(Effect::Job {
                 job: id.clone(),
                 attempt,
@@ -1121,6 +1060,49 @@ impl Scheduler {
             return;
         }
         self.enqueue(id, attempt, JobEventKind::Requeued, Some(reason));
+    }
+
+    /// The one way a job changes state once planned: keeps the ready and
+    /// leased indexes and the open count true to the states.
+    fn set_state(&mut self, id: &JobId, new: JobState) {
+        let Some(job) = self.jobs.get_mut(id) else {
+            return;
+        };
+        match &job.state {
+            JobState::Ready => {
+                self.ready.remove(&(job.order, id.clone()));
+            }
+            JobState::Leased(_) => {
+                self.leased.remove(id);
+            }
+            _ => {}
+        }
+        match &new {
+            JobState::Ready => {
+                self.ready.insert((job.order, id.clone()));
+            }
+            JobState::Leased(_) => {
+                self.leased.insert(id.clone());
+            }
+            _ => {}
+        }
+        match (job.state.is_open(), new.is_open()) {
+            (true, false) => self.open -= 1,
+            (false, true) => self.open += 1,
+            _ => {}
+        }
+        job.state = new;
+    }
+
+    /// Blocked, and every dependency done: it can be made ready.
+    fn unblocked(&self, id: &JobId) -> bool {
+        self.jobs.get(id).is_some_and(|j| {
+            j.state == JobState::Blocked
+                && j.planned
+                    .deps
+                    .iter()
+                    .all(|d| matches!(self.jobs.get(d).map(|x| &x.state), Some(JobState::Done(_))))
+        })
     }
 
     fn make_ready(&mut self, id: &JobId) {
@@ -1136,9 +1118,8 @@ impl Scheduler {
         event: JobEventKind,
         reason: Option<String>,
     ) {
-        if let Some(job) = self.jobs.get_mut(id) {
-            job.state = JobState::Ready;
-            self.ready.insert((job.order, id.clone()));
+        if self.jobs.contains_key(id) {
+            self.set_state(id, JobState::Ready);
             self.effects.push(Effect::Job {
                 job: id.clone(),
                 attempt,
@@ -1158,15 +1139,13 @@ impl Scheduler {
                 .map(|j| j.dependents.clone())
                 .unwrap_or_default();
             for dependent in dependents {
-                if let Some(job) = self.jobs.get_mut(&dependent)
-                    && job.state.is_open()
-                {
-                    self.ready.remove(&(job.order, dependent.clone()));
-                    self.leased.remove(&dependent);
-                    self.open -= 1;
-                    job.state = JobState::Skipped {
-                        because: failed.clone(),
-                    };
+                if self.jobs.get(&dependent).is_some_and(|j| j.state.is_open()) {
+                    self.set_state(
+                        &dependent,
+                        JobState::Skipped {
+                            because: failed.clone(),
+                        },
+                    );
                     self.effects.push(Effect::Job {
                         job: dependent.clone(),
                         attempt: Attempt(0),
@@ -1178,41 +1157,5 @@ impl Scheduler {
                 }
             }
         }
-    }
-}
-
-fn check_acyclic(jobs: &BTreeMap<JobId, Job>) -> Result<(), PlanError> {
-    // Kahn's algorithm: whatever is left with unmet dependencies is on a cycle.
-    let mut missing: BTreeMap<&JobId, usize> = jobs
-        .iter()
-        .map(|(id, j)| (id, j.planned.deps.len()))
-        .collect();
-    let mut queue: Vec<&JobId> = missing
-        .iter()
-        .filter(|(_, n)| **n == 0)
-        .map(|(id, _)| *id)
-        .collect();
-    let mut seen = 0;
-    while let Some(id) = queue.pop() {
-        seen += 1;
-        for dependent in jobs.get(id).map(|j| j.dependents.as_slice()).unwrap_or(&[]) {
-            if let Some(n) = missing.get_mut(dependent) {
-                *n -= 1;
-                if *n == 0 {
-                    queue.push(dependent);
-                }
-            }
-        }
-    }
-    if seen == jobs.len() {
-        return Ok(());
-    }
-    let on_cycle = missing
-        .into_iter()
-        .find(|(_, n)| *n > 0)
-        .map(|(id, _)| id.clone());
-    match on_cycle {
-        Some(id) => Err(PlanError::Cycle(id)),
-        None => Ok(()),
     }
 }
