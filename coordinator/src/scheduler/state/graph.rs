@@ -1,0 +1,277 @@
+//! The job graph: planning (new jobs, their checks and queue order),
+//! restoring a run's finished jobs, and the one transition every job state
+//! change goes through, which keeps the ready and leased indexes and the
+//! open count true.
+
+use super::*;
+
+impl Scheduler {
+    /// Takes a plan; jobs without dependencies are ready at once. The
+    /// same checks as [`Self::extend`] (it is an extension of nothing).
+    pub fn new(config: SchedulerConfig, plan: Vec<PlannedJob>) -> Result<Self, PlanError> {
+        let mut scheduler = Self {
+            config,
+            jobs: BTreeMap::new(),
+            ready: BTreeSet::new(),
+            leased: BTreeSet::new(),
+            open: 0,
+            workers: BTreeMap::new(),
+            effects: Vec::new(),
+        };
+        scheduler.extend(plan)?;
+        Ok(scheduler)
+    }
+
+    /// Adds jobs to a running plan (those the results so far made possible)
+    /// and returns the ids it added: a job whose id is already planned is
+    /// left alone. A new job may depend on any job, old or new; it is ready
+    /// at once when its dependencies are done, skipped when one failed.
+    pub fn extend(&mut self, plan: Vec<PlannedJob>) -> Result<Vec<JobId>, PlanError> {
+        let fresh: Vec<PlannedJob> = plan
+            .into_iter()
+            .filter(|p| !self.jobs.contains_key(&p.id))
+            .collect();
+        let mut seen = BTreeSet::new();
+        for planned in &fresh {
+            if !seen.insert(planned.id.clone()) {
+                return Err(PlanError::Duplicate(planned.id.clone()));
+            }
+        }
+        for planned in &fresh {
+            for dep in &planned.deps {
+                if !self.jobs.contains_key(dep) && !seen.contains(dep) {
+                    return Err(PlanError::MissingDep {
+                        job: planned.id.clone(),
+                        dep: dep.clone(),
+                    });
+                }
+            }
+            for input in planned.spec.inputs() {
+                if let Some(input) = input.producer()
+                    && !planned.deps.contains(input)
+                {
+                    return Err(PlanError::UndeclaredInput {
+                        job: planned.id.clone(),
+                        input: input.clone(),
+                    });
+                }
+            }
+        }
+        // Queue order is plan order, whatever order they are added in.
+        let base = self.jobs.len();
+        let position: BTreeMap<JobId, usize> = fresh
+            .iter()
+            .enumerate()
+            .map(|(i, p)| (p.id.clone(), base + i))
+            .collect();
+        // New jobs only depend on earlier ones or each other: add them so
+        // that every dependency comes first (what is left over when nothing
+        // more can be placed is on a cycle).
+        let mut ordered: Vec<PlannedJob> = Vec::with_capacity(fresh.len());
+        let mut pending = fresh;
+        while !pending.is_empty() {
+            let placed: BTreeSet<JobId> = ordered.iter().map(|p| p.id.clone()).collect();
+            let (now, later): (Vec<_>, Vec<_>) = pending.into_iter().partition(|p| {
+                p.deps
+                    .iter()
+                    .all(|d| self.jobs.contains_key(d) || placed.contains(d))
+            });
+            if now.is_empty() {
+                return Err(PlanError::Cycle(later[0].id.clone()));
+            }
+            ordered.extend(now);
+            pending = later;
+        }
+        let mut added = Vec::new();
+        for planned in ordered {
+            let id = planned.id.clone();
+            for dep in &planned.deps {
+                if let Some(d) = self.jobs.get_mut(dep) {
+                    d.dependents.push(id.clone());
+                }
+            }
+            let failed_dep = planned
+                .deps
+                .iter()
+                .find(|d| {
+                    matches!(
+                        self.jobs.get(*d).map(|j| &j.state),
+                        Some(JobState::Failed { .. } | JobState::Skipped { .. })
+                    )
+                })
+                .cloned();
+            self.jobs.insert(
+                id.clone(),
+                Job {
+                    planned,
+                    order: position[&id],
+                    state: JobState::Blocked,
+                    leases: 0,
+                    failures: Vec::new(),
+                    infra_requeues: 0,
+                    dependents: Vec::new(),
+                },
+            );
+            // The one place a job enters the open count; every change after
+            // this goes through `set_state`.
+            self.open += 1;
+            if let Some(dep) = failed_dep {
+                self.set_state(&id, JobState::Skipped { because: dep });
+                self.effects.push(Effect::Job {
+                    job: id.clone(),
+                    attempt: Attempt(0),
+                    event: JobEventKind::Skipped,
+                    worker: None,
+                    reason: Some("a dependency failed".into()),
+                });
+            } else if self.unblocked(&id) {
+                self.make_ready(&id);
+            }
+            added.push(id);
+        }
+        Ok(added)
+    }
+
+    /// Rebuilds a run's state from its log (`ata resume`): every job with a
+    /// recorded result is done again (its dependents ready), and attempt
+    /// numbers go on after the last lease of the old coordinator, so a
+    /// worker still running one can deliver it ([`Self::adopt`]). Call it
+    /// before the first lease; returns how many jobs it marked done.
+    pub fn restore(
+        &mut self,
+        results: &[(JobId, Attempt, WorkerId, JobOutput)],
+        last_leases: &BTreeMap<JobId, u32>,
+    ) -> usize {
+        let mut restored = 0;
+        for (id, attempt, worker, output) in results {
+            let Some(job) = self.jobs.get_mut(id) else {
+                continue;
+            };
+            if matches!(job.state, JobState::Done(_)) {
+                continue;
+            }
+            job.leases = job.leases.max(attempt.0);
+            self.set_state(
+                id,
+                JobState::Done(Done {
+                    worker: worker.clone(),
+                    attempt: *attempt,
+                    output: output.clone(),
+                }),
+            );
+            restored += 1;
+        }
+        for (id, leases) in last_leases {
+            if let Some(job) = self.jobs.get_mut(id) {
+                job.leases = job.leases.max(*leases);
+            }
+        }
+        let unblocked: Vec<JobId> = self
+            .jobs
+            .keys()
+            .filter(|id| self.unblocked(id))
+            .cloned()
+            .collect();
+        for id in unblocked {
+            self.make_ready(&id);
+        }
+        restored
+    }
+
+    /// The one way a job changes state once planned: keeps the ready and
+    /// leased indexes and the open count true to the states.
+    pub(super) fn set_state(&mut self, id: &JobId, new: JobState) {
+        let Some(job) = self.jobs.get_mut(id) else {
+            return;
+        };
+        match &job.state {
+            JobState::Ready => {
+                self.ready.remove(&(job.order, id.clone()));
+            }
+            JobState::Leased(_) => {
+                self.leased.remove(id);
+            }
+            _ => {}
+        }
+        match &new {
+            JobState::Ready => {
+                self.ready.insert((job.order, id.clone()));
+            }
+            JobState::Leased(_) => {
+                self.leased.insert(id.clone());
+            }
+            _ => {}
+        }
+        match (job.state.is_open(), new.is_open()) {
+            (true, false) => self.open -= 1,
+            (false, true) => self.open += 1,
+            _ => {}
+        }
+        job.state = new;
+    }
+
+    /// Blocked, and every dependency done: it can be made ready.
+    pub(super) fn unblocked(&self, id: &JobId) -> bool {
+        self.jobs.get(id).is_some_and(|j| {
+            j.state == JobState::Blocked
+                && j.planned
+                    .deps
+                    .iter()
+                    .all(|d| matches!(self.jobs.get(d).map(|x| &x.state), Some(JobState::Done(_))))
+        })
+    }
+
+    pub(super) fn make_ready(&mut self, id: &JobId) {
+        self.enqueue(id, Attempt(0), JobEventKind::Ready, None);
+    }
+
+    /// Puts a job in the ready queue and records why (`Ready` the first
+    /// time, `Requeued` after a failed or lost attempt).
+    pub(super) fn enqueue(
+        &mut self,
+        id: &JobId,
+        attempt: Attempt,
+        event: JobEventKind,
+        reason: Option<String>,
+    ) {
+        if self.jobs.contains_key(id) {
+            self.set_state(id, JobState::Ready);
+            self.effects.push(Effect::Job {
+                job: id.clone(),
+                attempt,
+                event,
+                worker: None,
+                reason,
+            });
+        }
+    }
+
+    pub(super) fn skip_dependents(&mut self, failed: &JobId) {
+        let mut stack = vec![failed.clone()];
+        while let Some(id) = stack.pop() {
+            let dependents = self
+                .jobs
+                .get(&id)
+                .map(|j| j.dependents.clone())
+                .unwrap_or_default();
+            for dependent in dependents {
+                if self.jobs.get(&dependent).is_some_and(|j| j.state.is_open()) {
+                    self.set_state(
+                        &dependent,
+                        JobState::Skipped {
+                            because: failed.clone(),
+                        },
+                    );
+                    self.effects.push(Effect::Job {
+                        job: dependent.clone(),
+                        attempt: Attempt(0),
+                        event: JobEventKind::Skipped,
+                        worker: None,
+                        reason: Some(format!("{failed} failed")),
+                    });
+                    stack.push(dependent);
+                }
+            }
+        }
+    }
+}

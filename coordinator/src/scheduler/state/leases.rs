@@ -1,0 +1,426 @@
+//! Leases: which ready job a worker's hello gets, what its spec's inputs
+//! resolve to, adopting a lease after a restart, progress, and the
+//! worker's report (done, or failed and retried or given up).
+
+use super::*;
+
+impl Scheduler {
+    /// A worker asks for work (or re-announces what it holds). An id held
+    /// by another live process is refused; one whose process was lost is
+    /// taken over, and the lost process's leases are re-queued.
+    pub fn hello(&mut self, now: Millis, hello: &Hello) -> LeaseReply {
+        let mut event = None;
+        match self.workers.get(&hello.worker) {
+            None => event = Some(WorkerEventKind::Joined),
+            Some(w) if w.incarnation == hello.incarnation => {
+                if matches!(w.liveness, Liveness::Lost { .. }) {
+                    event = Some(WorkerEventKind::Returned);
+                }
+            }
+            Some(w) if w.liveness == Liveness::Alive => {
+                let reason = format!(
+                    "worker id {} is taken by a live process (host {}, pid {}, incarnation {}); this one (host {}, pid {}, incarnation {}) needs its own --id",
+                    hello.worker,
+                    w.host,
+                    w.pid,
+                    w.incarnation,
+                    hello.host,
+                    hello.pid,
+                    hello.incarnation
+                );
+                self.effects.push(Effect::Worker {
+                    worker: hello.worker.clone(),
+                    event: WorkerEventKind::Refused,
+                    host: Some(hello.host.clone()),
+                    backend: Some(hello.backend),
+                    device: hello.device.clone(),
+                    reason: Some(reason.clone()),
+                });
+                return LeaseReply::Refused { reason };
+            }
+            Some(w) => {
+                // The id's old process is lost: this one replaces it, and
+                // what the old one held will never be reported by this one.
+                let reason = format!(
+                    "worker {} came back as another process (pid {} -> {})",
+                    hello.worker, w.pid, hello.pid
+                );
+                let old = w.incarnation;
+                for id in self.leases_of(&hello.worker, old) {
+                    self.requeue_infra(&id, reason.clone());
+                }
+                event = Some(WorkerEventKind::Joined);
+            }
+        }
+        if let Some(event) = event {
+            self.effects.push(Effect::Worker {
+                worker: hello.worker.clone(),
+                event,
+                host: Some(hello.host.clone()),
+                backend: Some(hello.backend),
+                device: hello.device.clone(),
+                reason: None,
+            });
+        }
+        self.workers.insert(
+            hello.worker.clone(),
+            Worker {
+                incarnation: hello.incarnation,
+                backend: hello.backend,
+                device: hello.device.clone(),
+                host: hello.host.clone(),
+                pid: hello.pid,
+                liveness: Liveness::Alive,
+            },
+        );
+        // Reconcile: a lease this worker does not say it holds was lost on
+        // the way (a reply that never arrived); a held one it still has is
+        // alive again.
+        let held: BTreeSet<(&JobId, Attempt)> =
+            hello.holding.iter().map(|h| (&h.job, h.attempt)).collect();
+        let mut lost = Vec::new();
+        for id in &self.leased {
+            let Some(job) = self.jobs.get_mut(id) else {
+                continue;
+            };
+            if let JobState::Leased(lease) = &mut job.state
+                && lease.worker == hello.worker
+                && lease.incarnation == hello.incarnation
+            {
+                if held.contains(&(id, lease.attempt)) {
+                    lease.last_heard = now;
+                } else {
+                    lost.push(id.clone());
+                }
+            }
+        }
+        for id in lost {
+            self.requeue_infra(&id, "the worker no longer holds the lease".into());
+        }
+        for h in &hello.holding {
+            self.adopt(now, &hello.worker, hello.incarnation, &h.job, h.attempt);
+        }
+
+        if self.finished() {
+            return LeaseReply::Done;
+        }
+        if hello.free_slots == 0 {
+            return LeaseReply::Wait {
+                retry_ms: self.config.heartbeat_ms,
+            };
+        }
+        match self.pick(hello) {
+            Some(id) => self.lease(now, &id, (&hello.worker, hello.incarnation)),
+            None => LeaseReply::Wait {
+                retry_ms: self.config.heartbeat_ms,
+            },
+        }
+    }
+
+    /// The best ready job for this worker: one it can run, preferring the
+    /// one with most inputs already in its cache, then plan order.
+    pub(super) fn pick(&self, hello: &Hello) -> Option<JobId> {
+        let mut best: Option<(usize, usize, &JobId)> = None;
+        for (order, id) in &self.ready {
+            let Some(job) = self.jobs.get(id) else {
+                continue;
+            };
+            let needs = job.planned.needs;
+            if needs.slots > hello.free_slots || needs.backend.is_some_and(|b| b != hello.backend) {
+                continue;
+            }
+            let cached = self
+                .resolved_inputs(job)
+                .iter()
+                .filter(|h| hello.cached.contains(h))
+                .count();
+            let better = match best {
+                None => true,
+                Some((best_cached, _, _)) => cached > best_cached,
+            };
+            if better {
+                best = Some((cached, *order, id));
+            }
+        }
+        best.map(|(_, _, id)| id.clone())
+    }
+
+    /// An input's content address: its own, or its producer's output once
+    /// the producer is done.
+    pub(super) fn resolve(&self, input: &ArtifactRef) -> Option<ArtifactHash> {
+        match input.producer() {
+            None => input.hash().cloned(),
+            Some(dep) => match self.jobs.get(dep).map(|d| &d.state) {
+                Some(JobState::Done(done)) => input.resolve(&done.output),
+                _ => None,
+            },
+        }
+    }
+
+    pub(super) fn resolved_inputs(&self, job: &Job) -> Vec<ArtifactHash> {
+        job.planned
+            .spec
+            .inputs()
+            .into_iter()
+            .filter_map(|input| self.resolve(input))
+            .collect()
+    }
+
+    pub(super) fn lease(
+        &mut self,
+        now: Millis,
+        id: &JobId,
+        worker: (&WorkerId, Incarnation),
+    ) -> LeaseReply {
+        // Each input's content address, from its producer's output.
+        let resolved: Vec<Option<ArtifactHash>> = match self.jobs.get(id) {
+            Some(job) => job
+                .planned
+                .spec
+                .inputs()
+                .into_iter()
+                .map(|input| self.resolve(input))
+                .collect(),
+            None => Vec::new(),
+        };
+        let Some(job) = self.jobs.get_mut(id) else {
+            return LeaseReply::Wait {
+                retry_ms: self.config.heartbeat_ms,
+            };
+        };
+        let mut spec = job.planned.spec.clone();
+        for (input, hash) in spec.inputs_mut().into_iter().zip(resolved) {
+            if let Some(dep) = input.producer().cloned() {
+                match hash {
+                    Some(hash) => *input = ArtifactRef::Hash(hash),
+                    // The dependency is done but made no such artifact: a
+                    // plan error that `new` cannot see; fail the job clearly.
+                    None => {
+                        let reason = format!("input {dep} produced no artifact");
+                        let attempt = Attempt(job.leases);
+                        self.set_state(
+                            id,
+                            JobState::Failed {
+                                reason: reason.clone(),
+                            },
+                        );
+                        self.effects.push(Effect::Job {
+                            job: id.clone(),
+                            attempt,
+                            event: JobEventKind::Failed,
+                            worker: None,
+                            reason: Some(reason),
+                        });
+                        let id = id.clone();
+                        self.skip_dependents(&id);
+                        return LeaseReply::Wait {
+                            retry_ms: self.config.heartbeat_ms,
+                        };
+                    }
+                }
+            }
+        }
+        job.leases += 1;
+        let attempt = Attempt(job.leases);
+        self.grant(id, worker, attempt, now, None);
+        LeaseReply::Job(Box::new(Lease {
+            job: id.clone(),
+            attempt,
+            spec,
+            heartbeat_ms: self.config.heartbeat_ms,
+        }))
+    }
+
+    /// Puts ready job `id` in the `Leased` state and records it.
+    pub(super) fn grant(
+        &mut self,
+        id: &JobId,
+        (worker, incarnation): (&WorkerId, Incarnation),
+        attempt: Attempt,
+        now: Millis,
+        reason: Option<String>,
+    ) {
+        if !self.jobs.contains_key(id) {
+            return;
+        }
+        self.set_state(
+            id,
+            JobState::Leased(Leased {
+                worker: worker.clone(),
+                incarnation,
+                attempt,
+                since: now,
+                last_heard: now,
+                // An adopted lease was already running.
+                started: reason.is_some(),
+            }),
+        );
+        self.effects.push(Effect::Job {
+            job: id.clone(),
+            attempt,
+            event: JobEventKind::Leased,
+            worker: Some(worker.clone()),
+            reason,
+        });
+    }
+
+    /// A worker says it holds attempt `attempt` of a job that is ready
+    /// again: after a coordinator restart (or a lost worker come back before
+    /// anyone else took the job) the lease is its again, so its result
+    /// counts and nothing runs twice. Only the latest lease can be adopted,
+    /// and never an attempt whose failure is already recorded.
+    pub fn adopt(
+        &mut self,
+        now: Millis,
+        worker: &WorkerId,
+        incarnation: Incarnation,
+        id: &JobId,
+        attempt: Attempt,
+    ) -> bool {
+        let Some(job) = self.jobs.get_mut(id) else {
+            return false;
+        };
+        if job.state != JobState::Ready
+            || attempt.0 == 0
+            || job.leases != attempt.0
+            || job.failures.iter().any(|(a, _)| *a == attempt)
+        {
+            return false;
+        }
+        self.grant(
+            id,
+            (worker, incarnation),
+            attempt,
+            now,
+            Some("re-announced by the worker that holds it".into()),
+        );
+        true
+    }
+
+    /// Progress of a job: the lease is alive (if this process holds it).
+    pub fn progress(
+        &mut self,
+        now: Millis,
+        (worker, incarnation): (&WorkerId, Incarnation),
+        job: &JobId,
+        attempt: Attempt,
+    ) {
+        let Some(entry) = self.jobs.get_mut(job) else {
+            return;
+        };
+        if let JobState::Leased(lease) = &mut entry.state
+            && &lease.worker == worker
+            && lease.incarnation == incarnation
+            && lease.attempt == attempt
+        {
+            lease.last_heard = now;
+            if !lease.started {
+                lease.started = true;
+                self.effects.push(Effect::Job {
+                    job: job.clone(),
+                    attempt,
+                    event: JobEventKind::Started,
+                    worker: Some(worker.clone()),
+                    reason: None,
+                });
+            }
+        }
+    }
+
+    /// Whether a report should be recorded; changes nothing.
+    pub fn classify_report(&self, job: &JobId, attempt: Attempt) -> ReportDecision {
+        match self.jobs.get(job).map(|j| &j.state) {
+            None => ReportDecision::Unknown,
+            Some(JobState::Leased(lease)) if lease.attempt == attempt => ReportDecision::Record,
+            Some(JobState::Done(_)) => ReportDecision::Duplicate,
+            Some(_) => ReportDecision::Stale,
+        }
+    }
+
+    /// Applies a report that [`Self::classify_report`] said to record and
+    /// that is now in the run log.
+    pub fn apply_report(&mut self, job: &JobId, attempt: Attempt, outcome: Outcome) {
+        if self.classify_report(job, attempt) != ReportDecision::Record {
+            return;
+        }
+        let Some(entry) = self.jobs.get_mut(job) else {
+            return;
+        };
+        let worker = match &entry.state {
+            JobState::Leased(l) => l.worker.clone(),
+            _ => return,
+        };
+        match outcome {
+            Outcome::Finished(output) => {
+                let dependents = entry.dependents.clone();
+                self.set_state(
+                    job,
+                    JobState::Done(Done {
+                        worker: worker.clone(),
+                        attempt,
+                        output,
+                    }),
+                );
+                self.effects.push(Effect::Job {
+                    job: job.clone(),
+                    attempt,
+                    event: JobEventKind::Finished,
+                    worker: Some(worker),
+                    reason: None,
+                });
+                for dependent in dependents {
+                    if self.unblocked(&dependent) {
+                        self.make_ready(&dependent);
+                    }
+                }
+            }
+            Outcome::Failed(failure) => self.failed(job, attempt, worker, failure),
+        }
+    }
+
+    pub(super) fn failed(
+        &mut self,
+        id: &JobId,
+        attempt: Attempt,
+        worker: WorkerId,
+        failure: JobFailure,
+    ) {
+        self.effects.push(Effect::Job {
+            job: id.clone(),
+            attempt,
+            event: JobEventKind::Failed,
+            worker: Some(worker),
+            reason: Some(failure.message.clone()),
+        });
+        if failure.kind == FailureKind::Infrastructure {
+            self.requeue_infra(id, failure.message);
+            return;
+        }
+        let max = self.config.max_attempts;
+        let Some(job) = self.jobs.get_mut(id) else {
+            return;
+        };
+        job.failures.push((attempt, failure.message.clone()));
+        if failure.retryable && (job.failures.len() as u32) < max {
+            let reason = format!(
+                "failed attempt {} of at most {max}: {}",
+                job.failures.len(),
+                failure.message
+            );
+            self.enqueue(id, attempt, JobEventKind::Requeued, Some(reason));
+        } else {
+            let reasons: Vec<String> = job
+                .failures
+                .iter()
+                .map(|(a, m)| format!("attempt {a}: {m}"))
+                .collect();
+            self.set_state(
+                id,
+                JobState::Failed {
+                    reason: reasons.join("; "),
+                },
+            );
+            self.skip_dependents(id);
+        }
+    }
+}
