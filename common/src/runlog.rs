@@ -169,10 +169,10 @@ pub enum WorkerEventKind {
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct WorkerEvent {
-    pub worker: String,
+    pub worker: WorkerId,
     pub event: WorkerEventKind,
     pub host: Option<String>,
-    pub backend: Option<String>,
+    pub backend: Option<crate::protocol::Backend>,
     /// The device the worker's backend opened (the adapter for wgpu).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub device: Option<String>,

@@ -163,42 +163,14 @@ impl RunLog {
     pub fn effects(&mut self, effects: &[Effect]) -> Result<(), RunLogError> {
         for effect in effects {
             match effect {
-                Effect::Job {
-                    job,
-                    attempt,
-                    event,
-                    worker,
-                    reason,
-                } => {
-                    let log = matches!(event, JobEventKind::Failed | JobEventKind::Finished)
-                        .then(|| job_log_path(job, *attempt));
-                    self.write(
-                        &JOB_EVENT,
-                        &JobEvent {
-                            job: job.clone(),
-                            attempt: *attempt,
-                            event: *event,
-                            worker: worker.clone(),
-                            reason: reason.clone(),
-                            log,
-                        },
-                    )?;
+                Effect::Job(event) => {
+                    let mut event = event.clone();
+                    if matches!(event.event, JobEventKind::Failed | JobEventKind::Finished) {
+                        event.log = Some(job_log_path(&event.job, event.attempt));
+                    }
+                    self.write(&JOB_EVENT, &event)?;
                 }
-                Effect::Worker {
-                    worker,
-                    event,
-                    host,
-                    backend,
-                    device,
-                    reason,
-                } => self.worker_event(&WorkerEvent {
-                    worker: worker.to_string(),
-                    event: *event,
-                    host: host.clone(),
-                    backend: backend.map(|b| b.to_string()),
-                    device: device.clone(),
-                    reason: reason.clone(),
-                })?,
+                Effect::Worker(event) => self.worker_event(event)?,
             }
         }
         Ok(())

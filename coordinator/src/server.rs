@@ -14,7 +14,9 @@ use ata_common::protocol::{
     Hello, LeaseReply, Outcome, PROTOCOL_VERSION, ProtocolError, Report, ReportAck, StatusQuery,
     Upload, UploadAck, decode, encode, keys, version_of,
 };
-use ata_common::runlog::{CurveRecord, JobResult, RunManifest, WorkerEvent, WorkerEventKind};
+use ata_common::runlog::{
+    CurveRecord, JobEvent, JobResult, RunManifest, WorkerEvent, WorkerEventKind,
+};
 use ata_common::usage::{CoreUsage, UsageTally};
 use tokio::sync::mpsc;
 use zenoh::query::Query;
@@ -363,38 +365,39 @@ impl Coordinator {
         let effects = self.scheduler.drain_effects();
         for effect in &effects {
             match effect {
-                Effect::Job {
+                Effect::Job(JobEvent {
                     event: ata_common::runlog::JobEventKind::Leased,
                     ..
-                } => {
+                }) => {
                     self.first_lease.get_or_insert_with(Instant::now);
                 }
-                Effect::Worker {
+                Effect::Worker(WorkerEvent {
                     worker,
                     event,
                     reason,
                     ..
-                } => {
+                }) => {
                     tracing::info!(worker = %worker, event = ?event, reason = reason.as_deref().unwrap_or(""), "worker");
                 }
                 // Failures the scheduler decides itself (no worker reported
                 // them): too many lost leases, an input without an artifact.
-                Effect::Job {
+                Effect::Job(JobEvent {
                     job,
                     attempt,
                     event: ata_common::runlog::JobEventKind::Failed,
                     worker: None,
                     reason,
-                } => {
+                    ..
+                }) => {
                     tracing::warn!(job = %job, attempt = %attempt, reason = reason.as_deref().unwrap_or(""), "job failed for good");
                 }
-                Effect::Job {
+                Effect::Job(JobEvent {
                     job,
                     attempt,
                     event: ata_common::runlog::JobEventKind::Requeued,
                     reason,
                     ..
-                } => {
+                }) => {
                     tracing::info!(job = %job, attempt = %attempt, reason = reason.as_deref().unwrap_or(""), "re-queued");
                 }
                 _ => {}
@@ -440,23 +443,31 @@ impl Coordinator {
         // a body, and hellos of every version so far have a worker field.
         let who = serde_json::from_slice::<serde_json::Value>(payload.get(4..).unwrap_or_default())
             .ok()
-            .and_then(|v| v.get("body")?.get("worker")?.as_str().map(str::to_owned))
-            .unwrap_or_else(|| "unknown".into());
+            .and_then(|v| {
+                v.get("body")?
+                    .get("worker")?
+                    .as_str()
+                    .and_then(WorkerId::new)
+            })
+            // A name that is no worker id is not repeated into the log.
+            .or_else(|| WorkerId::new("unknown"));
         let reason = match (&err, version_of(payload)) {
             (ProtocolError::Version { .. }, Ok(theirs)) => format!(
                 "worker speaks protocol version {theirs}, this coordinator speaks {PROTOCOL_VERSION}"
             ),
             _ => format!("unreadable hello: {err}"),
         };
-        tracing::warn!(worker = %who, %reason, "refused a worker");
-        self.log.worker_event(&WorkerEvent {
-            worker: who,
-            event: WorkerEventKind::Refused,
-            host: None,
-            backend: None,
-            device: None,
-            reason: Some(reason.clone()),
-        })?;
+        if let Some(who) = who {
+            tracing::warn!(worker = %who, %reason, "refused a worker");
+            self.log.worker_event(&WorkerEvent {
+                worker: who,
+                event: WorkerEventKind::Refused,
+                host: None,
+                backend: None,
+                device: None,
+                reason: Some(reason.clone()),
+            })?;
+        }
         reply(query, encode(&LeaseReply::Refused { reason }, &[])).await;
         Ok(())
     }

@@ -191,7 +191,7 @@ fn a_worker_of_another_protocol_version_is_refused_clearly() {
         .filter(|w| w.event == runlog::WorkerEventKind::Refused)
         .collect();
     assert_eq!(refused.len(), 1);
-    assert_eq!(refused[0].worker, "old");
+    assert_eq!(refused[0].worker.as_str(), "old");
     assert!(refused[0].reason.as_deref().unwrap_or("").contains("99"));
 }
 

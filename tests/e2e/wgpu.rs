@@ -54,13 +54,13 @@ step_size = 0.001
     let joined = |id: &str| {
         log.workers
             .iter()
-            .find(|w| w.worker == id && w.event == WorkerEventKind::Joined)
+            .find(|w| w.worker.as_str() == id && w.event == WorkerEventKind::Joined)
             .unwrap_or_else(|| panic!("{id} never joined: {:?}", log.workers))
             .clone()
     };
     let backend_of = |id: &str| joined(id).backend;
-    assert_eq!(backend_of("cpu").as_deref(), Some("cpu"));
-    assert_eq!(backend_of("gpu").as_deref(), Some("wgpu"));
+    assert_eq!(backend_of("cpu"), Some(ata_common::protocol::Backend::Cpu));
+    assert_eq!(backend_of("gpu"), Some(ata_common::protocol::Backend::Wgpu));
     // And the device each opened: the adapter, for wgpu.
     let device_of = |id: &str| joined(id).device.unwrap_or_default();
     assert_eq!(device_of("cpu"), "cpu (burn flex)");

@@ -15,7 +15,7 @@ use ata_common::protocol::coordinator_to_worker::Lease;
 use ata_common::protocol::{
     ArtifactRef, Backend, FailureKind, Hello, JobFailure, JobOutput, JobSpec, LeaseReply, Outcome,
 };
-use ata_common::runlog::{JobEventKind, WorkerEventKind};
+use ata_common::runlog::{JobEvent, JobEventKind, WorkerEvent, WorkerEventKind};
 
 /// Milliseconds on the coordinator's monotonic clock (a fake one in tests).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Default)]
@@ -183,21 +183,11 @@ struct Worker {
 /// What the run log should record, in order.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Effect {
-    Job {
-        job: JobId,
-        attempt: Attempt,
-        event: JobEventKind,
-        worker: Option<WorkerId>,
-        reason: Option<String>,
-    },
-    Worker {
-        worker: WorkerId,
-        event: WorkerEventKind,
-        host: Option<String>,
-        backend: Option<Backend>,
-        device: Option<String>,
-        reason: Option<String>,
-    },
+    /// A job's event as the run log records it (its `log` is filled in
+    /// when written: the scheduler knows no paths).
+    Job(JobEvent),
+    /// A worker's event as the run log records it.
+    Worker(WorkerEvent),
 }
 
 /// How to treat a report, decided before anything is written.

@@ -9,6 +9,7 @@ use ata_common::protocol::worker_to_coordinator::Held;
 use ata_common::protocol::{
     ArtifactRef, Backend, FailureKind, Hello, JobFailure, JobOutput, JobSpec, LeaseReply, Outcome,
 };
+use ata_common::runlog::WorkerEvent;
 
 fn id(name: &str) -> JobId {
     JobId::from_parts(&[name]).unwrap()
@@ -318,10 +319,10 @@ fn a_worker_back_within_grace_keeps_its_job() {
     let effects = s.drain_effects();
     assert!(effects.iter().any(|e| matches!(
         e,
-        Effect::Worker {
+        Effect::Worker(WorkerEvent {
             event: ata_common::runlog::WorkerEventKind::Returned,
             ..
-        }
+        })
     )));
 }
 
@@ -484,10 +485,10 @@ fn a_second_live_process_under_one_id_is_refused_and_changes_nothing() {
     assert!(
         effects.iter().all(|e| matches!(
             e,
-            Effect::Worker {
+            Effect::Worker(WorkerEvent {
                 event: ata_common::runlog::WorkerEventKind::Refused,
                 ..
-            }
+            })
         )),
         "{effects:?}"
     );

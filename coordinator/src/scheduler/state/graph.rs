@@ -117,13 +117,14 @@ impl Scheduler {
             self.open += 1;
             if let Some(dep) = failed_dep {
                 self.set_state(&id, JobState::Skipped { because: dep });
-                self.effects.push(Effect::Job {
+                self.effects.push(Effect::Job(JobEvent {
                     job: id.clone(),
                     attempt: Attempt(0),
                     event: JobEventKind::Skipped,
                     worker: None,
                     reason: Some("a dependency failed".into()),
-                });
+                    log: None,
+                }));
             } else if self.unblocked(&id) {
                 self.make_ready(&id);
             }
@@ -236,13 +237,14 @@ impl Scheduler {
     ) {
         if self.jobs.contains_key(id) {
             self.set_state(id, JobState::Ready);
-            self.effects.push(Effect::Job {
+            self.effects.push(Effect::Job(JobEvent {
                 job: id.clone(),
                 attempt,
                 event,
                 worker: None,
                 reason,
-            });
+                log: None,
+            }));
         }
     }
 
@@ -262,13 +264,14 @@ impl Scheduler {
                             because: failed.clone(),
                         },
                     );
-                    self.effects.push(Effect::Job {
+                    self.effects.push(Effect::Job(JobEvent {
                         job: dependent.clone(),
                         attempt: Attempt(0),
                         event: JobEventKind::Skipped,
                         worker: None,
                         reason: Some(format!("{failed} failed")),
-                    });
+                        log: None,
+                    }));
                     stack.push(dependent);
                 }
             }

@@ -28,14 +28,14 @@ impl Scheduler {
                     hello.pid,
                     hello.incarnation
                 );
-                self.effects.push(Effect::Worker {
+                self.effects.push(Effect::Worker(WorkerEvent {
                     worker: hello.worker.clone(),
                     event: WorkerEventKind::Refused,
                     host: Some(hello.host.clone()),
                     backend: Some(hello.backend),
                     device: hello.device.clone(),
                     reason: Some(reason.clone()),
-                });
+                }));
                 return LeaseReply::Refused { reason };
             }
             Some(w) => {
@@ -53,14 +53,14 @@ impl Scheduler {
             }
         }
         if let Some(event) = event {
-            self.effects.push(Effect::Worker {
+            self.effects.push(Effect::Worker(WorkerEvent {
                 worker: hello.worker.clone(),
                 event,
                 host: Some(hello.host.clone()),
                 backend: Some(hello.backend),
                 device: hello.device.clone(),
                 reason: None,
-            });
+            }));
         }
         self.workers.insert(
             hello.worker.clone(),
@@ -204,13 +204,14 @@ impl Scheduler {
                                 reason: reason.clone(),
                             },
                         );
-                        self.effects.push(Effect::Job {
+                        self.effects.push(Effect::Job(JobEvent {
                             job: id.clone(),
                             attempt,
                             event: JobEventKind::Failed,
                             worker: None,
                             reason: Some(reason),
-                        });
+                            log: None,
+                        }));
                         let id = id.clone();
                         self.skip_dependents(&id);
                         return LeaseReply::Wait {
@@ -255,13 +256,14 @@ impl Scheduler {
                 started: reason.is_some(),
             }),
         );
-        self.effects.push(Effect::Job {
+        self.effects.push(Effect::Job(JobEvent {
             job: id.clone(),
             attempt,
             event: JobEventKind::Leased,
             worker: Some(worker.clone()),
             reason,
-        });
+            log: None,
+        }));
     }
 
     /// A worker says it holds attempt `attempt` of a job that is ready
@@ -316,13 +318,14 @@ impl Scheduler {
             lease.last_heard = now;
             if !lease.started {
                 lease.started = true;
-                self.effects.push(Effect::Job {
+                self.effects.push(Effect::Job(JobEvent {
                     job: job.clone(),
                     attempt,
                     event: JobEventKind::Started,
                     worker: Some(worker.clone()),
                     reason: None,
-                });
+                    log: None,
+                }));
             }
         }
     }
@@ -361,13 +364,14 @@ impl Scheduler {
                         output,
                     }),
                 );
-                self.effects.push(Effect::Job {
+                self.effects.push(Effect::Job(JobEvent {
                     job: job.clone(),
                     attempt,
                     event: JobEventKind::Finished,
                     worker: Some(worker),
                     reason: None,
-                });
+                    log: None,
+                }));
                 for dependent in dependents {
                     if self.unblocked(&dependent) {
                         self.make_ready(&dependent);
@@ -385,13 +389,14 @@ impl Scheduler {
         worker: WorkerId,
         failure: JobFailure,
     ) {
-        self.effects.push(Effect::Job {
+        self.effects.push(Effect::Job(JobEvent {
             job: id.clone(),
             attempt,
             event: JobEventKind::Failed,
             worker: Some(worker),
             reason: Some(failure.message.clone()),
-        });
+            log: None,
+        }));
         if failure.kind == FailureKind::Infrastructure {
             self.requeue_infra(id, failure.message);
             return;

@@ -14,14 +14,14 @@ impl Scheduler {
             && w.liveness == Liveness::Alive
         {
             w.liveness = Liveness::Lost { since: now };
-            self.effects.push(Effect::Worker {
+            self.effects.push(Effect::Worker(WorkerEvent {
                 worker: worker.clone(),
                 event: WorkerEventKind::Lost,
                 host: Some(w.host.clone()),
                 backend: Some(w.backend),
                 device: w.device.clone(),
                 reason: None,
-            });
+            }));
         }
     }
 
@@ -84,13 +84,14 @@ impl Scheduler {
                     reason: format!("given up after {max} infrastructure failures, last: {reason}"),
                 },
             );
-            self.effects.push(Effect::Job {
+            self.effects.push(Effect::Job(JobEvent {
                 job: id.clone(),
                 attempt,
                 event: JobEventKind::Failed,
                 worker: None,
                 reason: Some(reason),
-            });
+                log: None,
+            }));
             self.skip_dependents(id);
             return;
         }
