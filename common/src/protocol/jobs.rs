@@ -608,6 +608,27 @@ pub struct JobFailure {
     pub message: String,
 }
 
+impl JobFailure {
+    /// The job's own fault; it counts against the job's attempts.
+    pub fn job(message: impl std::fmt::Display, retryable: bool) -> Self {
+        Self {
+            kind: FailureKind::Job,
+            retryable,
+            message: message.to_string(),
+        }
+    }
+
+    /// Not the job's fault (a lost artifact, a stopped worker): always
+    /// worth running again, and not counted against its attempts.
+    pub fn infrastructure(message: impl std::fmt::Display) -> Self {
+        Self {
+            kind: FailureKind::Infrastructure,
+            retryable: true,
+            message: message.to_string(),
+        }
+    }
+}
+
 /// The end of one attempt.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]

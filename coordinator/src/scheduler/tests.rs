@@ -7,7 +7,7 @@ use ata_common::ids::{ArtifactHash, Attempt, Incarnation, JobId, WorkerId};
 use ata_common::protocol::jobs::SleepSpec;
 use ata_common::protocol::worker_to_coordinator::Held;
 use ata_common::protocol::{
-    ArtifactRef, Backend, FailureKind, Hello, JobFailure, JobOutput, JobSpec, LeaseReply, Outcome,
+    ArtifactRef, Backend, Hello, JobFailure, JobOutput, JobSpec, LeaseReply, Outcome,
 };
 use ata_common::runlog::WorkerEvent;
 
@@ -227,13 +227,7 @@ fn bounded_retries_keep_every_reason_and_skip_dependents() {
     )
     .unwrap();
     let t = Millis(0);
-    let fail = |msg: &str| {
-        Outcome::Failed(JobFailure {
-            kind: FailureKind::Job,
-            retryable: true,
-            message: msg.into(),
-        })
-    };
+    let fail = |msg: &str| Outcome::Failed(JobFailure::job(msg, true));
     let (a, att) = leased(&s.hello(t, &hello("w1")));
     s.apply_report(&a, att, fail("first"));
     assert_eq!(s.state(&a), Some(&JobState::Ready));
@@ -260,15 +254,7 @@ fn bounded_retries_keep_every_reason_and_skip_dependents() {
 fn non_retryable_failure_fails_at_once() {
     let mut s = Scheduler::new(SchedulerConfig::default(), vec![job("a", &[])]).unwrap();
     let (a, att) = leased(&s.hello(Millis(0), &hello("w1")));
-    s.apply_report(
-        &a,
-        att,
-        Outcome::Failed(JobFailure {
-            kind: FailureKind::Job,
-            retryable: false,
-            message: "bad task".into(),
-        }),
-    );
+    s.apply_report(&a, att, Outcome::Failed(JobFailure::job("bad task", false)));
     assert!(matches!(s.state(&a), Some(JobState::Failed { .. })));
 }
 
@@ -432,15 +418,7 @@ fn a_restored_run_keeps_finished_jobs_and_adopts_running_ones() {
 fn a_failed_attempt_is_never_adopted() {
     let mut s = diamond();
     let (a, att) = leased(&s.hello(Millis(0), &hello("w1")));
-    s.apply_report(
-        &a,
-        att,
-        Outcome::Failed(JobFailure {
-            kind: FailureKind::Job,
-            retryable: true,
-            message: "boom".into(),
-        }),
-    );
+    s.apply_report(&a, att, Outcome::Failed(JobFailure::job("boom", true)));
     assert_eq!(s.state(&a), Some(&JobState::Ready));
     // The worker's re-sent failure (its ack was lost) must not count twice.
     assert!(!s.adopt(Millis(0), &worker("w1"), inc("w1"), &a, att));

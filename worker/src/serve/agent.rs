@@ -1,4 +1,9 @@
-//! The worker's bus loop.
+//! The worker's bus loop: hello and lease, run jobs on their slots,
+//! progress, deliver reports, hand back on stop. Artifacts move in
+//! `transfer.rs`, each job's log is captured in `joblog.rs`.
+
+mod joblog;
+mod transfer;
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::sync::{Arc, Mutex};
@@ -10,7 +15,7 @@ use ata_common::ids::{ArtifactHash, Attempt, Incarnation, JobId, RunId, WorkerId
 use ata_common::protocol::coordinator_to_worker::Lease;
 use ata_common::protocol::worker_to_coordinator::Held;
 use ata_common::protocol::{
-    CHUNK_BYTES, FailureKind, Fetch, FetchReply, Hello, JobFailure, LeaseReply, Outcome, Progress,
+    CHUNK_BYTES, Fetch, FetchReply, Hello, JobFailure, LeaseReply, Outcome, Progress,
     ProtocolError, Report, ReportAck, Upload, UploadAck, decode_as, encode_as, keys,
 };
 use tokio::sync::{mpsc, oneshot};
@@ -453,7 +458,7 @@ impl Agent {
                 backend,
                 news: &news,
             };
-            let subscriber = job_subscriber(log, filter);
+            let subscriber = joblog::job_subscriber(log, filter);
             let result = tracing::subscriber::with_default(subscriber, || {
                 std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| execute(&spec, &ctx)))
             });
@@ -463,11 +468,7 @@ impl Agent {
                     .cloned()
                     .or_else(|| panic.downcast_ref::<&str>().map(|s| (*s).to_owned()))
                     .unwrap_or_else(|| "unknown panic".into());
-                Err(JobFailure {
-                    kind: FailureKind::Job,
-                    retryable: false,
-                    message: format!("the job panicked: {what}"),
-                })
+                Err(JobFailure::job(format!("the job panicked: {what}"), false))
             });
             let _ = result_tx.send(result);
         });
@@ -476,11 +477,7 @@ impl Agent {
         loop {
             tokio::select! {
                 result = &mut result_rx => {
-                    return result.unwrap_or_else(|_| Err(JobFailure {
-                        kind: FailureKind::Infrastructure,
-                        retryable: true,
-                        message: "the job thread vanished".into(),
-                    }));
+                    return result.unwrap_or_else(|_| Err(JobFailure::infrastructure("the job thread vanished")));
                 }
                 Some(news) = news_rx.recv() => match news {
                     JobNews::Fraction(f) => fraction = Some(f),
@@ -535,139 +532,6 @@ impl Agent {
         }
     }
 
-    async fn fetch_inputs(&self, lease: &Lease) -> Result<(), JobFailure> {
-        for input in lease.spec.inputs() {
-            let Some(hash) = input.hash() else {
-                return Err(JobFailure {
-                    kind: FailureKind::Job,
-                    retryable: false,
-                    message: format!("input {input:?} was not resolved by the coordinator"),
-                });
-            };
-            if !self.cache.contains(hash) {
-                self.fetch(hash).await?;
-            }
-        }
-        Ok(())
-    }
-
-    async fn fetch(&self, hash: &ArtifactHash) -> Result<(), JobFailure> {
-        let infra = |message: String| JobFailure {
-            kind: FailureKind::Infrastructure,
-            retryable: true,
-            message,
-        };
-        let version = self.args.protocol_version;
-        let key = keys::fetch(&self.run, hash);
-        let mut bytes = Vec::new();
-        let (mut index, mut count) = (0u32, 1u32);
-        while index < count {
-            let request = Fetch {
-                hash: hash.clone(),
-                index,
-            };
-            let reply = self
-                .must_query(&key, encode_as(version, &request, &[]))
-                .await;
-            let (reply, tail): (FetchReply, _) = decode_as(version, &reply)
-                .map_err(|e| infra(format!("bad fetch reply for {}: {e}", hash.short())))?;
-            match reply {
-                FetchReply::Chunk {
-                    index: got,
-                    count: total,
-                    ..
-                } if got == index => {
-                    bytes.extend_from_slice(tail);
-                    count = total;
-                    index += 1;
-                }
-                FetchReply::Chunk { index: got, .. } => {
-                    return Err(infra(format!(
-                        "asked for chunk {index} of {}, got chunk {got}",
-                        hash.short()
-                    )));
-                }
-                FetchReply::Missing => {
-                    return Err(infra(format!(
-                        "the coordinator has no artifact {}",
-                        hash.short()
-                    )));
-                }
-            }
-        }
-        let got = ArtifactHash::of(&bytes);
-        if &got != hash {
-            return Err(infra(format!(
-                "artifact {} arrived with hash {}: not used",
-                hash.short(),
-                got.short()
-            )));
-        }
-        self.cache
-            .insert(&bytes)
-            .map_err(|e| infra(format!("{:#}", anyhow::Error::from(e))))?;
-        tracing::info!(artifact = hash.short(), bytes = bytes.len(), "fetched");
-        Ok(())
-    }
-
-    async fn upload_all(&self, artifacts: &[ArtifactHash]) -> Result<(), JobFailure> {
-        for hash in artifacts {
-            self.upload(hash).await?;
-        }
-        Ok(())
-    }
-
-    async fn upload(&self, hash: &ArtifactHash) -> Result<(), JobFailure> {
-        let infra = |message: String| JobFailure {
-            kind: FailureKind::Infrastructure,
-            retryable: true,
-            message,
-        };
-        let bytes = match self.cache.read(hash) {
-            Ok(Some(bytes)) => bytes,
-            Ok(None) => return Err(infra(format!("artifact {} left the cache", hash.short()))),
-            Err(e) => return Err(infra(format!("{:#}", anyhow::Error::from(e)))),
-        };
-        let version = self.args.protocol_version;
-        let chunks: Vec<&[u8]> = if bytes.is_empty() {
-            vec![&[]]
-        } else {
-            bytes.chunks(CHUNK_BYTES).collect()
-        };
-        let count = chunks.len() as u32;
-        for (index, chunk) in chunks.into_iter().enumerate() {
-            let upload = Upload {
-                worker: self.me.clone(),
-                hash: hash.clone(),
-                index: index as u32,
-                count,
-                total_len: bytes.len() as u64,
-            };
-            let reply = self
-                .must_query(&keys::upload(&self.run), encode_as(version, &upload, chunk))
-                .await;
-            let (ack, _): (UploadAck, _) =
-                decode_as(version, &reply).map_err(|e| infra(format!("bad upload reply: {e}")))?;
-            match ack {
-                UploadAck::Chunk | UploadAck::Stored => {}
-                UploadAck::Mismatch { got } => {
-                    return Err(infra(format!(
-                        "the coordinator received {} as {}",
-                        hash.short(),
-                        got.short()
-                    )));
-                }
-                UploadAck::Rejected { reason } => {
-                    return Err(infra(format!(
-                        "upload of {} refused: {reason}",
-                        hash.short()
-                    )));
-                }
-            }
-        }
-        Ok(())
-    }
-
     /// Sends the report until the coordinator acknowledges it. A report
     /// rejected for a missing artifact (a coordinator that restarted
     /// mid-upload) uploads again and retries, a few times.
@@ -709,11 +573,7 @@ impl Agent {
                 incarnation: self.incarnation,
                 job: held.job.clone(),
                 attempt: held.attempt,
-                outcome: Outcome::Failed(JobFailure {
-                    kind: FailureKind::Infrastructure,
-                    retryable: true,
-                    message: "the worker was stopped".into(),
-                }),
+                outcome: Outcome::Failed(JobFailure::infrastructure("the worker was stopped")),
                 elapsed_ms: 0,
                 log: String::new(),
                 process_cpu_ms: process_cpu_ms(),
@@ -729,43 +589,6 @@ impl Agent {
             .await;
             tracing::info!(job = %held.job, "handed back");
         }
-    }
-}
-
-/// Tracing for one job's thread: to stderr as usual, and into `log` so the
-/// coordinator can keep the job's own log.
-fn job_subscriber(
-    log: Arc<Mutex<Vec<u8>>>,
-    filter: tracing_subscriber::filter::Targets,
-) -> impl tracing::Subscriber + Send + Sync {
-    use tracing_subscriber::Layer;
-    use tracing_subscriber::layer::SubscriberExt;
-    let to_log = tracing_subscriber::fmt::layer()
-        .with_ansi(false)
-        .with_writer(move || JobLog(log.clone()))
-        .with_filter(tracing_subscriber::filter::LevelFilter::INFO);
-    tracing_subscriber::registry()
-        .with(
-            tracing_subscriber::fmt::layer()
-                .with_writer(std::io::stderr)
-                .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
-                .with_filter(filter),
-        )
-        .with(to_log)
-}
-
-struct JobLog(Arc<Mutex<Vec<u8>>>);
-
-impl std::io::Write for JobLog {
-    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
-        if let Ok(mut log) = self.0.lock() {
-            log.extend_from_slice(buf);
-        }
-        Ok(buf.len())
-    }
-
-    fn flush(&mut self) -> std::io::Result<()> {
-        Ok(())
     }
 }
 

@@ -8,7 +8,7 @@ use ata_common::protocol::jobs::{
     AffinityEntry, AffinitySpec, CurvePoint, DemosSpec, EvaluateSpec, ModelSize, RecordedScene,
     RolloutRecording, SleepSpec, TrainData, TrainSpec,
 };
-use ata_common::protocol::{ArtifactRef, Backend, FailureKind, JobFailure, JobOutput, JobSpec};
+use ata_common::protocol::{ArtifactRef, Backend, JobFailure, JobOutput, JobSpec};
 use ata_common::rng::Rng;
 use ata_common::seed::derive_seed;
 
@@ -52,19 +52,11 @@ impl std::fmt::Debug for JobContext<'_> {
 }
 
 fn job_error(message: impl std::fmt::Display, retryable: bool) -> JobFailure {
-    JobFailure {
-        kind: FailureKind::Job,
-        retryable,
-        message: message.to_string(),
-    }
+    JobFailure::job(message, retryable)
 }
 
 fn infra_error(message: impl std::fmt::Display) -> JobFailure {
-    JobFailure {
-        kind: FailureKind::Infrastructure,
-        retryable: true,
-        message: message.to_string(),
-    }
+    JobFailure::infrastructure(message)
 }
 
 /// The error chain of `err` on one line, as `{:#}` prints an anyhow error.
