@@ -198,37 +198,33 @@ impl Scale {
 
 /// `[transfer_matrix]`: its scales are in `[scale]`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct TransferMatrix {
     /// A source whose own-task success before fine-tuning is below this is
     /// named in the report and the log as below competence: it cannot show
     /// what transfers.
-    #[serde(default = "default_competence_floor")]
     pub competence_floor: f64,
 }
 
 impl Default for TransferMatrix {
     fn default() -> Self {
         Self {
-            competence_floor: default_competence_floor(),
+            competence_floor: 0.8,
         }
     }
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct AffinityMatrix {
     /// Trajectories per look-ahead (the paper: k = 2); 0 steps on every
     /// source demonstration. For the default method, without `methods`.
-    #[serde(default = "default_trajectories")]
     pub trajectories: u32,
     /// Look-ahead steps (the paper: n = 5), for the default method.
-    #[serde(default = "default_steps")]
     pub steps: u32,
     /// Look-ahead step size alpha of the default method (it sets the scale
     /// of every score).
     pub step_size: Option<f64>,
-    #[serde(default = "default_optimizer")]
     pub optimizer: LookaheadOptimizer,
     /// Several methods side by side, each a column family of the results;
     /// without it, one look-ahead named `lookahead` from the fields above.
@@ -236,13 +232,25 @@ pub struct AffinityMatrix {
     /// Average every score over checkpoints of theta taken at these
     /// fractions of its pre-training (TAG averages through training);
     /// default: the final theta alone.
-    #[serde(default = "default_checkpoints")]
     pub checkpoints: Vec<f64>,
     /// Algorithm 1: one theta per target, pre-trained on every task with the
     /// target at only `target_demos`. `false`: one theta on every task at
     /// `source_demos`, shared by all targets (N times less pre-training).
-    #[serde(default = "yes")]
     pub few_shot_target: bool,
+}
+
+impl Default for AffinityMatrix {
+    fn default() -> Self {
+        Self {
+            trajectories: PAPER_TRAJECTORIES,
+            steps: PAPER_STEPS,
+            step_size: None,
+            optimizer: LookaheadOptimizer::Sgd,
+            methods: None,
+            checkpoints: vec![1.0],
+            few_shot_target: true,
+        }
+    }
 }
 
 /// One affinity method of `[[affinity_matrix.methods]]`.
@@ -316,27 +324,35 @@ impl Score {
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, default)]
 pub struct AtaConfig {
     /// ATA pre-trains on the target's `k` most similar sources (the paper's
     /// table 3 used 1).
-    #[serde(default = "default_k")]
     pub k: u32,
     /// The Top-k arms of table 4 (the paper: 1, 3, 5).
-    #[serde(default = "default_top")]
     pub top: Vec<u32>,
     /// Sources of the Random arm, drawn by the seed (the paper: 3).
-    #[serde(default = "default_random")]
     pub random: u32,
     /// The formula that ranks sources.
-    #[serde(default = "default_score")]
     pub score: Score,
     /// The affinity method that ranks sources (default: the first).
     pub method: Option<String>,
     /// With `scale.pretrain_steps`, also the paper's Multi at equal epochs
     /// (every other task for `pretrain_epochs`: more steps than one source).
-    #[serde(default)]
     pub multi_equal_epochs: bool,
+}
+
+impl Default for AtaConfig {
+    fn default() -> Self {
+        Self {
+            k: 1,
+            top: vec![1, 3, 5],
+            random: 3,
+            score: Score::SignSafe,
+            method: None,
+            multi_equal_epochs: false,
+        }
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -381,35 +397,18 @@ fn default_finetune_lr() -> f64 {
 fn default_selection_trials() -> u32 {
     10
 }
-fn default_competence_floor() -> f64 {
-    0.8
-}
-fn default_checkpoints() -> Vec<f64> {
-    vec![1.0]
-}
+/// The paper's look-ahead: k = 2 trajectories, n = 5 steps.
+const PAPER_TRAJECTORIES: u32 = 2;
+const PAPER_STEPS: u32 = 5;
+
 fn default_trajectories() -> u32 {
-    2
+    PAPER_TRAJECTORIES
 }
 fn default_steps() -> u32 {
-    5
+    PAPER_STEPS
 }
 fn default_optimizer() -> LookaheadOptimizer {
     LookaheadOptimizer::Sgd
-}
-fn yes() -> bool {
-    true
-}
-fn default_k() -> u32 {
-    1
-}
-fn default_top() -> Vec<u32> {
-    vec![1, 3, 5]
-}
-fn default_random() -> u32 {
-    3
-}
-fn default_score() -> Score {
-    Score::SignSafe
 }
 
 /// Scheduler knobs (defaults in [`SchedulerConfig`]).
