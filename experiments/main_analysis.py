@@ -61,7 +61,8 @@ def segments(args):
             yield p
 
 
-def load(paths):
+def load_results(paths):
+    """Every job's first recorded output, by job id."""
     results = {}
     for path in paths:
         with open(path, "rb") as f:
@@ -73,6 +74,11 @@ def load(paths):
                     results[d["job"]] = d["output"]
             except Exception as e:  # noqa: BLE001 - the cut end of a live segment
                 print(f"note: {path} read up to {type(e).__name__}", file=sys.stderr)
+    return results
+
+
+def load(paths):
+    results = load_results(paths)
     transfer = defaultdict(dict)  # (seed) -> (source, target) -> rate
     own = defaultdict(dict)  # (seed) -> source -> own-task success before fine-tuning
     affinity = defaultdict(dict)  # (seed, method) -> (source, target) -> sign_safe
