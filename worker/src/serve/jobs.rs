@@ -199,7 +199,16 @@ fn affinity_job(spec: &AffinitySpec, ctx: &JobContext<'_>) -> Result<Produced, J
         .iter()
         .map(set_of)
         .collect::<Result<Vec<_>, _>>()?;
-    let source_task = source.tasks.first().cloned().unwrap_or_default();
+    // A dataset names the task it shows; one that does not is no input
+    // for an affinity (its row would be filed under an empty name).
+    let task_of = |set: &TrainingSet| {
+        set.tasks
+            .first()
+            .cloned()
+            .ok_or_else(|| job_error("an affinity input's dataset names no task", false))
+    };
+    let source_task = task_of(&source)?;
+    let target_tasks = targets.iter().map(task_of).collect::<Result<Vec<_>, _>>()?;
     let mut row: Vec<AffinityEntry> = Vec::new();
     let work = (spec.methods.len() * checkpoints.len()).max(1) as f64;
     for (m, method) in spec.methods.iter().enumerate() {
@@ -224,7 +233,7 @@ fn affinity_job(spec: &AffinitySpec, ctx: &JobContext<'_>) -> Result<Produced, J
                 (m * checkpoints.len() + c + 1) as f64 / work,
             ));
         }
-        for (target, all) in targets.iter().zip(cells) {
+        for (target, all) in target_tasks.iter().zip(cells) {
             let entry = mean_entry(&method.name, target, &all);
             tracing::info!(source = %source_task, target = %entry.target, method = %entry.method, before = entry.loss_before, after = ?entry.loss_after, sign_safe = entry.sign_safe, linearity = ?entry.linearity, "affinity");
             row.push(entry);
@@ -242,7 +251,7 @@ fn affinity_job(spec: &AffinitySpec, ctx: &JobContext<'_>) -> Result<Produced, J
 /// One method's entry for one target: the mean over checkpoints.
 fn mean_entry(
     method: &str,
-    target: &TrainingSet,
+    target: &str,
     cells: &[crate::policy::affinity::AffinityCell],
 ) -> AffinityEntry {
     let n = cells.len().max(1) as f64;
@@ -258,7 +267,7 @@ fn mean_entry(
     };
     AffinityEntry {
         method: method.to_owned(),
-        target: TaskId::new(target.tasks.first().cloned().unwrap_or_default()),
+        target: TaskId::new(target),
         loss_before: mean(&|c| c.loss_before),
         loss_after: mean_opt(&|c| c.loss_after),
         paper: mean(&|c| c.paper),
