@@ -84,10 +84,14 @@ fn garbage_is_an_error_not_a_panic() {
 }
 
 /// Random bytes and single-byte mutations of real messages: every decode
-/// returns (an error or a value), none panics. Seeded, so a failure repeats.
+/// returns (an error or a value), none panics; whatever does decode is a
+/// message that encodes and decodes back to itself; random bytes never
+/// pass for a message. Seeded, so a failure repeats.
 #[test]
 fn random_and_mutated_messages_never_panic() {
     use crate::rng::Rng;
+    use serde::Serialize;
+    use serde::de::DeserializeOwned;
     let mut rng = Rng::new(0x5eed);
     let valid = [
         encode(&hello(), &[]),
@@ -103,25 +107,50 @@ fn random_and_mutated_messages_never_panic() {
         encode(&StatusQuery::default(), &[]),
         encode(&coordinator_to_worker::UploadAck::Chunk, &[]),
     ];
-    // Every decoder either side runs on bytes from the bus.
+    // The valid messages themselves come back whole.
+    assert_eq!(decode::<Hello>(&valid[0]).unwrap(), (hello(), &[][..]));
+    assert_eq!(
+        decode::<ReportAck>(&valid[2]).unwrap(),
+        (ReportAck::Recorded, &b"tail"[..])
+    );
+    /// Decodes `bytes` as a `T`; a value must survive encoding again.
+    fn check<T: DeserializeOwned + Serialize + PartialEq + std::fmt::Debug>(bytes: &[u8]) -> bool {
+        match decode::<T>(bytes) {
+            Ok((value, tail)) => {
+                let again = encode(&value, tail);
+                assert_eq!(decode::<T>(&again).unwrap(), (value, tail), "{bytes:?}");
+                true
+            }
+            Err(_) => false,
+        }
+    }
+    // Every decoder either side runs on bytes from the bus; how many of
+    // them took the bytes for a message.
     let decode_all = |bytes: &[u8]| {
-        let _ = decode::<Hello>(bytes);
-        let _ = decode::<Report>(bytes);
-        let _ = decode::<Upload>(bytes);
-        let _ = decode::<Fetch>(bytes);
-        let _ = decode::<Progress>(bytes);
-        let _ = decode::<StatusQuery>(bytes);
-        let _ = decode::<LeaseReply>(bytes);
-        let _ = decode::<ReportAck>(bytes);
-        let _ = decode::<coordinator_to_worker::UploadAck>(bytes);
-        let _ = decode::<coordinator_to_worker::FetchReply>(bytes);
-        let _ = decode::<coordinator_to_worker::StatusReport>(bytes);
         let _ = version_of(bytes);
+        [
+            check::<Hello>(bytes),
+            check::<Report>(bytes),
+            check::<Upload>(bytes),
+            check::<Fetch>(bytes),
+            check::<Progress>(bytes),
+            check::<StatusQuery>(bytes),
+            check::<LeaseReply>(bytes),
+            check::<ReportAck>(bytes),
+            check::<coordinator_to_worker::UploadAck>(bytes),
+            check::<coordinator_to_worker::FetchReply>(bytes),
+            check::<coordinator_to_worker::StatusReport>(bytes),
+        ]
+        .iter()
+        .filter(|ok| **ok)
+        .count()
     };
+    let (mut random_decoded, mut mutated, mut mutated_decoded) = (0, 0, 0);
     for case in 0..50_000u32 {
-        let bytes: Vec<u8> = if case % 2 == 0 {
+        if case % 2 == 0 {
             let len = rng.below(64);
-            (0..len).map(|_| rng.below(256) as u8).collect()
+            let bytes: Vec<u8> = (0..len).map(|_| rng.below(256) as u8).collect();
+            random_decoded += decode_all(&bytes);
         } else {
             // One to four byte flips of a real message, sometimes cut.
             let mut b = valid[rng.below(valid.len())].clone();
@@ -132,10 +161,17 @@ fn random_and_mutated_messages_never_panic() {
             if rng.below(4) == 0 {
                 b.truncate(rng.below(b.len() + 1));
             }
-            b
-        };
-        decode_all(&bytes);
+            mutated += 1;
+            mutated_decoded += usize::from(decode_all(&b) > 0);
+        }
     }
+    assert_eq!(random_decoded, 0, "random bytes decoded as messages");
+    // Most flips break a message; some land where it still parses (a
+    // digit of a number, a letter of a string, the tail).
+    assert!(
+        mutated_decoded > 0 && mutated_decoded < mutated / 2,
+        "{mutated_decoded} of {mutated} mutated messages decoded"
+    );
 }
 
 /// docs/orchestrator.md's wire format names the version this build speaks.
