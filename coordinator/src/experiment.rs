@@ -190,11 +190,21 @@ impl Scale {
         }
     }
 
-    /// The fine-tune's final learning rate.
+    /// Pre-training's final learning rate: a tenth of `lr`.
+    pub fn pretrain_lr_min(&self) -> f64 {
+        self.lr / COSINE_TO
+    }
+
+    /// The fine-tune's final learning rate: `finetune_lr_min`, or a tenth
+    /// of `finetune_lr`.
     pub fn finetune_lr_min(&self) -> f64 {
-        self.finetune_lr_min.unwrap_or(self.finetune_lr / 10.0)
+        self.finetune_lr_min.unwrap_or(self.finetune_lr / COSINE_TO)
     }
 }
+
+/// Every cosine schedule ends at its peak rate divided by this, unless the
+/// experiment says otherwise.
+const COSINE_TO: f64 = 10.0;
 
 /// `[transfer_matrix]`: its scales are in `[scale]`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -631,7 +631,7 @@ impl Schedule {
         Self {
             budget,
             lr: paper.scale.lr,
-            lr_min: paper.scale.lr / 10.0,
+            lr_min: paper.scale.pretrain_lr_min(),
         }
     }
 
