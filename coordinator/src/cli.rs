@@ -170,6 +170,11 @@ pub struct PlanArgs {
     /// the run log's `/job/plan` records it: diff two builds' plans.
     #[arg(long)]
     pub json: bool,
+    /// What `ata run --reuse EARLIER_RUN_DIR` would take from that run:
+    /// per kind, how many jobs it would not run again (with `--json`, only
+    /// the jobs left to run are printed).
+    #[arg(long, value_name = "EARLIER_RUN_DIR")]
+    pub reuse: Option<PathBuf>,
 }
 
 #[derive(Debug, clap::Args)]
@@ -274,7 +279,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         Command::Resume(args) => finish(runtime.block_on(resume_run(&args))?),
         Command::Plan(args) => {
             let experiment = Experiment::read(&args.experiment)?;
-            print!("{}", plan_text(&experiment, args.json)?);
+            let donor = match &args.reuse {
+                Some(dir) => Some(crate::reuse::Donor::read(dir)?),
+                None => None,
+            };
+            print!("{}", plan_text(&experiment, args.json, donor.as_ref())?);
             Ok(())
         }
         Command::Status(args) => runtime.block_on(status(&args)),
@@ -318,19 +327,38 @@ pub fn run(args: Args) -> anyhow::Result<()> {
 }
 
 /// `ata plan`: the planned jobs, counted by kind or as JSON lines.
-fn plan_text(experiment: &Experiment, json: bool) -> anyhow::Result<String> {
-    let plan = crate::plan::plan(experiment);
+fn plan_text(
+    experiment: &Experiment,
+    json: bool,
+    donor: Option<&crate::reuse::Donor>,
+) -> anyhow::Result<String> {
+    let mut plan = crate::plan::plan(experiment);
+    // With an earlier run: what it would give, the arms its affinities make
+    // possible included, as `ata run --reuse` takes it.
+    let taken: std::collections::BTreeSet<ata_common::ids::JobId> = match donor {
+        Some(donor) => {
+            let mut scheduler =
+                crate::scheduler::Scheduler::new(experiment.scheduler_config(), plan)
+                    .context("while planning the experiment")?;
+            let taken = crate::reuse::take(&mut scheduler, experiment, donor)?;
+            plan = scheduler.planned().into_iter().cloned().collect();
+            taken.into_iter().map(|r| r.job).collect()
+        }
+        None => Default::default(),
+    };
     let mut out = String::new();
     if json {
-        for job in &plan {
+        for job in plan.iter().filter(|j| !taken.contains(&j.id)) {
             out.push_str(&serde_json::to_string(&job.logged())?);
             out.push('\n');
         }
         return Ok(out);
     }
-    let mut kinds: std::collections::BTreeMap<&str, usize> = Default::default();
+    let mut kinds: std::collections::BTreeMap<&str, (usize, usize)> = Default::default();
     for job in &plan {
-        *kinds.entry(job.spec.kind()).or_default() += 1;
+        let entry = kinds.entry(job.spec.kind()).or_default();
+        entry.0 += 1;
+        entry.1 += usize::from(taken.contains(&job.id));
     }
     out.push_str(&format!(
         "{}: {} jobs for seeds {:?}\n",
@@ -338,10 +366,26 @@ fn plan_text(experiment: &Experiment, json: bool) -> anyhow::Result<String> {
         plan.len(),
         experiment.seeds
     ));
-    for (kind, n) in kinds {
-        out.push_str(&format!("  {kind:<9} {n}\n"));
+    for (kind, (n, t)) in kinds {
+        match donor {
+            Some(_) => out.push_str(&format!("  {kind:<9} {n} ({t} reused)\n")),
+            None => out.push_str(&format!("  {kind:<9} {n}\n")),
+        }
     }
-    if experiment.paper().is_some_and(|p| p.ata.is_some()) {
+    if let Some(donor) = donor {
+        out.push_str(&format!(
+            "{} of {} jobs would be taken from run {}, {} run\n",
+            taken.len(),
+            plan.len(),
+            donor.run,
+            plan.len() - taken.len()
+        ));
+    }
+    // The arms of a seed whose affinities were taken are planned above.
+    let affinity_to_run = plan
+        .iter()
+        .any(|j| j.spec.kind() == "affinity" && !taken.contains(&j.id));
+    if experiment.paper().is_some_and(|p| p.ata.is_some()) && affinity_to_run {
         out.push_str(
             "and, during the run, ATA's arms: planned once a seed's affinity matrix is complete, as they depend on its ranking\n",
         );
@@ -651,13 +695,13 @@ mod tests {
     fn plan_prints_every_job_the_run_would_plan() {
         let experiment = Experiment::parse(include_str!("../../experiments/quick.toml")).unwrap();
         let plan = crate::plan::plan(&experiment);
-        let json = plan_text(&experiment, true).unwrap();
+        let json = plan_text(&experiment, true, None).unwrap();
         let lines: Vec<ata_common::runlog::JobPlanned> = json
             .lines()
             .map(|l| serde_json::from_str(l).unwrap())
             .collect();
         assert_eq!(lines, plan.iter().map(|j| j.logged()).collect::<Vec<_>>());
-        let summary = plan_text(&experiment, false).unwrap();
+        let summary = plan_text(&experiment, false, None).unwrap();
         assert!(
             summary.starts_with(&format!("quick: {} jobs for seeds", plan.len())),
             "{summary}"

@@ -144,6 +144,18 @@ fn the_pipeline_reports_the_same_live_replayed_and_rerun() {
     std::fs::create_dir_all(&more).unwrap();
     let exp3 = write_experiment(&more, &TINY.replace("eval_trials = 2", "eval_trials = 3"));
     let earlier = dir.path().join("runs/a");
+    // `ata plan --reuse` says beforehand what the run will take.
+    let planned = run(
+        ata().arg("plan").arg(&exp3).arg("--reuse").arg(&earlier),
+        LIMIT,
+    );
+    assert!(planned.status.success(), "{}", text(&planned.stderr));
+    let said = text(&planned.stdout);
+    assert!(
+        said.contains("  evaluate  12 (0 reused)")
+            && said.contains("20 of 32 jobs would be taken from run a, 12 run"),
+        "{said}"
+    );
     let again = run_locally_with(
         dir.path(),
         &exp3,
