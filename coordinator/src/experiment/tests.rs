@@ -1,0 +1,154 @@
+//! The experiment file's parsing and checks.
+
+use super::*;
+use ata_common::protocol::jobs::{AffinityKind, AffinityMethod, Budget, LookaheadData};
+
+/// A small paper experiment with every part.
+pub(crate) const ALL: &str = r#"
+name = "t"
+seed = 1
+[scale]
+tasks = ["milk", "butter", "ketchup"]
+source_demos = 5
+target_demos = 2
+pretrain_epochs = 1
+finetune_epochs = 1
+epoch_eval_trials = 0
+eval_trials = 2
+[transfer_matrix]
+[affinity_matrix]
+step_size = 0.01
+[ata]
+top = [1, 2]
+random = 2
+[lfs_demos]
+demos = [2, 5]
+[multitask_complement]
+"#;
+
+fn error_of(text: &str) -> String {
+    match Experiment::parse(text) {
+        Ok(_) => panic!("accepted:\n{text}"),
+        Err(err) => err.to_string(),
+    }
+}
+
+#[test]
+fn parses_every_part_with_defaults() {
+    let e = Experiment::parse(ALL).unwrap();
+    assert_eq!(e.seeds, [1]);
+    let p = e.paper().unwrap();
+    assert_eq!(p.transfer_matrix.as_ref().unwrap().competence_floor, 0.8);
+    let a = p.affinity.as_ref().unwrap();
+    assert!(
+        matches!(
+            a.methods[..],
+            [AffinityMethod {
+                kind: AffinityKind::Lookahead {
+                    data: LookaheadData::Sampled { trajectories: 2 },
+                    steps: 5,
+                    ..
+                },
+                ..
+            }]
+        ),
+        "the paper's k and n: {:?}",
+        a.methods
+    );
+    assert!(a.few_shot_target, "Algorithm 1 by default");
+    assert_eq!(a.checkpoints, [1.0]);
+    let ata = p.ata.as_ref().unwrap();
+    assert_eq!((ata.k, ata.score), (1, Score::SignSafe));
+    assert_eq!(ata.method, "lookahead");
+    // LIBERO's fine-tune rate and at least ten selection rollouts.
+    assert_eq!(
+        (p.scale.finetune_lr, p.scale.finetune_lr_min()),
+        (1e-4, 1e-5)
+    );
+    assert_eq!(p.scale.epoch_eval_trials, 0, "as the file says");
+    assert_eq!(p.scale.pretrain_budget(), Budget::Epochs(1));
+    assert_eq!(p.lfs.as_ref().unwrap().epochs, 1, "scale.pretrain_epochs");
+    assert_eq!(p.complement.as_ref().unwrap().target_demos, 5);
+    assert_eq!(p.dataset_demos(), 5);
+    let s = Experiment::parse(
+            "name = \"s\"\nseeds = [3, 4]\n[synthetic]\nsources = 2\ntargets = 3\npretrain_ms = 1\nfinetune_ms = 1\n",
+        )
+        .unwrap();
+    assert!(matches!(s.kind, ExperimentKind::Synthetic(_)));
+    assert_eq!(s.seeds, [3, 4]);
+}
+
+#[test]
+fn bad_input_names_the_field() {
+    let cases = [
+        (
+            ALL.replace("eval_trials = 2", "eval_trials = 2\nrollouts = 3"),
+            "rollouts",
+        ),
+        (ALL.replace("\"butter\"", "\"buter\""), "scale.tasks"),
+        (
+            ALL.replace("eval_trials = 2", "eval_trials = 0"),
+            "scale.eval_trials",
+        ),
+        (ALL.replace("name = \"t\"", "name = \"a/b\""), "name:"),
+        (ALL.replace("seed = 1", "seed = \"one\""), "seed"),
+        (ALL.replace("seed = 1", "seed = 1\nseeds = [2]"), "seeds:"),
+        (ALL.replace("seed = 1", "seeds = [2, 2]"), "seeds:"),
+        (ALL.replace("seed = 1", ""), "seed:"),
+        (ALL.replace("step_size = 0.01\n", ""), "step_size"),
+        (ALL.replace("top = [1, 2]", "top = [1, 3]"), "ata.top:"),
+        (ALL.replace("random = 2", "random = 0"), "ata.random:"),
+        (
+            ALL.replace("[affinity_matrix]\nstep_size = 0.01\n", ""),
+            "ata:",
+        ),
+        (
+            ALL.replace("demos = [2, 5]", "demos = [0]"),
+            "lfs_demos.demos:",
+        ),
+        (
+            ALL.replace("source_demos = 5", "source_demos = 1"),
+            "affinity_matrix.trajectories:",
+        ),
+        (
+            ALL.replace("[transfer_matrix]", "[transfer_matrix]\ntasks = []"),
+            "tasks",
+        ),
+        (
+            "name = \"x\"\nseed = 1\n".to_owned(),
+            "[synthetic], or [scale]",
+        ),
+        (
+            ALL.replace(
+                "[scale]",
+                "[synthetic]\nsources = 1\ntargets = 0\npretrain_ms = 0\nfinetune_ms = 0\n[scale]",
+            ),
+            "no other sections",
+        ),
+    ];
+    for (text, expected) in cases {
+        let msg = error_of(&text);
+        assert!(msg.contains(expected), "{expected:?} not in {msg:?}");
+    }
+    let unknown = error_of(&ALL.replace("\"butter\"", "\"buter\""));
+    assert!(
+        unknown.contains("buter") && unknown.contains("ketchup"),
+        "{unknown}"
+    );
+}
+
+#[test]
+fn every_shipped_experiment_file_is_valid() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../experiments");
+    let mut checked = 0;
+    for entry in std::fs::read_dir(&dir).unwrap() {
+        let path = entry.unwrap().path();
+        if path.extension().is_some_and(|e| e == "toml") {
+            let e =
+                Experiment::read(&path).unwrap_or_else(|err| panic!("{}: {err}", path.display()));
+            assert!(!crate::plan::plan(&e).is_empty());
+            checked += 1;
+        }
+    }
+    assert!(checked >= 3, "{checked} experiment files");
+}
