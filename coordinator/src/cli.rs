@@ -341,8 +341,13 @@ fn plan_text(
                 crate::scheduler::Scheduler::new(experiment.scheduler_config(), plan)
                     .context("while planning the experiment")?;
             let taken = crate::reuse::take(&mut scheduler, experiment, donor)?;
+            let rerun = scheduler.reopen_missing(|h| donor.holds(h));
             plan = scheduler.planned().into_iter().cloned().collect();
-            taken.into_iter().map(|r| r.job).collect()
+            taken
+                .into_iter()
+                .map(|r| r.job)
+                .filter(|j| !rerun.contains(j))
+                .collect()
         }
         None => Default::default(),
     };

@@ -77,25 +77,35 @@ impl Donor {
         same
     }
 
+    /// Whether the earlier run's store holds this artifact.
+    pub fn holds(&self, hash: &ArtifactHash) -> bool {
+        self.dir.join("artifacts").join(hash.as_str()).exists()
+    }
+
     /// Copies the artifacts `results` name into the store at `store`,
-    /// checking each against its hash; an artifact already there is kept.
-    /// Fails, naming the artifact and its job, when one is missing or
-    /// damaged in the earlier run.
+    /// checking each against its hash; an artifact already there is kept,
+    /// one the earlier run does not hold is left out (the run reopened
+    /// every job whose artifacts it still needs,
+    /// [`Scheduler::reopen_missing`]). Fails, naming the artifact and its
+    /// job, when one is damaged in the earlier run.
     pub fn copy_artifacts(&self, results: &[JobResult], store: &Path) -> anyhow::Result<u64> {
         let mut copied = 0;
         let mut seen = BTreeSet::new();
         for r in results {
             for hash in r.output.artifacts() {
-                if !seen.insert(hash.clone()) || store.join(hash.as_str()).exists() {
+                if !seen.insert(hash.clone())
+                    || store.join(hash.as_str()).exists()
+                    || !self.holds(hash)
+                {
                     continue;
                 }
                 let from = self.dir.join("artifacts").join(hash.as_str());
                 let bytes = std::fs::read(&from).with_context(|| {
                     format!(
-                        "job {} of run {} names artifact {}, which {} does not hold",
+                        "cannot read artifact {} of job {} of run {} at {}",
+                        hash.short(),
                         r.job,
                         self.run,
-                        hash.short(),
                         from.display()
                     )
                 })?;
@@ -222,7 +232,7 @@ mod tests {
     }
 
     #[test]
-    fn a_missing_or_damaged_artifact_is_an_error_naming_its_job() {
+    fn a_missing_artifact_is_left_out_and_a_damaged_one_is_an_error() {
         let dir = tempfile::tempdir().unwrap();
         let store = dir.path().join("new");
         std::fs::create_dir_all(dir.path().join("old/artifacts")).unwrap();
@@ -245,12 +255,10 @@ mod tests {
             planned: BTreeMap::new(),
             results: BTreeMap::new(),
         };
+        // Not held: left out (the run made it again where it reads it).
         let missing = earlier.copy_artifacts(std::slice::from_ref(&r), &store);
-        let text = format!("{:#}", missing.unwrap_err());
-        assert!(
-            text.contains("seed-0.pretrain.milk") && text.contains("does not hold"),
-            "{text}"
-        );
+        assert_eq!(missing.unwrap(), 0);
+        assert!(!store.join(hash.as_str()).exists());
 
         let at = dir.path().join("old/artifacts").join(hash.as_str());
         std::fs::write(&at, b"another checkpoint").unwrap();

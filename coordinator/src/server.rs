@@ -135,14 +135,26 @@ pub async fn run(params: RunParams) -> anyhow::Result<RunSummary> {
     if let Some(r) = &resume {
         crate::resume::restore(&mut scheduler, &experiment, r)?;
     }
-    let reused = match &reuse {
+    let mut reused = match &reuse {
         Some(donor) => crate::reuse::take(&mut scheduler, &experiment, donor)?,
         None => Vec::new(),
     };
+    let store = ArtifactStore::open(&run_dir.join("artifacts"))?;
+    // A run carried to a fresh machine with its log alone: what the rest of
+    // the run reads and no store holds is made again.
+    let rerun = scheduler
+        .reopen_missing(|h| store.contains(h) || reuse.as_ref().is_some_and(|d| d.holds(h)));
+    if !rerun.is_empty() {
+        reused.retain(|r| !rerun.contains(&r.job));
+        eprintln!(
+            "{} finished jobs run again: unfinished jobs read their artifacts, which {} does not hold",
+            rerun.len(),
+            store.dir().display()
+        );
+    }
     let plan: Vec<PlannedJob> = scheduler.planned().into_iter().cloned().collect();
     // The earlier run's artifacts before the log: a missing one leaves no
     // log behind, so the same command can be given again once it is found.
-    let store = ArtifactStore::open(&run_dir.join("artifacts"))?;
     if let Some(donor) = &reuse {
         donor.copy_artifacts(&reused, store.dir())?;
     }

@@ -7,7 +7,9 @@ use std::path::Path;
 use std::time::{Duration, Instant};
 
 use ata_common::mcap_io::read_salvaged;
-use ata_common::runlog::{JOB_EVENT, JOB_RESULT, JobEvent, JobEventKind, JobResult};
+use ata_common::runlog::{
+    JOB_EVENT, JOB_RESULT, JobEvent, JobEventKind, JobPlanned, JobResult, PLAN,
+};
 
 use crate::harness::{Proc, text, wait_for_file};
 use crate::pipeline::{TINY, files_of};
@@ -117,6 +119,110 @@ fn a_killed_coordinator_resumes_from_its_cut_log_and_reruns_nothing_finished() {
     assert_eq!(
         files_of(&dir.path().join("again")),
         files_of(&dir.path().join("runs/u/report"))
+    );
+}
+
+/// A run carried to a fresh machine with its log alone, as a long run
+/// committed to git between sessions is: `ata resume` on a directory that
+/// holds nothing but the stopped run's log segment runs again exactly the
+/// finished jobs whose artifacts an unfinished job reads (and theirs, up
+/// the graph), keeps every other result, and reports what an
+/// uninterrupted run reports.
+#[test]
+fn a_run_moved_with_its_log_alone_makes_again_what_the_rest_reads_and_reports_the_same() {
+    let dir = tempfile::tempdir().unwrap();
+    let exp = write_experiment(dir.path(), TINY);
+    let (mut first, endpoint) = coordinator(dir.path(), &exp, "r");
+    let mut w = worker(dir.path(), &endpoint, "w1", &["--run", "r"]);
+    let log0 = dir.path().join("runs/r/log-000.mcap");
+    let start = Instant::now();
+    while segment(&log0).0.len() < 8 {
+        assert!(start.elapsed() < LIMIT, "{}", first.output());
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    first.signal("KILL");
+    first.wait(LIMIT);
+    w.signal("KILL");
+    w.wait(LIMIT);
+    let (kept, _, _) = segment(&log0);
+    let moved = dir.path().join("moved/r");
+    std::fs::create_dir_all(&moved).unwrap();
+    std::fs::copy(&log0, moved.join("log-000.mcap")).unwrap();
+
+    let mut second = Proc::spawn(
+        ata().arg("resume").arg(&moved).args(["--local", "2"]),
+        dir.path().join("resume.log"),
+    );
+    assert!(second.wait(LIMIT * 2).success(), "{}", second.output());
+    let (results, _, cut) = segment(&moved.join("log-001.mcap"));
+    assert_eq!(cut, None);
+    let planned: Vec<JobPlanned> = [log0, moved.join("log-001.mcap")]
+        .iter()
+        .flat_map(|path| read_salvaged(path).unwrap().0)
+        .filter(|m| m.topic == PLAN.name)
+        .map(|m| m.decode(&PLAN).unwrap())
+        .collect();
+    // What had to run again: a kept job with an artifact that a job
+    // without a kept result depends on, then the same over the jobs
+    // reopened, up the graph.
+    let finished: BTreeSet<&str> = kept.iter().map(|r| r.job.as_str()).collect();
+    let mut expected: BTreeSet<&str> = BTreeSet::new();
+    loop {
+        let more: Vec<&str> = kept
+            .iter()
+            .filter(|r| r.output.artifact().is_some() && !expected.contains(r.job.as_str()))
+            .filter(|r| {
+                planned.iter().any(|p| {
+                    p.deps.iter().any(|d| d == &r.job)
+                        && (!finished.contains(p.job.as_str()) || expected.contains(p.job.as_str()))
+                })
+            })
+            .map(|r| r.job.as_str())
+            .collect();
+        if more.is_empty() {
+            break;
+        }
+        expected.extend(more);
+    }
+    assert!(!expected.is_empty(), "the cut left nothing to make again");
+    let rerun: BTreeSet<&str> = results
+        .iter()
+        .map(|r| r.job.as_str())
+        .filter(|j| finished.contains(j))
+        .collect();
+    assert_eq!(rerun, expected, "{}", second.output());
+    assert!(
+        second
+            .output()
+            .contains(&format!("{} finished jobs run again", expected.len())),
+        "{}",
+        second.output()
+    );
+    // Every job has a result, each once but the ones made again.
+    let mut count: BTreeMap<&str, usize> = BTreeMap::new();
+    for r in kept.iter().chain(&results) {
+        *count.entry(r.job.as_str()).or_default() += 1;
+    }
+    assert_eq!(count.len(), 32, "{count:?}");
+    for (job, n) in &count {
+        assert_eq!(*n, 1 + usize::from(expected.contains(job)), "{job}");
+    }
+    // Made again from the same seed, the same bytes.
+    for r in &results {
+        if let Some(old) = kept.iter().find(|k| k.job == r.job) {
+            assert_eq!(old.output.artifact(), r.output.artifact(), "{}", r.job);
+        }
+    }
+    eprintln!(
+        "moved with its log alone: {} results kept, {} jobs made again, {} run after the cut",
+        kept.len(),
+        expected.len(),
+        results.len() - expected.len()
+    );
+    run_locally(dir.path(), &exp, "u", &["32/32 jobs done"]);
+    assert_eq!(
+        files_of(&moved.join("report")),
+        files_of(&dir.path().join("runs/u/report")),
     );
 }
 

@@ -414,6 +414,71 @@ fn a_restored_run_keeps_finished_jobs_and_adopts_running_ones() {
     s.assert_consistent();
 }
 
+/// A run whose store was lost (its log carried alone to a fresh machine):
+/// a finished job runs again only when an unfinished job reads its
+/// artifact, and then its own inputs are needed again too.
+#[test]
+fn a_restored_run_without_its_artifacts_makes_again_only_what_is_still_read() {
+    // a -> b -> d, a -> c: a and b finished, c finished, d not.
+    let chain = || {
+        Scheduler::new(
+            SchedulerConfig::default(),
+            vec![
+                job("a", &[]),
+                job("b", &["a"]),
+                job("c", &["a"]),
+                job("d", &["b"]),
+            ],
+        )
+        .unwrap()
+    };
+    let done = |name: &str| {
+        (
+            id(name),
+            Attempt(1),
+            worker("w1"),
+            JobOutput::Sleep {
+                artifact: Some(ArtifactHash::of(name.as_bytes())),
+            },
+        )
+    };
+    let results = vec![done("a"), done("b"), done("c")];
+    // Every artifact still there: nothing reopened, d ready.
+    let mut s = chain();
+    s.restore(&results, &BTreeMap::new());
+    assert_eq!(s.reopen_missing(|_| true), Vec::<JobId>::new());
+    assert_eq!(s.state(&id("d")), Some(&JobState::Ready));
+    // None there: d reads b, so b runs again, and b reads a, so a too; c
+    // stays done, nothing unfinished reads it.
+    let mut s = chain();
+    s.restore(&results, &BTreeMap::new());
+    s.drain_effects();
+    assert_eq!(s.reopen_missing(|_| false), vec![id("a"), id("b")]);
+    s.assert_consistent();
+    assert_eq!(s.state(&id("a")), Some(&JobState::Ready));
+    assert_eq!(s.state(&id("b")), Some(&JobState::Blocked));
+    assert_eq!(s.state(&id("d")), Some(&JobState::Blocked));
+    assert!(matches!(s.state(&id("c")), Some(JobState::Done(_))));
+    // Only a's artifact lost: b's is there and d reads b alone.
+    let mut s = chain();
+    s.restore(&results, &BTreeMap::new());
+    let a = ArtifactHash::of(b"a");
+    assert_eq!(s.reopen_missing(|h| h != &a), Vec::<JobId>::new());
+    // The reopened jobs run in order and the run completes, the old
+    // attempts' numbers going on.
+    let mut s = chain();
+    s.restore(&results, &BTreeMap::new());
+    s.reopen_missing(|_| false);
+    for name in ["a", "b", "d"] {
+        let (job, attempt) = leased(&s.hello(Millis(0), &hello("w1")));
+        assert_eq!(job, id(name));
+        assert!(attempt.0 >= 1, "{attempt:?}");
+        finish(&mut s, &job, attempt, name.as_bytes());
+    }
+    s.assert_consistent();
+    assert_eq!(s.counts().closed(), 4);
+}
+
 #[test]
 fn a_failed_attempt_is_never_adopted() {
     let mut s = diamond();

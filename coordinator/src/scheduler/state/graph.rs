@@ -179,6 +179,54 @@ impl Scheduler {
         restored
     }
 
+    /// Finished jobs that must run again because their artifacts are gone,
+    /// as in a run carried to a fresh machine with its log alone: a done
+    /// job goes back to waiting when a job not done yet depends on it and
+    /// `has` lacks one of its artifacts, and so on up the graph (a reopened
+    /// job needs its own inputs again). A done job nothing unfinished reads
+    /// stays done: its result stands without its files. Call it after
+    /// [`Self::restore`], before the first lease; returns the jobs reopened,
+    /// in plan order.
+    pub fn reopen_missing(&mut self, has: impl Fn(&ArtifactHash) -> bool) -> Vec<JobId> {
+        let done = |s: &Self, id: &JobId| {
+            matches!(s.jobs.get(id).map(|j| &j.state), Some(JobState::Done(_)))
+        };
+        let mut reopened = Vec::new();
+        loop {
+            let again: Vec<JobId> = self
+                .jobs
+                .iter()
+                .filter(|(_, j)| match &j.state {
+                    JobState::Done(d) => {
+                        d.output.artifacts().into_iter().any(|h| !has(h))
+                            && j.dependents.iter().any(|x| !done(self, x))
+                    }
+                    _ => false,
+                })
+                .map(|(id, _)| id.clone())
+                .collect();
+            if again.is_empty() {
+                break;
+            }
+            for id in &again {
+                self.set_state(id, JobState::Blocked);
+                for dependent in self.jobs[id].dependents.clone() {
+                    if self.jobs[&dependent].state == JobState::Ready {
+                        self.set_state(&dependent, JobState::Blocked);
+                    }
+                }
+            }
+            reopened.extend(again);
+        }
+        reopened.sort_by_key(|id| self.jobs[id].order);
+        for id in &reopened {
+            if self.unblocked(id) {
+                self.make_ready(id);
+            }
+        }
+        reopened
+    }
+
     /// The one way a job changes state once planned: keeps the ready and
     /// leased indexes and the open count true to the states.
     pub(super) fn set_state(&mut self, id: &JobId, new: JobState) {
