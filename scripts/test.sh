@@ -18,7 +18,14 @@ if [ -z "${XDG_RUNTIME_DIR:-}" ]; then
   export XDG_RUNTIME_DIR
 fi
 cargo fmt --all --check
-cargo build --locked --workspace --bins "${features[@]}"
-# Lints as errors, every target (tests and benches too).
-cargo clippy --locked --workspace --all-targets "${features[@]}" -- -D warnings
+# Lints as errors on every target (tests and benches too), in the same
+# compilation that builds them: clippy's driver compiles the workspace's own
+# crates (and only those: the dependencies are built by rustc as always),
+# reading `-D warnings` from CLIPPY_ARGS as `cargo clippy -- -D warnings`
+# passes it. `cargo clippy` instead type-checks every dependency a second
+# time, which cost 10 min 19 s of a 57 min cold run here.
+RUSTC_WORKSPACE_WRAPPER="$(rustup which clippy-driver 2>/dev/null || command -v clippy-driver)"
+export RUSTC_WORKSPACE_WRAPPER
+export CLIPPY_ARGS="-D__CLIPPY_HACKERY__warnings__CLIPPY_HACKERY__"
+cargo build --locked --workspace --all-targets "${features[@]}"
 cargo test --locked --workspace "${features[@]}"
