@@ -1,8 +1,11 @@
 //! The worker's bus loop: hello and lease, run jobs on their slots,
-//! progress, deliver reports, hand back on stop. Artifacts move in
-//! `transfer.rs`, each job's log is captured in `joblog.rs`.
+//! progress, deliver reports, hand back on stop. When to ask and when to
+//! exit are `leasing.rs`'s rules (a state machine, tested with a fake
+//! clock); artifacts move in `transfer.rs`, each job's log is captured in
+//! `joblog.rs`.
 
 mod joblog;
+mod leasing;
 mod transfer;
 
 use std::collections::{BTreeMap, BTreeSet};
@@ -25,14 +28,13 @@ use zenoh::qos::CongestionControl;
 use super::ServeArgs;
 use super::cache::ArtifactCache;
 use super::jobs::{JobContext, JobNews, Produced, execute};
+use leasing::{Answer, LeaseLoop, Next, Stop};
 
 /// A lease query waits this long for the coordinator (which holds it open
 /// for at most a couple of seconds when nothing is ready).
 const LEASE_TIMEOUT: Duration = Duration::from_secs(10);
 /// Any other query.
 const QUERY_TIMEOUT: Duration = Duration::from_secs(10);
-/// While all slots are busy, re-announce the held jobs this often.
-const BUSY_HELLO: Duration = Duration::from_secs(2);
 
 struct Agent {
     session: Session,
@@ -218,90 +220,61 @@ impl Agent {
         let mut int = signal(SignalKind::interrupt()).context("while installing SIGINT")?;
         let (done_tx, mut done_rx) = mpsc::unbounded_channel::<JobDone>();
         let (lease_tx, mut lease_rx) = mpsc::channel::<Result<LeaseReply, LeaseError>>(1);
-        let mut running = 0u32;
-        let mut lease_in_flight = false;
-        let mut draining = false;
-        let mut next_hello = Instant::now();
-        let mut unreachable_since: Option<Instant> = None;
-        // Free slots announced by the lease query in flight.
-        let mut asked_free = 0u32;
+        let mut state = LeaseLoop::new(slots, Instant::now());
         loop {
-            if draining && running == 0 && self.held().is_empty() {
-                tracing::info!("all jobs delivered; exiting");
-                return Ok(());
-            }
-            if !lease_in_flight && !draining && Instant::now() >= next_hello {
-                lease_in_flight = true;
-                let agent = self.clone();
-                let tx = lease_tx.clone();
-                let free = slots.saturating_sub(running);
-                asked_free = free;
-                tokio::spawn(async move {
-                    let t = Instant::now();
-                    let outcome = agent.request_lease(free).await;
-                    tracing::debug!(lease_us = t.elapsed().as_micros(), "lease timing");
-                    let _ = tx.send(outcome).await;
-                });
-            }
-            let wake = tokio::time::Instant::from_std(next_hello);
+            let until = match state.next(Instant::now(), self.held().is_empty()) {
+                Next::Exit => {
+                    tracing::info!("all jobs delivered; exiting");
+                    return Ok(());
+                }
+                Next::Ask { free } => {
+                    let agent = self.clone();
+                    let tx = lease_tx.clone();
+                    tokio::spawn(async move {
+                        let t = Instant::now();
+                        let outcome = agent.request_lease(free).await;
+                        tracing::debug!(lease_us = t.elapsed().as_micros(), "lease timing");
+                        let _ = tx.send(outcome).await;
+                    });
+                    None
+                }
+                Next::Wait { until } => until,
+            };
+            let wake = until.map(tokio::time::Instant::from_std);
             tokio::select! {
                 _ = term.recv() => {
-                    if draining { self.hand_back().await; return Ok(()); }
-                    draining = true;
-                    tracing::info!(running, "SIGTERM: finishing the running jobs, then exiting (again: hand them back now)");
+                    if self.stop(state.on_stop(), "SIGTERM").await {
+                        return Ok(());
+                    }
                 }
                 _ = int.recv() => {
-                    if draining { self.hand_back().await; return Ok(()); }
-                    draining = true;
-                    tracing::info!(running, "interrupted: finishing the running jobs, then exiting (again: hand them back now)");
+                    if self.stop(state.on_stop(), "interrupted").await {
+                        return Ok(());
+                    }
                 }
                 Some(done) = done_rx.recv() => {
                     if done == JobDone::Ran {
-                        running = running.saturating_sub(1);
-                        next_hello = Instant::now();
+                        state.on_ran(Instant::now());
                     }
                 }
                 Some(outcome) = lease_rx.recv() => {
-                    lease_in_flight = false;
                     let now = Instant::now();
                     match outcome {
-                        Ok(reply) => {
-                            if unreachable_since.take().is_some() {
-                                tracing::info!("coordinator reachable again");
+                        Ok(reply) => match state.on_reply(now, reply) {
+                            Answer::Start(lease) => self.start(*lease, done_tx.clone()),
+                            Answer::Continue => {}
+                            Answer::Exit => {
+                                tracing::info!("the run is over; exiting");
+                                return Ok(());
                             }
-                            match reply {
-                                LeaseReply::Job(lease) => {
-                                    running += 1;
-                                    // Busy: only re-announce now and then.
-                                    next_hello = if running < slots { now } else { now + BUSY_HELLO };
-                                    self.start(*lease, done_tx.clone());
-                                }
-                                LeaseReply::Wait { retry_ms } => {
-                                    let free = slots.saturating_sub(running);
-                                    next_hello = if free > asked_free {
-                                        // A slot freed while the query was out.
-                                        now
-                                    } else if free == 0 {
-                                        now + BUSY_HELLO
-                                    } else {
-                                        now + Duration::from_millis(retry_ms)
-                                    };
-                                }
-                                LeaseReply::Done => {
-                                    tracing::info!("the run is over; exiting");
-                                    return Ok(());
-                                }
-                                LeaseReply::Refused { reason } => {
-                                    bail!("the coordinator refused this worker: {reason}")
-                                }
+                            Answer::Refused(reason) => {
+                                bail!("the coordinator refused this worker: {reason}")
                             }
-                        }
+                        },
                         Err(LeaseError::NoReply) => {
-                            if unreachable_since.is_none() {
+                            if state.on_no_reply(now) {
                                 tracing::warn!(run = %self.run, "no coordinator answers; retrying");
-                                unreachable_since = Some(now);
                             }
-                            next_hello = now + Duration::from_millis(500);
                         }
                         Err(LeaseError::Protocol(ProtocolError::Version { ours, theirs })) => {
                             bail!("the coordinator speaks protocol version {theirs}, this worker {ours}: run the same ata release on both sides")
@@ -311,11 +284,28 @@ impl Agent {
                         }
                         Err(LeaseError::Bus(err)) => {
                             tracing::warn!(error = %format!("{:#}", anyhow::Error::from(err)), "lease query failed; retrying");
-                            next_hello = now + Duration::from_millis(500);
+                            state.on_query_failed(now);
                         }
                     }
                 }
-                _ = tokio::time::sleep_until(wake), if !lease_in_flight => {}
+                _ = tokio::time::sleep_until(wake.unwrap_or_else(tokio::time::Instant::now)), if wake.is_some() => {}
+            }
+        }
+    }
+
+    /// Carries out a stop signal; true when the worker should exit now.
+    async fn stop(&self, stop: Stop, what: &str) -> bool {
+        match stop {
+            Stop::HandBack => {
+                self.hand_back().await;
+                true
+            }
+            Stop::Drain { running } => {
+                tracing::info!(
+                    running,
+                    "{what}: finishing the running jobs, then exiting (again: hand them back now)"
+                );
+                false
             }
         }
     }
