@@ -1,0 +1,360 @@
+//! The coordinator's bus loop: queryables for leases, reports, uploads,
+//! downloads and status; liveliness of workers; progress; the clock. It
+//! feeds the pure [`Scheduler`] and writes what it decides to the run log.
+//! Here the run's set-up and the select loop; what each message does is
+//! in `handlers.rs`.
+
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
+use ata_common::bus::{self, BusArgs, Role};
+use ata_common::ids::{ArtifactHash, JobId, RunId, WorkerId};
+use ata_common::protocol::coordinator_to_worker::{FailureStatus, StatusReport, WorkerStatus};
+use ata_common::protocol::jobs::{JobOutput, RolloutRecording};
+use ata_common::protocol::{
+    Hello, LeaseReply, Outcome, PROTOCOL_VERSION, ProtocolError, Report, ReportAck, StatusQuery,
+    Upload, UploadAck, decode, encode, keys, version_of,
+};
+use ata_common::runlog::{
+    CurveRecord, JobEvent, JobResult, RunManifest, WorkerEvent, WorkerEventKind,
+};
+use ata_common::usage::{CoreUsage, UsageTally};
+use tokio::sync::mpsc;
+use zenoh::query::Query;
+use zenoh::sample::SampleKind;
+
+use crate::display::Display;
+use crate::experiment::Experiment;
+use crate::local::{LocalWorkers, WorkerParams};
+use crate::plan;
+use crate::runlog::{BusFile, RunLog, job_log_path};
+use crate::scheduler::{Effect, JobState, Millis, PlannedJob, ReportDecision, Scheduler};
+use crate::store::ArtifactStore;
+
+mod handlers;
+
+/// A parked lease query is answered `Wait` after this long (workers wait
+/// up to 10 s for an answer).
+const LONG_POLL: Duration = Duration::from_secs(2);
+/// The clock of the scheduler.
+const TICK: Duration = Duration::from_millis(100);
+/// After the last job, keep answering `Done` this long so that polling
+/// workers hear it and exit.
+const LINGER: Duration = Duration::from_millis(1500);
+
+/// Everything a run needs.
+#[derive(Debug)]
+pub struct RunParams {
+    pub experiment: Experiment,
+    pub plan: Vec<PlannedJob>,
+    pub run: RunId,
+    pub run_dir: PathBuf,
+    pub bus: BusArgs,
+    /// Workers to spawn on this machine (`--local W`).
+    pub local: Option<WorkerParams>,
+    /// Draw a live status line on the terminal.
+    pub live: bool,
+    /// Going on with a run whose coordinator stopped (`ata resume`).
+    pub resume: Option<crate::resume::Resume>,
+    /// An earlier run whose same jobs are taken, not run (`ata run --reuse`).
+    pub reuse: Option<crate::reuse::Donor>,
+    /// Serve the run log live to Foxglove on this `HOST:PORT`.
+    pub foxglove: Option<String>,
+}
+
+/// How a run ended.
+#[derive(Debug, Clone)]
+pub struct RunSummary {
+    pub run: RunId,
+    pub run_dir: PathBuf,
+    pub log: PathBuf,
+    pub wall: Duration,
+    /// From the first lease to the last result.
+    pub makespan: Option<Duration>,
+    pub done: u32,
+    pub failed: Vec<(JobId, String)>,
+    pub skipped: u32,
+    pub total: u32,
+    pub outputs: std::collections::BTreeMap<JobId, ata_common::protocol::JobOutput>,
+    /// Core utilisation over the makespan, when the workers told.
+    pub usage: Option<CoreUsage>,
+}
+
+struct Parked {
+    query: Query,
+    hello: Hello,
+    until: Instant,
+}
+
+struct Coordinator {
+    run: RunId,
+    run_dir: PathBuf,
+    experiment_name: String,
+    experiment: Experiment,
+    scheduler: Scheduler,
+    log: RunLog,
+    store: ArtifactStore,
+    start: Instant,
+    parked: Vec<Parked>,
+    first_lease: Option<Instant>,
+    last_result: Option<Instant>,
+    usage: UsageTally,
+    /// Jobs closed before this coordinator started (resumed or reused).
+    carried: u32,
+}
+
+pub async fn run(params: RunParams) -> anyhow::Result<RunSummary> {
+    let RunParams {
+        experiment,
+        plan,
+        run,
+        run_dir,
+        bus: bus_args,
+        local,
+        live,
+        resume,
+        reuse,
+        foxglove,
+    } = params;
+    let segment = resume.as_ref().map_or(0, |r| r.segment);
+    // The bus first: a refused listen endpoint leaves no run behind. With
+    // --local and no --listen, an OS-chosen port, so runs never collide.
+    let mut bus_args = bus_args;
+    if local.is_some() && bus_args.listen.is_empty() && bus_args.zenoh_config.is_none() {
+        bus_args.listen = vec!["tcp/127.0.0.1:0".into()];
+    }
+    let bus_config = bus::config(&bus_args, Role::Coordinator)?;
+    let insecure_listen = bus::exposed_endpoints(&bus_config);
+    // The Foxglove server too: a port already taken leaves no run behind.
+    let live_view = match &foxglove {
+        Some(addr) => Some(crate::live::LiveView::start(addr, &format!("ata run {run}")).await?),
+        None => None,
+    };
+    if resume.is_none() {
+        crate::runlog::create_run_dir(&run_dir, &experiment.text)?;
+    }
+    let mut scheduler = Scheduler::new(experiment.scheduler_config(), plan)
+        .context("while planning the experiment")?;
+    if let Some(r) = &resume {
+        crate::resume::restore(&mut scheduler, &experiment, r)?;
+    }
+    let mut reused = match &reuse {
+        Some(donor) => crate::reuse::take(&mut scheduler, &experiment, donor)?,
+        None => Vec::new(),
+    };
+    let store = ArtifactStore::open(&run_dir.join("artifacts"))?;
+    // A run carried to a fresh machine with its log alone: what the rest of
+    // the run reads and no store holds is made again.
+    let rerun = scheduler
+        .reopen_missing(|h| store.contains(h) || reuse.as_ref().is_some_and(|d| d.holds(h)));
+    if !rerun.is_empty() {
+        reused.retain(|r| !rerun.contains(&r.job));
+        eprintln!(
+            "{} finished jobs run again: unfinished jobs read their artifacts, which {} does not hold",
+            rerun.len(),
+            store.dir().display()
+        );
+    }
+    let plan: Vec<PlannedJob> = scheduler.planned().into_iter().cloned().collect();
+    // The earlier run's artifacts before the log: a missing one leaves no
+    // log behind, so the same command can be given again once it is found.
+    if let Some(donor) = &reuse {
+        donor.copy_artifacts(&reused, store.dir())?;
+    }
+    let mut log = RunLog::create(&run_dir, segment)?;
+    if let Some(view) = live_view {
+        eprintln!("Foxglove: open a connection to {}", view.url());
+        log = log.with_live_view(view);
+    }
+    log.manifest(&RunManifest {
+        run: run.to_string(),
+        segment,
+        experiment: experiment.config.name.clone(),
+        experiment_toml: experiment.text.clone(),
+        seed: experiment.seeds[0],
+        ata_version: env!("CARGO_PKG_VERSION").to_owned(),
+        protocol: PROTOCOL_VERSION,
+        git_revision: option_env!("ATA_GIT_REVISION").map(str::to_owned),
+        host: bus::hostname(),
+        started_unix_ms: crate::runlog::unix_ns() / 1_000_000,
+        jobs: plan.len() as u32,
+        insecure_listen,
+        reused: reuse.as_ref().map(|d| ata_common::runlog::Reused {
+            run: d.run.clone(),
+            jobs: reused.len() as u32,
+        }),
+    })?;
+    for job in &plan {
+        log.planned(&job.logged())?;
+    }
+    if let Some(donor) = &reuse {
+        for r in &reused {
+            log.result(r)?;
+        }
+        log.flush()?;
+        eprintln!(
+            "reused {} of {} jobs from run {}",
+            reused.len(),
+            plan.len(),
+            donor.run
+        );
+    }
+
+    let session = bus::open(bus_config).await?;
+    let endpoints = bus::endpoints(&session).await;
+    BusFile {
+        run: run.to_string(),
+        endpoints: endpoints.clone(),
+    }
+    .write(&run_dir)?;
+    tracing::info!(run = %run, endpoints = ?endpoints, dir = %run_dir.display(), "coordinator listening");
+
+    let zerr =
+        |what: &'static str, key: String| move |source| bus::BusError::Zenoh { what, key, source };
+    let _token = session
+        .liveliness()
+        .declare_token(keys::coordinator_token(&run))
+        .await
+        .map_err(zerr("liveliness token", keys::coordinator_token(&run)))?;
+    let lease_q = bus::queryable(&session, &keys::lease(&run)).await?;
+    let report_q = bus::queryable(&session, &keys::report(&run)).await?;
+    let upload_q = bus::queryable(&session, &keys::upload(&run)).await?;
+    let status_q = bus::queryable(&session, &keys::status(&run)).await?;
+    let tokens = session
+        .liveliness()
+        .declare_subscriber(keys::all_worker_tokens(&run))
+        .history(true)
+        .await
+        .map_err(zerr("liveliness subscriber", keys::all_worker_tokens(&run)))?;
+    let progress = session
+        .declare_subscriber(keys::all_progress(&run))
+        .await
+        .map_err(zerr("subscriber", keys::all_progress(&run)))?;
+    let fetch_task = crate::fetch::spawn(&session, &run, store.dir().to_owned()).await?;
+
+    let mut workers = match &local {
+        Some(params) => {
+            let endpoint = endpoints
+                .iter()
+                .find(|e| e.starts_with("tcp/127.0.0.1"))
+                .or_else(|| endpoints.first())
+                .context("the coordinator listens nowhere: give --listen")?;
+            Some(LocalWorkers::spawn(
+                params, endpoint, &run, &run_dir, segment,
+            )?)
+        }
+        None => {
+            eprintln!(
+                "waiting for workers: ata-worker --connect {} --run {run}",
+                endpoints.first().map(String::as_str).unwrap_or("ENDPOINT")
+            );
+            None
+        }
+    };
+
+    let mut c = Coordinator {
+        run: run.clone(),
+        run_dir: run_dir.clone(),
+        experiment_name: experiment.config.name.clone(),
+        experiment: experiment.clone(),
+        scheduler,
+        log,
+        store,
+        start: Instant::now(),
+        parked: Vec::new(),
+        first_lease: None,
+        last_result: None,
+        usage: UsageTally::default(),
+        carried: 0,
+    };
+    c.record_effects()?;
+    let counts = c.scheduler.counts();
+    c.carried = counts.closed();
+    let mut display = Display::new(counts.total, c.carried, live);
+    let mut tick = tokio::time::interval(TICK);
+    let (exit_tx, mut exit_rx) = mpsc::unbounded_channel::<(WorkerId, String)>();
+    if let Some(w) = workers.as_mut() {
+        w.watch(exit_tx);
+    }
+    let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
+        .context("while installing SIGTERM")?;
+    let mut finished_at: Option<Instant> = None;
+    let mut interrupted = false;
+    let mut local_exits = 0usize;
+    loop {
+        tokio::select! {
+            Ok(query) = lease_q.recv_async() => c.on_lease(query).await?,
+            Ok(query) = report_q.recv_async() => c.on_report(query).await?,
+            Ok(query) = upload_q.recv_async() => c.on_upload(query).await?,
+            Ok(query) = status_q.recv_async() => c.on_status(query).await,
+            Ok(sample) = tokens.recv_async() => {
+                if sample.kind() == SampleKind::Delete
+                    && let Some((worker, incarnation)) = keys::parse_worker_token(&run, sample.key_expr().as_str())
+                {
+                    c.scheduler.worker_lost(c.now(), (&worker, incarnation));
+                    c.record_effects()?;
+                }
+            }
+            Ok(sample) = progress.recv_async() => {
+                let bytes = sample.payload().to_bytes();
+                c.on_progress(&bytes)?;
+            }
+            Some((worker, status)) = exit_rx.recv() => {
+                local_exits += 1;
+                let over = c.scheduler.finished();
+                if !over {
+                    tracing::warn!(worker = %worker, %status, log = %run_dir.join("workers").join(format!("{worker}.log")).display(), "local worker exited");
+                }
+                let all = workers.as_ref().map_or(0, LocalWorkers::len);
+                if !over && local_exits >= all && all > 0 {
+                    c.finish_log()?;
+                    bail!(
+                        "all {all} local workers exited before the run finished; see their logs in {}",
+                        run_dir.join("workers").display()
+                    );
+                }
+            }
+            _ = tokio::signal::ctrl_c() => {
+                interrupted = true;
+                break;
+            }
+            _ = term.recv() => {
+                interrupted = true;
+                break;
+            }
+            _ = tick.tick() => {
+                let now = c.now();
+                c.scheduler.tick(now);
+                c.record_effects()?;
+                c.retry_parked(Instant::now()).await?;
+                display.update(&c.scheduler, c.start.elapsed());
+                if c.scheduler.finished() && finished_at.is_none() {
+                    finished_at = Some(Instant::now());
+                    c.release_parked().await;
+                }
+                if let Some(at) = finished_at {
+                    let local_done = workers.as_ref().is_none_or(|w| local_exits >= w.len());
+                    if at.elapsed() >= LINGER || (local.is_some() && local_done) {
+                        break;
+                    }
+                }
+            }
+        }
+    }
+    display.finish();
+    c.release_parked().await;
+    fetch_task.abort();
+    if let Some(w) = workers.as_mut() {
+        w.stop().await;
+    }
+    c.finish_log()?;
+    let _ = session.close().await;
+    if interrupted {
+        bail!(
+            "interrupted; the run log so far is in {}",
+            c.log.path().display()
+        );
+    }
+    Ok(c.summary())
+}
