@@ -1,5 +1,8 @@
 //! The shipped deployment scripts, run for real against a local run: the
 //! ssh launcher with `ssh`/`scp` stand-ins that run on this machine.
+//!
+//! Past 500 lines on purpose: tests, each one scenario read top to bottom
+//! beside the helpers they share.
 
 use std::os::unix::fs::PermissionsExt;
 use std::process::Command;

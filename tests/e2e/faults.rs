@@ -1,6 +1,9 @@
 //! Faults injected into real runs: a coordinator killed and resumed from a
 //! cut-short log, a frozen worker. Nothing finished runs again, nothing is
 //! lost, and the report is the one an uninterrupted run writes.
+//!
+//! Past 500 lines on purpose: tests, each one scenario read top to bottom
+//! beside the helpers they share.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::Path;

@@ -1,6 +1,9 @@
 //! The coordinator and its workers as real processes on loopback: a graph
 //! completes, every result is logged exactly once, and faults do not lose
 //! or duplicate anything.
+//!
+//! Past 500 lines on purpose: tests, each one scenario read top to bottom
+//! beside the helpers they share.
 
 use std::collections::BTreeMap;
 use std::path::Path;

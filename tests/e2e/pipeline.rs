@@ -2,6 +2,9 @@
 //! the ATA arms planned after the affinity, a report written by the live
 //! run, the same report from `ata replay` of the MCAP log alone and from a
 //! second run of the same seed; rollouts in the log as Foxglove scenes.
+//!
+//! Past 500 lines on purpose: tests, each one scenario read top to bottom
+//! beside the helpers they share.
 
 use std::path::Path;
 use std::time::Duration;

@@ -1,4 +1,8 @@
 //! Demonstrations: expert episodes, and datasets of the successful ones.
+//!
+//! One file past 500 lines on purpose: the expert's episodes and the
+//! dataset writer that keeps the successful ones share the episode seeds
+//! and statistics; about half of it is its tests.
 
 use std::path::Path;
 

@@ -1,5 +1,9 @@
 //! Job kinds as they cross the bus: what a worker is asked to run and what
 //! it answers. Workers know job kinds, never experiments.
+//!
+//! One file past 500 lines on purpose: every job kind's spec and output side
+//! by side, so that a change to one kind's wire form is made beside the
+//! others it must stay compatible with (one protocol version covers them).
 
 use serde::{Deserialize, Serialize};
 

@@ -1,6 +1,10 @@
 //! The report's figures as plain SVG: a few rectangles, lines and labels,
 //! written by hand so that the same numbers give the same bytes and no font
 //! files are needed to draw them (viewers lay the text out).
+//!
+//! One file past 500 lines on purpose: the four figure kinds share the
+//! primitives (header, text, grid, ticks, colour scales), and the same
+//! numbers giving the same bytes is easiest to keep in one place.
 
 use std::fmt::Write;
 

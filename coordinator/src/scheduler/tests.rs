@@ -1,4 +1,7 @@
 //! The scheduler's rules, with fake workers and a fake clock.
+//!
+//! Past 500 lines on purpose: tests, each one scenario read top to bottom
+//! beside the helpers they share.
 
 use std::collections::BTreeMap;
 

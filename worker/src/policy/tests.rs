@@ -1,5 +1,8 @@
 //! Tests of the policy: shapes, the mixture likelihood, the mask, training,
 //! checkpoints, determinism.
+//!
+//! Past 500 lines on purpose: tests, each one scenario read top to bottom
+//! beside the helpers they share.
 
 use burn::prelude::*;
 

@@ -3,6 +3,10 @@
 //! exit are `leasing.rs`'s rules (a state machine, tested with a fake
 //! clock); artifacts move in `transfer.rs`, each job's log is captured in
 //! `joblog.rs`.
+//!
+//! One file past 500 lines on purpose: the bus side of a lease from hello
+//! to acknowledgement (query, heartbeat, delivery with retries, hand back),
+//! each step short and reading the agent's shared state.
 
 mod joblog;
 mod leasing;

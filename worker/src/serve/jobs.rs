@@ -1,5 +1,8 @@
 //! Running one leased job: its kind's work on this thread, inputs read
 //! from the artifact cache, outputs put into it.
+//!
+//! One file past 500 lines on purpose: one short function per job kind,
+//! sharing the context, the input readers and the failure helpers.
 
 use ata_common::dataset::DemoDataset;
 use ata_common::ids::TaskId;

@@ -1,5 +1,9 @@
 //! One simulated episode at a time: reset to a task and seed, step with
 //! 7-D delta end-effector actions, observe, detect success.
+//!
+//! One file past 500 lines on purpose: the model's ids, the task variants,
+//! observation and step all index the same MuJoCo model and data, and a
+//! reader checks a step against the observation it produces here.
 
 use std::sync::Arc;
 
