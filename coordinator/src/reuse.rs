@@ -72,7 +72,7 @@ impl Donor {
         };
         let same = self.results.contains_key(id)
             && self.planned.get(id) == Some(&job.logged())
-            && job.deps.iter().all(|d| self.same(d, plan, taken));
+            && job.deps().iter().all(|d| self.same(d, plan, taken));
         taken.insert(id, same);
         same
     }
@@ -206,10 +206,15 @@ mod tests {
         let all = donor(&plan, |_| true);
         assert_eq!(all.matching(&refs).len(), plan.len());
 
-        let changed = plan.iter().find(|j| j.deps.is_empty()).unwrap().id.clone();
+        let changed = plan
+            .iter()
+            .find(|j| j.deps().is_empty())
+            .unwrap()
+            .id
+            .clone();
         let dependents: BTreeSet<JobId> = plan
             .iter()
-            .filter(|j| j.deps.contains(&changed))
+            .filter(|j| j.deps().contains(&changed))
             .map(|j| j.id.clone())
             .collect();
         assert!(!dependents.is_empty());

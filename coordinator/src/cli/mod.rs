@@ -133,7 +133,7 @@ fn plan_text(
     }
     let mut kinds: std::collections::BTreeMap<&str, (usize, usize)> = Default::default();
     for job in &plan {
-        let entry = kinds.entry(job.spec.kind()).or_default();
+        let entry = kinds.entry(job.spec().kind()).or_default();
         entry.0 += 1;
         entry.1 += usize::from(taken.contains(&job.id));
     }
@@ -161,7 +161,7 @@ fn plan_text(
     // The arms of a seed whose affinities were taken are planned above.
     let affinity_to_run = plan
         .iter()
-        .any(|j| j.spec.kind() == "affinity" && !taken.contains(&j.id));
+        .any(|j| j.spec().kind() == "affinity" && !taken.contains(&j.id));
     if experiment.paper().is_some_and(|p| p.ata.is_some()) && affinity_to_run {
         out.push_str(
             "and, during the run, ATA's arms: planned once a seed's affinity matrix is complete, as they depend on its ranking\n",

@@ -28,15 +28,10 @@ impl Replicate {
             at
         };
         let lookahead = |id: JobId, theta: &JobId, source: &str, targets: &[&String]| {
-            let mut deps = vec![theta.clone(), self.demos(source)];
-            for t in targets {
-                let d = self.demos(t);
-                if !deps.contains(&d) {
-                    deps.push(d);
-                }
-            }
-            PlannedJob {
-                spec: JobSpec::Affinity(AffinitySpec {
+            let seed = derive_seed(self.seed, &id.as_str().split('.').collect::<Vec<_>>());
+            PlannedJob::new(
+                id,
+                JobSpec::Affinity(AffinitySpec {
                     checkpoints: checkpoints(theta),
                     source: TrainData {
                         dataset: ArtifactRef::Output(self.demos(source)),
@@ -51,12 +46,10 @@ impl Replicate {
                         .collect(),
                     methods: a.methods.clone(),
                     batch_size: s.batch_size,
-                    seed: derive_seed(self.seed, &id.as_str().split('.').collect::<Vec<_>>()),
+                    seed,
                 }),
-                id,
-                deps,
-                needs: training.needs,
-            }
+                training.needs,
+            )
         };
         let theta_job = |theta: &JobId, data: &[(JobId, u32)]| {
             training.job(

@@ -253,9 +253,9 @@ impl Replicate {
     }
 
     fn evaluate(&self, paper: &Paper, id: JobId, checkpoint: &JobId, task: &str) -> PlannedJob {
-        PlannedJob {
+        PlannedJob::new(
             id,
-            spec: JobSpec::Evaluate(EvaluateSpec {
+            JobSpec::Evaluate(EvaluateSpec {
                 checkpoint: ArtifactRef::Output(checkpoint.clone()),
                 task: TaskId::new(task),
                 trials: paper.scale.eval_trials,
@@ -264,17 +264,16 @@ impl Replicate {
                 sampling: paper.scale.sampling,
                 record: paper.scale.record_rollouts,
             }),
-            deps: vec![checkpoint.clone()],
-            needs: Needs::default(),
-        }
+            Needs::default(),
+        )
     }
 
     fn plan(&self, paper: &Paper, jobs: &mut Jobs) {
         let s = &paper.scale;
         for task in &s.tasks {
-            jobs.push(PlannedJob {
-                id: self.demos(task),
-                spec: JobSpec::Demos(DemosSpec {
+            jobs.push(PlannedJob::new(
+                self.demos(task),
+                JobSpec::Demos(DemosSpec {
                     task: TaskId::new(task.as_str()),
                     count: paper.dataset_demos(),
                     seed: derive_seed(self.seed, &["demos", task]),
@@ -282,9 +281,8 @@ impl Replicate {
                     switches: paper.scale.switches,
                     perturb: paper.scale.perturb,
                 }),
-                deps: Vec::new(),
-                needs: Needs::default(),
-            });
+                Needs::default(),
+            ));
         }
         // The affinity first: the ATA arms wait for it.
         if paper.affinity.is_some() {
@@ -508,36 +506,34 @@ fn synthetic(s: &SyntheticConfig, seed: u64) -> Vec<PlannedJob> {
     let mut jobs = Vec::new();
     for i in 0..s.sources {
         let name = format!("s{i}");
-        jobs.push(PlannedJob {
-            id: job_id(&["pretrain", &name]),
-            spec: JobSpec::Sleep(SleepSpec {
+        jobs.push(PlannedJob::new(
+            job_id(&["pretrain", &name]),
+            JobSpec::Sleep(SleepSpec {
                 ms: s.pretrain_ms,
                 inputs: Vec::new(),
                 output_bytes: if s.targets > 0 { s.artifact_bytes } else { 0 },
                 fail_attempts: s.flaky_attempts,
                 seed: derive_seed(seed, &["pretrain", &name]),
             }),
-            deps: Vec::new(),
-            needs: Needs::default(),
-        });
+            Needs::default(),
+        ));
     }
     for i in 0..s.sources {
         let source = format!("s{i}");
         let pre = job_id(&["pretrain", &source]);
         for j in 0..s.targets {
             let target = format!("t{j}");
-            jobs.push(PlannedJob {
-                id: job_id(&["finetune", &source, &target]),
-                spec: JobSpec::Sleep(SleepSpec {
+            jobs.push(PlannedJob::new(
+                job_id(&["finetune", &source, &target]),
+                JobSpec::Sleep(SleepSpec {
                     ms: s.finetune_ms,
                     inputs: vec![ArtifactRef::Output(pre.clone())],
                     output_bytes: 0,
                     fail_attempts: 0,
                     seed: derive_seed(seed, &["finetune", &source, &target]),
                 }),
-                deps: vec![pre.clone()],
-                needs: Needs::default(),
-            });
+                Needs::default(),
+            ));
         }
     }
     jobs

@@ -89,9 +89,9 @@ impl Training {
         let parts: Vec<&str> = id.as_str().split('.').collect();
         let mut select_labels = vec!["select"];
         select_labels.extend(&parts);
-        PlannedJob {
-            id: id.clone(),
-            spec: JobSpec::Train(TrainSpec {
+        PlannedJob::new(
+            id.clone(),
+            JobSpec::Train(TrainSpec {
                 init: init.map(|i| ArtifactRef::Output(i.clone())),
                 data: data
                     .iter()
@@ -122,12 +122,7 @@ impl Training {
                 }),
                 snapshots: snapshots.to_vec(),
             }),
-            deps: init
-                .into_iter()
-                .chain(data.iter().map(|(d, _)| d))
-                .cloned()
-                .collect(),
-            needs: self.needs,
-        }
+            self.needs,
+        )
     }
 }

@@ -24,7 +24,7 @@ fn deps_of<'a>(jobs: &'a [PlannedJob], id: &str) -> Vec<&'a str> {
     jobs.iter()
         .find(|j| j.id.as_str() == id)
         .unwrap_or_else(|| panic!("no job {id}"))
-        .deps
+        .deps()
         .iter()
         .map(JobId::as_str)
         .collect()
@@ -50,7 +50,7 @@ fn transfer_matrix_shares_datasets_and_pretraining() {
         .iter()
         .find(|j| j.id.as_str() == "finetune.milk.butter")
         .unwrap();
-    let JobSpec::Train(t) = &finetune.spec else {
+    let JobSpec::Train(t) = &finetune.spec() else {
         panic!()
     };
     assert_eq!((t.lr, t.lr_min), (1e-4, 1e-5), "LIBERO's fine-tune rate");
@@ -59,7 +59,7 @@ fn transfer_matrix_shares_datasets_and_pretraining() {
         .iter()
         .find(|j| j.id.as_str() == "pretrain.milk")
         .unwrap();
-    let JobSpec::Train(p) = &pre.spec else {
+    let JobSpec::Train(p) = &pre.spec() else {
         panic!()
     };
     assert_eq!((p.lr, p.budget), (1e-3, Budget::Epochs(1)));
@@ -80,7 +80,7 @@ fn affinity_plans_algorithm_one_or_a_shared_theta() {
         .iter()
         .find(|j| j.id.as_str() == "pretrain.fewshot-butter")
         .unwrap();
-    let JobSpec::Train(t) = &theta.spec else {
+    let JobSpec::Train(t) = &theta.spec() else {
         panic!()
     };
     let demos: Vec<u32> = t.data.iter().map(|d| d.demos).collect();
@@ -89,7 +89,7 @@ fn affinity_plans_algorithm_one_or_a_shared_theta() {
         .iter()
         .find(|j| j.id.as_str() == "affinity.milk.butter")
         .unwrap();
-    let JobSpec::Affinity(a) = &look.spec else {
+    let JobSpec::Affinity(a) = &look.spec() else {
         panic!()
     };
     assert_eq!(
@@ -128,7 +128,7 @@ fn affinity_plans_algorithm_one_or_a_shared_theta() {
             "affinity.ketchup"
         ]
     );
-    let JobSpec::Affinity(row) = &jobs[5].spec else {
+    let JobSpec::Affinity(row) = &jobs[5].spec() else {
         panic!()
     };
     assert_eq!(row.targets.len(), 3);
@@ -279,7 +279,7 @@ fn every_part_together_and_seeds() {
         deps_of(&jobs, "finetune.full-butter-ketchup.milk"),
         ["pretrain.butter-ketchup", "demos.milk"]
     );
-    let JobSpec::Demos(d) = &jobs[0].spec else {
+    let JobSpec::Demos(d) = &jobs[0].spec() else {
         panic!()
     };
     assert_eq!(d.count, 5, "the most any part reads");
@@ -305,7 +305,7 @@ fn synthetic_plan_shape() {
     );
     let jobs = plan(&e);
     assert_eq!(jobs.len(), 110);
-    assert!(jobs[10..].iter().all(|j| j.deps.len() == 1));
+    assert!(jobs[10..].iter().all(|j| j.deps().len() == 1));
     Scheduler::new(SchedulerConfig::default(), jobs).unwrap();
 }
 
@@ -324,7 +324,7 @@ fn step_budgets_equal_epoch_multi_and_snapshots() {
             .iter()
             .find(|j| j.id.as_str() == id)
             .unwrap_or_else(|| panic!("no {id}"));
-        match &job.spec {
+        match &job.spec() {
             JobSpec::Train(t) => t.clone(),
             other => panic!("{other:?}"),
         }
@@ -356,7 +356,7 @@ fn step_budgets_equal_epoch_multi_and_snapshots() {
         .iter()
         .find(|j| j.id.as_str() == "affinity.milk")
         .unwrap();
-    let JobSpec::Affinity(a) = &look.spec else {
+    let JobSpec::Affinity(a) = &look.spec() else {
         panic!()
     };
     let theta = JobId::from_parts(&["pretrain", "milk-butter-ketchup"]).unwrap();
@@ -388,8 +388,8 @@ fn learner_options_reach_every_job_and_their_defaults_are_not_written() {
     let text = "name = \"t\"\nseed = 3\n[scale]\ntasks = [\"milk\", \"butter\"]\nsource_demos = 5\ntarget_demos = 2\npretrain_epochs = 1\nfinetune_epochs = 1\neval_trials = 4\nchunk = 10\n[transfer_matrix]\n";
     let trains: Vec<TrainSpec> = plan(&parse(text))
         .into_iter()
-        .filter_map(|j| match j.spec {
-            JobSpec::Train(t) => Some(t),
+        .filter_map(|j| match j.spec() {
+            JobSpec::Train(t) => Some(t.clone()),
             _ => None,
         })
         .collect();
@@ -400,7 +400,7 @@ fn learner_options_reach_every_job_and_their_defaults_are_not_written() {
     // (plans of old experiment files unchanged).
     let plain = experiment(&["milk", "butter"], "[transfer_matrix]\n");
     for job in plan(&plain) {
-        let json = serde_json::to_string(&job.spec).unwrap();
+        let json = serde_json::to_string(&job.spec()).unwrap();
         for field in [
             "chunk",
             "pad_start",
@@ -415,7 +415,7 @@ fn learner_options_reach_every_job_and_their_defaults_are_not_written() {
         ] {
             assert!(!json.contains(field), "{json}");
         }
-        if let JobSpec::Train(t) = &job.spec {
+        if let JobSpec::Train(t) = &job.spec() {
             assert_eq!(t.chunk, 1);
         }
     }
@@ -425,7 +425,7 @@ fn learner_options_reach_every_job_and_their_defaults_are_not_written() {
         "chunk = 10\npad_start = true\nrelative_objects = true\ngripper_head = true\nema = 0.999\nmin_std = 0.05\ninstructions = \"minilm\"\ngrasp = \"settle\"\nswitches = \"in_motion\"\nperturb = 0.5\n",
     );
     for job in plan(&parse(&more)) {
-        match &job.spec {
+        match &job.spec() {
             JobSpec::Train(t) => assert!(
                 t.pad_start
                     && t.relative_objects

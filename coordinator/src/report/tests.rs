@@ -299,9 +299,9 @@ fn the_report_from_a_written_log_equals_the_one_from_memory() {
     for job in &jobs {
         log.planned(&JobPlanned {
             job: job.id.clone(),
-            kind: job.spec.kind().to_owned(),
-            deps: job.deps.clone(),
-            spec: job.spec.clone(),
+            kind: job.spec().kind().to_owned(),
+            deps: job.deps().to_vec(),
+            spec: job.spec().clone(),
         })
         .unwrap();
     }

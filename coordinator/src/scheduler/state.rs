@@ -45,16 +45,44 @@ impl Default for Needs {
     }
 }
 
-/// A job as the plan makes it: inputs name the jobs that produce them.
+/// A job as the plan makes it: its inputs name the jobs that produce them,
+/// and those jobs are its dependencies, read off the spec once (never
+/// stated beside it, so the two cannot disagree).
 #[derive(Debug, Clone, PartialEq)]
 pub struct PlannedJob {
     pub id: JobId,
-    pub spec: JobSpec,
-    pub deps: Vec<JobId>,
+    spec: JobSpec,
+    deps: Vec<JobId>,
     pub needs: Needs,
 }
 
 impl PlannedJob {
+    pub fn new(id: JobId, spec: JobSpec, needs: Needs) -> Self {
+        let mut deps: Vec<JobId> = Vec::new();
+        for input in spec.inputs() {
+            if let Some(producer) = input.producer()
+                && !deps.contains(producer)
+            {
+                deps.push(producer.clone());
+            }
+        }
+        Self {
+            id,
+            spec,
+            deps,
+            needs,
+        }
+    }
+
+    pub fn spec(&self) -> &JobSpec {
+        &self.spec
+    }
+
+    /// The jobs whose outputs it reads, in the order its spec names them.
+    pub fn deps(&self) -> &[JobId] {
+        &self.deps
+    }
+
     /// The job as the run log records its plan.
     pub fn logged(&self) -> ata_common::runlog::JobPlanned {
         ata_common::runlog::JobPlanned {
@@ -272,8 +300,6 @@ pub enum PlanError {
     Duplicate(JobId),
     #[error("job {job} depends on {dep}, which is not in the plan")]
     MissingDep { job: JobId, dep: JobId },
-    #[error("job {job} reads the output of {input}, which is not one of its dependencies")]
-    UndeclaredInput { job: JobId, input: JobId },
     #[error("the plan has a dependency cycle through {0}")]
     Cycle(JobId),
 }

@@ -33,12 +33,7 @@ fn sleep(inputs: &[&str]) -> JobSpec {
 }
 
 fn job(name: &str, deps: &[&str]) -> PlannedJob {
-    PlannedJob {
-        id: id(name),
-        spec: sleep(deps),
-        deps: deps.iter().map(|d| id(d)).collect(),
-        needs: Needs::default(),
-    }
+    PlannedJob::new(id(name), sleep(deps), Needs::default())
 }
 
 /// The test's one process of worker `name`.
@@ -158,10 +153,6 @@ fn plan_errors() {
         vec![job("a", &["b"]), job("b", &["a"])],
     );
     assert!(matches!(cycle, Err(PlanError::Cycle(_))));
-    let mut undeclared = job("b", &[]);
-    undeclared.spec = sleep(&["a"]);
-    let undeclared = Scheduler::new(SchedulerConfig::default(), vec![job("a", &[]), undeclared]);
-    assert!(matches!(undeclared, Err(PlanError::UndeclaredInput { .. })));
 }
 
 #[test]

@@ -46,16 +46,6 @@ impl Scheduler {
                     });
                 }
             }
-            for input in planned.spec.inputs() {
-                if let Some(input) = input.producer()
-                    && !planned.deps.contains(input)
-                {
-                    return Err(PlanError::UndeclaredInput {
-                        job: planned.id.clone(),
-                        input: input.clone(),
-                    });
-                }
-            }
         }
         // Queue order is plan order, whatever order they are added in.
         let base = self.jobs.len();
