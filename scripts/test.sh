@@ -24,7 +24,11 @@ cargo fmt --all --check
 # reading `-D warnings` from CLIPPY_ARGS as `cargo clippy -- -D warnings`
 # passes it. `cargo clippy` instead type-checks every dependency a second
 # time, which cost 10 min 19 s of a 57 min cold run here.
-RUSTC_WORKSPACE_WRAPPER="$(rustup which clippy-driver 2>/dev/null || command -v clippy-driver)"
+RUSTC_WORKSPACE_WRAPPER="$(rustup which clippy-driver 2>/dev/null || command -v clippy-driver || true)"
+if [ -z "$RUSTC_WORKSPACE_WRAPPER" ]; then
+  echo "scripts/test.sh: clippy-driver not found; install it with \`rustup component add clippy\`" >&2
+  exit 1
+fi
 export RUSTC_WORKSPACE_WRAPPER
 export CLIPPY_ARGS="-D__CLIPPY_HACKERY__warnings__CLIPPY_HACKERY__"
 cargo build --locked --workspace --all-targets "${features[@]}"
