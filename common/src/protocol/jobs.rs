@@ -307,6 +307,13 @@ pub struct TrainSpec {
     pub snapshots: Vec<f64>,
 }
 
+/// The final learning rate of a cosine schedule whose peak is `lr` when
+/// none is given: a tenth of the peak. The planner's pre-trainings and
+/// fine-tunes and the worker's `train` command all take it from here.
+pub fn default_lr_min(lr: f64) -> f64 {
+    lr / 10.0
+}
+
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 pub struct EpochEvalSpec {
     pub task: TaskId,

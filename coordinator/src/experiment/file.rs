@@ -5,7 +5,7 @@
 use ata_common::protocol::Backend;
 use ata_common::protocol::jobs::{
     AffinityEntry, Budget, GraspRule, Instructions, LookaheadOptimizer, ModelSize, ParamSubset,
-    Sampling, Switches,
+    Sampling, Switches, default_lr_min,
 };
 use serde::{Deserialize, Serialize};
 
@@ -144,19 +144,16 @@ impl Scale {
 
     /// Pre-training's final learning rate: a tenth of `lr`.
     pub fn pretrain_lr_min(&self) -> f64 {
-        self.lr / COSINE_TO
+        default_lr_min(self.lr)
     }
 
     /// The fine-tune's final learning rate: `finetune_lr_min`, or a tenth
     /// of `finetune_lr`.
     pub fn finetune_lr_min(&self) -> f64 {
-        self.finetune_lr_min.unwrap_or(self.finetune_lr / COSINE_TO)
+        self.finetune_lr_min
+            .unwrap_or_else(|| default_lr_min(self.finetune_lr))
     }
 }
-
-/// Every cosine schedule ends at its peak rate divided by this, unless the
-/// experiment says otherwise.
-const COSINE_TO: f64 = 10.0;
 
 /// `[transfer_matrix]`: its scales are in `[scale]`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

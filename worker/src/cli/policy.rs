@@ -6,7 +6,7 @@ use std::time::Instant;
 
 use anyhow::{Context, bail};
 use ata_common::dataset::DemoDataset;
-use ata_common::protocol::jobs::Instructions;
+use ata_common::protocol::jobs::{Instructions, default_lr_min};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::policy::device::{self, Backend};
@@ -235,7 +235,7 @@ pub fn run_train(args: &TrainArgs) -> anyhow::Result<()> {
         },
         batch_size: args.batch_size,
         lr: args.lr,
-        lr_min: args.lr_min.unwrap_or(args.lr / 10.0),
+        lr_min: args.lr_min.unwrap_or_else(|| default_lr_min(args.lr)),
         seed: args.seed,
         eval_points: args.eval_points,
         ema: args.ema,
