@@ -164,6 +164,10 @@ fn write_dataset_to(
     mut progress: impl FnMut(u32),
 ) -> Result<DatasetStats, DemosError> {
     let task = params.task;
+    #[expect(
+        clippy::expect_used,
+        reason = "serde_json fails only on non-string map keys, which neither config has"
+    )]
     let manifest = DatasetManifest {
         format_version: FORMAT_VERSION,
         task: task.id(),
@@ -172,8 +176,8 @@ fn write_dataset_to(
         seed: params.seed,
         control_hz: 1.0 / crate::sim::scene::CONTROL_DT,
         object_slots: OBJECTS.iter().map(|o| o.name.to_owned()).collect(),
-        suite: serde_json::to_value(env.config()).unwrap_or_default(),
-        expert: serde_json::to_value(&params.expert).unwrap_or_default(),
+        suite: serde_json::to_value(env.config()).expect("the suite config serialises"),
+        expert: serde_json::to_value(&params.expert).expect("the expert params serialise"),
     };
     let mut writer = DatasetWriter::create(out, &manifest)?;
     let mut stats = DatasetStats {

@@ -81,8 +81,14 @@ pub fn encode_as<T: Serialize>(version: u32, message: &T, tail: &[u8]) -> Vec<u8
         protocol: version,
         body: message,
     };
-    // Serialising plain data structs with string keys cannot fail.
-    let json = serde_json::to_vec(&envelope).unwrap_or_default();
+    // Every message is a plain data struct with string keys, which
+    // serde_json cannot fail to write: a failure is a bug in a message
+    // type, not a condition to send an empty envelope for.
+    #[expect(
+        clippy::expect_used,
+        reason = "serde_json fails only on non-string map keys, which no message has"
+    )]
+    let json = serde_json::to_vec(&envelope).expect("a protocol message serialises to JSON");
     let mut out = Vec::with_capacity(4 + json.len() + tail.len());
     out.extend_from_slice(&(json.len() as u32).to_le_bytes());
     out.extend_from_slice(&json);

@@ -27,35 +27,34 @@ pub fn page(title: &str, markdown: &str, figures: &[(String, String)]) -> String
     let mut events = Vec::new();
     let mut parser = Parser::new_ext(markdown, Options::ENABLE_TABLES);
     while let Some(event) = parser.next() {
-        match event {
-            Event::Start(Tag::Image { dest_url, .. })
-                if figures.iter().any(|(name, _)| *name == *dest_url) =>
-            {
-                // The alt text is the events up to the image's end.
-                let mut alt = String::new();
-                for inner in parser.by_ref() {
-                    match inner {
-                        Event::End(TagEnd::Image) => break,
-                        Event::Text(t) | Event::Code(t) => alt.push_str(&t),
-                        _ => {}
-                    }
-                }
-                let svg = figures
-                    .iter()
-                    .find(|(name, _)| *name == *dest_url)
-                    .map(|(_, svg)| svg_element(svg))
-                    .unwrap_or_default();
-                events.push(Event::Html(
-                    format!(
-                        "<figure id=\"{}\">{svg}<figcaption>{}</figcaption></figure>",
-                        escape(&dest_url),
-                        escape(&alt)
-                    )
-                    .into(),
-                ));
+        let figure = match &event {
+            Event::Start(Tag::Image { dest_url, .. }) => {
+                figures.iter().find(|(name, _)| *name == **dest_url)
             }
-            other => events.push(other),
+            _ => None,
+        };
+        let Some((name, svg)) = figure else {
+            events.push(event);
+            continue;
+        };
+        // The alt text is the events up to the image's end.
+        let mut alt = String::new();
+        for inner in parser.by_ref() {
+            match inner {
+                Event::End(TagEnd::Image) => break,
+                Event::Text(t) | Event::Code(t) => alt.push_str(&t),
+                _ => {}
+            }
         }
+        events.push(Event::Html(
+            format!(
+                "<figure id=\"{}\">{}<figcaption>{}</figcaption></figure>",
+                escape(name),
+                svg_element(svg),
+                escape(&alt)
+            )
+            .into(),
+        ));
     }
     let mut body = String::new();
     html::push_html(&mut body, events.into_iter());

@@ -232,8 +232,14 @@ impl Checkpoint {
             model: self.model.clone(),
             params: self.params.clone(),
         };
-        // Serialising plain data structs to JSON cannot fail.
-        let json = serde_json::to_vec(&header).unwrap_or_default();
+        // The header is plain data with string keys, which serde_json
+        // cannot fail to write; a failure is a bug in its types, not a
+        // reason to write a checkpoint without a header.
+        #[expect(
+            clippy::expect_used,
+            reason = "serde_json fails only on non-string map keys, which the header has not"
+        )]
+        let json = serde_json::to_vec(&header).expect("a checkpoint header serialises to JSON");
         let mut out = Vec::with_capacity(16 + json.len() + 4 * self.num_params());
         out.extend_from_slice(MAGIC);
         out.extend_from_slice(&FORMAT_VERSION.to_le_bytes());

@@ -408,10 +408,12 @@ impl Agent {
         if let Outcome::Failed(f) = &outcome {
             tracing::warn!(job = %lease.job, attempt = %lease.attempt, error = %f.message, "job failed");
         }
-        let log = log
-            .lock()
-            .map(|l| String::from_utf8_lossy(&l).into_owned())
-            .unwrap_or_default();
+        // A job thread that panicked while writing its log leaves the lock
+        // poisoned; what it wrote before is still the job's log.
+        let log = {
+            let bytes = log.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
+            String::from_utf8_lossy(&bytes).into_owned()
+        };
         let report = Report {
             worker: self.me.clone(),
             incarnation: self.incarnation,

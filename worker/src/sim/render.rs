@@ -41,6 +41,8 @@ pub enum RenderError {
     },
     #[error("the model has no camera {0:?}")]
     NoCamera(&'static str),
+    #[error("camera {0} rendered no RGB image")]
+    NoRgb(&'static str),
 }
 
 /// RGB images, row-major, top row first, `IMAGE_SIZE` square, 3 bytes a pixel.
@@ -119,7 +121,11 @@ impl Cameras {
             self.renderer.sync_data(data).map_err(fail)?;
             self.renderer.render().map_err(fail)?;
             // mujoco-rs already flips OpenGL's bottom-up rows into image order.
-            out[slot] = self.renderer.rgb_flat().unwrap_or_default().to_vec();
+            out[slot] = self
+                .renderer
+                .rgb_flat()
+                .ok_or(RenderError::NoRgb(camera))?
+                .to_vec();
         }
         let [agentview, eye_in_hand] = out;
         Ok(Images {
