@@ -244,19 +244,16 @@ pub(super) fn rank_sections(
         let scores = &sc.values;
         let mut by_rank: Vec<Vec<f64>> = vec![Vec::new(); n.saturating_sub(1)];
         for j in 0..n {
-            let mut sources: Vec<(f64, usize)> = (0..n)
+            let sources: Vec<(usize, f64)> = (0..n)
                 .filter(|&i| i != j)
-                .filter_map(|i| scores[i][j].map(|s| (s, i)))
+                .filter_map(|i| scores[i][j].map(|s| (i, s)))
                 .collect();
             if sources.len() + 1 != n {
                 continue;
             }
-            sources.sort_by(|a, b| {
-                let key = |v: f64| if v.is_nan() { f64::NEG_INFINITY } else { v };
-                key(b.0).total_cmp(&key(a.0)).then(a.1.cmp(&b.1))
-            });
-            for (rank, (_, i)) in sources.iter().enumerate() {
-                if let Some(r) = rates[*i][j] {
+            // The planner's order: ATA's picks are these ranks.
+            for (rank, i) in crate::plan::rank_desc(&sources).into_iter().enumerate() {
+                if let Some(r) = rates[i][j] {
                     by_rank[rank].push(r);
                 }
             }

@@ -3,6 +3,8 @@
 
 /// Table 2: LFS by the target's demos.
 const LFS: [(u32, f64); 4] = [(5, 0.01), (10, 0.15), (25, 0.66), (50, 0.81)];
+/// The multitask complement then fine-tuned on the target's 50 demos.
+pub const COMPLEMENT_50: f64 = 0.70;
 /// Table 3 (10 target demos): LFS, Multi, Random 3, ATA.
 pub const FEW_SHOT_LFS: f64 = 0.145;
 pub const MULTI: f64 = 0.625;

@@ -86,12 +86,12 @@ pub(super) fn paper_tables(ctx: &Ctx<'_>, md: &mut String, figures: &mut Vec<(St
         let arms = [
             ctx.arm(
                 format!("LFS-{}", c.target_demos),
-                (c.target_demos == 50).then_some(0.81),
+                paper::lfs(c.target_demos).filter(|_| c.target_demos == 50),
                 |rep, t| Some(rep.lfs_eval(c.target_demos, t)),
             ),
             ctx.arm(
                 "Multitask complement + fine-tune",
-                (c.target_demos == 50).then_some(0.70),
+                (c.target_demos == 50).then_some(paper::COMPLEMENT_50),
                 |rep, t| Some(rep.complement_eval(paper, t)),
             ),
         ];
