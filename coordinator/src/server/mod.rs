@@ -1,8 +1,8 @@
 //! The coordinator's bus loop: queryables for leases, reports, uploads,
 //! downloads and status; liveliness of workers; progress; the clock. It
 //! feeds the pure [`Scheduler`] and writes what it decides to the run log.
-//! Here the run's set-up and the select loop; what each message does is
-//! in `handlers.rs`.
+//! Here the select loop; the run's set-up is in `setup.rs`, what each
+//! message does in `handlers.rs`.
 
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
@@ -33,6 +33,9 @@ use crate::scheduler::{Effect, JobState, Millis, PlannedJob, ReportDecision, Sch
 use crate::store::ArtifactStore;
 
 mod handlers;
+mod setup;
+
+use setup::{BusSide, Prepared, Setup};
 
 /// A parked lease query is answered `Wait` after this long (workers wait
 /// up to 10 s for an answer).
@@ -131,107 +134,32 @@ pub async fn run(params: RunParams) -> anyhow::Result<RunSummary> {
         Some(addr) => Some(crate::live::LiveView::start(addr, &format!("ata run {run}")).await?),
         None => None,
     };
-    if resume.is_none() {
-        crate::runlog::create_run_dir(&run_dir, &experiment.text)?;
-    }
-    let mut scheduler = Scheduler::new(experiment.scheduler_config(), plan)
-        .context("while planning the experiment")?;
-    if let Some(r) = &resume {
-        crate::resume::restore(&mut scheduler, &experiment, r)?;
-    }
-    let mut reused = match &reuse {
-        Some(donor) => crate::reuse::take(&mut scheduler, &experiment, donor)?,
-        None => Vec::new(),
-    };
-    let store = ArtifactStore::open(&run_dir.join("artifacts"))?;
-    // A run carried to a fresh machine with its log alone: what the rest of
-    // the run reads and no store holds is made again.
-    let rerun = scheduler
-        .reopen_missing(|h| store.contains(h) || reuse.as_ref().is_some_and(|d| d.holds(h)));
-    if !rerun.is_empty() {
-        reused.retain(|r| !rerun.contains(&r.job));
-        eprintln!(
-            "{} finished jobs run again: unfinished jobs read their artifacts, which {} does not hold",
-            rerun.len(),
-            store.dir().display()
-        );
-    }
-    let plan: Vec<PlannedJob> = scheduler.planned().into_iter().cloned().collect();
-    // The earlier run's artifacts before the log: a missing one leaves no
-    // log behind, so the same command can be given again once it is found.
-    if let Some(donor) = &reuse {
-        donor.copy_artifacts(&reused, store.dir())?;
-    }
-    let mut log = RunLog::create(&run_dir, segment)?;
-    if let Some(view) = live_view {
-        eprintln!("Foxglove: open a connection to {}", view.url());
-        log = log.with_live_view(view);
-    }
-    log.manifest(&RunManifest {
-        run: run.to_string(),
-        segment,
-        experiment: experiment.config.name.clone(),
-        experiment_toml: experiment.text.clone(),
-        seed: experiment.seeds[0],
-        ata_version: env!("CARGO_PKG_VERSION").to_owned(),
-        protocol: PROTOCOL_VERSION,
-        git_revision: option_env!("ATA_GIT_REVISION").map(str::to_owned),
-        host: bus::hostname(),
-        started_unix_ms: crate::runlog::unix_ns() / 1_000_000,
-        jobs: plan.len() as u32,
+    let Prepared {
+        scheduler,
+        store,
+        log,
+    } = setup::prepare(Setup {
+        experiment: &experiment,
+        plan,
+        run: &run,
+        run_dir: &run_dir,
+        resume: resume.as_ref(),
+        reuse: reuse.as_ref(),
         insecure_listen,
-        reused: reuse.as_ref().map(|d| ata_common::runlog::Reused {
-            run: d.run.clone(),
-            jobs: reused.len() as u32,
-        }),
+        live_view,
     })?;
-    for job in &plan {
-        log.planned(&job.logged())?;
-    }
-    if let Some(donor) = &reuse {
-        for r in &reused {
-            log.result(r)?;
-        }
-        log.flush()?;
-        eprintln!(
-            "reused {} of {} jobs from run {}",
-            reused.len(),
-            plan.len(),
-            donor.run
-        );
-    }
-
-    let session = bus::open(bus_config).await?;
-    let endpoints = bus::endpoints(&session).await;
-    BusFile {
-        run: run.to_string(),
-        endpoints: endpoints.clone(),
-    }
-    .write(&run_dir)?;
-    tracing::info!(run = %run, endpoints = ?endpoints, dir = %run_dir.display(), "coordinator listening");
-
-    let zerr =
-        |what: &'static str, key: String| move |source| bus::BusError::Zenoh { what, key, source };
-    let _token = session
-        .liveliness()
-        .declare_token(keys::coordinator_token(&run))
-        .await
-        .map_err(zerr("liveliness token", keys::coordinator_token(&run)))?;
-    let lease_q = bus::queryable(&session, &keys::lease(&run)).await?;
-    let report_q = bus::queryable(&session, &keys::report(&run)).await?;
-    let upload_q = bus::queryable(&session, &keys::upload(&run)).await?;
-    let status_q = bus::queryable(&session, &keys::status(&run)).await?;
-    let tokens = session
-        .liveliness()
-        .declare_subscriber(keys::all_worker_tokens(&run))
-        .history(true)
-        .await
-        .map_err(zerr("liveliness subscriber", keys::all_worker_tokens(&run)))?;
-    let progress = session
-        .declare_subscriber(keys::all_progress(&run))
-        .await
-        .map_err(zerr("subscriber", keys::all_progress(&run)))?;
-    let fetch_task = crate::fetch::spawn(&session, &run, store.dir().to_owned()).await?;
+    let BusSide {
+        session,
+        endpoints,
+        token: _token,
+        lease_q,
+        report_q,
+        upload_q,
+        status_q,
+        tokens,
+        progress,
+        fetch_task,
+    } = setup::open_bus(bus_config, &run, &run_dir, &store).await?;
 
     let mut workers = match &local {
         Some(params) => {
