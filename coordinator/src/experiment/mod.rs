@@ -19,6 +19,8 @@
 //! [affinity_matrix]         # the TAG look-ahead
 //! step_size = 1e-6
 //! [ata]                     # ATA and its baselines (needs [affinity_matrix])
+//! top = [1, 2]              # Top-k arms, at most the other tasks (default [1, 3, 5])
+//! random = 1                # sources of the Random arm (default 3)
 //! [lfs_demos]               # learning from scratch with several demo counts
 //! demos = [5, 10, 25, 50]
 //! [multitask_complement]    # every other task, then the target's full data

@@ -152,3 +152,66 @@ fn every_shipped_experiment_file_is_valid() {
     }
     assert!(checked >= 3, "{checked} experiment files");
 }
+
+/// The first `toml` block of a Markdown text, or of a `//!` doc comment.
+fn toml_block(text: &str) -> String {
+    let lines: Vec<&str> = text
+        .lines()
+        .map(|l| {
+            l.strip_prefix("//! ")
+                .or(l.strip_prefix("//!"))
+                .unwrap_or(l)
+        })
+        .collect();
+    let start = lines
+        .iter()
+        .position(|l| *l == "```toml")
+        .expect("a toml block")
+        + 1;
+    let len = lines[start..]
+        .iter()
+        .position(|l| *l == "```")
+        .expect("its end");
+    lines[start..start + len].join("\n")
+}
+
+/// The example of docs/experiments.md as it is written, and with every
+/// option it leaves commented out switched on (the several-methods form
+/// instead of the single method's fields): the documented keys are the
+/// parser's, and the documented values pass its checks.
+#[test]
+fn the_documented_experiment_examples_are_valid() {
+    let doc = include_str!("../../../docs/experiments.md");
+    let example = toml_block(doc);
+    let as_written = Experiment::parse(&example).unwrap_or_else(|e| panic!("{e}\n{example}"));
+    assert!(!crate::plan::plan(&as_written).is_empty());
+
+    // Uncomment `# key = value` lines; drop the single method's fields
+    // where the methods block takes over.
+    let single = ["trajectories", "steps", "step_size", "optimizer"];
+    let mut section = String::new();
+    let mut every = Vec::new();
+    for line in example.lines() {
+        let bare = line.trim_start_matches("# ");
+        let key = bare.split([' ', '=']).next().unwrap_or("");
+        if bare.starts_with('[') {
+            section = bare.split_whitespace().next().unwrap_or("").to_owned();
+        }
+        if section == "[affinity_matrix]" && single.contains(&key) && !line.starts_with('#') {
+            continue;
+        }
+        let option = line.starts_with("# ") && (bare.contains(" = ") || bare.starts_with("[["));
+        every.push(if option { bare } else { line });
+    }
+    let every = every.join("\n");
+    let all_on = Experiment::parse(&every).unwrap_or_else(|e| panic!("{e}\n{every}"));
+    let ExperimentKind::Paper(paper) = &all_on.kind else {
+        panic!("a paper experiment")
+    };
+    assert!(paper.scale.pretrain_steps.is_some() && paper.ata.as_ref().is_some());
+    assert!(!crate::plan::plan(&all_on).is_empty());
+
+    // The module's own example.
+    let module = toml_block(include_str!("mod.rs"));
+    Experiment::parse(&module).unwrap_or_else(|e| panic!("{e}\n{module}"));
+}
