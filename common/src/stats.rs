@@ -1,4 +1,8 @@
 //! Statistics every report needs.
+//!
+//! Past 500 lines with its unit tests (about 365 without), which check
+//! each formula on a case worked by hand; tests/e2e/stats.rs checks them
+//! against scipy on the same numbers.
 
 /// Wilson score 95% interval of `successes` out of `trials`: (low, high).
 /// Unlike the normal approximation it stays inside [0, 1] and is honest at

@@ -1,5 +1,8 @@
 //! The `ata` command line: what each command does (the arguments are in
 //! `args.rs`).
+//!
+//! Past 500 lines with its unit tests (about 460 without): the commands
+//! share their printing of plans, summaries and status, kept beside them.
 
 use std::io::IsTerminal;
 use std::path::PathBuf;

@@ -11,6 +11,12 @@
 //!
 //! The ATA and Top-k arms depend on the affinity matrix: [`follow_up`]
 //! plans them once a replicate's look-aheads are all done.
+//!
+//! Past 500 lines because [`Replicate`] is one idea: the id of every job
+//! of a replicate and the job that makes it, side by side, so the names
+//! the report looks up and the jobs the planner makes cannot drift apart.
+//! The specs' fields are in `specs.rs`, the affinity jobs in
+//! `affinity.rs`.
 
 use std::collections::{BTreeMap, BTreeSet};
 
