@@ -5,6 +5,8 @@
 //! of this crate, which scripts/test.sh turns on together with the
 //! worker's.
 
+use std::time::Duration;
+
 use ata_common::protocol::JobOutput;
 use ata_common::runlog::WorkerEventKind;
 
@@ -43,9 +45,12 @@ step_size = 0.001
     let (mut coord, endpoint) = coordinator(dir.path(), &exp, "mixed");
     let mut cpu = worker(dir.path(), &endpoint, "cpu", &[]);
     let mut gpu = worker(dir.path(), &endpoint, "gpu", &["--backend", "wgpu"]);
-    // Software Vulkan compiles every kernel on first use: minutes, not
-    // seconds, for the first training.
-    let limit = 3 * LIMIT;
+    // Software Vulkan compiles every kernel on first use, and Mesa keeps
+    // them only in its disk cache (~/.cache/mesa_shader_cache): on a fresh
+    // machine with the rest of the suite beside it the first 4-step
+    // training took 5 min 32 s (the cold CI of 2026-12-21), so a limit of
+    // 6 minutes failed the run there. Warm, the whole run takes seconds.
+    let limit = Duration::from_secs(20 * 60);
     assert!(coord.wait(limit).success(), "{}", coord.output());
     assert!(cpu.wait(LIMIT).success(), "{}", cpu.output());
     assert!(gpu.wait(LIMIT).success(), "{}", gpu.output());
