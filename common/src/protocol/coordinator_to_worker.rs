@@ -4,8 +4,8 @@ use std::collections::BTreeMap;
 
 use serde::{Deserialize, Serialize};
 
-use super::jobs::JobSpec;
-use crate::ids::{ArtifactHash, Attempt, JobId, WorkerId};
+use super::jobs::{Backend, JobSpec};
+use crate::ids::{ArtifactHash, Attempt, JobId, RunId, WorkerId};
 
 /// Answer to a [`super::Hello`].
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -75,7 +75,7 @@ pub enum FetchReply {
 /// Answer to `ata status`: the run as the coordinator sees it now.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct StatusReport {
-    pub run: String,
+    pub run: RunId,
     pub experiment: String,
     /// Jobs by state name (`blocked`, `ready`, `leased`, `done`, `failed`).
     pub jobs: BTreeMap<String, u32>,
@@ -89,7 +89,7 @@ pub struct StatusReport {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct WorkerStatus {
     pub worker: WorkerId,
-    pub backend: String,
+    pub backend: Backend,
     pub jobs: Vec<JobId>,
     pub alive: bool,
 }

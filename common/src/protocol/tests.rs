@@ -188,3 +188,29 @@ fn the_documented_protocol_version_is_this_one() {
         "docs/orchestrator.md does not show `{stated}`: update it with the version"
     );
 }
+
+/// The status reply's typed fields keep the wire form they had as strings:
+/// `"run": "r"`, `"backend": "cpu"`.
+#[test]
+fn the_status_report_keeps_its_wire_form() {
+    let report = coordinator_to_worker::StatusReport {
+        run: crate::ids::RunId::new("r").unwrap(),
+        experiment: "e".into(),
+        jobs: [("done".to_owned(), 2)].into_iter().collect(),
+        workers: vec![coordinator_to_worker::WorkerStatus {
+            worker: WorkerId::new("w").unwrap(),
+            backend: Backend::Cpu,
+            jobs: vec![],
+            alive: true,
+        }],
+        failures: vec![],
+        elapsed_s: 1.0,
+        eta_s: None,
+    };
+    let bytes = encode(&report, &[]);
+    let json = String::from_utf8_lossy(&bytes[4..]).into_owned();
+    assert!(json.contains(r#""run":"r""#), "{json}");
+    assert!(json.contains(r#""backend":"cpu""#), "{json}");
+    let (back, _): (coordinator_to_worker::StatusReport, _) = decode(&bytes).unwrap();
+    assert_eq!(back, report);
+}

@@ -441,7 +441,7 @@ fn print_status(r: &StatusReport) {
         println!(
             "  worker {:<20} {:<5} {:<5} {}",
             w.worker.as_str(),
-            w.backend,
+            w.backend.to_string(),
             if w.alive { "alive" } else { "lost" },
             if jobs.is_empty() {
                 "idle".to_owned()

@@ -357,7 +357,7 @@ impl Coordinator {
         let counts = self.scheduler.counts();
         let elapsed = self.start.elapsed().as_secs_f64();
         StatusReport {
-            run: self.run.to_string(),
+            run: self.run.clone(),
             experiment: self.experiment_name.clone(),
             jobs: counts.by_name(),
             workers: self
@@ -366,7 +366,7 @@ impl Coordinator {
                 .into_iter()
                 .map(|(worker, backend, alive, jobs)| WorkerStatus {
                     worker,
-                    backend: backend.to_string(),
+                    backend,
                     jobs,
                     alive,
                 })
