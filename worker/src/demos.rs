@@ -112,6 +112,8 @@ pub enum DemosError {
     Dataset(#[from] DatasetError),
     #[error("cannot encode a camera image as PNG")]
     Png(#[from] png::EncodingError),
+    #[error("cannot write the dataset manifest's configuration as JSON")]
+    Manifest(#[from] serde_json::Error),
     #[error("cannot move the finished dataset {from} to {to}")]
     Rename {
         from: std::path::PathBuf,
@@ -164,10 +166,6 @@ fn write_dataset_to(
     mut progress: impl FnMut(u32),
 ) -> Result<DatasetStats, DemosError> {
     let task = params.task;
-    #[expect(
-        clippy::expect_used,
-        reason = "serde_json fails only on non-string map keys, which neither config has"
-    )]
     let manifest = DatasetManifest {
         format_version: FORMAT_VERSION,
         task: task.id(),
@@ -176,8 +174,8 @@ fn write_dataset_to(
         seed: params.seed,
         control_hz: 1.0 / crate::sim::scene::CONTROL_DT,
         object_slots: OBJECTS.iter().map(|o| o.name.to_owned()).collect(),
-        suite: serde_json::to_value(env.config()).expect("the suite config serialises"),
-        expert: serde_json::to_value(&params.expert).expect("the expert params serialise"),
+        suite: serde_json::to_value(env.config())?,
+        expert: serde_json::to_value(&params.expert)?,
     };
     let mut writer = DatasetWriter::create(out, &manifest)?;
     let mut stats = DatasetStats {
