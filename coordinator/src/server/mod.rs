@@ -35,7 +35,7 @@ use crate::store::ArtifactStore;
 mod handlers;
 mod setup;
 
-use setup::{BusSide, Prepared, Setup};
+use setup::{Prepared, Setup};
 
 /// A parked lease query is answered `Wait` after this long (workers wait
 /// up to 10 s for an answer).
@@ -148,25 +148,15 @@ pub async fn run(params: RunParams) -> anyhow::Result<RunSummary> {
         insecure_listen,
         live_view,
     })?;
-    let BusSide {
-        session,
-        endpoints,
-        token: _token,
-        lease_q,
-        report_q,
-        upload_q,
-        status_q,
-        tokens,
-        progress,
-        fetch_task,
-    } = setup::open_bus(bus_config, &run, &run_dir, &store).await?;
+    let bus = setup::open_bus(bus_config, &run, &run_dir, &store).await?;
 
     let mut workers = match &local {
         Some(params) => {
-            let endpoint = endpoints
+            let endpoint = bus
+                .endpoints
                 .iter()
                 .find(|e| e.starts_with("tcp/127.0.0.1"))
-                .or_else(|| endpoints.first())
+                .or_else(|| bus.endpoints.first())
                 .context("the coordinator listens nowhere: give --listen")?;
             Some(LocalWorkers::spawn(
                 params, endpoint, &run, &run_dir, segment,
@@ -175,7 +165,10 @@ pub async fn run(params: RunParams) -> anyhow::Result<RunSummary> {
         None => {
             eprintln!(
                 "waiting for workers: ata-worker --connect {} --run {run}",
-                endpoints.first().map(String::as_str).unwrap_or("ENDPOINT")
+                bus.endpoints
+                    .first()
+                    .map(String::as_str)
+                    .unwrap_or("ENDPOINT")
             );
             None
         }
@@ -212,11 +205,11 @@ pub async fn run(params: RunParams) -> anyhow::Result<RunSummary> {
     let mut local_exits = 0usize;
     loop {
         tokio::select! {
-            Ok(query) = lease_q.recv_async() => c.on_lease(query).await?,
-            Ok(query) = report_q.recv_async() => c.on_report(query).await?,
-            Ok(query) = upload_q.recv_async() => c.on_upload(query).await?,
-            Ok(query) = status_q.recv_async() => c.on_status(query).await,
-            Ok(sample) = tokens.recv_async() => {
+            Ok(query) = bus.lease_q.recv_async() => c.on_lease(query).await?,
+            Ok(query) = bus.report_q.recv_async() => c.on_report(query).await?,
+            Ok(query) = bus.upload_q.recv_async() => c.on_upload(query).await?,
+            Ok(query) = bus.status_q.recv_async() => c.on_status(query).await,
+            Ok(sample) = bus.tokens.recv_async() => {
                 if sample.kind() == SampleKind::Delete
                     && let Some((worker, incarnation)) = keys::parse_worker_token(&run, sample.key_expr().as_str())
                 {
@@ -224,7 +217,7 @@ pub async fn run(params: RunParams) -> anyhow::Result<RunSummary> {
                     c.record_effects()?;
                 }
             }
-            Ok(sample) = progress.recv_async() => {
+            Ok(sample) = bus.progress.recv_async() => {
                 let bytes = sample.payload().to_bytes();
                 c.on_progress(&bytes)?;
             }
@@ -272,12 +265,12 @@ pub async fn run(params: RunParams) -> anyhow::Result<RunSummary> {
     }
     display.finish();
     c.release_parked().await;
-    fetch_task.abort();
+    bus.fetch_task.abort();
     if let Some(w) = workers.as_mut() {
         w.stop().await;
     }
     c.finish_log()?;
-    let _ = session.close().await;
+    let _ = bus.session.close().await;
     if interrupted {
         bail!(
             "interrupted; the run log so far is in {}",

@@ -132,12 +132,13 @@ pub(super) fn prepare(setup: Setup<'_>) -> anyhow::Result<Prepared> {
 type Channel<T> = FifoChannelHandler<T>;
 
 /// The coordinator's side of the bus: its session, where it listens, and
-/// every queryable and subscriber of the run, held for the run's length.
+/// every queryable and subscriber of the run, held for the run's length
+/// (the liveliness token with it).
 pub(super) struct BusSide {
     pub session: zenoh::Session,
     pub endpoints: Vec<String>,
     /// Workers see the coordinator alive while this is held.
-    pub token: LivelinessToken,
+    _token: LivelinessToken,
     pub lease_q: Queryable<Channel<zenoh::query::Query>>,
     pub report_q: Queryable<Channel<zenoh::query::Query>>,
     pub upload_q: Queryable<Channel<zenoh::query::Query>>,
@@ -192,7 +193,7 @@ pub(super) async fn open_bus(
     Ok(BusSide {
         session,
         endpoints,
-        token,
+        _token: token,
         lease_q,
         report_q,
         upload_q,
