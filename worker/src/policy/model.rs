@@ -268,6 +268,22 @@ impl BcTransformer {
     /// Mixture parameters of the next `chunk` actions at every step of every
     /// window: each tensor of the output is [batch, window * chunk, ...].
     pub fn forward(&self, input: PolicyInput) -> GmmOutput {
+        self.head.forward(self.action_tokens(input))
+    }
+
+    /// [`Self::forward`] at the last step of each window only, what a rollout
+    /// acts on: [batch, chunk, ...]. The head, one row per step, runs on one
+    /// step instead of the window's.
+    pub fn forward_last(&self, input: PolicyInput) -> GmmOutput {
+        let [b, t, _] = input.proprio.dims();
+        let d = self.embed;
+        let actions = self.action_tokens(input);
+        self.head.forward(actions.slice([0..b, t - 1..t, 0..d]))
+    }
+
+    /// The transformer's output at each step's action token: [batch,
+    /// window, embed].
+    fn action_tokens(&self, input: PolicyInput) -> Tensor<3> {
         let [b, t, _] = input.proprio.dims();
         let device = input.proprio.device();
         let d = self.embed;
@@ -299,8 +315,7 @@ impl BcTransformer {
         }
         let x = self.norm_out.forward(x).reshape([b, t, m, d]);
         // The action token of each step: [batch, window, embed].
-        let action_out = x.slice([0..b, 0..t, m - 1..m, 0..d]).reshape([b, t, d]);
-        self.head.forward(action_out)
+        x.slice([0..b, 0..t, m - 1..m, 0..d]).reshape([b, t, d])
     }
 }
 

@@ -1,6 +1,6 @@
-//! Closed-loop evaluation: many environments stepped side by side, one
-//! batched policy forward per control step, their physics concurrently on
-//! the thread pool.
+//! Closed-loop evaluation: many environments stepped side by side, their
+//! policy forwards batched (a few environments per forward, the forwards
+//! concurrently) and their physics concurrently on the thread pool.
 
 use std::collections::VecDeque;
 use std::sync::Arc;
@@ -27,7 +27,8 @@ pub struct EvalSpec {
     pub trials: u32,
     pub seed: u64,
     pub sampling: Sampling,
-    /// Environments stepped side by side (one batched forward for all).
+    /// Environments stepped side by side (batched forwards of up to
+    /// [`ENVS_PER_FORWARD`] of them).
     pub batch: u32,
     /// Record the first this many rollouts as Foxglove scenes.
     #[serde(default)]
@@ -292,11 +293,31 @@ pub fn evaluate_recorded(
     Ok((report, recorded))
 }
 
-/// One batched forward: the mixtures of the next `chunk` actions at the
-/// last step of each environment's history. Every history in a batch has
-/// the same length (all episodes started together), so the window is
-/// uniform.
+/// Environments per policy forward: the running episodes are cut into
+/// forwards of at most this many, run concurrently on the thread pool (one
+/// forward of the small model keeps to one thread). Fixed rather than the
+/// pool's size, so that the actions do not depend on the worker's threads.
+pub const ENVS_PER_FORWARD: usize = 10;
+
+/// The mixtures of the next `chunk` actions at the last step of each
+/// environment's history, in `running`'s order.
 fn act(
+    model: &BcTransformer,
+    device: &Device,
+    instruction: &[f32],
+    running: &[Running],
+) -> Result<Vec<Vec<ActionMixture>>, PolicyError> {
+    use rayon::prelude::*;
+    let parts: Vec<_> = running
+        .par_chunks(ENVS_PER_FORWARD)
+        .map(|part| act_batch(model, device, instruction, part))
+        .collect::<Result<_, _>>()?;
+    Ok(parts.into_iter().flatten().collect())
+}
+
+/// One batched forward of [`act`]. Every history in a batch has the same
+/// length (all episodes started together), so the window is uniform.
+fn act_batch(
     model: &BcTransformer,
     device: &Device,
     instruction: &[f32],
@@ -308,16 +329,14 @@ fn act(
         .iter()
         .flat_map(|r| r.history.iter().map(|f| (instruction, f)));
     let input = PolicyInput::from_rows(n, t, rows, device);
-    let out = model.forward(input);
+    let out = model.forward_last(input);
     let c = model.chunk();
     let [_, _, k, a] = out.means.dims();
-    let rows = (t - 1) * c..t * c;
-    let last = |x: Tensor<4>| to_vec(x.slice([0..n, rows.clone(), 0..k, 0..a]));
-    let means = last(out.means)?;
-    let stds = last(out.stds)?;
-    let logits = to_vec(out.logits.slice([0..n, rows.clone(), 0..k]))?;
+    let means = to_vec(out.means)?;
+    let stds = to_vec(out.stds)?;
+    let logits = to_vec(out.logits)?;
     let gripper = match out.gripper {
-        Some(g) => Some(to_vec(g.slice([0..n, rows.clone()]))?),
+        Some(g) => Some(to_vec(g)?),
         None => None,
     };
     // Beside a gripper head the modes have no gripper dimension: 0 there.

@@ -144,6 +144,38 @@ fn forward_shapes() {
 }
 
 #[test]
+fn the_last_step_alone_is_the_last_step_of_the_whole_window() {
+    let cfg = ModelConfig {
+        chunk: 2,
+        gripper_head: true,
+        ..tiny()
+    };
+    let device = Device::flex();
+    let model = init_model(&cfg, 5, &device);
+    let set = synthetic_set(2, 6);
+    let (input, _) = batch_input(&set, &[(0, 0), (1, 3), (0, 5)], 4, 2, &device);
+    let whole = model.forward(input.clone());
+    let last = model.forward_last(input);
+    // Rows 6..8 of the window's 4 x 2 predictions are its last step's.
+    let [b, _, k, a] = whole.means.dims();
+    assert_eq!(last.means.dims(), [b, 2, k, a]);
+    let tail4 = |x: Tensor<4>| to_vec(x.slice([0..b, 6..8, 0..k, 0..a])).unwrap();
+    assert_eq!(to_vec(last.means).unwrap(), tail4(whole.means));
+    assert_eq!(to_vec(last.stds).unwrap(), tail4(whole.stds));
+    assert_eq!(
+        to_vec(last.logits).unwrap(),
+        to_vec(whole.logits.slice([0..b, 6..8, 0..k])).unwrap()
+    );
+    let (Some(whole_g), Some(last_g)) = (whole.gripper, last.gripper) else {
+        panic!("a gripper head");
+    };
+    assert_eq!(
+        to_vec(last_g).unwrap(),
+        to_vec(whole_g.slice([0..b, 6..8])).unwrap()
+    );
+}
+
+#[test]
 fn a_chunked_model_predicts_the_next_actions_of_every_step() {
     let cfg = ModelConfig { chunk: 3, ..tiny() };
     let device = Device::flex();
@@ -886,11 +918,14 @@ fn rollouts_stepped_on_many_threads_are_those_stepped_on_one() {
         horizon: 25,
         ..SuiteConfig::default()
     };
-    // Sampling the full mixture: every episode moves its own way.
+    // Sampling the full mixture: every episode moves its own way. A batch
+    // of 12 is two forwards (10 and 2 environments), run concurrently on
+    // three threads, then one episode alone.
+    let batch = crate::policy::rollout::ENVS_PER_FORWARD + 2;
     let spec = EvalSpec {
-        trials: 5,
-        batch: 4,
-        record: 5,
+        trials: 13,
+        batch: batch as u32,
+        record: 13,
         sampling: Sampling::Full,
         seed: 9,
     };
@@ -907,7 +942,7 @@ fn rollouts_stepped_on_many_threads_are_those_stepped_on_one() {
     let (one, one_scenes) = run(1);
     let (many, many_scenes) = run(3);
     assert_eq!(one, many);
-    assert_eq!(one_scenes.len(), 5);
+    assert_eq!(one_scenes.len(), 13);
     for (a, b) in one_scenes.iter().zip(&many_scenes) {
         assert_eq!(a.scene.len(), b.scene.len());
         assert!(a.scene == b.scene, "trial {} moved otherwise", a.trial);
