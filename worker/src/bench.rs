@@ -360,8 +360,53 @@ pub fn eval(args: &EvalBenchArgs) -> anyhow::Result<()> {
         "ratio batched/one-at-a-time ({threads} threads): {:.2}",
         rates[1] / rates[2]
     );
+    println!(
+        "lockstep bound on {threads} threads from these episode lengths: {:.2} (each step waits for its largest share of the running episodes)",
+        lockstep_bound(&reports[0].lengths, threads)
+    );
     if reports[0] != reports[1] {
         anyhow::bail!("the rollouts on {threads} threads differ from those on one");
     }
     Ok(())
+}
+
+/// The most a batched evaluation can gain from `threads` threads over one,
+/// in environment steps: at every control step the running episodes are
+/// shared among the threads and the step takes as long as the largest
+/// share, so the bound is `sum n_t / sum ceil(n_t / threads)` over steps
+/// `t`, where `n_t` episodes are still running (longer than `t`).
+pub fn lockstep_bound(lengths: &[u32], threads: usize) -> f64 {
+    let longest = lengths.iter().copied().max().unwrap_or(0);
+    let (mut work, mut span) = (0usize, 0usize);
+    for t in 0..longest {
+        let running = lengths.iter().filter(|&&l| l > t).count();
+        work += running;
+        span += running.div_ceil(threads.max(1));
+    }
+    if span == 0 {
+        1.0
+    } else {
+        work as f64 / span as f64
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::lockstep_bound;
+
+    #[test]
+    fn lockstep_bound_by_hand() {
+        // Equal lengths split evenly: the thread count itself.
+        assert!((lockstep_bound(&[5; 20], 2) - 2.0).abs() < 1e-12);
+        // 19 episodes of 45 steps and one of 300: 19 x 45 + 300 = 1,155
+        // steps; 45 x ceil(20 / 2) + 255 x 1 = 705 step times.
+        assert!(
+            (lockstep_bound(&[&[45; 19][..], &[300]].concat(), 2) - 1155.0 / 705.0).abs() < 1e-12
+        );
+        // Odd counts: 3 episodes of 2 steps on 2 threads take 2 x 2.
+        assert!((lockstep_bound(&[2, 2, 2], 2) - 1.5).abs() < 1e-12);
+        // One thread, or nothing to run.
+        assert!((lockstep_bound(&[7, 3, 9], 1) - 1.0).abs() < 1e-12);
+        assert!((lockstep_bound(&[], 4) - 1.0).abs() < 1e-12);
+    }
 }
