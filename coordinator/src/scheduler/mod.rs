@@ -4,13 +4,16 @@
 //! Pure: events in (a worker's hello, progress, a report, a lost worker, the
 //! clock), decisions and run-log effects out, no I/O and no clock of its
 //! own, so every rule is unit-tested with fake workers and a fake clock
-//! (`tests.rs`).
+//! (`tests.rs`), and random event sequences are checked against its
+//! invariants (`random_tests.rs`).
 
+#[cfg(test)]
+mod random_tests;
 mod state;
 #[cfg(test)]
 mod tests;
 
 pub use state::{
     Effect, JobState, Millis, Needs, PlanError, PlannedJob, ReportDecision, Scheduler,
-    SchedulerConfig, StateCounts,
+    SchedulerConfig, SchedulerEvent, StateCounts,
 };

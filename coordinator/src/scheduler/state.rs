@@ -1,12 +1,15 @@
 //! The scheduler's state: its types (planned jobs, job states, workers,
 //! effects, counts) and what can be read of it. What changes it lives by
-//! idea beside it: the job graph and its one state transition
-//! (`graph.rs`), leases and reports (`leases.rs`), worker liveness
-//! (`liveness.rs`).
+//! idea beside it: its inputs as one event type (`events.rs`), the job
+//! graph and its one state transition (`graph.rs`), leases and reports
+//! (`leases.rs`), worker liveness (`liveness.rs`).
 
+mod events;
 mod graph;
 mod leases;
 mod liveness;
+
+pub use events::SchedulerEvent;
 
 use std::collections::{BTreeMap, BTreeSet};
 

@@ -79,7 +79,7 @@ impl Coordinator {
             }
         };
         self.usage.host(&hello.host, hello.cores);
-        let reply_msg = self.scheduler.hello(self.now(), &hello);
+        let reply_msg = self.answer(&hello);
         self.record_effects()?;
         match reply_msg {
             LeaseReply::Wait { .. } if hello.free_slots > 0 => {
@@ -140,7 +140,7 @@ impl Coordinator {
         }
         let parked = std::mem::take(&mut self.parked);
         for p in parked {
-            let decision = self.scheduler.hello(self.now(), &p.hello);
+            let decision = self.answer(&p.hello);
             self.record_effects()?;
             match decision {
                 LeaseReply::Wait { .. } if now < p.until => self.parked.push(p),
@@ -151,6 +151,13 @@ impl Coordinator {
             }
         }
         Ok(())
+    }
+
+    /// The scheduler's reply to a hello (it answers every hello).
+    fn answer(&mut self, hello: &Hello) -> LeaseReply {
+        self.scheduler
+            .handle(self.now(), SchedulerEvent::Hello(hello))
+            .unwrap_or(LeaseReply::Wait { retry_ms: 0 })
     }
 
     pub(super) async fn release_parked(&mut self) {
@@ -186,12 +193,14 @@ impl Coordinator {
         }
         // The report of a lease this coordinator never gave (it restarted)
         // counts when the job waits for exactly that attempt.
-        self.scheduler.adopt(
+        self.scheduler.handle(
             self.now(),
-            &report.worker,
-            report.incarnation,
-            &report.job,
-            report.attempt,
+            SchedulerEvent::Adopt {
+                worker: &report.worker,
+                incarnation: report.incarnation,
+                job: &report.job,
+                attempt: report.attempt,
+            },
         );
         let ack = match self.scheduler.classify_report(&report.job, report.attempt) {
             ReportDecision::Record => self.record_report(report)?,
@@ -252,8 +261,14 @@ impl Coordinator {
             report.outcome,
             Outcome::Finished(JobOutput::Affinity { .. })
         );
-        self.scheduler
-            .apply_report(&report.job, report.attempt, report.outcome);
+        self.scheduler.handle(
+            self.now(),
+            SchedulerEvent::Reported {
+                job: &report.job,
+                attempt: report.attempt,
+                outcome: report.outcome,
+            },
+        );
         self.record_effects()?;
         if affinity {
             self.plan_follow_up()?;
@@ -326,8 +341,15 @@ impl Coordinator {
         let Ok((p, _)) = decode::<ata_common::protocol::Progress>(bytes) else {
             return Ok(());
         };
-        self.scheduler
-            .progress(self.now(), (&p.worker, p.incarnation), &p.job, p.attempt);
+        self.scheduler.handle(
+            self.now(),
+            SchedulerEvent::Progress {
+                worker: &p.worker,
+                incarnation: p.incarnation,
+                job: &p.job,
+                attempt: p.attempt,
+            },
+        );
         self.record_effects()?;
         if let Some(point) = p.curve
             && matches!(self.scheduler.state(&p.job), Some(JobState::Leased(l)) if l.attempt == p.attempt && l.worker == p.worker && l.incarnation == p.incarnation)

@@ -29,7 +29,9 @@ use crate::experiment::Experiment;
 use crate::local::{LocalWorkers, WorkerParams};
 use crate::plan;
 use crate::runlog::{BusFile, RunLog, job_log_path};
-use crate::scheduler::{Effect, JobState, Millis, PlannedJob, ReportDecision, Scheduler};
+use crate::scheduler::{
+    Effect, JobState, Millis, PlannedJob, ReportDecision, Scheduler, SchedulerEvent,
+};
 use crate::store::ArtifactStore;
 
 mod handlers;
@@ -213,7 +215,7 @@ pub async fn run(params: RunParams) -> anyhow::Result<RunSummary> {
                 if sample.kind() == SampleKind::Delete
                     && let Some((worker, incarnation)) = keys::parse_worker_token(&run, sample.key_expr().as_str())
                 {
-                    c.scheduler.worker_lost(c.now(), (&worker, incarnation));
+                    c.scheduler.handle(c.now(), SchedulerEvent::WorkerLost { worker: &worker, incarnation });
                     c.record_effects()?;
                 }
             }
@@ -246,7 +248,7 @@ pub async fn run(params: RunParams) -> anyhow::Result<RunSummary> {
             }
             _ = tick.tick() => {
                 let now = c.now();
-                c.scheduler.tick(now);
+                c.scheduler.handle(now, SchedulerEvent::Tick);
                 c.record_effects()?;
                 c.retry_parked(Instant::now()).await?;
                 display.update(&c.scheduler, c.start.elapsed());

@@ -8,7 +8,7 @@ impl Scheduler {
     /// A worker asks for work (or re-announces what it holds). An id held
     /// by another live process is refused; one whose process was lost is
     /// taken over, and the lost process's leases are re-queued.
-    pub fn hello(&mut self, now: Millis, hello: &Hello) -> LeaseReply {
+    pub(in crate::scheduler) fn hello(&mut self, now: Millis, hello: &Hello) -> LeaseReply {
         let mut event = None;
         match self.workers.get(&hello.worker) {
             None => event = Some(WorkerEventKind::Joined),
@@ -271,7 +271,7 @@ impl Scheduler {
     /// anyone else took the job) the lease is its again, so its result
     /// counts and nothing runs twice. Only the latest lease can be adopted,
     /// and never an attempt whose failure is already recorded.
-    pub fn adopt(
+    pub(in crate::scheduler) fn adopt(
         &mut self,
         now: Millis,
         worker: &WorkerId,
@@ -300,7 +300,7 @@ impl Scheduler {
     }
 
     /// Progress of a job: the lease is alive (if this process holds it).
-    pub fn progress(
+    pub(in crate::scheduler) fn progress(
         &mut self,
         now: Millis,
         (worker, incarnation): (&WorkerId, Incarnation),
@@ -342,7 +342,12 @@ impl Scheduler {
 
     /// Applies a report that [`Self::classify_report`] said to record and
     /// that is now in the run log.
-    pub fn apply_report(&mut self, job: &JobId, attempt: Attempt, outcome: Outcome) {
+    pub(in crate::scheduler) fn apply_report(
+        &mut self,
+        job: &JobId,
+        attempt: Attempt,
+        outcome: Outcome,
+    ) {
         if self.classify_report(job, attempt) != ReportDecision::Record {
             return;
         }

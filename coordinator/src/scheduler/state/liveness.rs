@@ -8,7 +8,11 @@ impl Scheduler {
     /// A worker process's liveliness token vanished. Its leases wait out
     /// the grace period (see [`SchedulerConfig::grace_ms`]). The token of a
     /// process that no longer holds the id changes nothing.
-    pub fn worker_lost(&mut self, now: Millis, (worker, incarnation): (&WorkerId, Incarnation)) {
+    pub(in crate::scheduler) fn worker_lost(
+        &mut self,
+        now: Millis,
+        (worker, incarnation): (&WorkerId, Incarnation),
+    ) {
         if let Some(w) = self.workers.get_mut(worker)
             && w.incarnation == incarnation
             && w.liveness == Liveness::Alive
@@ -27,7 +31,7 @@ impl Scheduler {
 
     /// The clock moved: expire leases of workers lost for longer than the
     /// grace period, and leases without progress.
-    pub fn tick(&mut self, now: Millis) {
+    pub(in crate::scheduler) fn tick(&mut self, now: Millis) {
         let grace = self.config.grace_ms;
         let expired: Vec<WorkerId> = self
             .workers
