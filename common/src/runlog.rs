@@ -102,12 +102,36 @@ pub struct Reused {
     pub jobs: u32,
 }
 
+/// A job as planned (`/job/plan`). Its dependencies are the jobs whose
+/// outputs its spec reads and its kind is the spec's: both are derived by
+/// [`JobPlanned::new`] and written out for readers of the log.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct JobPlanned {
     pub job: JobId,
     pub kind: String,
     pub deps: Vec<JobId>,
     pub spec: crate::protocol::JobSpec,
+}
+
+impl JobPlanned {
+    /// The record of `spec` planned as `job`: its dependencies in the
+    /// order the spec names their outputs, each once.
+    pub fn new(job: JobId, spec: crate::protocol::JobSpec) -> Self {
+        let mut deps: Vec<JobId> = Vec::new();
+        for input in spec.inputs() {
+            if let Some(producer) = input.producer()
+                && !deps.contains(producer)
+            {
+                deps.push(producer.clone());
+            }
+        }
+        Self {
+            job,
+            kind: spec.kind().to_owned(),
+            deps,
+            spec,
+        }
+    }
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]

@@ -47,11 +47,11 @@ impl Donor {
     /// The earlier results of the jobs in `plan` that are the same job
     /// there (see the module's documentation), in `plan`'s order.
     pub fn matching(&self, plan: &[&PlannedJob]) -> Vec<JobResult> {
-        let by_id: BTreeMap<&JobId, &PlannedJob> = plan.iter().map(|j| (&j.id, *j)).collect();
+        let by_id: BTreeMap<&JobId, &PlannedJob> = plan.iter().map(|j| (j.id(), *j)).collect();
         let mut taken: BTreeMap<&JobId, bool> = BTreeMap::new();
         plan.iter()
-            .filter(|j| self.same(&j.id, &by_id, &mut taken))
-            .map(|j| self.results[&j.id].clone())
+            .filter(|j| self.same(j.id(), &by_id, &mut taken))
+            .map(|j| self.results[j.id()].clone())
             .collect()
     }
 
@@ -71,7 +71,7 @@ impl Donor {
             return false;
         };
         let same = self.results.contains_key(id)
-            && self.planned.get(id) == Some(&job.logged())
+            && self.planned.get(id) == Some(job.logged())
             && job.deps().iter().all(|d| self.same(d, plan, taken));
         taken.insert(id, same);
         same
@@ -186,11 +186,14 @@ mod tests {
         Donor {
             run: "earlier".into(),
             dir: PathBuf::from("/nonexistent"),
-            planned: plan.iter().map(|j| (j.id.clone(), j.logged())).collect(),
+            planned: plan
+                .iter()
+                .map(|j| (j.id().clone(), j.logged().clone()))
+                .collect(),
             results: plan
                 .iter()
-                .filter(|j| finished(&j.id))
-                .map(|j| (j.id.clone(), result(&j.id)))
+                .filter(|j| finished(j.id()))
+                .map(|j| (j.id().clone(), result(j.id())))
                 .collect(),
         }
     }
@@ -210,12 +213,12 @@ mod tests {
             .iter()
             .find(|j| j.deps().is_empty())
             .unwrap()
-            .id
+            .id()
             .clone();
         let dependents: BTreeSet<JobId> = plan
             .iter()
             .filter(|j| j.deps().contains(&changed))
-            .map(|j| j.id.clone())
+            .map(|j| j.id().clone())
             .collect();
         assert!(!dependents.is_empty());
         let mut earlier = donor(&plan, |_| true);

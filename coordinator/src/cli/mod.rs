@@ -128,7 +128,7 @@ fn plan_text(
     };
     let mut out = String::new();
     if json {
-        for job in plan.iter().filter(|j| !taken.contains(&j.id)) {
+        for job in plan.iter().filter(|j| !taken.contains(j.id())) {
             out.push_str(&serde_json::to_string(&job.logged())?);
             out.push('\n');
         }
@@ -138,7 +138,7 @@ fn plan_text(
     for job in &plan {
         let entry = kinds.entry(job.spec().kind()).or_default();
         entry.0 += 1;
-        entry.1 += usize::from(taken.contains(&job.id));
+        entry.1 += usize::from(taken.contains(job.id()));
     }
     out.push_str(&format!(
         "{}: {} jobs for seeds {:?}\n",
@@ -164,7 +164,7 @@ fn plan_text(
     // The arms of a seed whose affinities were taken are planned above.
     let affinity_to_run = plan
         .iter()
-        .any(|j| j.spec().kind() == "affinity" && !taken.contains(&j.id));
+        .any(|j| j.spec().kind() == "affinity" && !taken.contains(j.id()));
     if experiment.paper().is_some_and(|p| p.ata.is_some()) && affinity_to_run {
         out.push_str(
             "and, during the run, ATA's arms: planned once a seed's affinity matrix is complete, as they depend on its ranking\n",
@@ -481,7 +481,10 @@ mod tests {
             .lines()
             .map(|l| serde_json::from_str(l).unwrap())
             .collect();
-        assert_eq!(lines, plan.iter().map(|j| j.logged()).collect::<Vec<_>>());
+        assert_eq!(
+            lines,
+            plan.iter().map(|j| j.logged().clone()).collect::<Vec<_>>()
+        );
         let summary = plan_text(&experiment, false, None).unwrap();
         assert!(
             summary.starts_with(&format!("quick: {} jobs for seeds", plan.len())),

@@ -86,13 +86,13 @@ struct Jobs {
 
 impl Jobs {
     fn push(&mut self, job: PlannedJob) {
-        if self.ids.insert(job.id.clone()) {
+        if self.ids.insert(job.id().clone()) {
             self.list.push(job);
         } else {
             debug_assert!(
                 self.list.contains(&job),
                 "{} planned twice with different specs",
-                job.id
+                job.id()
             );
         }
     }

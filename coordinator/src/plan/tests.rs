@@ -16,13 +16,13 @@ fn experiment(tasks: &[&str], parts: &str) -> Experiment {
 
 fn count(jobs: &[PlannedJob], prefix: &str) -> usize {
     jobs.iter()
-        .filter(|j| j.id.as_str().starts_with(prefix))
+        .filter(|j| j.id().as_str().starts_with(prefix))
         .count()
 }
 
 fn deps_of<'a>(jobs: &'a [PlannedJob], id: &str) -> Vec<&'a str> {
     jobs.iter()
-        .find(|j| j.id.as_str() == id)
+        .find(|j| j.id().as_str() == id)
         .unwrap_or_else(|| panic!("no job {id}"))
         .deps()
         .iter()
@@ -48,7 +48,7 @@ fn transfer_matrix_shares_datasets_and_pretraining() {
     // The fine-tune's own rate, selection from the file's epoch_eval_trials.
     let finetune = jobs
         .iter()
-        .find(|j| j.id.as_str() == "finetune.milk.butter")
+        .find(|j| j.id().as_str() == "finetune.milk.butter")
         .unwrap();
     let JobSpec::Train(t) = &finetune.spec() else {
         panic!()
@@ -57,7 +57,7 @@ fn transfer_matrix_shares_datasets_and_pretraining() {
     assert_eq!(t.epoch_eval.as_ref().map(|e| e.trials), Some(2));
     let pre = jobs
         .iter()
-        .find(|j| j.id.as_str() == "pretrain.milk")
+        .find(|j| j.id().as_str() == "pretrain.milk")
         .unwrap();
     let JobSpec::Train(p) = &pre.spec() else {
         panic!()
@@ -78,7 +78,7 @@ fn affinity_plans_algorithm_one_or_a_shared_theta() {
     assert_eq!(count(&jobs, "affinity."), 9);
     let theta = jobs
         .iter()
-        .find(|j| j.id.as_str() == "pretrain.fewshot-butter")
+        .find(|j| j.id().as_str() == "pretrain.fewshot-butter")
         .unwrap();
     let JobSpec::Train(t) = &theta.spec() else {
         panic!()
@@ -87,7 +87,7 @@ fn affinity_plans_algorithm_one_or_a_shared_theta() {
     assert_eq!(demos, [5, 2, 5], "the target with only its few demos");
     let look = jobs
         .iter()
-        .find(|j| j.id.as_str() == "affinity.milk.butter")
+        .find(|j| j.id().as_str() == "affinity.milk.butter")
         .unwrap();
     let JobSpec::Affinity(a) = &look.spec() else {
         panic!()
@@ -115,7 +115,7 @@ fn affinity_plans_algorithm_one_or_a_shared_theta() {
         "[affinity_matrix]\nstep_size = 0.01\nfew_shot_target = false\n",
     );
     let jobs = plan(&shared);
-    let ids: Vec<&str> = jobs.iter().map(|j| j.id.as_str()).collect();
+    let ids: Vec<&str> = jobs.iter().map(|j| j.id().as_str()).collect();
     assert_eq!(
         ids,
         [
@@ -195,7 +195,7 @@ fn ata_arms_follow_the_affinity() {
     assert_eq!(count(&jobs, "finetune."), 4 * 2);
     assert_eq!(count(&jobs, "pretrain."), 4 + sets.len());
     assert_eq!(jobs.len(), 4 + 4 + 16 + 4 * 6 + sets.len());
-    assert!(jobs.iter().any(|j| j.id.as_str() == "eval.lfs-2.milk"));
+    assert!(jobs.iter().any(|j| j.id().as_str() == "eval.lfs-2.milk"));
     assert_eq!(
         deps_of(&jobs, "pretrain.butter-ketchup-cream_cheese"),
         ["demos.butter", "demos.ketchup", "demos.cream_cheese"],
@@ -225,7 +225,7 @@ fn ata_arms_follow_the_affinity() {
     );
 
     let more = follow_up(&e, &outputs);
-    let ids: BTreeSet<&str> = more.iter().map(|j| j.id.as_str()).collect();
+    let ids: BTreeSet<&str> = more.iter().map(|j| j.id().as_str()).collect();
     // Top-1 of milk: cream_cheese, fine-tuned on milk; Top-2 of milk:
     // ketchup and cream_cheese.
     assert!(ids.contains("eval.cream_cheese.milk"), "{ids:?}");
@@ -238,10 +238,10 @@ fn ata_arms_follow_the_affinity() {
     assert_eq!(more, follow_up(&e, &outputs));
     let mut s = Scheduler::new(SchedulerConfig::default(), jobs.clone()).unwrap();
     let added = s.extend(more.clone()).unwrap();
-    let already: BTreeSet<&JobId> = jobs.iter().map(|j| &j.id).collect();
+    let already: BTreeSet<&JobId> = jobs.iter().map(|j| j.id()).collect();
     assert_eq!(
         added.len(),
-        more.iter().filter(|j| !already.contains(&j.id)).count()
+        more.iter().filter(|j| !already.contains(j.id())).count()
     );
     assert!(s.extend(more).unwrap().is_empty(), "nothing twice");
     s.assert_consistent();
@@ -255,12 +255,12 @@ fn a_top_one_arm_is_the_transfer_cell() {
         "[transfer_matrix]\n[affinity_matrix]\nstep_size = 0.01\n[ata]\ntop = [1, 2]\nrandom = 1\n",
     );
     let jobs = plan(&e);
-    let ids: BTreeSet<&JobId> = jobs.iter().map(|j| &j.id).collect();
+    let ids: BTreeSet<&JobId> = jobs.iter().map(|j| j.id()).collect();
     let outputs = affinity_outputs(&e, |s, t| if s == t { 1.0 } else { 0.5 });
     // With three tasks, Top-1 is a transfer cell and Top-2 is Multi: the
     // follow-up adds nothing new.
     for job in follow_up(&e, &outputs) {
-        assert!(ids.contains(&job.id), "{} is new", job.id);
+        assert!(ids.contains(job.id()), "{} is new", job.id());
     }
 }
 
@@ -288,12 +288,12 @@ fn every_part_together_and_seeds() {
     let two = parse(&e.text.replace("seed = 3", "seeds = [3, 4]"));
     let both = plan(&two);
     assert_eq!(both.len(), 2 * jobs.len());
-    assert!(both.iter().all(|j| j.id.as_str().starts_with("seed-")));
+    assert!(both.iter().all(|j| j.id().as_str().starts_with("seed-")));
     let first: Vec<&str> = both[..jobs.len()]
         .iter()
-        .map(|j| j.id.as_str().strip_prefix("seed-3.").unwrap())
+        .map(|j| j.id().as_str().strip_prefix("seed-3.").unwrap())
         .collect();
-    let single: Vec<&str> = jobs.iter().map(|j| j.id.as_str()).collect();
+    let single: Vec<&str> = jobs.iter().map(|j| j.id().as_str()).collect();
     assert_eq!(first, single, "the same graph per seed");
     Scheduler::new(SchedulerConfig::default(), both).unwrap();
 }
@@ -322,7 +322,7 @@ fn step_budgets_equal_epoch_multi_and_snapshots() {
     let train = |id: &str| {
         let job = jobs
             .iter()
-            .find(|j| j.id.as_str() == id)
+            .find(|j| j.id().as_str() == id)
             .unwrap_or_else(|| panic!("no {id}"));
         match &job.spec() {
             JobSpec::Train(t) => t.clone(),
@@ -338,7 +338,7 @@ fn step_budgets_equal_epoch_multi_and_snapshots() {
     );
     assert!(
         jobs.iter()
-            .any(|j| j.id.as_str() == "eval.ep-butter-ketchup.milk")
+            .any(|j| j.id().as_str() == "eval.ep-butter-ketchup.milk")
     );
     // A constant fine-tune rate, candidates at two points (and epoch 0),
     // acting low-noise; the evaluation acts the same way.
@@ -354,7 +354,7 @@ fn step_budgets_equal_epoch_multi_and_snapshots() {
     assert_eq!(train("pretrain.milk-butter-ketchup").snapshots, [0.5]);
     let look = jobs
         .iter()
-        .find(|j| j.id.as_str() == "affinity.milk")
+        .find(|j| j.id().as_str() == "affinity.milk")
         .unwrap();
     let JobSpec::Affinity(a) = &look.spec() else {
         panic!()
@@ -434,7 +434,7 @@ fn learner_options_reach_every_job_and_their_defaults_are_not_written() {
                     && t.min_std == Some(0.05)
                     && t.instructions == ata_common::protocol::jobs::Instructions::Minilm,
                 "{}",
-                job.id
+                job.id()
             ),
             JobSpec::Demos(d) => {
                 assert_eq!(d.grasp, ata_common::protocol::jobs::GraspRule::Settle);

@@ -60,8 +60,8 @@ fn finished_run(e: &Experiment, other: u32) -> RunRecord {
     let mut jobs = plan(e);
     jobs.extend(follow_up(e, &outputs));
     for job in &jobs {
-        if job.id.as_str().contains("eval.") {
-            outputs.insert(job.id.clone(), eval(other));
+        if job.id().as_str().contains("eval.") {
+            outputs.insert(job.id().clone(), eval(other));
         }
     }
     for rep in Replicate::all(e) {
@@ -72,7 +72,7 @@ fn finished_run(e: &Experiment, other: u32) -> RunRecord {
             }
         }
     }
-    let planned = jobs.iter().map(|j| &j.id).collect::<BTreeSet<_>>().len();
+    let planned = jobs.iter().map(|j| j.id()).collect::<BTreeSet<_>>().len();
     RunRecord {
         experiment: e.clone(),
         planned,
@@ -298,7 +298,7 @@ fn the_report_from_a_written_log_equals_the_one_from_memory() {
     jobs.extend(follow_up(&e, &run.outputs));
     for job in &jobs {
         log.planned(&JobPlanned {
-            job: job.id.clone(),
+            job: job.id().clone(),
             kind: job.spec().kind().to_owned(),
             deps: job.deps().to_vec(),
             spec: job.spec().clone(),

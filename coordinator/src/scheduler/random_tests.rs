@@ -112,7 +112,7 @@ impl Invariants {
         let planned: Vec<PlannedJob> = s.planned().into_iter().cloned().collect();
         let done = |s: &Scheduler, id: &JobId| matches!(s.state(id), Some(JobState::Done(_)));
         for job in &planned {
-            let state = s.state(&job.id).unwrap().clone();
+            let state = s.state(job.id()).unwrap().clone();
             if matches!(
                 state,
                 JobState::Ready | JobState::Leased(_) | JobState::Done(_)
@@ -120,25 +120,25 @@ impl Invariants {
                 assert!(
                     job.deps().iter().all(|d| done(s, d)),
                     "{context}: {} is {} before its dependencies are done",
-                    job.id,
+                    job.id(),
                     state.name()
                 );
             }
-            if let Some(before) = self.closed.get(&job.id) {
-                assert_eq!(&state, before, "{context}: closed job {} changed", job.id);
+            if let Some(before) = self.closed.get(job.id()) {
+                assert_eq!(&state, before, "{context}: closed job {} changed", job.id());
             } else if !matches!(
                 state,
                 JobState::Blocked | JobState::Ready | JobState::Leased(_)
             ) {
                 if matches!(state, JobState::Done(_)) {
                     assert_eq!(
-                        self.finished_events.get(&job.id),
+                        self.finished_events.get(job.id()),
                         Some(&1),
                         "{context}: {} done without its event",
-                        job.id
+                        job.id()
                     );
                 }
-                self.closed.insert(job.id.clone(), state);
+                self.closed.insert(job.id().clone(), state);
             }
         }
         let counts = s.counts();

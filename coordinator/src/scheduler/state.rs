@@ -18,7 +18,7 @@ use ata_common::protocol::coordinator_to_worker::Lease;
 use ata_common::protocol::{
     ArtifactRef, Backend, FailureKind, Hello, JobFailure, JobOutput, JobSpec, LeaseReply, Outcome,
 };
-use ata_common::runlog::{JobEvent, JobEventKind, WorkerEvent, WorkerEventKind};
+use ata_common::runlog::{JobEvent, JobEventKind, JobPlanned, WorkerEvent, WorkerEventKind};
 
 /// Milliseconds on the coordinator's monotonic clock (a fake one in tests).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Default)]
@@ -48,52 +48,40 @@ impl Default for Needs {
     }
 }
 
-/// A job as the plan makes it: its inputs name the jobs that produce them,
-/// and those jobs are its dependencies, read off the spec once (never
-/// stated beside it, so the two cannot disagree).
+/// A job as the plan makes it: the run log's record of it (id, kind, spec,
+/// and the dependencies read off the spec's inputs, so the two cannot
+/// disagree) with what it needs of the worker that runs it, which the log
+/// does not keep.
 #[derive(Debug, Clone, PartialEq)]
 pub struct PlannedJob {
-    pub id: JobId,
-    spec: JobSpec,
-    deps: Vec<JobId>,
+    plan: JobPlanned,
     pub needs: Needs,
 }
 
 impl PlannedJob {
     pub fn new(id: JobId, spec: JobSpec, needs: Needs) -> Self {
-        let mut deps: Vec<JobId> = Vec::new();
-        for input in spec.inputs() {
-            if let Some(producer) = input.producer()
-                && !deps.contains(producer)
-            {
-                deps.push(producer.clone());
-            }
-        }
         Self {
-            id,
-            spec,
-            deps,
+            plan: JobPlanned::new(id, spec),
             needs,
         }
     }
 
+    pub fn id(&self) -> &JobId {
+        &self.plan.job
+    }
+
     pub fn spec(&self) -> &JobSpec {
-        &self.spec
+        &self.plan.spec
     }
 
     /// The jobs whose outputs it reads, in the order its spec names them.
     pub fn deps(&self) -> &[JobId] {
-        &self.deps
+        &self.plan.deps
     }
 
     /// The job as the run log records its plan.
-    pub fn logged(&self) -> ata_common::runlog::JobPlanned {
-        ata_common::runlog::JobPlanned {
-            job: self.id.clone(),
-            kind: self.spec.kind().to_owned(),
-            deps: self.deps.clone(),
-            spec: self.spec.clone(),
-        }
+    pub fn logged(&self) -> &JobPlanned {
+        &self.plan
     }
 }
 

@@ -285,8 +285,8 @@ impl Coordinator {
             .scheduler
             .extend(jobs.clone())
             .context("while planning the jobs that follow the affinity")?;
-        for job in jobs.iter().filter(|j| added.contains(&j.id)) {
-            self.log.planned(&job.logged())?;
+        for job in jobs.iter().filter(|j| added.contains(j.id())) {
+            self.log.planned(job.logged())?;
         }
         if !added.is_empty() {
             tracing::info!(

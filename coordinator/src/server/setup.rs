@@ -107,7 +107,7 @@ pub(super) fn prepare(setup: Setup<'_>) -> anyhow::Result<Prepared> {
         }),
     })?;
     for job in &plan {
-        log.planned(&job.logged())?;
+        log.planned(job.logged())?;
     }
     if let Some(donor) = reuse {
         for r in &reused {

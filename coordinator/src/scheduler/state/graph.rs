@@ -29,19 +29,19 @@ impl Scheduler {
     pub fn extend(&mut self, plan: Vec<PlannedJob>) -> Result<Vec<JobId>, PlanError> {
         let fresh: Vec<PlannedJob> = plan
             .into_iter()
-            .filter(|p| !self.jobs.contains_key(&p.id))
+            .filter(|p| !self.jobs.contains_key(p.id()))
             .collect();
         let mut seen = BTreeSet::new();
         for planned in &fresh {
-            if !seen.insert(planned.id.clone()) {
-                return Err(PlanError::Duplicate(planned.id.clone()));
+            if !seen.insert(planned.id().clone()) {
+                return Err(PlanError::Duplicate(planned.id().clone()));
             }
         }
         for planned in &fresh {
-            for dep in &planned.deps {
+            for dep in planned.deps() {
                 if !self.jobs.contains_key(dep) && !seen.contains(dep) {
                     return Err(PlanError::MissingDep {
-                        job: planned.id.clone(),
+                        job: planned.id().clone(),
                         dep: dep.clone(),
                     });
                 }
@@ -52,7 +52,7 @@ impl Scheduler {
         let position: BTreeMap<JobId, usize> = fresh
             .iter()
             .enumerate()
-            .map(|(i, p)| (p.id.clone(), base + i))
+            .map(|(i, p)| (p.id().clone(), base + i))
             .collect();
         // New jobs only depend on earlier ones or each other: add them so
         // that every dependency comes first (what is left over when nothing
@@ -60,28 +60,28 @@ impl Scheduler {
         let mut ordered: Vec<PlannedJob> = Vec::with_capacity(fresh.len());
         let mut pending = fresh;
         while !pending.is_empty() {
-            let placed: BTreeSet<JobId> = ordered.iter().map(|p| p.id.clone()).collect();
+            let placed: BTreeSet<JobId> = ordered.iter().map(|p| p.id().clone()).collect();
             let (now, later): (Vec<_>, Vec<_>) = pending.into_iter().partition(|p| {
-                p.deps
+                p.deps()
                     .iter()
                     .all(|d| self.jobs.contains_key(d) || placed.contains(d))
             });
             if now.is_empty() {
-                return Err(PlanError::Cycle(later[0].id.clone()));
+                return Err(PlanError::Cycle(later[0].id().clone()));
             }
             ordered.extend(now);
             pending = later;
         }
         let mut added = Vec::new();
         for planned in ordered {
-            let id = planned.id.clone();
-            for dep in &planned.deps {
+            let id = planned.id().clone();
+            for dep in planned.deps() {
                 if let Some(d) = self.jobs.get_mut(dep) {
                     d.dependents.push(id.clone());
                 }
             }
             let failed_dep = planned
-                .deps
+                .deps()
                 .iter()
                 .find(|d| {
                     matches!(
@@ -254,7 +254,7 @@ impl Scheduler {
         self.jobs.get(id).is_some_and(|j| {
             j.state == JobState::Blocked
                 && j.planned
-                    .deps
+                    .deps()
                     .iter()
                     .all(|d| matches!(self.jobs.get(d).map(|x| &x.state), Some(JobState::Done(_))))
         })

@@ -159,7 +159,7 @@ impl Scheduler {
 
     pub(super) fn resolved_inputs(&self, job: &Job) -> Vec<ArtifactHash> {
         job.planned
-            .spec
+            .spec()
             .inputs()
             .into_iter()
             .filter_map(|input| self.resolve(input))
@@ -176,7 +176,7 @@ impl Scheduler {
         let resolved: Vec<Option<ArtifactHash>> = match self.jobs.get(id) {
             Some(job) => job
                 .planned
-                .spec
+                .spec()
                 .inputs()
                 .into_iter()
                 .map(|input| self.resolve(input))
@@ -188,7 +188,7 @@ impl Scheduler {
                 retry_ms: self.config.heartbeat_ms,
             };
         };
-        let mut spec = job.planned.spec.clone();
+        let mut spec = job.planned.spec().clone();
         for (input, hash) in spec.inputs_mut().into_iter().zip(resolved) {
             if let Some(dep) = input.producer().cloned() {
                 match hash {
