@@ -211,6 +211,43 @@ fn locality_prefers_the_worker_with_the_input_cached() {
 }
 
 #[test]
+fn a_started_chain_goes_before_a_job_with_more_inputs_cached() {
+    // Three datasets, a pre-training on them and its fine-tune, then
+    // another pre-training on the same datasets.
+    let mut s = Scheduler::new(
+        SchedulerConfig::default(),
+        vec![
+            job("d1", &[]),
+            job("d2", &[]),
+            job("d3", &[]),
+            job("p1", &["d1", "d2", "d3"]),
+            job("f1", &["p1", "d1"]),
+            job("p2", &["d1", "d2", "d3"]),
+        ],
+    )
+    .unwrap();
+    let t = Millis(0);
+    let mut cached = Vec::new();
+    for name in ["d1", "d2", "d3", "p1"] {
+        let w1 = Hello {
+            cached: cached.clone(),
+            ..hello("w1")
+        };
+        let (job, attempt) = leased(&s.hello(t, &w1));
+        assert_eq!(job, id(name));
+        finish(&mut s, &job, attempt, name.as_bytes());
+        cached.push(ArtifactHash::of(name.as_bytes()));
+    }
+    // Both ready jobs find every input in w1's cache: p2 has three there,
+    // f1 two, and nothing to fetch decides, then plan order.
+    let w1 = Hello {
+        cached,
+        ..hello("w1")
+    };
+    assert_eq!(leased(&s.hello(t, &w1)).0, id("f1"));
+}
+
+#[test]
 fn bounded_retries_keep_every_reason_and_skip_dependents() {
     let mut s = Scheduler::new(
         SchedulerConfig {

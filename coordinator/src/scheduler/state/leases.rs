@@ -118,10 +118,15 @@ impl Scheduler {
     }
 
     /// The best ready job for this worker: one it can run, preferring the
-    /// one with most inputs already in its cache, then plan order.
+    /// one with fewest inputs it would have to fetch (its cache lacks),
+    /// then plan order. Counting what is missing rather than what is
+    /// cached keeps a job with many inputs (a multi-task pre-training) from
+    /// always going before one with few (the fine-tune of a finished
+    /// pre-training): plan order lists each chain's jobs together, so a
+    /// started chain is finished before the next one is begun.
     pub(super) fn pick(&self, hello: &Hello) -> Option<JobId> {
-        let mut best: Option<(usize, usize, &JobId)> = None;
-        for (order, id) in &self.ready {
+        let mut best: Option<(usize, &JobId)> = None;
+        for (_, id) in &self.ready {
             let Some(job) = self.jobs.get(id) else {
                 continue;
             };
@@ -129,20 +134,16 @@ impl Scheduler {
             if needs.slots > hello.free_slots || needs.backend.is_some_and(|b| b != hello.backend) {
                 continue;
             }
-            let cached = self
+            let missing = self
                 .resolved_inputs(job)
                 .iter()
-                .filter(|h| hello.cached.contains(h))
+                .filter(|h| !hello.cached.contains(h))
                 .count();
-            let better = match best {
-                None => true,
-                Some((best_cached, _, _)) => cached > best_cached,
-            };
-            if better {
-                best = Some((cached, *order, id));
+            if best.is_none_or(|(fewest, _)| missing < fewest) {
+                best = Some((missing, id));
             }
         }
-        best.map(|(_, _, id)| id.clone())
+        best.map(|(_, id)| id.clone())
     }
 
     /// An input's content address: its own, or its producer's output once
