@@ -173,6 +173,9 @@ struct Job {
     /// Position in the plan: ties are broken by it, so leasing order is
     /// deterministic.
     order: usize,
+    /// Its longest path from a job without dependencies (those are 0):
+    /// deeper jobs are leased first, so chains under way are finished.
+    depth: usize,
     state: JobState,
     /// Leases given so far (the next lease is attempt `leases + 1`).
     leases: u32,

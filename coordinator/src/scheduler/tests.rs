@@ -236,15 +236,17 @@ fn a_started_chain_goes_before_a_job_with_more_inputs_cached() {
         let (job, attempt) = leased(&s.hello(t, &w1));
         assert_eq!(job, id(name));
         finish(&mut s, &job, attempt, name.as_bytes());
-        cached.push(ArtifactHash::of(name.as_bytes()));
+        if name != "p1" {
+            cached.push(ArtifactHash::of(name.as_bytes()));
+        }
     }
-    // Both ready jobs find every input in w1's cache: p2 has three there,
-    // f1 two, and nothing to fetch decides, then plan order.
-    let w1 = Hello {
+    // w2 holds the datasets but not p1's checkpoint: p2 has every input
+    // there and f1 lacks one, yet f1 finishes a chain under way.
+    let w2 = Hello {
         cached,
-        ..hello("w1")
+        ..hello("w2")
     };
-    assert_eq!(leased(&s.hello(t, &w1)).0, id("f1"));
+    assert_eq!(leased(&s.hello(t, &w2)).0, id("f1"));
 }
 
 #[test]

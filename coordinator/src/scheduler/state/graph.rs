@@ -80,6 +80,13 @@ impl Scheduler {
                     d.dependents.push(id.clone());
                 }
             }
+            let depth = planned
+                .deps()
+                .iter()
+                .filter_map(|d| self.jobs.get(d))
+                .map(|d| d.depth + 1)
+                .max()
+                .unwrap_or(0);
             let failed_dep = planned
                 .deps()
                 .iter()
@@ -95,6 +102,7 @@ impl Scheduler {
                 Job {
                     planned,
                     order: position[&id],
+                    depth,
                     state: JobState::Blocked,
                     leases: 0,
                     failures: Vec::new(),

@@ -117,15 +117,18 @@ impl Scheduler {
         }
     }
 
-    /// The best ready job for this worker: one it can run, preferring the
-    /// one with fewest inputs it would have to fetch (its cache lacks),
-    /// then plan order. Counting what is missing rather than what is
-    /// cached keeps a job with many inputs (a multi-task pre-training) from
-    /// always going before one with few (the fine-tune of a finished
-    /// pre-training): plan order lists each chain's jobs together, so a
-    /// started chain is finished before the next one is begun.
+    /// The best ready job for this worker: one it can run, the deepest in
+    /// the job graph first (an evaluation before the fine-tune of another
+    /// chain, a fine-tune before the next pre-training), then the one with
+    /// fewest inputs it would have to fetch (its cache lacks), then plan
+    /// order. Depth first keeps the chains under way to one per busy
+    /// worker: a run stopped and carried to a fresh machine loses only those
+    /// (a finished pre-training whose fine-tune has not run must run again
+    /// there, its checkpoint gone with the old store). Counting what is
+    /// missing rather than what is cached keeps a job with many inputs from
+    /// going first for having many.
     pub(super) fn pick(&self, hello: &Hello) -> Option<JobId> {
-        let mut best: Option<(usize, &JobId)> = None;
+        let mut best: Option<(usize, usize, &JobId)> = None;
         for (_, id) in &self.ready {
             let Some(job) = self.jobs.get(id) else {
                 continue;
@@ -139,11 +142,14 @@ impl Scheduler {
                 .iter()
                 .filter(|h| !hello.cached.contains(h))
                 .count();
-            if best.is_none_or(|(fewest, _)| missing < fewest) {
-                best = Some((missing, id));
+            let better = best.is_none_or(|(depth, fewest, _)| {
+                job.depth > depth || (job.depth == depth && missing < fewest)
+            });
+            if better {
+                best = Some((job.depth, missing, id));
             }
         }
-        best.map(|(_, id)| id.clone())
+        best.map(|(_, _, id)| id.clone())
     }
 
     /// An input's content address: its own, or its producer's output once
