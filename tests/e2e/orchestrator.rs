@@ -82,6 +82,51 @@ fn local_run_logs_every_result_exactly_once_with_retries_and_big_artifacts() {
 }
 
 #[test]
+fn one_worker_finishes_each_chain_before_it_starts_the_next() {
+    // The worker frees its slot before it uploads a pre-training's 5 MiB
+    // and reports, so its next hello comes before the report: the
+    // coordinator waits for that report, which readies the fine-tune that
+    // goes before the next pre-training.
+    let dir = tempfile::tempdir().unwrap();
+    let exp = write_experiment(
+        dir.path(),
+        "name = \"chains\"\nseed = 3\n[synthetic]\nsources = 3\ntargets = 1\npretrain_ms = 50\nfinetune_ms = 20\nartifact_bytes = 5242880\n",
+    );
+    let out = run(
+        ata()
+            .arg("run")
+            .arg(&exp)
+            .args(["--local", "1", "--run-id", "r1", "--out"])
+            .arg(dir.path().join("runs")),
+        LIMIT,
+    );
+    assert!(
+        out.status.success(),
+        "{}\n{}",
+        text(&out.stdout),
+        text(&out.stderr)
+    );
+    let log = read_log(&dir.path().join("runs/r1/log-000.mcap"));
+    let leased: Vec<&str> = log
+        .events
+        .iter()
+        .filter(|e| e.event == JobEventKind::Leased)
+        .map(|e| e.job.as_str())
+        .collect();
+    assert_eq!(
+        leased,
+        [
+            "pretrain.s0",
+            "finetune.s0.t0",
+            "pretrain.s1",
+            "finetune.s1.t0",
+            "pretrain.s2",
+            "finetune.s2.t0"
+        ]
+    );
+}
+
+#[test]
 fn a_hand_started_worker_finds_the_run_status_answers_and_sigterm_drains() {
     let dir = tempfile::tempdir().unwrap();
     let exp = write_experiment(

@@ -2,6 +2,7 @@ use super::*;
 use crate::ids::{ArtifactHash, Attempt, Incarnation, JobId, TaskId, WorkerId};
 use crate::protocol::coordinator_to_worker::Lease;
 use crate::protocol::jobs::{DemosSpec, SleepSpec};
+use crate::protocol::worker_to_coordinator::Held;
 
 fn hello() -> Hello {
     Hello {
@@ -24,6 +25,26 @@ fn round_trip_with_tail() {
     let (back, tail): (Hello, _) = decode(&bytes).unwrap();
     assert_eq!(back, hello());
     assert_eq!(tail, b"tail bytes");
+}
+
+#[test]
+fn a_held_lease_says_whether_it_has_run_without_changing_older_hellos() {
+    let held = |ran| Held {
+        job: JobId::from_parts(&["a"]).unwrap(),
+        attempt: Attempt(1),
+        ran,
+    };
+    let with = |ran| Hello {
+        holding: vec![held(ran)],
+        ..hello()
+    };
+    // Not yet run: the bytes a worker without the flag sends, both ways.
+    let running = encode(&with(false), &[]);
+    assert!(!String::from_utf8_lossy(&running).contains("\"ran\""));
+    assert_eq!(decode::<Hello>(&running).unwrap().0, with(false));
+    let ran = encode(&with(true), &[]);
+    assert_eq!(decode::<Hello>(&ran).unwrap().0, with(true));
+    assert_ne!(running, ran);
 }
 
 #[test]

@@ -27,8 +27,9 @@ pub struct Hello {
     pub free_slots: u32,
     /// Artifacts in the worker's cache, so jobs go where their inputs are.
     pub cached: Vec<ArtifactHash>,
-    /// Leases the worker holds and is still running: after a coordinator or
-    /// router restart, they tell the coordinator that the jobs live on.
+    /// Leases the worker holds until their reports are acknowledged: after
+    /// a coordinator or router restart, they tell the coordinator that the
+    /// jobs live on.
     pub holding: Vec<Held>,
 }
 
@@ -36,6 +37,12 @@ pub struct Hello {
 pub struct Held {
     pub job: JobId,
     pub attempt: Attempt,
+    /// The job has run and its slot is free; its upload and report are on
+    /// their way. The coordinator holds such a hello until the report is
+    /// in when the report would make ready a job that should go first (the
+    /// next job of the same chain). Absent from a worker that does not say.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub ran: bool,
 }
 
 /// Progress of a running job; also its heartbeat.

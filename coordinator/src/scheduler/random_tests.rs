@@ -44,6 +44,8 @@ impl SimWorker {
                 .map(|(job, attempt)| Held {
                     job: job.clone(),
                     attempt: *attempt,
+                    // Some say they have run: the hello may then wait.
+                    ran: attempt.0 % 2 == 1,
                 })
                 .collect(),
         }

@@ -63,6 +63,7 @@ fn holding(name: &str, held: &[(&str, u32)]) -> Hello {
             .map(|(j, a)| Held {
                 job: id(j),
                 attempt: Attempt(*a),
+                ran: false,
             })
             .collect(),
         ..hello(name)
@@ -247,6 +248,72 @@ fn a_started_chain_goes_before_a_job_with_more_inputs_cached() {
         ..hello("w2")
     };
     assert_eq!(leased(&s.hello(t, &w2)).0, id("f1"));
+}
+
+/// A hello from `name` holding these (job, attempt, ran) with one slot free.
+fn holding_ran(name: &str, held: &[(&str, Attempt, bool)]) -> Hello {
+    Hello {
+        holding: held
+            .iter()
+            .map(|&(j, attempt, ran)| Held {
+                job: id(j),
+                attempt,
+                ran,
+            })
+            .collect(),
+        ..hello(name)
+    }
+}
+
+#[test]
+fn a_hello_waits_for_the_report_that_readies_the_next_job_of_its_chain() {
+    // a -> b; c and d stand alone.
+    let mut s = Scheduler::new(
+        SchedulerConfig::default(),
+        vec![
+            job("a", &[]),
+            job("c", &[]),
+            job("d", &[]),
+            job("b", &["a"]),
+        ],
+    )
+    .unwrap();
+    let t = Millis(0);
+    let (a, a_att) = leased(&s.hello(t, &hello("w1")));
+    assert_eq!(a, id("a"));
+    // a still runs and a second slot is free: nothing to wait for.
+    let (c, c_att) = leased(&s.hello(t, &holding_ran("w1", &[("a", a_att, false)])));
+    assert_eq!(c, id("c"));
+    // a has run, its report on the way: b will go before d, so w1 waits.
+    let ran = holding_ran("w1", &[("a", a_att, true), ("c", c_att, false)]);
+    assert!(matches!(s.hello(t, &ran), LeaseReply::Wait { .. }));
+    assert_eq!(s.state(&id("d")), Some(&JobState::Ready));
+    // Another worker is not held back.
+    assert_eq!(leased(&s.hello(t, &hello("w2"))).0, id("d"));
+    finish(&mut s, &a, a_att, b"a");
+    let after = holding_ran("w1", &[("c", c_att, false)]);
+    assert_eq!(leased(&s.hello(t, &after)).0, id("b"));
+}
+
+#[test]
+fn a_hello_does_not_wait_for_a_report_that_readies_nothing() {
+    // (p, q) -> r; s stands alone.
+    let mut s = Scheduler::new(
+        SchedulerConfig::default(),
+        vec![
+            job("p", &[]),
+            job("q", &[]),
+            job("s", &[]),
+            job("r", &["p", "q"]),
+        ],
+    )
+    .unwrap();
+    let t = Millis(0);
+    let (p, p_att) = leased(&s.hello(t, &hello("w1")));
+    assert_eq!(leased(&s.hello(t, &hello("w2"))).0, id("q"));
+    // p has run but r still needs q: w1 takes s at once.
+    let ran = holding_ran("w1", &[(p.as_str(), p_att, true)]);
+    assert_eq!(leased(&s.hello(t, &ran)).0, id("s"));
 }
 
 #[test]

@@ -18,7 +18,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
 use ata_common::bus::{self, Role};
-use ata_common::ids::{ArtifactHash, Attempt, Incarnation, JobId, RunId, WorkerId};
+use ata_common::ids::{ArtifactHash, Incarnation, JobId, RunId, WorkerId};
 use ata_common::protocol::coordinator_to_worker::Lease;
 use ata_common::protocol::worker_to_coordinator::Held;
 use ata_common::protocol::{
@@ -53,8 +53,9 @@ struct Agent {
     args: ServeArgs,
     cache: Arc<ArtifactCache>,
     pool: Arc<rayon::ThreadPool>,
-    /// Leases held until their report is acknowledged.
-    held: Mutex<BTreeMap<JobId, Attempt>>,
+    /// Leases held until their report is acknowledged, each saying whether
+    /// it has run.
+    held: Mutex<BTreeMap<JobId, Held>>,
     /// `RUST_LOG` for job threads, parsed once (a job's subscriber is
     /// built per job).
     log_filter: tracing_subscriber::filter::Targets,
@@ -317,14 +318,7 @@ impl Agent {
     fn held(&self) -> Vec<Held> {
         self.held
             .lock()
-            .map(|h| {
-                h.iter()
-                    .map(|(job, attempt)| Held {
-                        job: job.clone(),
-                        attempt: *attempt,
-                    })
-                    .collect()
-            })
+            .map(|h| h.values().cloned().collect())
             .unwrap_or_default()
     }
 
@@ -360,7 +354,12 @@ impl Agent {
 
     fn start(self: &Arc<Self>, lease: Lease, done: mpsc::UnboundedSender<JobDone>) {
         if let Ok(mut held) = self.held.lock() {
-            held.insert(lease.job.clone(), lease.attempt);
+            let entry = Held {
+                job: lease.job.clone(),
+                attempt: lease.attempt,
+                ran: false,
+            };
+            held.insert(lease.job.clone(), entry);
         }
         let agent = self.clone();
         tokio::spawn(async move {
@@ -372,7 +371,7 @@ impl Agent {
             // (re-queued, leased again, disowned again: a job given up after
             // ten "lost" leases).
             if let Ok(mut held) = agent.held.lock()
-                && held.get(&job) == Some(&attempt)
+                && held.get(&job).is_some_and(|h| h.attempt == attempt)
             {
                 held.remove(&job);
             }
@@ -393,6 +392,14 @@ impl Agent {
             Ok(()) => self.execute(&lease, log.clone()).await,
         };
         let ran_us = started.elapsed().as_micros();
+        // Hellos from now on say so: the coordinator may wait for this
+        // report before leasing, when it unlocks the chain's next job.
+        if let Ok(mut held) = self.held.lock()
+            && let Some(h) = held.get_mut(&lease.job)
+            && h.attempt == lease.attempt
+        {
+            h.ran = true;
+        }
         let _ = done.send(JobDone::Ran);
         let mut artifacts = Vec::new();
         let outcome = match outcome {

@@ -109,12 +109,47 @@ impl Scheduler {
                 retry_ms: self.config.heartbeat_ms,
             };
         }
-        match self.pick(hello) {
+        let best = self.pick(hello);
+        if self.awaited_report_goes_deeper(hello, best.as_ref()) {
+            return LeaseReply::Wait {
+                retry_ms: self.config.heartbeat_ms,
+            };
+        }
+        match best {
             Some(id) => self.lease(now, &id, (&hello.worker, hello.incarnation)),
             None => LeaseReply::Wait {
                 retry_ms: self.config.heartbeat_ms,
             },
         }
+    }
+
+    /// Whether a job this worker has run, its report still on the way,
+    /// makes ready a job the worker could take that is deeper than `best`.
+    /// Then the hello waits for that report (the server parks it and asks
+    /// again once the report is recorded) instead of starting another
+    /// chain: the worker frees a slot before it uploads and reports, so its
+    /// next hello usually arrives first.
+    fn awaited_report_goes_deeper(&self, hello: &Hello, best: Option<&JobId>) -> bool {
+        let best_depth = best.and_then(|id| self.jobs.get(id)).map(|j| j.depth);
+        let done =
+            |id: &JobId| matches!(self.jobs.get(id).map(|j| &j.state), Some(JobState::Done(_)));
+        hello.holding.iter().filter(|h| h.ran).any(|h| {
+            let Some(job) = self.jobs.get(&h.job) else {
+                return false;
+            };
+            let ours = matches!(&job.state, JobState::Leased(l)
+                if l.worker == hello.worker
+                    && l.incarnation == hello.incarnation
+                    && l.attempt == h.attempt);
+            ours && job.dependents.iter().any(|d| {
+                self.jobs.get(d).is_some_and(|next| {
+                    next.state == JobState::Blocked
+                        && fits(next, hello)
+                        && best_depth.is_none_or(|b| next.depth > b)
+                        && next.planned.deps().iter().all(|x| x == &h.job || done(x))
+                })
+            })
+        })
     }
 
     /// The best ready job for this worker: one it can run, the deepest in
@@ -133,8 +168,7 @@ impl Scheduler {
             let Some(job) = self.jobs.get(id) else {
                 continue;
             };
-            let needs = job.planned.needs;
-            if needs.slots > hello.free_slots || needs.backend.is_some_and(|b| b != hello.backend) {
+            if !fits(job, hello) {
                 continue;
             }
             let missing = self
@@ -440,4 +474,11 @@ impl Scheduler {
             self.skip_dependents(id);
         }
     }
+}
+
+/// Whether the worker of this hello can run the job now (its backend, its
+/// free slots).
+fn fits(job: &Job, hello: &Hello) -> bool {
+    let needs = job.planned.needs;
+    needs.slots <= hello.free_slots && needs.backend.is_none_or(|b| b == hello.backend)
 }
