@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use ata_common::ids::{JobId, RunId};
-use ata_common::runlog::JobResult;
+use ata_common::runlog::{JobPlanned, JobResult};
 
 use crate::experiment::Experiment;
 use crate::plan;
@@ -42,6 +42,11 @@ impl StoppedRun {
                 segment: logged.next_segment,
                 results: logged.results.into_values().collect(),
                 last_leases: logged.last_leases,
+                planned: logged.planned,
+                started_by: match &logged.manifest.git_revision {
+                    Some(rev) => format!("ata {} ({rev})", logged.manifest.ata_version),
+                    None => format!("ata {}", logged.manifest.ata_version),
+                },
             },
             cuts: logged.cuts,
         })
@@ -55,6 +60,10 @@ pub struct Resume {
     pub segment: u32,
     pub results: Vec<JobResult>,
     pub last_leases: std::collections::BTreeMap<JobId, u32>,
+    /// Every job as the run's log planned it.
+    pub planned: std::collections::BTreeMap<JobId, JobPlanned>,
+    /// The build that wrote the first segment, to name in errors.
+    pub started_by: String,
 }
 
 /// Marks the finished jobs of a stopped run done, adds the arms their
@@ -80,10 +89,181 @@ pub fn restore(
         }
         restored += scheduler.restore(&results, &r.last_leases);
     }
+    let changed = plan_changes(scheduler, &r.planned);
+    if let Some((first, why)) = changed.first() {
+        anyhow::bail!(
+            "this build plans {} of the run's {} logged jobs otherwise than its log (first: {first}, {why}), so its results would mix two computations: resume it with the build that started it ({}), or start a new run that takes the unchanged jobs, `ata run EXPERIMENT --reuse RUN_DIR`",
+            changed.len(),
+            r.planned.len(),
+            r.started_by
+        );
+    }
     tracing::info!(
         restored,
         planned = scheduler.counts().total,
         "resumed: finished jobs are not run again"
     );
     Ok(())
+}
+
+/// Jobs the log planned that the scheduler plans otherwise or not at all,
+/// each with what differs. A build whose planner changed a spec (another
+/// default, a new field) would otherwise take the logged results of the
+/// old computation as results of the new one.
+pub fn plan_changes(
+    scheduler: &Scheduler,
+    logged: &std::collections::BTreeMap<JobId, JobPlanned>,
+) -> Vec<(JobId, String)> {
+    let planned: std::collections::BTreeMap<&JobId, &JobPlanned> = scheduler
+        .planned()
+        .into_iter()
+        .map(|j| (j.id(), j.logged()))
+        .collect();
+    let mut changed = Vec::new();
+    for (id, old) in logged {
+        match planned.get(id) {
+            None => changed.push((id.clone(), "which it does not plan".to_owned())),
+            Some(&new) if new != old => {
+                let old = serde_json::to_value(old).unwrap_or_default();
+                let new = serde_json::to_value(new).unwrap_or_default();
+                let at = first_difference(&old, &new, String::new());
+                changed.push((id.clone(), format!("at `{at}`")));
+            }
+            Some(_) => {}
+        }
+    }
+    changed
+}
+
+/// The path of the first place two JSON values differ (`spec.train.steps`).
+fn first_difference(a: &serde_json::Value, b: &serde_json::Value, path: String) -> String {
+    use serde_json::Value;
+    let join = |key: &str| {
+        if path.is_empty() {
+            key.to_owned()
+        } else {
+            format!("{path}.{key}")
+        }
+    };
+    match (a, b) {
+        (Value::Object(x), Value::Object(y)) => {
+            let keys: std::collections::BTreeSet<&String> = x.keys().chain(y.keys()).collect();
+            for key in keys {
+                match (x.get(key), y.get(key)) {
+                    (Some(u), Some(v)) if u == v => {}
+                    (Some(u), Some(v)) => return first_difference(u, v, join(key)),
+                    _ => return join(key),
+                }
+            }
+            path
+        }
+        (Value::Array(x), Value::Array(y)) if x.len() == y.len() => {
+            for (i, (u, v)) in x.iter().zip(y).enumerate() {
+                if u != v {
+                    return first_difference(u, v, join(&i.to_string()));
+                }
+            }
+            path
+        }
+        _ => path,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::experiment::Experiment;
+
+    fn synthetic() -> Experiment {
+        Experiment::parse(
+            "name = \"s\"\nseed = 1\n[synthetic]\nsources = 2\ntargets = 1\npretrain_ms = 5\nfinetune_ms = 5\n",
+        )
+        .unwrap()
+    }
+
+    fn logged_plan(experiment: &Experiment) -> std::collections::BTreeMap<JobId, JobPlanned> {
+        plan::plan(experiment)
+            .iter()
+            .map(|j| (j.id().clone(), j.logged().clone()))
+            .collect()
+    }
+
+    fn resume(planned: std::collections::BTreeMap<JobId, JobPlanned>) -> Resume {
+        Resume {
+            planned,
+            started_by: "ata 0.0.0 (abc1234)".into(),
+            ..Resume::default()
+        }
+    }
+
+    fn scheduler(experiment: &Experiment) -> Scheduler {
+        Scheduler::new(experiment.scheduler_config(), plan::plan(experiment)).unwrap()
+    }
+
+    #[test]
+    fn a_log_planned_as_this_build_plans_resumes() {
+        let experiment = synthetic();
+        let r = resume(logged_plan(&experiment));
+        restore(&mut scheduler(&experiment), &experiment, &r).unwrap();
+    }
+
+    #[test]
+    fn a_log_this_build_plans_otherwise_is_refused_naming_the_job_and_field() {
+        let experiment = synthetic();
+        let mut planned = logged_plan(&experiment);
+        let id = JobId::from_parts(&["pretrain", "s1"]).unwrap();
+        let mut old = planned[&id].clone();
+        if let ata_common::protocol::JobSpec::Sleep(s) = &mut old.spec {
+            s.ms += 1;
+        }
+        planned.insert(id, old);
+        let err = restore(&mut scheduler(&experiment), &experiment, &resume(planned))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            err.contains("1 of the run's 4 logged jobs")
+                && err.contains("pretrain.s1, at `spec.sleep.ms`")
+                && err.contains("abc1234")
+                && err.contains("--reuse"),
+            "{err}"
+        );
+    }
+
+    /// Each run committed under docs/ can be carried on with this build:
+    /// the planner still plans every job its log holds as it was logged.
+    #[test]
+    fn every_committed_run_is_planned_as_its_log_says() {
+        let docs = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs");
+        let mut runs = 0;
+        for entry in std::fs::read_dir(&docs).unwrap() {
+            let dir = entry.unwrap().path();
+            if !dir.join("log-000.mcap").exists() {
+                continue;
+            }
+            let stopped = StoppedRun::read(&dir).unwrap();
+            let mut s = scheduler(&stopped.experiment);
+            restore(&mut s, &stopped.experiment, &stopped.resume)
+                .unwrap_or_else(|err| panic!("{}: {err:#}", dir.display()));
+            runs += 1;
+        }
+        assert!(
+            runs >= 10,
+            "only {runs} committed runs under {}",
+            docs.display()
+        );
+    }
+
+    #[test]
+    fn a_logged_job_this_build_does_not_plan_is_refused() {
+        let experiment = synthetic();
+        let mut planned = logged_plan(&experiment);
+        let gone = JobId::from_parts(&["pretrain", "s9"]).unwrap();
+        let mut old = planned[&JobId::from_parts(&["pretrain", "s1"]).unwrap()].clone();
+        old.job = gone.clone();
+        planned.insert(gone, old);
+        let err = restore(&mut scheduler(&experiment), &experiment, &resume(planned))
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("pretrain.s9, which it does not plan"), "{err}");
+    }
 }
