@@ -21,7 +21,8 @@ pub enum Command {
     Run(RunArgs),
     /// Go on with a run whose coordinator stopped (killed, crashed): its
     /// state from the run log, finished jobs kept, the rest re-queued,
-    /// running workers' results accepted.
+    /// running workers' results accepted. Refused by a build that plans the
+    /// logged jobs otherwise (use `ata run --reuse` then).
     Resume(ResumeArgs),
     /// Print the jobs an experiment plans, without running anything: a
     /// count per kind, or every job as the run log records it (`--json`).
