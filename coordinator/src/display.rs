@@ -4,28 +4,86 @@ use std::time::Duration;
 
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
-use crate::scheduler::{Scheduler, StateCounts};
+use std::collections::BTreeMap;
 
-/// Seconds left, from the pace so far (jobs of a run differ in length, so
-/// this is rough until a good share is done). `carried` jobs were closed
-/// before this coordinator started (resumed or reused): they say nothing of
-/// its pace.
-pub fn eta(counts: &StateCounts, elapsed_s: f64, carried: u32) -> Option<f64> {
-    let closed = counts.closed();
-    let here = closed.saturating_sub(carried);
-    if here == 0 {
-        return None;
+use ata_common::protocol::JobSpec;
+
+use crate::scheduler::{JobState, Millis, Scheduler};
+
+/// How long finished jobs took, by the kind of work they are (a
+/// pre-training and its evaluation differ a hundredfold), for the ETA.
+#[derive(Debug, Default)]
+pub struct Pace {
+    by_work: BTreeMap<String, (f64, u32)>,
+    all: (f64, u32),
+}
+
+impl Pace {
+    /// A job of this spec finished in `elapsed_ms`, here or in the log a
+    /// run was resumed or reused from.
+    pub fn record(&mut self, spec: &JobSpec, elapsed_ms: u64) {
+        let ms = elapsed_ms as f64;
+        let entry = self.by_work.entry(work(spec)).or_default();
+        *entry = (entry.0 + ms, entry.1 + 1);
+        self.all = (self.all.0 + ms, self.all.1 + 1);
     }
-    let open = counts.total.saturating_sub(closed);
-    Some(elapsed_s * f64::from(open) / f64::from(here))
+
+    /// The mean time of finished jobs of the same work, else of all of
+    /// them; none before the first.
+    fn expected_ms(&self, spec: &JobSpec) -> Option<f64> {
+        let mean = |(sum, n): (f64, u32)| (n > 0).then(|| sum / f64::from(n));
+        self.by_work
+            .get(&work(spec))
+            .copied()
+            .and_then(mean)
+            .or_else(|| mean(self.all))
+    }
+}
+
+/// What a job's time depends on: its kind and, for training, whether it
+/// starts from a checkpoint, how much data it reads and its budget (a
+/// synthetic job's, its length).
+fn work(spec: &JobSpec) -> String {
+    match spec {
+        JobSpec::Train(t) => format!(
+            "train from {} on {} datasets, {:?}, {:?}",
+            if t.init.is_some() {
+                "a checkpoint"
+            } else {
+                "scratch"
+            },
+            t.data.len(),
+            t.budget,
+            t.model
+        ),
+        JobSpec::Sleep(sleep) => format!("sleep {} ms", sleep.ms),
+        other => other.kind().to_owned(),
+    }
+}
+
+/// Seconds left: every open job's expected time (what finished jobs of the
+/// same work took, less what a running one has run), shared by the live
+/// workers. Rough while few jobs of a kind have finished.
+pub fn eta(s: &Scheduler, pace: &Pace, now: Millis) -> Option<f64> {
+    let mut left_ms = 0.0;
+    for job in s.planned() {
+        let ran_ms = match s.state(job.id()) {
+            Some(JobState::Blocked | JobState::Ready) => 0.0,
+            Some(JobState::Leased(l)) => now.0.saturating_sub(l.since.0) as f64,
+            _ => continue,
+        };
+        left_ms += (pace.expected_ms(job.spec())? - ran_ms).max(0.0);
+    }
+    let workers = s.workers().iter().filter(|w| w.2).count().max(1);
+    Some(left_ms / 1000.0 / workers as f64)
 }
 
 /// One line: jobs by state, workers, ETA, failures.
-pub fn line(s: &Scheduler, elapsed: Duration, carried: u32) -> String {
+pub fn line(s: &Scheduler, pace: &Pace, now: Millis) -> String {
     let c = s.counts();
     let workers = s.workers();
     let alive = workers.iter().filter(|w| w.2).count();
-    let eta = eta(&c, elapsed.as_secs_f64(), carried)
+    let eta = eta(s, pace, now)
         .map(|e| format!(" · eta {}", fmt_secs(e)))
         .unwrap_or_default();
     let mut text = format!(
@@ -64,12 +122,10 @@ pub struct Display {
     /// Without a terminal, a plain log line this often.
     last_plain: Duration,
     live: bool,
-    /// Jobs closed before this coordinator started.
-    carried: u32,
 }
 
 impl Display {
-    pub fn new(total: u32, carried: u32, live: bool) -> Self {
+    pub fn new(total: u32, live: bool) -> Self {
         let bar = ProgressBar::with_draw_target(
             Some(u64::from(total)),
             if live {
@@ -87,13 +143,12 @@ impl Display {
             bar,
             last_plain: Duration::ZERO,
             live,
-            carried,
         }
     }
 
-    pub fn update(&mut self, s: &Scheduler, elapsed: Duration) {
+    pub fn update(&mut self, s: &Scheduler, pace: &Pace, now: Millis, elapsed: Duration) {
         let c = s.counts();
-        let line = line(s, elapsed, self.carried);
+        let line = line(s, pace, now);
         if self.live && !self.bar.is_hidden() {
             // The plan grows when the arms that follow the affinity come in.
             self.bar.set_length(u64::from(c.total));
@@ -113,20 +168,72 @@ impl Display {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use ata_common::ids::{Incarnation, JobId, TaskId, WorkerId};
+    use ata_common::protocol::jobs::{DemosSpec, SleepSpec};
+    use ata_common::protocol::{ArtifactRef, Backend, Hello};
+
+    use crate::scheduler::{Needs, PlannedJob, SchedulerConfig, SchedulerEvent};
+
+    fn sleep(name: &str, inputs: &[&str]) -> PlannedJob {
+        let spec = JobSpec::Sleep(SleepSpec {
+            ms: 0,
+            inputs: inputs
+                .iter()
+                .map(|i| ArtifactRef::Output(JobId::from_parts(&[i]).unwrap()))
+                .collect(),
+            output_bytes: 0,
+            fail_attempts: 0,
+            seed: 0,
+        });
+        PlannedJob::new(JobId::from_parts(&[name]).unwrap(), spec, Needs::default())
+    }
 
     #[test]
-    fn eta_and_times() {
-        let mut c = StateCounts {
-            total: 10,
-            ..StateCounts::default()
+    fn the_eta_adds_what_each_open_job_is_expected_to_take_shared_by_the_workers() {
+        let mut s = Scheduler::new(
+            SchedulerConfig::default(),
+            vec![sleep("a", &[]), sleep("b", &["a"])],
+        )
+        .unwrap();
+        let mut pace = Pace::default();
+        assert_eq!(eta(&s, &pace, Millis(0)), None);
+        // Only another kind of work has finished: its mean stands in.
+        let demos = JobSpec::Demos(DemosSpec {
+            task: TaskId::new("milk"),
+            count: 1,
+            seed: 0,
+            grasp: Default::default(),
+            switches: Default::default(),
+            perturb: 0.0,
+        });
+        pace.record(&demos, 1000);
+        assert_eq!(eta(&s, &pace, Millis(0)), Some(2.0));
+        // Sleeps of 4 s and 2 s finished: 3 s each, no worker yet (one is
+        // assumed).
+        pace.record(s.planned()[0].spec(), 4000);
+        pace.record(s.planned()[0].spec(), 2000);
+        assert_eq!(eta(&s, &pace, Millis(0)), Some(6.0));
+        // a leased at 1 s; at 2.5 s it has 1.5 s to go, b all of its 3.
+        let hello = Hello {
+            worker: WorkerId::new("w").unwrap(),
+            incarnation: Incarnation(1),
+            host: "h".into(),
+            cores: 1,
+            pid: 1,
+            backend: Backend::Cpu,
+            device: None,
+            free_slots: 1,
+            cached: Vec::new(),
+            holding: Vec::new(),
         };
-        assert_eq!(eta(&c, 5.0, 0), None);
-        c.done = 5;
-        assert_eq!(eta(&c, 5.0, 0), Some(5.0));
-        // Four of the five were done before (resumed or reused): one job
-        // in 5 s here, five to go.
-        assert_eq!(eta(&c, 5.0, 4), Some(25.0));
-        assert_eq!(eta(&c, 5.0, 5), None);
+        s.handle(Millis(1000), SchedulerEvent::Hello(&hello));
+        assert_eq!(eta(&s, &pace, Millis(2500)), Some(4.5));
+        // Past its expected time a running job counts nothing.
+        assert_eq!(eta(&s, &pace, Millis(9000)), Some(3.0));
+    }
+
+    #[test]
+    fn times() {
         assert_eq!(fmt_secs(59.4), "59s");
         assert_eq!(fmt_secs(61.0), "1m01s");
         assert_eq!(fmt_secs(3700.0), "1h01m");

@@ -247,6 +247,14 @@ impl Coordinator {
                 output: output.clone(),
             })?;
             self.last_result = Some(Instant::now());
+            if let Some(job) = self
+                .scheduler
+                .planned()
+                .into_iter()
+                .find(|j| j.id() == &report.job)
+            {
+                self.pace.record(job.spec(), report.elapsed_ms);
+            }
             if let JobOutput::Evaluate {
                 recording: Some(hash),
                 ..
@@ -405,7 +413,7 @@ impl Coordinator {
                 })
                 .collect(),
             elapsed_s: elapsed,
-            eta_s: crate::display::eta(&counts, elapsed, self.carried),
+            eta_s: crate::display::eta(&self.scheduler, &self.pace, self.now()),
         }
     }
 

@@ -24,7 +24,7 @@ use tokio::sync::mpsc;
 use zenoh::query::Query;
 use zenoh::sample::SampleKind;
 
-use crate::display::Display;
+use crate::display::{Display, Pace};
 use crate::experiment::Experiment;
 use crate::local::{LocalWorkers, WorkerParams};
 use crate::plan;
@@ -105,8 +105,8 @@ struct Coordinator {
     first_lease: Option<Instant>,
     last_result: Option<Instant>,
     usage: UsageTally,
-    /// Jobs closed before this coordinator started (resumed or reused).
-    carried: u32,
+    /// How long finished jobs took, by their work, for the ETA.
+    pace: Pace,
 }
 
 pub async fn run(params: RunParams) -> anyhow::Result<RunSummary> {
@@ -140,6 +140,7 @@ pub async fn run(params: RunParams) -> anyhow::Result<RunSummary> {
         scheduler,
         store,
         log,
+        pace,
     } = setup::prepare(Setup {
         experiment: &experiment,
         plan,
@@ -189,12 +190,11 @@ pub async fn run(params: RunParams) -> anyhow::Result<RunSummary> {
         first_lease: None,
         last_result: None,
         usage: UsageTally::default(),
-        carried: 0,
+        pace,
     };
     c.record_effects()?;
     let counts = c.scheduler.counts();
-    c.carried = counts.closed();
-    let mut display = Display::new(counts.total, c.carried, live);
+    let mut display = Display::new(counts.total, live);
     let mut tick = tokio::time::interval(TICK);
     let (exit_tx, mut exit_rx) = mpsc::unbounded_channel::<(WorkerId, String)>();
     if let Some(w) = workers.as_mut() {
@@ -251,7 +251,7 @@ pub async fn run(params: RunParams) -> anyhow::Result<RunSummary> {
                 c.scheduler.handle(now, SchedulerEvent::Tick);
                 c.record_effects()?;
                 c.retry_parked(Instant::now()).await?;
-                display.update(&c.scheduler, c.start.elapsed());
+                display.update(&c.scheduler, &c.pace, now, c.start.elapsed());
                 if c.scheduler.finished() && finished_at.is_none() {
                     finished_at = Some(Instant::now());
                     c.release_parked().await;

@@ -4,7 +4,10 @@
 //! (manifest, plan, reused results); then the bus, with every key the
 //! coordinator answers or follows declared in one place.
 
+use std::collections::BTreeMap;
 use std::path::Path;
+
+use ata_common::protocol::JobSpec;
 
 use zenoh::handlers::FifoChannelHandler;
 use zenoh::liveliness::LivelinessToken;
@@ -20,6 +23,8 @@ pub(super) struct Prepared {
     pub scheduler: Scheduler,
     pub store: ArtifactStore,
     pub log: RunLog,
+    /// How long the results carried in took, for the ETA.
+    pub pace: Pace,
 }
 
 /// What [`prepare`] makes a run from.
@@ -122,10 +127,19 @@ pub(super) fn prepare(setup: Setup<'_>) -> anyhow::Result<Prepared> {
         );
     }
 
+    let specs: BTreeMap<&JobId, &JobSpec> = plan.iter().map(|j| (j.id(), j.spec())).collect();
+    let mut pace = Pace::default();
+    let carried = resume.into_iter().flat_map(|r| &r.results).chain(&reused);
+    for result in carried {
+        if let Some(spec) = specs.get(&result.job) {
+            pace.record(spec, result.elapsed_ms);
+        }
+    }
     Ok(Prepared {
         scheduler,
         store,
         log,
+        pace,
     })
 }
 
