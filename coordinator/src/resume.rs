@@ -230,7 +230,10 @@ mod tests {
     }
 
     /// Each run committed under docs/ can be carried on with this build:
-    /// the planner still plans every job its log holds as it was logged.
+    /// the planner still plans every job its log holds as it was logged,
+    /// in every segment and with the arms planned after the affinity (e2e
+    /// `committed_runs_plan_today_the_jobs_they_logged` checks the first
+    /// segment's plan through `ata plan --json`).
     #[test]
     fn every_committed_run_is_planned_as_its_log_says() {
         let docs = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs");

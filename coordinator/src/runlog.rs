@@ -243,6 +243,49 @@ pub fn segments(run_dir: &Path) -> anyhow::Result<Vec<PathBuf>> {
     Ok(segments)
 }
 
+/// Rewrites a segment that a crashed coordinator cut short as a whole MCAP
+/// file of the messages before the cut (exactly what a resume and a report
+/// read of it), so that every segment of a resumed run opens in any MCAP
+/// reader. The cut original stays beside it as `log-NNN.mcap.cut`, which
+/// no reader of the run lists. Returns how many messages it kept, or None
+/// when the segment is whole.
+pub fn seal_cut_segment(path: &Path) -> anyhow::Result<Option<usize>> {
+    use anyhow::Context;
+    let (messages, cut) = ata_common::mcap_io::read_salvaged(path)?;
+    if cut.is_none() {
+        return Ok(None);
+    }
+    let name = |suffix: &str| {
+        let mut p = path.as_os_str().to_owned();
+        p.push(suffix);
+        PathBuf::from(p)
+    };
+    let (original, sealing) = (name(".cut"), name(".sealing"));
+    let mut w = JsonWriter::create(&sealing, WriterParams::default())?;
+    for m in &messages {
+        let topic = ata_common::runlog::topic(&m.topic).with_context(|| {
+            format!(
+                "{} holds a message on {}, no topic of the run log",
+                path.display(),
+                m.topic
+            )
+        })?;
+        w.write_encoded(topic, m.log_time_ns, &m.data)?;
+    }
+    w.finish()?;
+    // The original under its new name first, then the sealed file over the
+    // old name in one rename: a crash in between leaves the cut segment
+    // where it was, and the next resume seals it again.
+    if !original.exists() {
+        std::fs::hard_link(path, &original).with_context(|| {
+            format!("while keeping {} as {}", path.display(), original.display())
+        })?;
+    }
+    std::fs::rename(&sealing, path)
+        .with_context(|| format!("while replacing {} by its sealed copy", path.display()))?;
+    Ok(Some(messages.len()))
+}
+
 /// Creates a new run's directory and writes its experiment file there.
 pub fn create_run_dir(run_dir: &Path, experiment_toml: &str) -> anyhow::Result<()> {
     use anyhow::Context;

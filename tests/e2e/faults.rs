@@ -17,7 +17,7 @@ use ata_common::runlog::{
 use crate::harness::{Proc, text, wait_for_file};
 use crate::pipeline::{TINY, files_of};
 use crate::runs::{
-    LIMIT, ata, coordinator, exactly_once, read_log, run_locally, worker, write_experiment,
+    LIMIT, ata, coordinator, exactly_once, python, read_log, run_locally, worker, write_experiment,
 };
 
 /// Results and lease events of one segment, read as `ata resume` reads it.
@@ -73,6 +73,22 @@ fn a_killed_coordinator_resumes_from_its_cut_log_and_reruns_nothing_finished() {
     }
     let (results, events, cut) = segment(&dir.path().join("runs/r/log-001.mcap"));
     assert_eq!(cut, None, "the resumed coordinator closed its segment");
+    // The cut segment was sealed: the same results in a whole file that
+    // the mcap package reads, the cut original kept beside it.
+    let (sealed, _, cut) = segment(&log0);
+    assert_eq!(cut, None, "log-000.mcap was sealed");
+    assert_eq!(sealed, kept);
+    assert_eq!(
+        std::fs::read(dir.path().join("runs/r/log-000.mcap.cut")).unwrap(),
+        bytes[..bytes.len() - 40]
+    );
+    // The mcap package reads it to the end (a segment's results are not
+    // every planned job's: check_mcap.py is for whole runs).
+    python(|cmd| {
+        cmd.arg("-c")
+            .arg("import sys; from mcap.reader import make_reader; n = sum(1 for _ in make_reader(open(sys.argv[1], 'rb')).iter_messages()); print(n, 'messages')")
+            .arg(&log0);
+    });
     let rerun: Vec<&str> = events
         .iter()
         .filter(|e| e.event == JobEventKind::Leased && finished.contains(e.job.as_str()))

@@ -326,6 +326,17 @@ pub async fn resume_run(args: &ResumeArgs) -> anyhow::Result<(Experiment, RunSum
             "{} was cut short ({reason}): read every whole message before the cut",
             path.display()
         );
+        // A whole file of what was read, for readers that stop at a cut;
+        // the resume does not depend on it.
+        match crate::runlog::seal_cut_segment(path) {
+            Ok(Some(kept)) => eprintln!(
+                "sealed {}: its {kept} messages in a whole MCAP file; the cut original is {}.cut",
+                path.display(),
+                path.display()
+            ),
+            Ok(None) => {}
+            Err(err) => eprintln!("could not seal {}: {err:#}", path.display()),
+        }
     }
     let mut bus = args.bus.clone();
     if bus.listen.is_empty() && bus.zenoh_config.is_none() {
