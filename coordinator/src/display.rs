@@ -1,12 +1,10 @@
 //! The live status line of `ata run`.
 
+use std::collections::BTreeMap;
 use std::time::Duration;
 
-use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
-
-use std::collections::BTreeMap;
-
 use ata_common::protocol::JobSpec;
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
 use crate::scheduler::{JobState, Millis, Scheduler};
 
