@@ -144,17 +144,19 @@ impl Display {
         }
     }
 
+    /// Called at every tick of the loop; the line (an ETA over every open
+    /// job) is made only when it is shown.
     pub fn update(&mut self, s: &Scheduler, pace: &Pace, now: Millis, elapsed: Duration) {
-        let c = s.counts();
-        let line = line(s, pace, now);
         if self.live && !self.bar.is_hidden() {
+            let c = s.counts();
             // The plan grows when the arms that follow the affinity come in.
             self.bar.set_length(u64::from(c.total));
             self.bar.set_position(u64::from(c.done));
-            self.bar.set_message(line);
+            self.bar.set_message(line(s, pace, now));
         } else if elapsed >= self.last_plain + Duration::from_secs(10) {
             self.last_plain = elapsed;
-            tracing::info!("{}/{} · {line}", c.done, c.total);
+            let c = s.counts();
+            tracing::info!("{}/{} · {}", c.done, c.total, line(s, pace, now));
         }
     }
 
