@@ -114,16 +114,11 @@ pub fn plan_changes(
     scheduler: &Scheduler,
     logged: &std::collections::BTreeMap<JobId, JobPlanned>,
 ) -> Vec<(JobId, String)> {
-    let planned: std::collections::BTreeMap<&JobId, &JobPlanned> = scheduler
-        .planned()
-        .into_iter()
-        .map(|j| (j.id(), j.logged()))
-        .collect();
     let mut changed = Vec::new();
     for (id, old) in logged {
-        match planned.get(id) {
+        match scheduler.job(id).map(|j| j.logged()) {
             None => changed.push((id.clone(), "which it does not plan".to_owned())),
-            Some(&new) if new != old => {
+            Some(new) if new != old => {
                 let old = serde_json::to_value(old).unwrap_or_default();
                 let new = serde_json::to_value(new).unwrap_or_default();
                 let at = first_difference(&old, &new, String::new());

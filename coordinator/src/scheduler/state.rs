@@ -324,6 +324,11 @@ impl Scheduler {
         self.jobs.get(job).map(|j| &j.state)
     }
 
+    /// The job as planned.
+    pub fn job(&self, job: &JobId) -> Option<&PlannedJob> {
+        self.jobs.get(job).map(|j| &j.planned)
+    }
+
     pub fn counts(&self) -> StateCounts {
         let mut counts = StateCounts::default();
         for job in self.jobs.values() {

@@ -247,12 +247,7 @@ impl Coordinator {
                 output: output.clone(),
             })?;
             self.last_result = Some(Instant::now());
-            if let Some(job) = self
-                .scheduler
-                .planned()
-                .into_iter()
-                .find(|j| j.id() == &report.job)
-            {
+            if let Some(job) = self.scheduler.job(&report.job) {
                 self.pace.record(job.spec(), report.elapsed_ms);
             }
             if let JobOutput::Evaluate {
