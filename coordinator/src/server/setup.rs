@@ -4,10 +4,7 @@
 //! (manifest, plan, reused results); then the bus, with every key the
 //! coordinator answers or follows declared in one place.
 
-use std::collections::BTreeMap;
 use std::path::Path;
-
-use ata_common::protocol::JobSpec;
 
 use zenoh::handlers::FifoChannelHandler;
 use zenoh::liveliness::LivelinessToken;
@@ -127,12 +124,11 @@ pub(super) fn prepare(setup: Setup<'_>) -> anyhow::Result<Prepared> {
         );
     }
 
-    let specs: BTreeMap<&JobId, &JobSpec> = plan.iter().map(|j| (j.id(), j.spec())).collect();
     let mut pace = Pace::default();
     let carried = resume.into_iter().flat_map(|r| &r.results).chain(&reused);
     for result in carried {
-        if let Some(spec) = specs.get(&result.job) {
-            pace.record(spec, result.elapsed_ms);
+        if let Some(job) = scheduler.job(&result.job) {
+            pace.record(job.spec(), result.elapsed_ms);
         }
     }
     Ok(Prepared {

@@ -259,12 +259,18 @@ impl Scheduler {
 
     /// Blocked, and every dependency done: it can be made ready.
     pub(super) fn unblocked(&self, id: &JobId) -> bool {
+        self.unblocked_once(id, None)
+    }
+
+    /// Blocked, and every dependency done but `pending` (whose result is
+    /// on its way): ready once that one is.
+    pub(super) fn unblocked_once(&self, id: &JobId, pending: Option<&JobId>) -> bool {
         self.jobs.get(id).is_some_and(|j| {
             j.state == JobState::Blocked
-                && j.planned
-                    .deps()
-                    .iter()
-                    .all(|d| matches!(self.jobs.get(d).map(|x| &x.state), Some(JobState::Done(_))))
+                && j.planned.deps().iter().all(|d| {
+                    Some(d) == pending
+                        || matches!(self.jobs.get(d).map(|x| &x.state), Some(JobState::Done(_)))
+                })
         })
     }
 

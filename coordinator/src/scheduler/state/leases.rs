@@ -131,8 +131,6 @@ impl Scheduler {
     /// next hello usually arrives first.
     fn awaited_report_goes_deeper(&self, hello: &Hello, best: Option<&JobId>) -> bool {
         let best_depth = best.and_then(|id| self.jobs.get(id)).map(|j| j.depth);
-        let done =
-            |id: &JobId| matches!(self.jobs.get(id).map(|j| &j.state), Some(JobState::Done(_)));
         hello.holding.iter().filter(|h| h.ran).any(|h| {
             let Some(job) = self.jobs.get(&h.job) else {
                 return false;
@@ -142,12 +140,10 @@ impl Scheduler {
                     && l.incarnation == hello.incarnation
                     && l.attempt == h.attempt);
             ours && job.dependents.iter().any(|d| {
-                self.jobs.get(d).is_some_and(|next| {
-                    next.state == JobState::Blocked
-                        && fits(next, hello)
-                        && best_depth.is_none_or(|b| next.depth > b)
-                        && next.planned.deps().iter().all(|x| x == &h.job || done(x))
-                })
+                self.unblocked_once(d, Some(&h.job))
+                    && self.jobs.get(d).is_some_and(|next| {
+                        fits(next, hello) && best_depth.is_none_or(|b| next.depth > b)
+                    })
             })
         })
     }
