@@ -4,24 +4,102 @@ use std::fmt;
 
 use serde::{Deserialize, Serialize};
 
-/// A task of the suite, by its snake_case name (`"alphabet_soup"`).
-#[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
-#[serde(transparent)]
-pub struct TaskId(pub String);
+/// A task of the suite, by its snake_case name (`"alphabet_soup"`): one of
+/// [`TASK_NAMES`], checked wherever one is made or read, so a name the
+/// suite does not have is refused where it enters (an experiment file, a
+/// message) rather than where a worker first looks it up.
+#[derive(Clone, Copy, PartialEq, Eq, Hash)]
+pub struct TaskId(usize);
+
+/// A task name the suite does not have.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("unknown task `{name}` (the suite's tasks: {})", TASK_NAMES.join(", "))]
+pub struct UnknownTask {
+    pub name: String,
+}
 
 impl TaskId {
-    pub fn new(name: impl Into<String>) -> Self {
-        Self(name.into())
+    /// The suite's task named `name`.
+    pub fn parse(name: &str) -> Result<Self, UnknownTask> {
+        TASK_NAMES
+            .iter()
+            .position(|t| *t == name)
+            .map(Self)
+            .ok_or_else(|| UnknownTask {
+                name: name.to_owned(),
+            })
     }
 
-    pub fn as_str(&self) -> &str {
-        &self.0
+    /// Every task of the suite, in catalogue order.
+    pub fn all() -> impl Iterator<Item = Self> {
+        (0..TASK_NAMES.len()).map(Self)
+    }
+
+    pub fn as_str(self) -> &'static str {
+        TASK_NAMES[self.0]
+    }
+
+    /// Its object's family and target spot.
+    pub fn layout(self) -> (Family, Spot) {
+        TASK_LAYOUT[self.0]
+    }
+}
+
+/// By name, as the strings they stand for sort.
+impl Ord for TaskId {
+    fn cmp(&self, other: &Self) -> std::cmp::Ordering {
+        self.as_str().cmp(other.as_str())
+    }
+}
+
+impl PartialOrd for TaskId {
+    fn partial_cmp(&self, other: &Self) -> Option<std::cmp::Ordering> {
+        Some(self.cmp(other))
+    }
+}
+
+impl fmt::Debug for TaskId {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_tuple("TaskId").field(&self.as_str()).finish()
+    }
+}
+
+/// `tasks`' names joined by `sep`.
+pub fn join_tasks(tasks: &[TaskId], sep: &str) -> String {
+    let names: Vec<&str> = tasks.iter().map(|t| t.as_str()).collect();
+    names.join(sep)
+}
+
+impl PartialEq<&str> for TaskId {
+    fn eq(&self, name: &&str) -> bool {
+        self.as_str() == *name
+    }
+}
+
+impl std::str::FromStr for TaskId {
+    type Err = UnknownTask;
+
+    fn from_str(name: &str) -> Result<Self, UnknownTask> {
+        Self::parse(name)
     }
 }
 
 impl fmt::Display for TaskId {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(&self.0)
+        f.write_str(self.as_str())
+    }
+}
+
+impl Serialize for TaskId {
+    fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        serializer.serialize_str(self.as_str())
+    }
+}
+
+impl<'de> Deserialize<'de> for TaskId {
+    fn deserialize<D: serde::Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
+        let name = String::deserialize(deserializer)?;
+        Self::parse(&name).map_err(serde::de::Error::custom)
     }
 }
 
@@ -79,14 +157,6 @@ pub const TASK_LAYOUT: [(Family, Spot); 10] = [
     (Family::Bottle, Spot::A),
     (Family::Bottle, Spot::B),
 ];
-
-/// The family and spot of task `name`.
-pub fn task_layout(name: &str) -> Option<(Family, Spot)> {
-    TASK_NAMES
-        .iter()
-        .position(|t| *t == name)
-        .map(|i| TASK_LAYOUT[i])
-}
 
 /// Checks that `name` is usable as one chunk of a zenoh key expression and
 /// as a file name: ASCII letters, digits, `_`, `-` and `.`, not empty.
@@ -247,6 +317,31 @@ impl fmt::Display for ArtifactHash {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn task_ids_are_the_suites_names_and_nothing_else() {
+        let milk = TaskId::parse("milk").unwrap();
+        assert_eq!(milk.as_str(), "milk");
+        assert_eq!(milk.to_string(), "milk");
+        assert_eq!(milk.layout(), (Family::Carton, Spot::A));
+        let err = TaskId::parse("banana").unwrap_err().to_string();
+        assert!(
+            err.contains("banana") && err.contains("salad_dressing"),
+            "{err}"
+        );
+        // On the wire: the bare name, and an unknown one is refused as read.
+        assert_eq!(serde_json::to_string(&milk).unwrap(), "\"milk\"");
+        assert_eq!(serde_json::from_str::<TaskId>("\"milk\"").unwrap(), milk);
+        let refused = serde_json::from_str::<TaskId>("\"banana\"").unwrap_err();
+        assert!(refused.to_string().contains("unknown task `banana`"));
+        // Ordered by name, as the strings they replaced.
+        let mut all: Vec<TaskId> = TaskId::all().collect();
+        all.sort();
+        let mut names = TASK_NAMES.to_vec();
+        names.sort_unstable();
+        assert_eq!(all.iter().map(|t| t.as_str()).collect::<Vec<_>>(), names);
+        assert_eq!(join_tasks(&all[..2], "-"), "alphabet_soup-bbq_sauce");
+    }
 
     #[test]
     fn key_chunks() {

@@ -199,7 +199,7 @@ mod tests {
         assert_eq!(eta(&s, &pace, Millis(0)), None);
         // Only another kind of work has finished: its mean stands in.
         let demos = JobSpec::Demos(DemosSpec {
-            task: TaskId::new("milk"),
+            task: TaskId::parse("milk").unwrap(),
             count: 1,
             seed: 0,
             grasp: Default::default(),

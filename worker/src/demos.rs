@@ -110,6 +110,8 @@ pub enum DemosError {
     Sim(#[from] SimError),
     #[error(transparent)]
     Dataset(#[from] DatasetError),
+    #[error("the suite's catalogue has a task the protocol does not")]
+    Task(#[from] ata_common::ids::UnknownTask),
     #[error("cannot encode a camera image as PNG")]
     Png(#[from] png::EncodingError),
     #[error("cannot write the dataset manifest's configuration as JSON")]
@@ -168,7 +170,7 @@ fn write_dataset_to(
     let task = params.task;
     let manifest = DatasetManifest {
         format_version: FORMAT_VERSION,
-        task: task.id(),
+        task: task.id()?,
         instruction: task.instruction(),
         count: params.count,
         seed: params.seed,

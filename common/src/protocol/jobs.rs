@@ -151,9 +151,10 @@ fn is_false(b: &bool) -> bool {
 }
 
 /// Model sizes the worker knows (`ModelConfig::named` on the worker side).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum ModelSize {
+    #[default]
     Small,
     Paper,
 }
@@ -365,9 +366,11 @@ pub enum LookaheadData {
 }
 
 /// The look-ahead's optimiser (fresh state per job).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum LookaheadOptimizer {
+    /// The paper's.
+    #[default]
     Sgd,
     Adam,
 }

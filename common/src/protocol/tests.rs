@@ -53,7 +53,7 @@ fn lease_round_trip() {
         job: JobId::from_parts(&["demos", "milk"]).unwrap(),
         attempt: Attempt(2),
         spec: JobSpec::Demos(DemosSpec {
-            task: TaskId::new("milk"),
+            task: TaskId::parse("milk").unwrap(),
             count: 3,
             seed: 9,
             grasp: Default::default(),

@@ -3,7 +3,7 @@
 //! [`ExperimentError::Invalid`] naming the field, so a user reads which
 //! line to change, and nothing of a refused file runs.
 
-use ata_common::ids::{TASK_NAMES, is_key_chunk};
+use ata_common::ids::{TaskId, is_key_chunk};
 use ata_common::protocol::jobs::{
     AffinityKind, AffinityLoss, AffinityMethod, LookaheadData, ParamSubset,
 };
@@ -12,7 +12,7 @@ use super::ExperimentError;
 use super::checked::{Affinity, Ata, Complement, ExperimentKind, Lfs, Paper};
 use super::file::{
     AffinityMatrix, AtaConfig, ExperimentConfig, LfsDemos, LossName, MethodConfig, MethodKind,
-    MultitaskComplement, Scale, SyntheticConfig, TransferMatrix,
+    MultitaskComplement, Scale, Seeds, SyntheticConfig, TransferMatrix,
 };
 
 fn invalid(field: &'static str, message: impl Into<String>) -> ExperimentError {
@@ -41,7 +41,7 @@ impl ExperimentConfig {
         if self.scheduler.max_attempts == Some(0) {
             return Err(invalid("scheduler.max_attempts", "must be at least 1"));
         }
-        let seeds = check_seeds(self.seed, self.seeds.as_deref())?;
+        let seeds = check_seeds(self.seeds.as_ref())?;
         let parts: Vec<&'static str> = [
             self.transfer_matrix.as_ref().map(|_| "transfer_matrix"),
             self.affinity_matrix.as_ref().map(|_| "affinity_matrix"),
@@ -127,25 +127,22 @@ impl ExperimentConfig {
     }
 }
 
-/// `seed = N` or `seeds = [..]`: exactly one, no seed twice.
-fn check_seeds(seed: Option<u64>, seeds: Option<&[u64]>) -> Result<Vec<u64>, ExperimentError> {
-    match (seed, seeds) {
-        (Some(seed), None) => Ok(vec![seed]),
-        (None, Some(seeds)) => {
-            if seeds.is_empty() {
-                return Err(invalid("seeds", "needs at least one seed"));
-            }
-            if let Some(i) = (1..seeds.len()).find(|&i| seeds[..i].contains(&seeds[i])) {
-                return Err(invalid("seeds", format!("{} is listed twice", seeds[i])));
-            }
-            Ok(seeds.to_vec())
-        }
-        (Some(_), Some(_)) => Err(invalid("seeds", "give `seed` or `seeds`, not both")),
-        (None, None) => Err(invalid(
+/// `seed = N` or `seeds = [..]`: given, no seed twice.
+fn check_seeds(seeds: Option<&Seeds>) -> Result<Vec<u64>, ExperimentError> {
+    let Some(seeds) = seeds else {
+        return Err(invalid(
             "seed",
             "missing: give `seed = N` or `seeds = [..]`",
-        )),
+        ));
+    };
+    let seeds = seeds.as_slice();
+    if seeds.is_empty() {
+        return Err(invalid("seeds", "needs at least one seed"));
     }
+    if let Some(i) = (1..seeds.len()).find(|&i| seeds[..i].contains(&seeds[i])) {
+        return Err(invalid("seeds", format!("{} is listed twice", seeds[i])));
+    }
+    Ok(seeds.to_vec())
 }
 
 fn check_synthetic(s: &SyntheticConfig) -> Result<(), ExperimentError> {
@@ -388,23 +385,17 @@ fn check_rate(field: &'static str, value: f64) -> Result<(), ExperimentError> {
     }
 }
 
-fn check_tasks(field: &'static str, tasks: &[String]) -> Result<(), ExperimentError> {
+/// Task names are checked as they are read ([`TaskId`]); here, that a list
+/// has some and none twice.
+fn check_tasks(field: &'static str, tasks: &[TaskId]) -> Result<(), ExperimentError> {
     if tasks.is_empty() {
         return Err(invalid(field, "needs at least one task"));
     }
-    for (i, task) in tasks.iter().enumerate() {
-        if !TASK_NAMES.contains(&task.as_str()) {
-            return Err(invalid(
-                field,
-                format!(
-                    "unknown task {task:?}; known tasks: {}",
-                    TASK_NAMES.join(", ")
-                ),
-            ));
-        }
-        if tasks[..i].contains(task) {
-            return Err(invalid(field, format!("{task:?} is listed twice")));
-        }
+    if let Some(i) = (1..tasks.len()).find(|&i| tasks[..i].contains(&tasks[i])) {
+        return Err(invalid(
+            field,
+            format!("{:?} is listed twice", tasks[i].as_str()),
+        ));
     }
     Ok(())
 }

@@ -1,7 +1,9 @@
 //! The experiment file as written: the serde types of its TOML sections,
-//! each field's default beside it. Nothing here refuses a value; `check`
-//! does, naming the field.
+//! each field's default beside it. Nothing here refuses a value but a task
+//! name the suite does not have ([`TaskId`] is checked as it is read);
+//! `check` refuses the rest, naming the field.
 
+use ata_common::ids::TaskId;
 use ata_common::protocol::Backend;
 use ata_common::protocol::jobs::{
     AffinityEntry, Budget, GraspRule, Instructions, LookaheadOptimizer, ModelSize, ParamSubset,
@@ -15,11 +17,11 @@ use serde::{Deserialize, Serialize};
 pub struct ExperimentConfig {
     /// Names the run directory and the bus keys: letters, digits, `_`, `-`.
     pub name: String,
-    /// Every job's seed derives from this and the job's id.
-    pub seed: Option<u64>,
-    /// Replicates: the whole experiment once per seed, every cell reported
-    /// as a mean and interval over them. Exclusive with `seed`.
-    pub seeds: Option<Vec<u64>>,
+    /// `seed = N`, or `seeds = [..]` (replicates: the whole experiment once
+    /// per seed, every cell reported as a mean and interval over them).
+    /// Every job's seed derives from its replicate's and the job's id.
+    #[serde(alias = "seed")]
+    pub seeds: Option<Seeds>,
     #[serde(default)]
     pub scheduler: SchedulerSection,
     /// Fixed-duration jobs: the orchestrator's benchmark and tests.
@@ -39,13 +41,65 @@ pub struct ExperimentConfig {
     pub multitask_complement: Option<MultitaskComplement>,
 }
 
+/// The experiment's seeds, as `seed = N` or as `seeds = [..]`: one key
+/// (either spelling takes either form; both at once is a duplicate field).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Seeds {
+    One(u64),
+    Replicates(Vec<u64>),
+}
+
+impl Seeds {
+    pub fn as_slice(&self) -> &[u64] {
+        match self {
+            Self::One(seed) => std::slice::from_ref(seed),
+            Self::Replicates(seeds) => seeds,
+        }
+    }
+}
+
+impl Serialize for Seeds {
+    fn serialize<S: serde::Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
+        match self {
+            Self::One(seed) => serializer.serialize_u64(*seed),
+            Self::Replicates(seeds) => seeds.serialize(serializer),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for Seeds {
+    fn deserialize<D: serde::Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
+        struct Visit;
+        impl<'de> serde::de::Visitor<'de> for Visit {
+            type Value = Seeds;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("a seed (a non-negative integer) or a list of seeds")
+            }
+            fn visit_u64<E: serde::de::Error>(self, seed: u64) -> Result<Seeds, E> {
+                Ok(Seeds::One(seed))
+            }
+            fn visit_i64<E: serde::de::Error>(self, seed: i64) -> Result<Seeds, E> {
+                match u64::try_from(seed) {
+                    Ok(seed) => Ok(Seeds::One(seed)),
+                    Err(_) => Err(E::invalid_value(serde::de::Unexpected::Signed(seed), &self)),
+                }
+            }
+            fn visit_seq<A: serde::de::SeqAccess<'de>>(self, seq: A) -> Result<Seeds, A::Error> {
+                Vec::deserialize(serde::de::value::SeqAccessDeserializer::new(seq))
+                    .map(Seeds::Replicates)
+            }
+        }
+        deserializer.deserialize_any(Visit)
+    }
+}
+
 /// What every part of a paper experiment shares.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Scale {
     /// Task names (see `ata-worker suite list`); each is a source and a
     /// target. Their order is the order of every table.
-    pub tasks: Vec<String>,
+    pub tasks: Vec<TaskId>,
     /// Demonstrations of a task when it is pre-trained on.
     pub source_demos: u32,
     /// Demonstrations of a few-shot target.
@@ -65,7 +119,7 @@ pub struct Scale {
     /// Selection rollouts per fine-tuning candidate (the unchanged
     /// pre-trained checkpoint and the evaluated epochs); the best is kept.
     /// 0 keeps the last epoch.
-    #[serde(default = "default_selection_trials")]
+    #[serde(default = "int::<10>")]
     pub epoch_eval_trials: u32,
     /// Candidate epochs of fine-tuning besides the unchanged checkpoint:
     /// this many evenly spaced epochs (0: every epoch).
@@ -78,13 +132,13 @@ pub struct Scale {
     pub eval_trials: u32,
     /// Rollouts of each evaluation recorded into the run log as
     /// `foxglove.SceneUpdate`.
-    #[serde(default = "default_record")]
+    #[serde(default = "int::<2>")]
     pub record_rollouts: u32,
-    #[serde(default = "default_model")]
+    #[serde(default)]
     pub model: ModelSize,
     /// Actions the policy predicts per step, acted with temporal
     /// ensembling (docs/learner.md); 1: the next action only.
-    #[serde(default = "default_chunk")]
+    #[serde(default = "int::<1>")]
     pub chunk: u32,
     /// The policy also reads each object's position relative to the end
     /// effector (docs/learner.md).
@@ -125,7 +179,7 @@ pub struct Scale {
     /// docs/learner.md, sixth study, where 0.5 is `dart5`); 0: none.
     #[serde(default)]
     pub perturb: f64,
-    #[serde(default = "default_batch")]
+    #[serde(default = "int::<32>")]
     pub batch_size: u32,
     #[serde(default = "default_lr")]
     pub lr: f64,
@@ -204,7 +258,7 @@ impl Default for AffinityMatrix {
             trajectories: PAPER_TRAJECTORIES,
             steps: PAPER_STEPS,
             step_size: None,
-            optimizer: LookaheadOptimizer::Sgd,
+            optimizer: LookaheadOptimizer::default(),
             methods: None,
             checkpoints: vec![1.0],
             few_shot_target: true,
@@ -220,15 +274,15 @@ pub struct MethodConfig {
     pub name: String,
     pub kind: MethodKind,
     /// Source trajectories it uses (0: every demonstration).
-    #[serde(default = "default_trajectories")]
+    #[serde(default = "int::<PAPER_TRAJECTORIES>")]
     pub trajectories: u32,
     /// Look-ahead steps (`lookahead` only).
-    #[serde(default = "default_steps")]
+    #[serde(default = "int::<PAPER_STEPS>")]
     pub steps: u32,
     /// The step (`lookahead`, `tag`).
     pub step_size: Option<f64>,
     /// `lookahead` only.
-    #[serde(default = "default_optimizer")]
+    #[serde(default)]
     pub optimizer: LookaheadOptimizer,
     #[serde(default)]
     pub params: ParamSubset,
@@ -334,41 +388,24 @@ pub struct MultitaskComplement {
     pub target_demos: Option<u32>,
 }
 
-fn default_record() -> u32 {
-    2
+/// An integer field's default, written beside the field: `int::<32>`.
+fn int<const N: u32>() -> u32 {
+    N
 }
-fn default_chunk() -> u32 {
-    1
+fn int64<const N: u64>() -> u64 {
+    N
 }
-
-fn default_model() -> ModelSize {
-    ModelSize::Small
-}
-fn default_batch() -> u32 {
-    32
-}
+/// Pre-training's peak learning rate (LIBERO's).
 fn default_lr() -> f64 {
     1e-3
 }
+/// Fine-tuning's peak learning rate (LIBERO's).
 fn default_finetune_lr() -> f64 {
     1e-4
-}
-fn default_selection_trials() -> u32 {
-    10
 }
 /// The paper's look-ahead: k = 2 trajectories, n = 5 steps.
 const PAPER_TRAJECTORIES: u32 = 2;
 const PAPER_STEPS: u32 = 5;
-
-fn default_trajectories() -> u32 {
-    PAPER_TRAJECTORIES
-}
-fn default_steps() -> u32 {
-    PAPER_STEPS
-}
-fn default_optimizer() -> LookaheadOptimizer {
-    LookaheadOptimizer::Sgd
-}
 
 /// Scheduler knobs (defaults in [`crate::scheduler::SchedulerConfig`]).
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
@@ -390,13 +427,9 @@ pub struct SyntheticConfig {
     pub pretrain_ms: u64,
     pub finetune_ms: u64,
     /// Size of each pre-training job's artifact.
-    #[serde(default = "default_artifact_bytes")]
+    #[serde(default = "int64::<1024>")]
     pub artifact_bytes: u64,
     /// Pre-training jobs fail (retryably) on their first this-many attempts.
     #[serde(default)]
     pub flaky_attempts: u32,
-}
-
-fn default_artifact_bytes() -> u64 {
-    1024
 }

@@ -44,7 +44,7 @@ use ata_common::ids::RunId;
 pub use checked::{Affinity, Ata, Complement, ExperimentKind, Lfs, Paper};
 pub use file::{
     AffinityMatrix, AtaConfig, ExperimentConfig, LfsDemos, LossName, MethodConfig, MethodKind,
-    MultitaskComplement, Scale, SchedulerSection, Score, SyntheticConfig, TransferMatrix,
+    MultitaskComplement, Scale, SchedulerSection, Score, Seeds, SyntheticConfig, TransferMatrix,
 };
 
 use crate::scheduler::SchedulerConfig;

@@ -79,20 +79,48 @@ fn parses_every_part_with_defaults() {
 }
 
 #[test]
+fn seeds_are_one_key_of_either_form() {
+    let with = |line: &str| Experiment::parse(&ALL.replace("seed = 1", line));
+    assert_eq!(with("seed = 7").unwrap().seeds, [7]);
+    assert_eq!(with("seeds = [3, 1, 2]").unwrap().seeds, [3, 1, 2]);
+    assert_eq!(
+        with("seed = 1").unwrap().config.seeds,
+        Some(Seeds::One(1)),
+        "one seed is not a list of one"
+    );
+    for refused in [
+        "seed = -1",
+        "seeds = [1, -2]",
+        "seeds = \"x\"",
+        "seeds = 1.5",
+    ] {
+        let msg = with(refused).unwrap_err().to_string();
+        assert!(msg.contains("seed"), "{refused}: {msg}");
+    }
+}
+
+#[test]
 fn bad_input_names_the_field() {
     let cases = [
         (
             ALL.replace("eval_trials = 2", "eval_trials = 2\nrollouts = 3"),
             "rollouts",
         ),
-        (ALL.replace("\"butter\"", "\"buter\""), "scale.tasks"),
+        // A task name is refused as it is read, pointing at its line.
+        (
+            ALL.replace("\"butter\"", "\"buter\""),
+            "5 | tasks = [\"milk\", \"buter\"",
+        ),
         (
             ALL.replace("eval_trials = 2", "eval_trials = 0"),
             "scale.eval_trials",
         ),
         (ALL.replace("name = \"t\"", "name = \"a/b\""), "name:"),
         (ALL.replace("seed = 1", "seed = \"one\""), "seed"),
-        (ALL.replace("seed = 1", "seed = 1\nseeds = [2]"), "seeds:"),
+        (
+            ALL.replace("seed = 1", "seed = 1\nseeds = [2]"),
+            "duplicate field `seeds`",
+        ),
         (ALL.replace("seed = 1", "seeds = [2, 2]"), "seeds:"),
         (ALL.replace("seed = 1", ""), "seed:"),
         (ALL.replace("step_size = 0.01\n", ""), "step_size"),

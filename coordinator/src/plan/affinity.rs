@@ -27,7 +27,7 @@ impl Replicate {
             }
             at
         };
-        let lookahead = |id: JobId, theta: &JobId, source: &str, targets: &[&String]| {
+        let lookahead = |id: JobId, theta: &JobId, source: TaskId, targets: &[TaskId]| {
             let seed = derive_seed(self.seed, &id.as_str().split('.').collect::<Vec<_>>());
             PlannedJob::new(
                 id,
@@ -39,7 +39,7 @@ impl Replicate {
                     },
                     targets: targets
                         .iter()
-                        .map(|t| TrainData {
+                        .map(|&t| TrainData {
                             dataset: ArtifactRef::Output(self.demos(t)),
                             demos: s.target_demos,
                         })
@@ -62,12 +62,12 @@ impl Replicate {
             )
         };
         if a.few_shot_target {
-            for target in &s.tasks {
+            for &target in &s.tasks {
                 let theta = self.id(&["pretrain", &format!("fewshot-{target}")]);
                 let data: Vec<(JobId, u32)> = s
                     .tasks
                     .iter()
-                    .map(|t| {
+                    .map(|&t| {
                         let n = if t == target {
                             s.target_demos
                         } else {
@@ -77,7 +77,7 @@ impl Replicate {
                     })
                     .collect();
                 jobs.push(theta_job(&theta, &data));
-                for source in &s.tasks {
+                for &source in &s.tasks {
                     jobs.push(lookahead(
                         self.affinity_job(paper, source, target),
                         &theta,
@@ -91,18 +91,17 @@ impl Replicate {
             let data: Vec<(JobId, u32)> = s
                 .tasks
                 .iter()
-                .map(|t| (self.demos(t), s.source_demos))
+                .map(|&t| (self.demos(t), s.source_demos))
                 .collect();
             // Shared with a Multi of every task when there is one: the same
             // job, so its snapshots must be asked for by both or neither.
             jobs.push(theta_job(&theta, &data));
-            let targets: Vec<&String> = s.tasks.iter().collect();
-            for source in &s.tasks {
+            for &source in &s.tasks {
                 jobs.push(lookahead(
                     self.affinity_job(paper, source, source),
                     &theta,
                     source,
-                    &targets,
+                    &s.tasks,
                 ));
             }
         }

@@ -20,7 +20,7 @@
 
 use std::collections::{BTreeMap, BTreeSet};
 
-use ata_common::ids::{JobId, TaskId};
+use ata_common::ids::{JobId, TaskId, join_tasks};
 use ata_common::protocol::jobs::{
     AffinityEntry, AffinitySpec, Budget, DemosSpec, EpochEvalSpec, EvaluateSpec, SleepSpec,
     TrainData, TrainSpec,
@@ -65,7 +65,7 @@ pub fn follow_up(experiment: &Experiment, outputs: &BTreeMap<JobId, JobOutput>) 
         let Some(ranked) = rep.ranked_sources(paper, &ata.method, ata.score, outputs) else {
             continue;
         };
-        for (target, sources) in paper.scale.tasks.iter().zip(&ranked) {
+        for (&target, sources) in paper.scale.tasks.iter().zip(&ranked) {
             let mut ks = vec![ata.k];
             ks.extend(&ata.top);
             for k in ks {
@@ -125,48 +125,50 @@ impl Replicate {
         job_id(&all)
     }
 
-    pub fn demos(&self, task: &str) -> JobId {
-        self.id(&["demos", task])
+    pub fn demos(&self, task: TaskId) -> JobId {
+        self.id(&["demos", task.as_str()])
     }
 
-    pub fn pretrain(&self, paper: &Paper, sources: &[String]) -> JobId {
+    pub fn pretrain(&self, paper: &Paper, sources: &[TaskId]) -> JobId {
         self.id(&["pretrain", &set_label(paper, sources)])
     }
 
     /// The final evaluation of a pre-trained arm fine-tuned on `target`'s
     /// few demos.
-    pub fn few_shot_eval(&self, paper: &Paper, sources: &[String], target: &str) -> JobId {
-        self.id(&["eval", &set_label(paper, sources), target])
+    pub fn few_shot_eval(&self, paper: &Paper, sources: &[TaskId], target: TaskId) -> JobId {
+        self.id(&["eval", &set_label(paper, sources), target.as_str()])
     }
 
     /// [`Self::few_shot_eval`] of the arm pre-trained for `pretrain_epochs`
     /// whatever its data size (the paper's equal-epoch Multi).
-    pub fn equal_epochs_eval(&self, paper: &Paper, sources: &[String], target: &str) -> JobId {
+    pub fn equal_epochs_eval(&self, paper: &Paper, sources: &[TaskId], target: TaskId) -> JobId {
         let label = format!("{EQUAL_EPOCHS}{}", set_label(paper, sources));
-        self.id(&["eval", &label, target])
+        self.id(&["eval", &label, target.as_str()])
     }
 
     /// A source's own-task success before any fine-tuning: the competence
     /// gate of the transfer matrix.
-    pub fn competence_eval(&self, source: &str) -> JobId {
-        self.id(&["eval", &format!("pre-{source}"), source])
+    pub fn competence_eval(&self, source: TaskId) -> JobId {
+        self.id(&["eval", &format!("pre-{source}"), source.as_str()])
     }
 
     /// The final evaluation of the complement arm (full target data).
-    pub fn complement_eval(&self, paper: &Paper, target: &str) -> JobId {
+    pub fn complement_eval(&self, paper: &Paper, target: TaskId) -> JobId {
         let label = format!("full-{}", set_label(paper, &others(paper, target)));
-        self.id(&["eval", &label, target])
+        self.id(&["eval", &label, target.as_str()])
     }
 
-    pub fn lfs_eval(&self, demos: u32, target: &str) -> JobId {
-        self.id(&["eval", &format!("lfs-{demos}"), target])
+    pub fn lfs_eval(&self, demos: u32, target: TaskId) -> JobId {
+        self.id(&["eval", &format!("lfs-{demos}"), target.as_str()])
     }
 
     /// The look-ahead job that measures source -> target.
-    pub fn affinity_job(&self, paper: &Paper, source: &str, target: &str) -> JobId {
+    pub fn affinity_job(&self, paper: &Paper, source: TaskId, target: TaskId) -> JobId {
         match &paper.affinity {
-            Some(a) if a.few_shot_target => self.id(&["affinity", source, target]),
-            _ => self.id(&["affinity", source]),
+            Some(a) if a.few_shot_target => {
+                self.id(&["affinity", source.as_str(), target.as_str()])
+            }
+            _ => self.id(&["affinity", source.as_str()]),
         }
     }
 
@@ -181,14 +183,14 @@ impl Replicate {
         let tasks = &paper.scale.tasks;
         tasks
             .iter()
-            .map(|source| {
+            .map(|&source| {
                 tasks
                     .iter()
                     .map(
-                        |target| match outputs.get(&self.affinity_job(paper, source, target)) {
+                        |&target| match outputs.get(&self.affinity_job(paper, source, target)) {
                             Some(JobOutput::Affinity { row, .. }) => row
                                 .iter()
-                                .find(|e| e.target.as_str() == target && e.method == method)
+                                .find(|e| e.target == target && e.method == method)
                                 .cloned(),
                             _ => None,
                         },
@@ -207,7 +209,7 @@ impl Replicate {
         method: &str,
         score: Score,
         outputs: &BTreeMap<JobId, JobOutput>,
-    ) -> Option<Vec<Vec<String>>> {
+    ) -> Option<Vec<Vec<TaskId>>> {
         paper.affinity.as_ref()?;
         let matrix = self.affinity_matrix(paper, method, outputs);
         let tasks = &paper.scale.tasks;
@@ -218,21 +220,16 @@ impl Replicate {
                 .filter(|&i| i != j)
                 .map(|i| matrix[i][j].as_ref().map(|e| (i, score.of(e))))
                 .collect();
-            ranked.push(
-                rank_desc(&column?)
-                    .into_iter()
-                    .map(|i| tasks[i].clone())
-                    .collect(),
-            );
+            ranked.push(rank_desc(&column?).into_iter().map(|i| tasks[i]).collect());
         }
         Some(ranked)
     }
 
     /// The Random arm's sources for `target`: `k` other tasks drawn by the
     /// replicate's seed and the target.
-    pub fn random_sources(&self, paper: &Paper, k: u32, target: &str) -> Vec<String> {
+    pub fn random_sources(&self, paper: &Paper, k: u32, target: TaskId) -> Vec<TaskId> {
         let mut pool = others(paper, target);
-        let mut rng = Rng::new(derive_seed(self.seed, &["random", target]));
+        let mut rng = Rng::new(derive_seed(self.seed, &["random", target.as_str()]));
         rng.shuffle(&mut pool);
         pool.truncate(k as usize);
         pool
@@ -258,15 +255,15 @@ impl Replicate {
         }
     }
 
-    fn evaluate(&self, paper: &Paper, id: JobId, checkpoint: &JobId, task: &str) -> PlannedJob {
+    fn evaluate(&self, paper: &Paper, id: JobId, checkpoint: &JobId, task: TaskId) -> PlannedJob {
         PlannedJob::new(
             id,
             JobSpec::Evaluate(EvaluateSpec {
                 checkpoint: ArtifactRef::Output(checkpoint.clone()),
-                task: TaskId::new(task),
+                task,
                 trials: paper.scale.eval_trials,
                 // By the task alone, so every arm meets the same episodes.
-                seed: derive_seed(self.seed, &["eval", task]),
+                seed: derive_seed(self.seed, &["eval", task.as_str()]),
                 sampling: paper.scale.sampling,
                 record: paper.scale.record_rollouts,
             }),
@@ -276,13 +273,13 @@ impl Replicate {
 
     fn plan(&self, paper: &Paper, jobs: &mut Jobs) {
         let s = &paper.scale;
-        for task in &s.tasks {
+        for &task in &s.tasks {
             jobs.push(PlannedJob::new(
                 self.demos(task),
                 JobSpec::Demos(DemosSpec {
-                    task: TaskId::new(task.as_str()),
+                    task,
                     count: paper.dataset_demos(),
-                    seed: derive_seed(self.seed, &["demos", task]),
+                    seed: derive_seed(self.seed, &["demos", task.as_str()]),
                     grasp: paper.scale.grasp,
                     switches: paper.scale.switches,
                     perturb: paper.scale.perturb,
@@ -295,19 +292,19 @@ impl Replicate {
             self.affinity(paper, jobs);
         }
         if paper.transfer_matrix.is_some() {
-            for source in &s.tasks {
-                let pre = self.pretrain(paper, std::slice::from_ref(source));
-                self.pretraining(paper, std::slice::from_ref(source), jobs);
+            for &source in &s.tasks {
+                let pre = self.pretrain(paper, std::slice::from_ref(&source));
+                self.pretraining(paper, std::slice::from_ref(&source), jobs);
                 jobs.push(self.evaluate(paper, self.competence_eval(source), &pre, source));
             }
-            for target in &s.tasks {
-                for source in &s.tasks {
-                    self.few_shot_arm(paper, std::slice::from_ref(source), target, jobs);
+            for &target in &s.tasks {
+                for &source in &s.tasks {
+                    self.few_shot_arm(paper, std::slice::from_ref(&source), target, jobs);
                 }
             }
         }
         if let Some(ata) = &paper.ata {
-            for target in &s.tasks {
+            for &target in &s.tasks {
                 self.lfs_arm(paper, s.target_demos, target, jobs);
                 self.few_shot_arm(paper, &others(paper, target), target, jobs);
                 if ata.multi_equal_epochs {
@@ -318,14 +315,14 @@ impl Replicate {
             }
         }
         if let Some(lfs) = &paper.lfs {
-            for target in &s.tasks {
+            for &target in &s.tasks {
                 for &n in &lfs.demos {
                     self.lfs_arm(paper, n, target, jobs);
                 }
             }
         }
         if let Some(c) = &paper.complement {
-            for target in &s.tasks {
+            for &target in &s.tasks {
                 self.lfs_arm(paper, c.target_demos, target, jobs);
                 self.complement_arm(paper, c.target_demos, target, jobs);
             }
@@ -334,13 +331,13 @@ impl Replicate {
 
     /// The pre-training on `sources` (in task order), at the step or epoch
     /// budget of `[scale]`.
-    fn pretraining(&self, paper: &Paper, sources: &[String], jobs: &mut Jobs) -> JobId {
+    fn pretraining(&self, paper: &Paper, sources: &[TaskId], jobs: &mut Jobs) -> JobId {
         let s = &paper.scale;
         let sources = &in_order(paper, sources);
         let pre = self.pretrain(paper, sources);
         let data: Vec<(JobId, u32)> = sources
             .iter()
-            .map(|t| (self.demos(t), s.source_demos))
+            .map(|&t| (self.demos(t), s.source_demos))
             .collect();
         jobs.push(self.training(paper).job(
             &pre,
@@ -359,12 +356,12 @@ impl Replicate {
         &self,
         paper: &Paper,
         (label, pre): (&str, &JobId),
-        target: &str,
+        target: TaskId,
         eval: JobId,
         jobs: &mut Jobs,
     ) {
         let s = &paper.scale;
-        let finetune = self.id(&["finetune", label, target]);
+        let finetune = self.id(&["finetune", label, target.as_str()]);
         jobs.push(self.training(paper).job(
             &finetune,
             Some(pre),
@@ -377,7 +374,7 @@ impl Replicate {
     }
 
     /// Pre-train on `sources`, fine-tune on `target`'s few demos, evaluate.
-    fn few_shot_arm(&self, paper: &Paper, sources: &[String], target: &str, jobs: &mut Jobs) {
+    fn few_shot_arm(&self, paper: &Paper, sources: &[TaskId], target: TaskId, jobs: &mut Jobs) {
         // One set, one job: its data in task order, whoever chose it.
         let sources = &in_order(paper, sources);
         let pre = self.pretraining(paper, sources, jobs);
@@ -393,14 +390,14 @@ impl Replicate {
 
     /// [`Self::few_shot_arm`] pre-trained for `pretrain_epochs` whatever
     /// the data size: more steps for more sources (the paper's Multi).
-    fn equal_epochs_arm(&self, paper: &Paper, sources: &[String], target: &str, jobs: &mut Jobs) {
+    fn equal_epochs_arm(&self, paper: &Paper, sources: &[TaskId], target: TaskId, jobs: &mut Jobs) {
         let s = &paper.scale;
         let sources = &in_order(paper, sources);
         let label = format!("{EQUAL_EPOCHS}{}", set_label(paper, sources));
         let pre = self.id(&["pretrain", &label]);
         let data: Vec<(JobId, u32)> = sources
             .iter()
-            .map(|t| (self.demos(t), s.source_demos))
+            .map(|&t| (self.demos(t), s.source_demos))
             .collect();
         jobs.push(self.training(paper).job(
             &pre,
@@ -415,11 +412,11 @@ impl Replicate {
     }
 
     /// Pre-train on every other task, fine-tune on `demos` of the target.
-    fn complement_arm(&self, paper: &Paper, demos: u32, target: &str, jobs: &mut Jobs) {
+    fn complement_arm(&self, paper: &Paper, demos: u32, target: TaskId, jobs: &mut Jobs) {
         let sources = others(paper, target);
         let pre = self.pretraining(paper, &sources, jobs);
         let label = format!("full-{}", set_label(paper, &sources));
-        let finetune = self.id(&["finetune", &label, target]);
+        let finetune = self.id(&["finetune", &label, target.as_str()]);
         jobs.push(self.training(paper).job(
             &finetune,
             Some(&pre),
@@ -439,12 +436,12 @@ impl Replicate {
     /// From scratch on the target's first `demos` demos. Epochs and
     /// selection from `[lfs_demos]`, else the pre-training's epochs and the
     /// last epoch, so every part that asks for LFS-N gets the same job.
-    fn lfs_arm(&self, paper: &Paper, demos: u32, target: &str, jobs: &mut Jobs) {
+    fn lfs_arm(&self, paper: &Paper, demos: u32, target: TaskId, jobs: &mut Jobs) {
         let (epochs, trials) = match &paper.lfs {
             Some(l) => (l.epochs, l.epoch_eval_trials),
             None => (paper.scale.pretrain_epochs, 0),
         };
-        let train = self.id(&["train", &format!("lfs-{demos}"), target]);
+        let train = self.id(&["train", &format!("lfs-{demos}"), target.as_str()]);
         jobs.push(self.training(paper).job(
             &train,
             None,
@@ -473,31 +470,31 @@ pub fn rank_desc(scored: &[(usize, f64)]) -> Vec<usize> {
 }
 
 /// Every task but `target`, in task order.
-pub fn others(paper: &Paper, target: &str) -> Vec<String> {
+pub fn others(paper: &Paper, target: TaskId) -> Vec<TaskId> {
     paper
         .scale
         .tasks
         .iter()
-        .filter(|t| *t != target)
-        .cloned()
+        .filter(|&&t| t != target)
+        .copied()
         .collect()
 }
 
 /// `sources` in the experiment's task order.
-pub fn in_order(paper: &Paper, sources: &[String]) -> Vec<String> {
+pub fn in_order(paper: &Paper, sources: &[TaskId]) -> Vec<TaskId> {
     paper
         .scale
         .tasks
         .iter()
         .filter(|t| sources.contains(t))
-        .cloned()
+        .copied()
         .collect()
 }
 
 /// A source set's name: its tasks in the experiment's task order, joined
 /// by `-` (task names have none).
-pub fn set_label(paper: &Paper, sources: &[String]) -> String {
-    in_order(paper, sources).join("-")
+pub fn set_label(paper: &Paper, sources: &[TaskId]) -> String {
+    join_tasks(&in_order(paper, sources), "-")
 }
 
 fn job_id(parts: &[&str]) -> JobId {

@@ -50,16 +50,16 @@ impl Schedule {
 
 /// Selection of a training job's best candidate by rollouts on `task`.
 #[derive(Debug, Clone, Copy)]
-pub(super) struct Select<'a> {
-    pub(super) task: &'a str,
+pub(super) struct Select {
+    pub(super) task: TaskId,
     pub(super) trials: u32,
     pub(super) points: u32,
     pub(super) sampling: ata_common::protocol::jobs::Sampling,
 }
 
-impl<'a> Select<'a> {
+impl Select {
     /// `[scale]`'s selection on `task`.
-    pub(super) fn of(paper: &Paper, task: &'a str) -> Self {
+    pub(super) fn of(paper: &Paper, task: TaskId) -> Self {
         let s = &paper.scale;
         Self {
             task,
@@ -83,7 +83,7 @@ impl Training {
         init: Option<&JobId>,
         data: &[(JobId, u32)],
         schedule: Schedule,
-        select: Option<Select<'_>>,
+        select: Option<Select>,
         snapshots: &[f64],
     ) -> PlannedJob {
         let parts: Vec<&str> = id.as_str().split('.').collect();
@@ -114,7 +114,7 @@ impl Training {
                 lr_min: schedule.lr_min,
                 seed: derive_seed(self.seed, &parts),
                 epoch_eval: select.filter(|s| s.trials > 0).map(|s| EpochEvalSpec {
-                    task: TaskId::new(s.task),
+                    task: s.task,
                     trials: s.trials,
                     seed: derive_seed(self.seed, &select_labels),
                     points: s.points,

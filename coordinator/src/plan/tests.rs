@@ -14,6 +14,10 @@ fn experiment(tasks: &[&str], parts: &str) -> Experiment {
     ))
 }
 
+fn task(name: &str) -> TaskId {
+    TaskId::parse(name).unwrap()
+}
+
 fn count(jobs: &[PlannedJob], prefix: &str) -> usize {
     jobs.iter()
         .filter(|j| j.id().as_str().starts_with(prefix))
@@ -144,20 +148,21 @@ fn affinity_outputs(
     let paper = e.paper().unwrap();
     let mut outputs = BTreeMap::new();
     for rep in Replicate::all(e) {
-        for s in &paper.scale.tasks {
-            for t in &paper.scale.tasks {
+        for &s in &paper.scale.tasks {
+            for &t in &paper.scale.tasks {
                 let id = rep.affinity_job(paper, s, t);
+                let score = score(s.as_str(), t.as_str());
                 let entry = AffinityEntry {
                     method: "lookahead".into(),
-                    target: TaskId::new(t.as_str()),
+                    target: t,
                     loss_before: -10.0,
-                    loss_after: Some(-10.0 - 10.0 * score(s, t)),
-                    paper: -score(s, t),
-                    sign_safe: score(s, t),
+                    loss_after: Some(-10.0 - 10.0 * score),
+                    paper: -score,
+                    sign_safe: score,
                     linearity: None,
                 };
                 match outputs.entry(id).or_insert_with(|| JobOutput::Affinity {
-                    source: TaskId::new(s.as_str()),
+                    source: s,
                     row: Vec::new(),
                 }) {
                     JobOutput::Affinity { row, .. } => row.push(entry),
@@ -186,8 +191,8 @@ fn ata_arms_follow_the_affinity() {
         .iter()
         .flat_map(|t| {
             [
-                set_label(paper, &others(paper, t)),
-                set_label(paper, &rep.random_sources(paper, 2, t)),
+                set_label(paper, &others(paper, task(t))),
+                set_label(paper, &rep.random_sources(paper, 2, task(t))),
             ]
         })
         .collect();

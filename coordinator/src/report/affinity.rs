@@ -18,10 +18,7 @@ use crate::experiment::Score;
 /// target.
 pub(super) fn affinity_reliability(ctx: &Ctx<'_>, scores: &[Scored], md: &mut String) {
     let tasks = ctx.tasks();
-    let layout: Vec<_> = tasks
-        .iter()
-        .map(|t| ata_common::ids::task_layout(t))
-        .collect();
+    let layout: Vec<_> = tasks.iter().map(|t| t.layout()).collect();
     let _ = writeln!(md, "### Reliability of each affinity method\n");
     let _ = writeln!(
         md,
@@ -60,9 +57,8 @@ pub(super) fn affinity_reliability(ctx: &Ctx<'_>, scores: &[Scored], md: &mut St
         let (mut spot, mut family, mut picks) = (0usize, 0usize, 0usize);
         for m in &per_rep {
             for (j, pick) in analysis::top1(m).iter().enumerate() {
-                if let (Some(i), Some(a), Some(b)) = (pick, layout[j], pick.and_then(|i| layout[i]))
-                {
-                    let _ = i;
+                if let Some(i) = pick {
+                    let (a, b) = (layout[j], layout[*i]);
                     picks += 1;
                     spot += usize::from(a.1 == b.1);
                     family += usize::from(a.0 == b.0);
@@ -303,7 +299,7 @@ pub(super) fn rank_sections(
         // Every source's affinity against its transfer, a colour per target.
         let groups: Vec<svg::Group> = (0..n)
             .map(|j| svg::Group {
-                label: ctx.tasks()[j].clone(),
+                label: ctx.tasks()[j].to_string(),
                 color: svg::PALETTE[j % svg::PALETTE.len()],
                 points: (0..n)
                     .filter(|&i| i != j)
@@ -350,7 +346,7 @@ pub(super) fn rank_sections(
             }
             all.0.extend(&x);
             all.1.extend(&y);
-            rows.push((tasks[j].clone(), x, y));
+            rows.push((tasks[j].to_string(), x, y));
         }
         rows.push(("all pairs".to_owned(), all.0, all.1));
         for (label, x, y) in rows {

@@ -3,7 +3,7 @@
 //! top-1 picks, and whether transfer follows the target's spot or its
 //! shape family. Pure functions of `matrix[source][target]`.
 
-use ata_common::ids::task_layout;
+use ata_common::ids::TaskId;
 use ata_common::stats::{double_centre, mean_t95, off_diagonal, spearman, spearman_brown};
 
 use crate::plan::rank_desc;
@@ -111,12 +111,10 @@ pub struct Layout {
 }
 
 impl Layout {
-    pub fn of(m: &Matrix, tasks: &[String]) -> Self {
-        let layout: Vec<_> = tasks.iter().map(|t| task_layout(t)).collect();
-        let spot =
-            |i: usize, j: usize| matches!((layout[i], layout[j]), (Some(a), Some(b)) if a.1 == b.1);
-        let family =
-            |i: usize, j: usize| matches!((layout[i], layout[j]), (Some(a), Some(b)) if a.0 == b.0);
+    pub fn of(m: &Matrix, tasks: &[TaskId]) -> Self {
+        let layout: Vec<_> = tasks.iter().map(|t| t.layout()).collect();
+        let spot = |i: usize, j: usize| layout[i].1 == layout[j].1;
+        let family = |i: usize, j: usize| layout[i].0 == layout[j].0;
         Self {
             same_spot: mean_where(m, spot),
             other_spot: mean_where(m, |i, j| !spot(i, j)),
@@ -138,8 +136,8 @@ impl Layout {
 
 /// Whether the task set lets spot and family be told apart: both factors
 /// vary among the off-diagonal pairs and neither decides the other.
-pub fn layout_is_crossed(tasks: &[String]) -> bool {
-    let layout: Vec<_> = tasks.iter().filter_map(|t| task_layout(t)).collect();
+pub fn layout_is_crossed(tasks: &[TaskId]) -> bool {
+    let layout: Vec<_> = tasks.iter().map(|t| t.layout()).collect();
     let mut kinds = [false; 4];
     for (i, a) in layout.iter().enumerate() {
         for (j, b) in layout.iter().enumerate() {
@@ -207,8 +205,8 @@ mod tests {
 
     #[test]
     fn layout_effects_on_a_crossed_design() {
-        let tasks: Vec<String> = ["alphabet_soup", "milk", "tomato_sauce", "orange_juice"]
-            .map(String::from)
+        let tasks: Vec<TaskId> = ["alphabet_soup", "milk", "tomato_sauce", "orange_juice"]
+            .map(|t| TaskId::parse(t).unwrap())
             .to_vec();
         assert!(layout_is_crossed(&tasks));
         // Cans soup (A) and tomato (B), cartons milk (A) and juice (B):
@@ -218,7 +216,9 @@ mod tests {
         let l = Layout::of(&m, &tasks);
         assert_eq!(l.spot_effect(), Some(1.0));
         assert_eq!(l.family_effect(), Some(-0.5));
-        let uncrossed: Vec<String> = ["alphabet_soup", "milk"].map(String::from).to_vec();
+        let uncrossed: Vec<TaskId> = ["alphabet_soup", "milk"]
+            .map(|t| TaskId::parse(t).unwrap())
+            .to_vec();
         assert!(!layout_is_crossed(&uncrossed));
     }
 }

@@ -5,7 +5,7 @@
 
 use std::collections::BTreeMap;
 
-use ata_common::ids::JobId;
+use ata_common::ids::{JobId, TaskId};
 use ata_common::protocol::JobOutput;
 use ata_common::stats::wilson95;
 
@@ -100,7 +100,7 @@ pub(super) struct Ctx<'a> {
 }
 
 impl Ctx<'_> {
-    pub(super) fn tasks(&self) -> &[String] {
+    pub(super) fn tasks(&self) -> &[TaskId] {
         &self.paper.scale.tasks
     }
 
@@ -109,7 +109,7 @@ impl Ctx<'_> {
         &self,
         name: impl Into<String>,
         paper: Option<f64>,
-        job: impl Fn(&Replicate, &str) -> Option<JobId>,
+        job: impl Fn(&Replicate, TaskId) -> Option<JobId>,
     ) -> Arm {
         Arm {
             name: name.into(),
@@ -117,7 +117,7 @@ impl Ctx<'_> {
             jobs: self
                 .reps
                 .iter()
-                .map(|rep| self.tasks().iter().map(|t| job(rep, t)).collect())
+                .map(|rep| self.tasks().iter().map(|&t| job(rep, t)).collect())
                 .collect(),
         }
     }
@@ -157,11 +157,11 @@ impl Ctx<'_> {
     }
 
     /// `cell(source, target)` for every cell of a source-by-target matrix.
-    fn each_pair(&self, cell: impl Fn(&String, &String) -> Option<f64>) -> Matrix {
+    fn each_pair(&self, cell: impl Fn(TaskId, TaskId) -> Option<f64>) -> Matrix {
         let tasks = self.tasks();
         tasks
             .iter()
-            .map(|source| tasks.iter().map(|target| cell(source, target)).collect())
+            .map(|&source| tasks.iter().map(|&target| cell(source, target)).collect())
             .collect()
     }
 
@@ -172,7 +172,7 @@ impl Ctx<'_> {
                 .reps
                 .iter()
                 .filter_map(|rep| {
-                    let job = rep.few_shot_eval(self.paper, std::slice::from_ref(source), target);
+                    let job = rep.few_shot_eval(self.paper, &[source], target);
                     counts(self.outputs, &job)
                 })
                 .collect();
@@ -183,7 +183,7 @@ impl Ctx<'_> {
     /// One replicate's transfer matrix: success rates.
     pub(super) fn transfer_of(&self, rep: &Replicate) -> Matrix {
         self.each_pair(|source, target| {
-            let job = rep.few_shot_eval(self.paper, std::slice::from_ref(source), target);
+            let job = rep.few_shot_eval(self.paper, &[source], target);
             counts(self.outputs, &job).map(|(k, n)| f64::from(k) / f64::from(n.max(1)))
         })
     }
@@ -208,7 +208,7 @@ impl Ctx<'_> {
             .map(|rep| {
                 self.tasks()
                     .iter()
-                    .map(|t| {
+                    .map(|&t| {
                         counts(self.outputs, &rep.competence_eval(t))
                             .map(|(k, n)| f64::from(k) / f64::from(n.max(1)))
                     })

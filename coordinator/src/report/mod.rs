@@ -27,7 +27,7 @@ use std::fmt::Write;
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
-use ata_common::ids::JobId;
+use ata_common::ids::{JobId, join_tasks};
 use ata_common::protocol::JobOutput;
 
 use crate::experiment::{Experiment, Score};
@@ -155,7 +155,7 @@ pub fn build(run: &RunRecord) -> Option<Report> {
     let _ = writeln!(
         md,
         "Tasks: {}. Seeds: {:?}. Scale: {} source demos, {} target demos, {training} ({} selection rollouts per epoch), {} evaluation rollouts, model `{}`.{policy}\n",
-        s.tasks.join(", "),
+        join_tasks(&s.tasks, ", "),
         run.experiment.seeds,
         s.source_demos,
         s.target_demos,
@@ -186,7 +186,8 @@ pub fn build(run: &RunRecord) -> Option<Report> {
 
     tables::paper_tables(&ctx, &mut md, &mut figures);
 
-    let tasks: Vec<String> = ctx.tasks().to_vec();
+    // Labels of the rendered matrices.
+    let tasks: Vec<String> = ctx.tasks().iter().map(|t| t.to_string()).collect();
     let transfer = paper.transfer_matrix.as_ref().map(|_| ctx.transfer_rates());
     // Each replicate's transfer matrix and their test-retest, once: the
     // transfer sections and the prediction's ceiling both read them.

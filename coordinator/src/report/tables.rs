@@ -4,6 +4,8 @@
 
 use std::fmt::Write;
 
+use ata_common::ids::{TaskId, join_tasks};
+
 use super::analysis::over_seeds;
 use super::context::{Arm, Ctx, Estimate};
 use super::{paper, svg};
@@ -41,7 +43,7 @@ fn table(
         );
     }
     let _ = writeln!(md, "\nPer target (success rate, mean over seeds):\n");
-    let _ = writeln!(md, "| arm | {} |", ctx.tasks().join(" | "));
+    let _ = writeln!(md, "| arm | {} |", join_tasks(ctx.tasks(), " | "));
     let _ = writeln!(md, "| --- |{}", " --- |".repeat(ctx.tasks().len()));
     for arm in arms {
         let cells: Vec<String> = (0..ctx.tasks().len())
@@ -125,16 +127,16 @@ pub(super) fn paper_tables(ctx: &Ctx<'_>, md: &mut String, figures: &mut Vec<(St
     }
     if let Some(ata) = &paper.ata {
         let outputs = ctx.outputs;
-        let tasks: &[String] = &paper.scale.tasks;
+        let tasks: &[TaskId] = &paper.scale.tasks;
         let top_k = |k: u32| {
-            move |rep: &Replicate, t: &str| {
+            move |rep: &Replicate, t: TaskId| {
                 let ranked = rep.ranked_sources(paper, &ata.method, ata.score, outputs)?;
-                let j = tasks.iter().position(|x| x == t)?;
+                let j = tasks.iter().position(|&x| x == t)?;
                 let chosen = &ranked[j][..(k as usize).min(ranked[j].len())];
                 Some(rep.few_shot_eval(paper, chosen, t))
             }
         };
-        let random = |rep: &Replicate, t: &str| {
+        let random = |rep: &Replicate, t: TaskId| {
             Some(rep.few_shot_eval(paper, &rep.random_sources(paper, ata.random, t), t))
         };
         let few = s.target_demos;
@@ -233,7 +235,12 @@ pub(super) fn paper_tables(ctx: &Ctx<'_>, md: &mut String, figures: &mut Vec<(St
         for rep in &ctx.reps {
             if let Some(ranked) = rep.ranked_sources(paper, &ata.method, ata.score, ctx.outputs) {
                 for (t, sources) in ctx.tasks().iter().zip(ranked) {
-                    let _ = writeln!(md, "- seed {}, {t}: {}", rep.seed, sources.join(", "));
+                    let _ = writeln!(
+                        md,
+                        "- seed {}, {t}: {}",
+                        rep.seed,
+                        join_tasks(&sources, ", ")
+                    );
                 }
             } else {
                 let _ = writeln!(md, "- seed {}: affinity incomplete", rep.seed);

@@ -12,6 +12,10 @@ const TASKS: [&str; 4] = ["milk", "butter", "ketchup", "cream_cheese"];
 /// column (the diagonal is never used by the rank figures).
 const TRANSFER: [[u32; 4]; 4] = [[9, 2, 5, 1], [4, 8, 3, 6], [6, 7, 9, 2], [1, 5, 8, 7]];
 
+fn task(name: &str) -> TaskId {
+    TaskId::parse(name).unwrap()
+}
+
 fn experiment(seeds: &str) -> Experiment {
     Experiment::parse(&format!(
         "name = \"r\"\n{seeds}\n[scale]\ntasks = [\"milk\", \"butter\", \"ketchup\", \"cream_cheese\"]\nsource_demos = 5\ntarget_demos = 2\npretrain_epochs = 1\nfinetune_epochs = 1\nepoch_eval_trials = 0\neval_trials = 10\n[transfer_matrix]\n[affinity_matrix]\nstep_size = 0.01\n[ata]\nk = 1\ntop = [1, 2]\nrandom = 1\n[lfs_demos]\ndemos = [2, 5]\n[multitask_complement]\n"
@@ -35,12 +39,12 @@ fn finished_run(e: &Experiment, other: u32) -> RunRecord {
     let paper = e.paper().unwrap();
     let mut outputs = BTreeMap::new();
     for rep in Replicate::all(e) {
-        for (i, s) in TASKS.iter().enumerate() {
-            for (j, t) in TASKS.iter().enumerate() {
+        for (i, s) in TASKS.map(task).into_iter().enumerate() {
+            for (j, t) in TASKS.map(task).into_iter().enumerate() {
                 let score = f64::from(TRANSFER[i][j]) / 10.0;
                 let entry = AffinityEntry {
                     method: "lookahead".into(),
-                    target: TaskId::new(*t),
+                    target: t,
                     loss_before: -10.0,
                     loss_after: Some(-10.0 - 10.0 * score),
                     paper: -score,
@@ -50,7 +54,7 @@ fn finished_run(e: &Experiment, other: u32) -> RunRecord {
                 outputs.insert(
                     rep.affinity_job(paper, s, t),
                     JobOutput::Affinity {
-                        source: TaskId::new(*s),
+                        source: s,
                         row: vec![entry],
                     },
                 );
@@ -65,9 +69,9 @@ fn finished_run(e: &Experiment, other: u32) -> RunRecord {
         }
     }
     for rep in Replicate::all(e) {
-        for (i, s) in TASKS.iter().enumerate() {
-            for (j, t) in TASKS.iter().enumerate() {
-                let id = rep.few_shot_eval(paper, &[s.to_string()], t);
+        for (i, s) in TASKS.map(task).into_iter().enumerate() {
+            for (j, t) in TASKS.map(task).into_iter().enumerate() {
+                let id = rep.few_shot_eval(paper, &[s], t);
                 outputs.insert(id, eval(TRANSFER[i][j]));
             }
         }
@@ -216,7 +220,7 @@ fn several_seeds_give_a_t_interval() {
     let mut run = finished_run(&e, 4);
     // LFS-5 on every target: 4, 5 and 6 of 10 per seed.
     for (rep, k) in Replicate::all(&e).iter().zip([4, 5, 6]) {
-        for t in TASKS {
+        for t in TASKS.map(task) {
             run.outputs.insert(rep.lfs_eval(5, t), eval(k));
         }
     }
@@ -258,7 +262,7 @@ fn missing_cells_are_dashes_not_zeros() {
     let rep = &Replicate::all(&e)[0];
     let paper = e.paper().unwrap();
     run.outputs
-        .remove(&rep.few_shot_eval(paper, &["milk".to_owned()], "butter"));
+        .remove(&rep.few_shot_eval(paper, &[task("milk")], task("butter")));
     run.outputs
         .retain(|id, _| !id.as_str().starts_with("affinity."));
     let md = build(&run).unwrap().markdown;

@@ -205,10 +205,11 @@ fn affinity_job(spec: &AffinitySpec, ctx: &JobContext<'_>) -> Result<Produced, J
     // A dataset names the task it shows; one that does not is no input
     // for an affinity (its row would be filed under an empty name).
     let task_of = |set: &TrainingSet| {
-        set.tasks
+        let name = set
+            .tasks
             .first()
-            .cloned()
-            .ok_or_else(|| job_error("an affinity input's dataset names no task", false))
+            .ok_or_else(|| job_error("an affinity input's dataset names no task", false))?;
+        TaskId::parse(name).map_err(|e| job_error(e, false))
     };
     let source_task = task_of(&source)?;
     let target_tasks = targets.iter().map(task_of).collect::<Result<Vec<_>, _>>()?;
@@ -236,7 +237,7 @@ fn affinity_job(spec: &AffinitySpec, ctx: &JobContext<'_>) -> Result<Produced, J
                 (m * checkpoints.len() + c + 1) as f64 / work,
             ));
         }
-        for (target, all) in target_tasks.iter().zip(cells) {
+        for (&target, all) in target_tasks.iter().zip(cells) {
             let entry = mean_entry(&method.name, target, &all);
             tracing::info!(source = %source_task, target = %entry.target, method = %entry.method, before = entry.loss_before, after = ?entry.loss_after, sign_safe = entry.sign_safe, linearity = ?entry.linearity, "affinity");
             row.push(entry);
@@ -244,7 +245,7 @@ fn affinity_job(spec: &AffinitySpec, ctx: &JobContext<'_>) -> Result<Produced, J
     }
     Ok(Produced {
         output: JobOutput::Affinity {
-            source: TaskId::new(source_task),
+            source: source_task,
             row,
         },
         artifacts: Vec::new(),
@@ -254,7 +255,7 @@ fn affinity_job(spec: &AffinitySpec, ctx: &JobContext<'_>) -> Result<Produced, J
 /// One method's entry for one target: the mean over checkpoints.
 fn mean_entry(
     method: &str,
-    target: &str,
+    target: TaskId,
     cells: &[crate::policy::affinity::AffinityCell],
 ) -> AffinityEntry {
     let n = cells.len().max(1) as f64;
@@ -270,7 +271,7 @@ fn mean_entry(
     };
     AffinityEntry {
         method: method.to_owned(),
-        target: TaskId::new(target),
+        target,
         loss_before: mean(&|c| c.loss_before),
         loss_after: mean_opt(&|c| c.loss_after),
         paper: mean(&|c| c.paper),
@@ -549,7 +550,7 @@ mod tests {
         let dataset = |perturb| {
             let produced = run(
                 JobSpec::Demos(DemosSpec {
-                    task: TaskId::new("milk"),
+                    task: TaskId::parse("milk").unwrap(),
                     count: 1,
                     seed: 3,
                     grasp: GraspRule::Wait,
@@ -613,7 +614,7 @@ mod tests {
         let produced = run(
             JobSpec::Evaluate(EvaluateSpec {
                 checkpoint: ArtifactRef::Hash(checkpoint),
-                task: TaskId::new("milk"),
+                task: TaskId::parse("milk").unwrap(),
                 trials: 1,
                 seed: 0,
                 sampling: Default::default(),

@@ -1,6 +1,6 @@
 //! The task suite: ten pick-and-place tasks, their layout and randomisation.
 
-use ata_common::ids::TaskId;
+use ata_common::ids::{TaskId, UnknownTask};
 use serde::{Deserialize, Serialize};
 
 use super::objects::{OBJECTS, ObjectSpec, Spot};
@@ -119,8 +119,10 @@ impl Task {
             })
     }
 
-    pub fn id(&self) -> TaskId {
-        TaskId::new(self.object().name)
+    /// Its protocol id (the catalogue is [`TASK_NAMES`]' order, which a
+    /// test asserts).
+    pub fn id(&self) -> Result<TaskId, UnknownTask> {
+        TaskId::parse(self.object().name)
     }
 
     pub fn object(&self) -> &'static ObjectSpec {
