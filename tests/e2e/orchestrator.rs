@@ -260,8 +260,13 @@ fn a_bad_experiment_is_refused_naming_the_field_and_leaves_nothing() {
     );
     assert!(!out.status.success());
     let err = text(&out.stderr);
+    // An unknown task is refused as it is read: the file, its line, and
+    // the suite's names.
     assert!(
-        err.contains("scale.tasks") && err.contains("\"buter\""),
+        err.contains("line 4")
+            && err.contains("tasks = [\"milk\", \"buter\"]")
+            && err.contains("unknown task `buter`")
+            && err.contains("ketchup"),
         "{err}"
     );
     assert!(
