@@ -834,6 +834,126 @@ fn a_resume_with_local_workers_beside_the_crashed_ones_runs_every_job_once() {
     );
 }
 
+/// `ata run --local 2` of four 3-second pre-trainings, each with a short
+/// fine-tune, in `dir/runs/ID`, once both workers have started a job.
+fn run_until_both_workers_run(dir: &Path, id: &str) -> Proc {
+    let exp = dir.join(format!("{id}.toml"));
+    std::fs::write(
+        &exp,
+        format!("name = \"{id}\"\nseed = 0\n[synthetic]\nsources = 4\ntargets = 1\npretrain_ms = 3000\nfinetune_ms = 50\n"),
+    )
+    .unwrap();
+    let run = Proc::spawn(
+        ata()
+            .arg("run")
+            .arg(&exp)
+            .args([
+                "--local",
+                "2",
+                "--worker-threads",
+                "1",
+                "--run-id",
+                id,
+                "--out",
+            ])
+            .arg(dir.join("runs")),
+        dir.join(format!("{id}.log")),
+    );
+    // The workers' own logs, not the run log: its chunks reach the disk
+    // later than the 3-second jobs take.
+    let logs = ["local-0", "local-1"].map(|w| dir.join(format!("runs/{id}/workers/{w}.log")));
+    let start = Instant::now();
+    while !logs
+        .iter()
+        .all(|l| std::fs::read_to_string(l).is_ok_and(|t| t.contains("leased")))
+    {
+        assert!(start.elapsed() < LIMIT, "{}", run.output());
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    run
+}
+
+/// The first stop signal drains: nothing more is leased, the two jobs
+/// running deliver, the coordinator stops and says how to carry on, and
+/// the resume runs only what never ran. A second signal stops at once:
+/// the coordinator records nothing more (the jobs running are lost).
+#[test]
+fn a_first_stop_lets_the_running_jobs_deliver_and_a_second_stops_at_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let mut first = run_until_both_workers_run(dir.path(), "d");
+    first.signal("TERM");
+    assert!(!first.wait(LIMIT).success());
+    let out = first.output();
+    assert!(
+        out.contains("waiting for the 2 leased job(s) to deliver"),
+        "{out}"
+    );
+    assert!(
+        out.contains("stopped with every leased job delivered"),
+        "{out}"
+    );
+    assert!(out.contains("ata resume"), "{out}");
+    let (results, events, cut) = segment(&dir.path().join("runs/d/log-000.mcap"));
+    assert_eq!(cut, None);
+    let leased: Vec<String> = events
+        .iter()
+        .filter(|e| e.event == JobEventKind::Leased)
+        .map(|e| e.job.to_string())
+        .collect();
+    assert_eq!(
+        leased.len(),
+        2,
+        "nothing leased after the signal: {leased:?}"
+    );
+    let delivered: BTreeSet<String> = results.iter().map(|r| r.job.to_string()).collect();
+    assert_eq!(
+        delivered,
+        leased.iter().cloned().collect(),
+        "every job running at the signal delivered"
+    );
+    let mut resume = Proc::spawn(
+        ata().arg("resume").arg(dir.path().join("runs/d")).args([
+            "--local",
+            "2",
+            "--worker-threads",
+            "1",
+        ]),
+        dir.path().join("resume.log"),
+    );
+    assert!(resume.wait(LIMIT).success(), "{}", resume.output());
+    assert!(
+        resume.output().contains("8/8 jobs done, 0 failed"),
+        "{}",
+        resume.output()
+    );
+    let (after, _, _) = segment(&dir.path().join("runs/d/log-001.mcap"));
+    let mut count: BTreeMap<String, usize> = BTreeMap::new();
+    for r in results.iter().chain(&after) {
+        *count.entry(r.job.to_string()).or_default() += 1;
+    }
+    assert_eq!(count.len(), 8, "{count:?}");
+    assert!(
+        count.values().all(|&n| n == 1),
+        "nothing ran twice: {count:?}"
+    );
+
+    // Twice: the second signal does not wait for the 3-second jobs.
+    let mut twice = run_until_both_workers_run(dir.path(), "n");
+    twice.signal("TERM");
+    twice.wait_for_output("leasing nothing more", LIMIT);
+    twice.signal("TERM");
+    assert!(!twice.wait(LIMIT).success());
+    let out = twice.output();
+    assert!(out.contains("stopped at once"), "{out}");
+    let (results, _, cut) = segment(&dir.path().join("runs/n/log-000.mcap"));
+    assert_eq!(cut, None);
+    assert!(
+        results.is_empty(),
+        "{} results recorded:\n{out}",
+        results.len()
+    );
+}
+
 /// Two processes started with the same `--id`: the second is refused with
 /// a message naming both, the first runs the whole graph, every job once.
 #[test]

@@ -17,7 +17,9 @@ pub struct Args {
 #[derive(Debug, Subcommand)]
 pub enum Command {
     /// Run an experiment: plan its jobs, lease them to workers, log
-    /// everything into a new run directory.
+    /// everything into a new run directory. SIGTERM or Ctrl-C stops it
+    /// after the leased jobs deliver (nothing more is leased); a second
+    /// signal stops at once.
     Run(RunArgs),
     /// Go on with a run whose coordinator stopped (killed, crashed): its
     /// state from the run log, finished jobs kept, the rest re-queued,

@@ -286,6 +286,8 @@ pub struct Scheduler {
     open: usize,
     workers: BTreeMap<WorkerId, Worker>,
     effects: Vec<Effect>,
+    /// Stopping: nothing more is leased; what is leased may still deliver.
+    stopping: bool,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -316,6 +318,12 @@ impl Scheduler {
     }
 
     /// True when no job can run any more.
+    /// Whether a stop was asked for ([`SchedulerEvent::Stop`]) and no job
+    /// is leased any more: nothing would be lost by stopping now.
+    pub fn drained(&self) -> bool {
+        self.stopping && self.leased.is_empty()
+    }
+
     pub fn finished(&self) -> bool {
         self.open == 0
     }

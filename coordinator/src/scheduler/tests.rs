@@ -105,6 +105,34 @@ fn diamond() -> Scheduler {
 }
 
 #[test]
+fn a_stop_leases_nothing_more_and_is_drained_once_the_running_jobs_report() {
+    let mut s = diamond();
+    let t = Millis(0);
+    let (a, att) = leased(&s.hello(t, &hello("w1")));
+    s.handle(t, SchedulerEvent::Stop);
+    assert!(!s.drained(), "a still runs");
+    // Its report still counts, and readies b and c, which nobody gets.
+    finish(&mut s, &a, att, b"a");
+    assert!(s.drained());
+    for w in ["w1", "w2"] {
+        assert!(matches!(
+            s.handle(t, SchedulerEvent::Hello(&hello(w))),
+            Some(LeaseReply::Wait { .. })
+        ));
+    }
+    assert_eq!(s.counts().ready, 2);
+    assert!(!s.finished());
+    s.assert_consistent();
+}
+
+#[test]
+fn a_stop_with_nothing_leased_is_drained_at_once() {
+    let mut s = diamond();
+    s.handle(Millis(0), SchedulerEvent::Stop);
+    assert!(s.drained());
+}
+
+#[test]
 fn dependency_order_and_resolved_inputs() {
     let mut s = diamond();
     let t = Millis(0);

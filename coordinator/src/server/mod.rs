@@ -203,7 +203,7 @@ pub async fn run(params: RunParams) -> anyhow::Result<RunSummary> {
     let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
         .context("while installing SIGTERM")?;
     let mut finished_at: Option<Instant> = None;
-    let mut interrupted = false;
+    let mut stop = Stop::Running;
     let mut local_exits = 0usize;
     loop {
         tokio::select! {
@@ -239,12 +239,14 @@ pub async fn run(params: RunParams) -> anyhow::Result<RunSummary> {
                 }
             }
             _ = tokio::signal::ctrl_c() => {
-                interrupted = true;
-                break;
+                if c.stop_or_drain(&mut stop).await? {
+                    break;
+                }
             }
             _ = term.recv() => {
-                interrupted = true;
-                break;
+                if c.stop_or_drain(&mut stop).await? {
+                    break;
+                }
             }
             _ = tick.tick() => {
                 let now = c.now();
@@ -252,6 +254,9 @@ pub async fn run(params: RunParams) -> anyhow::Result<RunSummary> {
                 c.record_effects()?;
                 c.retry_parked(Instant::now()).await?;
                 display.update(&c.scheduler, &c.pace, now, c.start.elapsed());
+                if stop == Stop::Draining && c.scheduler.drained() {
+                    break;
+                }
                 if c.scheduler.finished() && finished_at.is_none() {
                     finished_at = Some(Instant::now());
                     c.release_parked().await;
@@ -273,11 +278,49 @@ pub async fn run(params: RunParams) -> anyhow::Result<RunSummary> {
     }
     c.finish_log()?;
     let _ = bus.session.close().await;
-    if interrupted {
-        bail!(
-            "interrupted; the run log so far is in {}",
+    match stop {
+        Stop::Running => Ok(c.summary()),
+        Stop::Draining => bail!(
+            "stopped with every leased job delivered; the run log is in {}; carry the run on with `ata resume {}`",
+            c.log.path().display(),
+            run_dir.display()
+        ),
+        Stop::Now => bail!(
+            "stopped at once: the jobs still running were lost and run again on `ata resume {}`; the run log so far is in {}",
+            run_dir.display(),
             c.log.path().display()
-        );
+        ),
     }
-    Ok(c.summary())
+}
+
+/// How the coordinator is being stopped: a first signal drains (nothing
+/// new is leased, the leased jobs deliver, then it stops), a second stops
+/// at once.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Stop {
+    Running,
+    Draining,
+    Now,
+}
+
+impl Coordinator {
+    /// A stop signal: whether to leave the loop now.
+    async fn stop_or_drain(&mut self, stop: &mut Stop) -> anyhow::Result<bool> {
+        if *stop == Stop::Draining {
+            *stop = Stop::Now;
+            return Ok(true);
+        }
+        *stop = Stop::Draining;
+        self.scheduler.handle(self.now(), SchedulerEvent::Stop);
+        self.record_effects()?;
+        self.release_parked().await;
+        if self.scheduler.drained() {
+            return Ok(true);
+        }
+        eprintln!(
+            "stopping: leasing nothing more; waiting for the {} leased job(s) to deliver (signal again to stop now and lose them)",
+            self.scheduler.counts().leased
+        );
+        Ok(false)
+    }
 }

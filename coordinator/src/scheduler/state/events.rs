@@ -42,6 +42,9 @@ pub enum SchedulerEvent<'a> {
     },
     /// The clock moved.
     Tick,
+    /// Stop: lease nothing more, so that the jobs running deliver and the
+    /// run can stop without losing any ([`Scheduler::drained`] says when).
+    Stop,
 }
 
 impl Scheduler {
@@ -74,6 +77,7 @@ impl Scheduler {
                 incarnation,
             } => self.worker_lost(now, (worker, incarnation)),
             SchedulerEvent::Tick => self.tick(now),
+            SchedulerEvent::Stop => self.stopping = true,
         }
         None
     }

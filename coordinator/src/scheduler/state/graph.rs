@@ -17,6 +17,7 @@ impl Scheduler {
             open: 0,
             workers: BTreeMap::new(),
             effects: Vec::new(),
+            stopping: false,
         };
         scheduler.extend(plan)?;
         Ok(scheduler)

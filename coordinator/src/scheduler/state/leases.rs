@@ -104,7 +104,7 @@ impl Scheduler {
         if self.finished() {
             return LeaseReply::Done;
         }
-        if hello.free_slots == 0 {
+        if hello.free_slots == 0 || self.stopping {
             return LeaseReply::Wait {
                 retry_ms: self.config.heartbeat_ms,
             };
