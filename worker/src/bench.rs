@@ -288,11 +288,15 @@ pub struct EvalBenchArgs {
     /// Episode horizon in control steps.
     #[arg(long, default_value_t = 100)]
     pub horizon: u32,
+    /// Rounds, each measuring every side once; medians are reported.
+    #[arg(long, default_value_t = 5, value_parser = clap::value_parser!(u32).range(1..))]
+    pub rounds: u32,
 }
 
 /// The same episodes evaluated with all environments batched into one
 /// forward per step, on one thread and on the pool's (their physics
-/// stepped concurrently), and one environment at a time.
+/// stepped concurrently), and one environment at a time; then, as the
+/// reference, as many whole evaluations at once as the pool has threads.
 pub fn eval(args: &EvalBenchArgs) -> anyhow::Result<()> {
     use crate::policy::rollout::{EvalSpec, evaluate};
     use crate::policy::{Checkpoint, ModelConfig};
@@ -318,56 +322,118 @@ pub fn eval(args: &EvalBenchArgs) -> anyhow::Result<()> {
     };
     let threads = rayon::current_num_threads();
     let one_thread = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;
-    // Batched on one thread, batched on the pool's threads, and one
-    // environment at a time on the pool's threads.
-    let runs = [(args.trials, 1), (args.trials, threads), (1, threads)];
-    let mut rates = Vec::new();
-    let mut reports = Vec::new();
-    for (batch, on) in runs {
+    let evaluate_on = |batch: u32, pool: Option<&rayon::ThreadPool>| {
         let spec = EvalSpec {
             trials: args.trials,
             batch,
             ..EvalSpec::default()
         };
         let run = || evaluate(&model, &cfg, &device, &suite, &suite_config, task, &spec);
-        let start = Instant::now();
-        let report = if on == 1 {
-            one_thread.install(run)
-        } else {
-            run()
+        let (start, cpu) = (Instant::now(), ata_common::usage::process_cpu());
+        let report = match pool {
+            Some(pool) => pool.install(run),
+            None => run(),
         }?;
         let secs = start.elapsed().as_secs_f64();
-        let steps: u32 = report.lengths.iter().sum();
-        println!(
-            "batch {batch:>3}, {on} thread(s): {} episodes, {steps} steps, {} successes, {secs:.2} s, {:.2} episodes/s",
-            args.trials,
-            report.successes,
-            f64::from(args.trials) / secs
-        );
-        rates.push(f64::from(args.trials) / secs);
-        reports.push(report);
-    }
-    println!(
-        "ratio {threads} threads/1 thread (batched): {:.2}; outcomes identical: {}",
-        rates[1] / rates[0],
-        if reports[0] == reports[1] {
-            "yes"
-        } else {
-            "NO"
+        anyhow::Ok((report, f64::from(args.trials) / secs, busy(cpu, secs)))
+    };
+    // Each round measures every side once, one after another, so that each
+    // ratio compares runs seconds apart: this machine's speed drifts by a
+    // third over minutes. The medians over rounds are the result.
+    let mut ratios: Vec<[f64; 3]> = Vec::new();
+    let mut first: Option<crate::policy::rollout::EvalReport> = None;
+    for round in 1..=args.rounds {
+        // Batched on one thread, batched on the pool's threads, and one
+        // environment at a time on the pool's threads.
+        let (one, one_rate, _) = evaluate_on(args.trials, Some(&one_thread))?;
+        let (pooled, pooled_rate, pooled_busy) = evaluate_on(args.trials, None)?;
+        let (_, single_rate, _) = evaluate_on(1, None)?;
+        if one != pooled {
+            anyhow::bail!(
+                "round {round}: the rollouts on {threads} threads differ from those on one"
+            );
         }
-    );
+        let steps: u32 = one.lengths.iter().sum();
+        if let Some(f) = &first {
+            anyhow::ensure!(*f == one, "round {round} rolled out otherwise than round 1");
+        }
+        // The reference: `threads` whole evaluations at once, each on its
+        // own thread with nothing shared. What the machine gives this work
+        // on that many threads with no synchronisation at all (two vCPUs
+        // may share a core's caches or memory bandwidth): the ceiling the
+        // batched ratio is read against.
+        let (start, cpu) = (Instant::now(), ata_common::usage::process_cpu());
+        let independent: Vec<anyhow::Result<u32>> = std::thread::scope(|scope| {
+            let handles: Vec<_> = (0..threads)
+                .map(|_| {
+                    let (model, cfg, device) = (model.clone(), cfg.clone(), device.clone());
+                    let (suite, suite_config) = (&suite, &suite_config);
+                    scope.spawn(move || -> anyhow::Result<u32> {
+                        let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build()?;
+                        let spec = EvalSpec {
+                            trials: args.trials,
+                            batch: args.trials,
+                            ..EvalSpec::default()
+                        };
+                        let report = pool.install(|| {
+                            evaluate(&model, &cfg, &device, suite, suite_config, task, &spec)
+                        })?;
+                        Ok(report.lengths.iter().sum())
+                    })
+                })
+                .collect();
+            handles
+                .into_iter()
+                .map(|h| {
+                    h.join()
+                        .unwrap_or_else(|_| Err(anyhow::anyhow!("an evaluation thread panicked")))
+                })
+                .collect()
+        });
+        let secs = start.elapsed().as_secs_f64();
+        let together = f64::from(args.trials) * threads as f64 / secs;
+        let together_busy = busy(cpu, secs);
+        for n in independent {
+            anyhow::ensure!(n? == steps, "an independent evaluation stepped otherwise");
+        }
+        println!(
+            "round {round}: {} episodes, {steps} steps, {} successes; episodes/s batched 1 thread {one_rate:.2}, batched {threads} threads {pooled_rate:.2} ({pooled_busy:.2} cores busy), one at a time {threads} threads {single_rate:.2}, {threads} independent evaluations {together:.2} in all ({together_busy:.2} cores busy)",
+            args.trials, one.successes
+        );
+        ratios.push([
+            pooled_rate / one_rate,
+            together / one_rate,
+            pooled_rate / single_rate,
+        ]);
+        first.get_or_insert(one);
+    }
+    let median = |k: usize| {
+        let mut v: Vec<f64> = ratios.iter().map(|r| r[k]).collect();
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let lengths = first.map(|f| f.lengths).unwrap_or_default();
     println!(
-        "ratio batched/one-at-a-time ({threads} threads): {:.2}",
-        rates[1] / rates[2]
+        "medians over {} round(s): batched {threads} threads / 1 thread {:.2} (outcomes identical); {threads} independent evaluations / 1 thread {:.2} (this machine's ceiling for this work); batched / one at a time ({threads} threads) {:.2}",
+        ratios.len(),
+        median(0),
+        median(1),
+        median(2)
     );
     println!(
         "lockstep bound on {threads} threads from these episode lengths: {:.2} (each step waits for its largest share of the running episodes)",
-        lockstep_bound(&reports[0].lengths, threads)
+        lockstep_bound(&lengths, threads)
     );
-    if reports[0] != reports[1] {
-        anyhow::bail!("the rollouts on {threads} threads differ from those on one");
-    }
     Ok(())
+}
+
+/// Cores the process kept busy since `cpu` (its CPU time then), over
+/// `secs` of wall time; NaN where the CPU time cannot be read.
+fn busy(cpu: Option<std::time::Duration>, secs: f64) -> f64 {
+    match (cpu, ata_common::usage::process_cpu()) {
+        (Some(then), Some(now)) => (now - then).as_secs_f64() / secs,
+        _ => f64::NAN,
+    }
 }
 
 /// The most a batched evaluation can gain from `threads` threads over one,
