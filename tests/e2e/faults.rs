@@ -17,7 +17,8 @@ use ata_common::runlog::{
 use crate::harness::{Proc, text, wait_for_file};
 use crate::pipeline::{TINY, files_of};
 use crate::runs::{
-    LIMIT, ata, coordinator, exactly_once, python, read_log, run_locally, worker, write_experiment,
+    LIMIT, ata, coordinator, exactly_once, local_run, python, read_log, run_locally, worker,
+    write_experiment,
 };
 
 /// Results and lease events of one segment, read as `ata resume` reads it.
@@ -762,19 +763,7 @@ fn a_resume_with_local_workers_beside_the_crashed_ones_runs_every_job_once() {
     let dir = tempfile::tempdir().unwrap();
     let exp = write_experiment(dir.path(), SIX_BY_SIX);
     let mut first = Proc::spawn(
-        ata()
-            .arg("run")
-            .arg(&exp)
-            .args([
-                "--local",
-                "2",
-                "--worker-threads",
-                "1",
-                "--run-id",
-                "r",
-                "--out",
-            ])
-            .arg(dir.path().join("runs")),
+        &mut local_run(dir.path(), &exp, "r"),
         dir.path().join("first.log"),
     );
     let log0 = dir.path().join("runs/r/log-000.mcap");
@@ -843,22 +832,7 @@ fn run_until_both_workers_run(dir: &Path, id: &str) -> Proc {
         format!("name = \"{id}\"\nseed = 0\n[synthetic]\nsources = 4\ntargets = 1\npretrain_ms = 3000\nfinetune_ms = 50\n"),
     )
     .unwrap();
-    let run = Proc::spawn(
-        ata()
-            .arg("run")
-            .arg(&exp)
-            .args([
-                "--local",
-                "2",
-                "--worker-threads",
-                "1",
-                "--run-id",
-                id,
-                "--out",
-            ])
-            .arg(dir.join("runs")),
-        dir.join(format!("{id}.log")),
-    );
+    let run = Proc::spawn(&mut local_run(dir, &exp, id), dir.join(format!("{id}.log")));
     // The workers' own logs, not the run log: its chunks reach the disk
     // later than the 3-second jobs take.
     let logs = ["local-0", "local-1"].map(|w| dir.join(format!("runs/{id}/workers/{w}.log")));

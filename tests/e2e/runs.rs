@@ -132,6 +132,26 @@ pub fn run_locally(
     run_locally_with(dir, experiment, run_id, &[], expect)
 }
 
+/// `ata run EXPERIMENT --local 2 --worker-threads 1 --run-id RUN_ID --out
+/// DIR/runs`, to be run or spawned.
+pub fn local_run(dir: &Path, experiment: &Path, run_id: &str) -> Command {
+    let mut command = ata();
+    command
+        .arg("run")
+        .arg(experiment)
+        .args([
+            "--local",
+            "2",
+            "--worker-threads",
+            "1",
+            "--run-id",
+            run_id,
+            "--out",
+        ])
+        .arg(dir.join("runs"));
+    command
+}
+
 /// [`run_locally`] with more arguments to `ata run`.
 pub fn run_locally_with(
     dir: &Path,
@@ -140,23 +160,7 @@ pub fn run_locally_with(
     extra: &[&std::ffi::OsStr],
     expect: &[&str],
 ) -> BTreeMap<String, JobResult> {
-    let out = run(
-        ata()
-            .arg("run")
-            .arg(experiment)
-            .args(extra)
-            .args([
-                "--local",
-                "2",
-                "--worker-threads",
-                "1",
-                "--run-id",
-                run_id,
-                "--out",
-            ])
-            .arg(dir.join("runs")),
-        LIMIT * 3,
-    );
+    let out = run(local_run(dir, experiment, run_id).args(extra), LIMIT * 3);
     assert!(out.status.success(), "{}", text(&out.stderr));
     let stdout = text(&out.stdout);
     for e in expect {
