@@ -278,6 +278,11 @@ pub async fn run(params: RunParams) -> anyhow::Result<RunSummary> {
     }
     c.finish_log()?;
     let _ = bus.session.close().await;
+    // A signal after the last result (while the workers are told the run
+    // is over) stops nothing that was left.
+    if c.scheduler.finished() {
+        return Ok(c.summary());
+    }
     match stop {
         Stop::Running => Ok(c.summary()),
         Stop::Draining => bail!(
