@@ -427,6 +427,160 @@ pub fn eval(args: &EvalBenchArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+#[derive(Debug, clap::Args)]
+pub struct AttentionBenchArgs {
+    /// Training windows per step.
+    #[arg(long, default_value_t = 32)]
+    pub batch_size: usize,
+    /// Rounds, each timing both sides; the median ratio is reported.
+    #[arg(long, default_value_t = 5, value_parser = clap::value_parser!(u32).range(1..))]
+    pub rounds: u32,
+    /// Forward and backward passes per side and round.
+    #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u32).range(1..))]
+    pub iters: u32,
+}
+
+/// One layer's attention of the small model, forward and backward: the
+/// model's decomposition under autodiff on flex against the candidate
+/// fused kernel ([`crate::policy::fused_attention`]) on the same values,
+/// after checking that their gradients agree.
+pub fn attention(args: &AttentionBenchArgs) -> anyhow::Result<()> {
+    use crate::policy::fused_attention::{Head, backward, forward};
+    use crate::policy::model::{TOKENS_PER_STEP, attend};
+
+    let cfg = crate::policy::ModelConfig::small();
+    let (b, h, d) = (args.batch_size, cfg.heads, cfg.head_dim);
+    let l = cfg.window * TOKENS_PER_STEP;
+    let head = Head {
+        len: l,
+        dim: d,
+        per_step: TOKENS_PER_STEP,
+        scale: 1.0 / (d as f32).sqrt(),
+    };
+    let mut rng = ata_common::rng::Rng::new(7);
+    let mut values = |n: usize| -> Vec<f32> {
+        (0..n)
+            .map(|_| (rng.next_u64() >> 40) as f32 / (1u64 << 24) as f32 - 0.5)
+            .collect()
+    };
+    let n = b * h * l * d;
+    let (q, k, v, dout) = (values(n), values(n), values(n), values(n));
+    let keep: Vec<f32> = values(b * h * l * l)
+        .into_iter()
+        .map(|x| if x < -0.4 { 0.0 } else { 1.0 / 0.9 })
+        .collect();
+
+    let device = burn::prelude::Device::flex().autodiff();
+    let bias = crate::policy::model::block_causal_mask(cfg.window, TOKENS_PER_STEP, &device);
+    let tensor = |x: &[f32], shape: [usize; 4]| {
+        burn::prelude::Tensor::<4>::from_data(
+            burn::prelude::TensorData::new(x.to_vec(), shape),
+            &device,
+        )
+    };
+    let decomposed = || -> anyhow::Result<[Vec<f32>; 3]> {
+        let [tq, tk, tv] = [&q, &k, &v].map(|x| tensor(x, [b, h, l, d]).require_grad());
+        let bias = burn::prelude::Tensor::<2>::zeros([l, l], &device)
+            .mask_fill(bias.clone(), -1e9)
+            .reshape([1, 1, l, l]);
+        let keep = tensor(&keep, [b, h, l, l]);
+        let context = attend(
+            tq.clone(),
+            tk.clone(),
+            tv.clone(),
+            bias,
+            f64::from(head.scale),
+            |w| w * keep,
+        );
+        let loss = (context * tensor(&dout, [b, h, l, d])).sum();
+        let grads = loss.backward();
+        let grad = |x: &burn::prelude::Tensor<4>| -> anyhow::Result<Vec<f32>> {
+            let g = x.grad(&grads).context("no gradient")?;
+            crate::policy::to_vec(g).map_err(anyhow::Error::from)
+        };
+        Ok([grad(&tq)?, grad(&tk)?, grad(&tv)?])
+    };
+    let (mut p, mut out) = (vec![0.0f32; b * h * l * l], vec![0.0f32; n]);
+    let mut fused = [vec![0.0f32; n], vec![0.0f32; n], vec![0.0f32; n]];
+    let mut run_fused = |grads: &mut [Vec<f32>; 3]| {
+        let [dq, dk, dv] = grads;
+        for (((((q, k), v), keep), p), out) in q
+            .chunks(l * d)
+            .zip(k.chunks(l * d))
+            .zip(v.chunks(l * d))
+            .zip(keep.chunks(l * l))
+            .zip(p.chunks_mut(l * l))
+            .zip(out.chunks_mut(l * d))
+        {
+            forward(head, q, k, v, keep, p, out);
+        }
+        for (bh, ((dq, dk), dv)) in dq
+            .chunks_mut(l * d)
+            .zip(dk.chunks_mut(l * d))
+            .zip(dv.chunks_mut(l * d))
+            .enumerate()
+        {
+            let r = bh * l * d..(bh + 1) * l * d;
+            let rp = bh * l * l..(bh + 1) * l * l;
+            backward(
+                head,
+                (&q[r.clone()], &k[r.clone()], &v[r.clone()]),
+                &keep[rp.clone()],
+                &p[rp],
+                &dout[r],
+                dq,
+                dk,
+                dv,
+            );
+        }
+    };
+
+    let reference = decomposed()?;
+    run_fused(&mut fused);
+    let worst = reference
+        .iter()
+        .zip(&fused)
+        .flat_map(|(a, b)| a.iter().zip(b).map(|(x, y)| (x - y).abs()))
+        .fold(0.0f32, f32::max);
+    println!(
+        "attention of one layer, small model: batch {b}, {h} heads of {d}, {l} tokens ({} per step), {} thread(s); largest gradient difference {worst:.2e}",
+        TOKENS_PER_STEP,
+        rayon::current_num_threads()
+    );
+    anyhow::ensure!(
+        worst < 1e-4,
+        "the fused kernel's gradients differ by {worst}"
+    );
+    let mut ratios = Vec::new();
+    for round in 1..=args.rounds {
+        let start = Instant::now();
+        for _ in 0..args.iters {
+            std::hint::black_box(decomposed()?);
+        }
+        let ours = start.elapsed().as_secs_f64() / f64::from(args.iters);
+        let start = Instant::now();
+        for _ in 0..args.iters {
+            run_fused(&mut fused);
+            std::hint::black_box(&fused);
+        }
+        let kernel = start.elapsed().as_secs_f64() / f64::from(args.iters);
+        println!(
+            "round {round}: forward + backward {:.2} ms decomposed (burn, autodiff), {:.2} ms fused kernel: {:.2}x",
+            ours * 1e3,
+            kernel * 1e3,
+            ours / kernel
+        );
+        ratios.push(ours / kernel);
+    }
+    ratios.sort_by(f64::total_cmp);
+    println!(
+        "median over {} round(s): the fused kernel {:.2}x the decomposition",
+        ratios.len(),
+        ratios[ratios.len() / 2]
+    );
+    Ok(())
+}
+
 /// Cores the process kept busy since `cpu` (its CPU time then), over
 /// `secs` of wall time; NaN where the CPU time cannot be read.
 fn busy(cpu: Option<std::time::Duration>, secs: f64) -> f64 {

@@ -155,6 +155,9 @@ pub enum BenchCommand {
     Train(crate::bench::TrainBenchArgs),
     /// Closed-loop evaluation: batched environments against one at a time.
     Eval(crate::bench::EvalBenchArgs),
+    /// One layer's attention, forward and backward: the model's
+    /// decomposition against the candidate fused kernel.
+    Attention(crate::bench::AttentionBenchArgs),
 }
 
 /// Installs the `RUST_LOG`-filtered tracing subscriber on stderr.
@@ -211,6 +214,9 @@ fn run_command(command: Command) -> anyhow::Result<()> {
         Command::Bench {
             command: BenchCommand::Eval(args),
         } => crate::bench::eval(&args),
+        Command::Bench {
+            command: BenchCommand::Attention(args),
+        } => crate::bench::attention(&args),
     }
 }
 

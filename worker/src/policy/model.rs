@@ -98,13 +98,28 @@ impl Attention {
                 .reshape([b, h, l, hd])
         };
         let (q, k, v) = (part(0), part(1), part(2));
-        // [batch, heads, len, len]
-        let scores = q.matmul(k.swap_dims(2, 3)) * (1.0 / (hd as f64).sqrt()) + bias;
-        let weights = activation::softmax(scores, 3);
-        let context = self.dropout.forward(weights).matmul(v);
+        let scale = 1.0 / (hd as f64).sqrt();
+        let context = attend(q, k, v, bias, scale, |w| self.dropout.forward(w));
         let context = context.swap_dims(1, 2).reshape([b, l, h * hd]);
         self.output.forward(context)
     }
+}
+
+/// q, k, v: [batch, heads, len, head_dim] -> [batch, heads, len, head_dim]:
+/// softmax(q k^T * scale + bias) over the keys, the weights through
+/// `drop`, times v. The model's attention, op for op (`ata-worker bench
+/// attention` times it).
+pub fn attend(
+    q: Tensor<4>,
+    k: Tensor<4>,
+    v: Tensor<4>,
+    bias: Tensor<4>,
+    scale: f64,
+    drop: impl FnOnce(Tensor<4>) -> Tensor<4>,
+) -> Tensor<4> {
+    // [batch, heads, len, len]
+    let scores = q.matmul(k.swap_dims(2, 3)) * scale + bias;
+    drop(activation::softmax(scores, 3)).matmul(v)
 }
 
 /// Pre-LayerNorm transformer block.

@@ -1,0 +1,203 @@
+//! A candidate fused attention kernel on plain slices: one (batch, head)'s
+//! block-causal attention with the dropout multipliers on its weights,
+//! forward and hand-written backward, in one pass each. Not yet the
+//! model's: `ata-worker bench attention` times it against the model's
+//! decomposition under autodiff and checks they agree, the go/no-go for
+//! the fused op docs/policy.md describes (an op changes the numbers of
+//! training, so it waits for a numerics version in the job specs).
+
+/// One head's shapes: `len` tokens of `dim` values, `per_step` tokens per
+/// time step (a token sees the tokens of its own and earlier steps).
+#[derive(Debug, Clone, Copy)]
+pub struct Head {
+    pub len: usize,
+    pub dim: usize,
+    pub per_step: usize,
+    /// Multiplies the scores (1 / sqrt(dim)).
+    pub scale: f32,
+}
+
+impl Head {
+    /// Keys token `i` sees: `0..visible(i)`.
+    fn visible(&self, i: usize) -> usize {
+        ((i / self.per_step + 1) * self.per_step).min(self.len)
+    }
+}
+
+/// Forward: q, k, v `[len, dim]`, keep `[len, len]` (0 or 1 / (1 - p)).
+/// Writes `p` `[len, len]`, the softmax before dropout (0 where not
+/// visible; the backward needs it), and `out` `[len, dim]`.
+pub fn forward(
+    h: Head,
+    q: &[f32],
+    k: &[f32],
+    v: &[f32],
+    keep: &[f32],
+    p: &mut [f32],
+    out: &mut [f32],
+) {
+    let (l, d) = (h.len, h.dim);
+    for i in 0..l {
+        let seen = h.visible(i);
+        let qi = &q[i * d..(i + 1) * d];
+        let row = &mut p[i * l..(i + 1) * l];
+        let mut max = f32::NEG_INFINITY;
+        for (j, s) in row[..seen].iter_mut().enumerate() {
+            *s = dot(qi, &k[j * d..(j + 1) * d]) * h.scale;
+            max = max.max(*s);
+        }
+        let mut sum = 0.0;
+        for s in &mut row[..seen] {
+            *s = (*s - max).exp();
+            sum += *s;
+        }
+        for s in &mut row[..seen] {
+            *s /= sum;
+        }
+        row[seen..].fill(0.0);
+        let oi = &mut out[i * d..(i + 1) * d];
+        oi.fill(0.0);
+        for (j, (&w, &m)) in row[..seen].iter().zip(&keep[i * l..]).enumerate() {
+            axpy(w * m, &v[j * d..(j + 1) * d], oi);
+        }
+    }
+}
+
+/// Backward from `dout` `[len, dim]`, with `p` from [`forward`]: writes
+/// dq, dk, dv `[len, dim]`. With P the softmax, M the multipliers and s the
+/// scale: dV = (P M)^T dO; dP = M (dO V^T); dS = P (dP - rowsum(dP P));
+/// dQ = s dS K; dK = s dS^T Q.
+#[allow(clippy::too_many_arguments)]
+pub fn backward(
+    h: Head,
+    (q, k, v): (&[f32], &[f32], &[f32]),
+    keep: &[f32],
+    p: &[f32],
+    dout: &[f32],
+    dq: &mut [f32],
+    dk: &mut [f32],
+    dv: &mut [f32],
+) {
+    let (l, d) = (h.len, h.dim);
+    dk.fill(0.0);
+    dv.fill(0.0);
+    let mut dp = vec![0.0f32; l];
+    for i in 0..l {
+        let seen = h.visible(i);
+        let doi = &dout[i * d..(i + 1) * d];
+        let (pi, mi) = (&p[i * l..(i + 1) * l], &keep[i * l..(i + 1) * l]);
+        let mut rowsum = 0.0;
+        for j in 0..seen {
+            dp[j] = dot(doi, &v[j * d..(j + 1) * d]) * mi[j];
+            rowsum += dp[j] * pi[j];
+            axpy(pi[j] * mi[j], doi, &mut dv[j * d..(j + 1) * d]);
+        }
+        let qi = &q[i * d..(i + 1) * d];
+        let dqi = &mut dq[i * d..(i + 1) * d];
+        dqi.fill(0.0);
+        for j in 0..seen {
+            let ds = pi[j] * (dp[j] - rowsum) * h.scale;
+            axpy(ds, &k[j * d..(j + 1) * d], dqi);
+            axpy(ds, qi, &mut dk[j * d..(j + 1) * d]);
+        }
+    }
+}
+
+#[inline(always)]
+fn dot(a: &[f32], b: &[f32]) -> f32 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
+}
+
+/// y += a x
+#[inline(always)]
+fn axpy(a: f32, x: &[f32], y: &mut [f32]) {
+    for (y, x) in y.iter_mut().zip(x) {
+        *y += a * x;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use burn::prelude::*;
+
+    use super::*;
+    use crate::policy::model::{attend, block_causal_mask};
+
+    /// The kernel's gradients are the model's decomposition's, on a
+    /// window of 3 steps of 2 tokens with some weights dropped.
+    #[test]
+    fn the_fused_kernel_differentiates_the_models_attention() {
+        let (b, hs, steps, per_step, d) = (2, 3, 3, 2, 4);
+        let l = steps * per_step;
+        let head = Head {
+            len: l,
+            dim: d,
+            per_step,
+            scale: 0.5,
+        };
+        let mut rng = ata_common::rng::Rng::new(3);
+        let mut values = |n: usize| -> Vec<f32> {
+            (0..n)
+                .map(|_| (rng.next_u64() >> 40) as f32 / (1u64 << 24) as f32 - 0.5)
+                .collect()
+        };
+        let n = b * hs * l * d;
+        let (q, k, v, dout) = (values(n), values(n), values(n), values(n));
+        let keep: Vec<f32> = values(b * hs * l * l)
+            .into_iter()
+            .map(|x| if x < -0.3 { 0.0 } else { 1.25 })
+            .collect();
+        let device = Device::flex().autodiff();
+        let t = |x: &[f32], shape: [usize; 4]| {
+            Tensor::<4>::from_data(TensorData::new(x.to_vec(), shape), &device)
+        };
+        let [tq, tk, tv] = [&q, &k, &v].map(|x| t(x, [b, hs, l, d]).require_grad());
+        let bias = Tensor::<2>::zeros([l, l], &device)
+            .mask_fill(block_causal_mask(steps, per_step, &device), -1e9)
+            .reshape([1, 1, l, l]);
+        let mask = t(&keep, [b, hs, l, l]);
+        let context = attend(tq.clone(), tk.clone(), tv.clone(), bias, 0.5, |w| w * mask);
+        let expected_out = crate::policy::to_vec(context.clone()).unwrap();
+        let grads = (context * t(&dout, [b, hs, l, d])).sum().backward();
+        let expected: Vec<Vec<f32>> = [&tq, &tk, &tv]
+            .iter()
+            .map(|x| crate::policy::to_vec(x.grad(&grads).unwrap()).unwrap())
+            .collect();
+
+        let (mut p, mut out) = (vec![0.0; b * hs * l * l], vec![0.0; n]);
+        let (mut dq, mut dk, mut dv) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
+        for bh in 0..b * hs {
+            let r = bh * l * d..(bh + 1) * l * d;
+            let rp = bh * l * l..(bh + 1) * l * l;
+            forward(
+                head,
+                &q[r.clone()],
+                &k[r.clone()],
+                &v[r.clone()],
+                &keep[rp.clone()],
+                &mut p[rp.clone()],
+                &mut out[r.clone()],
+            );
+            backward(
+                head,
+                (&q[r.clone()], &k[r.clone()], &v[r.clone()]),
+                &keep[rp.clone()],
+                &p[rp],
+                &dout[r.clone()],
+                &mut dq[r.clone()],
+                &mut dk[r.clone()],
+                &mut dv[r],
+            );
+        }
+        let close = |a: &[f32], b: &[f32]| a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-5);
+        assert!(close(&out, &expected_out), "forward");
+        for (name, (got, want)) in ["dq", "dk", "dv"]
+            .iter()
+            .zip([&dq, &dk, &dv].iter().zip(&expected))
+        {
+            assert!(close(got, want), "{name}: {got:?} against {want:?}");
+        }
+        // Future steps get nothing: the first token sees only its step.
+        assert!(p[per_step..l].iter().all(|&x| x == 0.0));
+    }
+}
