@@ -445,7 +445,7 @@ pub struct AttentionBenchArgs {
 /// fused kernel ([`crate::policy::fused_attention`]) on the same values,
 /// after checking that their gradients agree.
 pub fn attention(args: &AttentionBenchArgs) -> anyhow::Result<()> {
-    use crate::policy::fused_attention::{Head, backward, forward};
+    use crate::policy::fused_attention::{Head, Heads, forward_backward, sample};
     use crate::policy::model::{TOKENS_PER_STEP, attend};
 
     let cfg = crate::policy::ModelConfig::small();
@@ -457,18 +457,10 @@ pub fn attention(args: &AttentionBenchArgs) -> anyhow::Result<()> {
         per_step: TOKENS_PER_STEP,
         scale: 1.0 / (d as f32).sqrt(),
     };
-    let mut rng = ata_common::rng::Rng::new(7);
-    let mut values = |n: usize| -> Vec<f32> {
-        (0..n)
-            .map(|_| (rng.next_u64() >> 40) as f32 / (1u64 << 24) as f32 - 0.5)
-            .collect()
-    };
     let n = b * h * l * d;
-    let (q, k, v, dout) = (values(n), values(n), values(n), values(n));
-    let keep: Vec<f32> = values(b * h * l * l)
-        .into_iter()
-        .map(|x| if x < -0.4 { 0.0 } else { 1.0 / 0.9 })
-        .collect();
+    let drop = cfg.dropout as f32;
+    let sampled = sample(7, b * h, head, drop);
+    let [q, k, v, dout, keep] = &sampled;
 
     let device = burn::prelude::Device::flex().autodiff();
     let bias = crate::policy::model::block_causal_mask(cfg.window, TOKENS_PER_STEP, &device);
@@ -483,7 +475,7 @@ pub fn attention(args: &AttentionBenchArgs) -> anyhow::Result<()> {
         let bias = burn::prelude::Tensor::<2>::zeros([l, l], &device)
             .mask_fill(bias.clone(), -1e9)
             .reshape([1, 1, l, l]);
-        let keep = tensor(&keep, [b, h, l, l]);
+        let keep = tensor(keep, [b, h, l, l]);
         let context = attend(
             tq.clone(),
             tk.clone(),
@@ -492,7 +484,7 @@ pub fn attention(args: &AttentionBenchArgs) -> anyhow::Result<()> {
             f64::from(head.scale),
             |w| w * keep,
         );
-        let loss = (context * tensor(&dout, [b, h, l, d])).sum();
+        let loss = (context * tensor(dout, [b, h, l, d])).sum();
         let grads = loss.backward();
         let grad = |x: &burn::prelude::Tensor<4>| -> anyhow::Result<Vec<f32>> {
             let g = x.grad(&grads).context("no gradient")?;
@@ -502,38 +494,9 @@ pub fn attention(args: &AttentionBenchArgs) -> anyhow::Result<()> {
     };
     let (mut p, mut out) = (vec![0.0f32; b * h * l * l], vec![0.0f32; n]);
     let mut fused = [vec![0.0f32; n], vec![0.0f32; n], vec![0.0f32; n]];
-    let mut run_fused = |grads: &mut [Vec<f32>; 3]| {
-        let [dq, dk, dv] = grads;
-        for (((((q, k), v), keep), p), out) in q
-            .chunks(l * d)
-            .zip(k.chunks(l * d))
-            .zip(v.chunks(l * d))
-            .zip(keep.chunks(l * l))
-            .zip(p.chunks_mut(l * l))
-            .zip(out.chunks_mut(l * d))
-        {
-            forward(head, q, k, v, keep, p, out);
-        }
-        for (bh, ((dq, dk), dv)) in dq
-            .chunks_mut(l * d)
-            .zip(dk.chunks_mut(l * d))
-            .zip(dv.chunks_mut(l * d))
-            .enumerate()
-        {
-            let r = bh * l * d..(bh + 1) * l * d;
-            let rp = bh * l * l..(bh + 1) * l * l;
-            backward(
-                head,
-                (&q[r.clone()], &k[r.clone()], &v[r.clone()]),
-                &keep[rp.clone()],
-                &p[rp],
-                &dout[r],
-                dq,
-                dk,
-                dv,
-            );
-        }
-    };
+    let heads = Heads::of(&sampled);
+    let mut run_fused =
+        |grads: &mut [Vec<f32>; 3]| forward_backward(head, &heads, &mut p, &mut out, grads);
 
     let reference = decomposed()?;
     run_fused(&mut fused);

@@ -103,6 +103,80 @@ pub fn backward(
     }
 }
 
+/// Buffers of every head of a batch: `[batch * heads, len, dim]` (`keep`:
+/// `[batch * heads, len, len]`), contiguous head after head.
+#[derive(Debug)]
+pub struct Heads<'a> {
+    pub q: &'a [f32],
+    pub k: &'a [f32],
+    pub v: &'a [f32],
+    pub keep: &'a [f32],
+    pub dout: &'a [f32],
+}
+
+/// Seeded values in [-0.5, 0.5) for `heads` heads of `h` (q, k, v, dout),
+/// and dropout multipliers dropping about `drop` of the weights: what the
+/// test and `bench attention` compare on. Returns `[q, k, v, dout, keep]`.
+pub fn sample(seed: u64, heads: usize, h: Head, drop: f32) -> [Vec<f32>; 5] {
+    let mut rng = ata_common::rng::Rng::new(seed);
+    let mut values = |n: usize| -> Vec<f32> {
+        (0..n)
+            .map(|_| (rng.next_u64() >> 40) as f32 / (1u64 << 24) as f32 - 0.5)
+            .collect()
+    };
+    let n = heads * h.len * h.dim;
+    let (q, k, v, dout) = (values(n), values(n), values(n), values(n));
+    let keep = values(heads * h.len * h.len)
+        .into_iter()
+        .map(|x| {
+            if x + 0.5 < drop {
+                0.0
+            } else {
+                1.0 / (1.0 - drop)
+            }
+        })
+        .collect();
+    [q, k, v, dout, keep]
+}
+
+impl<'a> Heads<'a> {
+    /// The buffers of a [`sample`].
+    pub fn of([q, k, v, dout, keep]: &'a [Vec<f32>; 5]) -> Self {
+        Self {
+            q,
+            k,
+            v,
+            keep,
+            dout,
+        }
+    }
+}
+
+/// [`forward`] and [`backward`] of every head: writes `p` (`[batch *
+/// heads, len, len]`), `out` and the gradients `[dq, dk, dv]`.
+pub fn forward_backward(
+    h: Head,
+    x: &Heads<'_>,
+    p: &mut [f32],
+    out: &mut [f32],
+    grads: &mut [Vec<f32>; 3],
+) {
+    let (ld, ll) = (h.len * h.dim, h.len * h.len);
+    let [dq, dk, dv] = grads;
+    for (bh, (((p, out), dq), (dk, dv))) in p
+        .chunks_mut(ll)
+        .zip(out.chunks_mut(ld))
+        .zip(dq.chunks_mut(ld))
+        .zip(dk.chunks_mut(ld).zip(dv.chunks_mut(ld)))
+        .enumerate()
+    {
+        let (r, rp) = (bh * ld..(bh + 1) * ld, bh * ll..(bh + 1) * ll);
+        let qkv = (&x.q[r.clone()], &x.k[r.clone()], &x.v[r.clone()]);
+        forward(h, qkv.0, qkv.1, qkv.2, &x.keep[rp.clone()], p, out);
+        backward(h, qkv, &x.keep[rp], p, &x.dout[r], dq, dk, dv);
+    }
+}
+
 #[inline(always)]
 fn dot(a: &[f32], b: &[f32]) -> f32 {
     a.iter().zip(b).map(|(x, y)| x * y).sum()
@@ -135,18 +209,9 @@ mod tests {
             per_step,
             scale: 0.5,
         };
-        let mut rng = ata_common::rng::Rng::new(3);
-        let mut values = |n: usize| -> Vec<f32> {
-            (0..n)
-                .map(|_| (rng.next_u64() >> 40) as f32 / (1u64 << 24) as f32 - 0.5)
-                .collect()
-        };
         let n = b * hs * l * d;
-        let (q, k, v, dout) = (values(n), values(n), values(n), values(n));
-        let keep: Vec<f32> = values(b * hs * l * l)
-            .into_iter()
-            .map(|x| if x < -0.3 { 0.0 } else { 1.25 })
-            .collect();
+        let sampled = sample(3, b * hs, head, 0.2);
+        let [q, k, v, dout, keep] = &sampled;
         let device = Device::flex().autodiff();
         let t = |x: &[f32], shape: [usize; 4]| {
             Tensor::<4>::from_data(TensorData::new(x.to_vec(), shape), &device)
@@ -155,45 +220,25 @@ mod tests {
         let bias = Tensor::<2>::zeros([l, l], &device)
             .mask_fill(block_causal_mask(steps, per_step, &device), -1e9)
             .reshape([1, 1, l, l]);
-        let mask = t(&keep, [b, hs, l, l]);
+        let mask = t(keep, [b, hs, l, l]);
         let context = attend(tq.clone(), tk.clone(), tv.clone(), bias, 0.5, |w| w * mask);
         let expected_out = crate::policy::to_vec(context.clone()).unwrap();
-        let grads = (context * t(&dout, [b, hs, l, d])).sum().backward();
+        let grads = (context * t(dout, [b, hs, l, d])).sum().backward();
         let expected: Vec<Vec<f32>> = [&tq, &tk, &tv]
             .iter()
             .map(|x| crate::policy::to_vec(x.grad(&grads).unwrap()).unwrap())
             .collect();
 
         let (mut p, mut out) = (vec![0.0; b * hs * l * l], vec![0.0; n]);
-        let (mut dq, mut dk, mut dv) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
-        for bh in 0..b * hs {
-            let r = bh * l * d..(bh + 1) * l * d;
-            let rp = bh * l * l..(bh + 1) * l * l;
-            forward(
-                head,
-                &q[r.clone()],
-                &k[r.clone()],
-                &v[r.clone()],
-                &keep[rp.clone()],
-                &mut p[rp.clone()],
-                &mut out[r.clone()],
-            );
-            backward(
-                head,
-                (&q[r.clone()], &k[r.clone()], &v[r.clone()]),
-                &keep[rp.clone()],
-                &p[rp],
-                &dout[r.clone()],
-                &mut dq[r.clone()],
-                &mut dk[r.clone()],
-                &mut dv[r],
-            );
-        }
+        let mut grads = [vec![0.0; n], vec![0.0; n], vec![0.0; n]];
+        let heads = Heads::of(&sampled);
+        forward_backward(head, &heads, &mut p, &mut out, &mut grads);
+        let [dq, dk, dv] = &grads;
         let close = |a: &[f32], b: &[f32]| a.iter().zip(b).all(|(x, y)| (x - y).abs() < 1e-5);
         assert!(close(&out, &expected_out), "forward");
         for (name, (got, want)) in ["dq", "dk", "dv"]
             .iter()
-            .zip([&dq, &dk, &dv].iter().zip(&expected))
+            .zip([dq, dk, dv].iter().zip(&expected))
         {
             assert!(close(got, want), "{name}: {got:?} against {want:?}");
         }
