@@ -3,8 +3,10 @@
 //! forward and hand-written backward, in one pass each. Not yet the
 //! model's: `ata-worker bench attention` times it against the model's
 //! decomposition under autodiff and checks they agree, the go/no-go for
-//! the fused op docs/policy.md describes (an op changes the numbers of
-//! training, so it waits for a numerics version in the job specs).
+//! the fused op docs/policy.md describes. Measured 1.43x on attention,
+//! which is 18% of a training step: no-go as it stands (an op would also
+//! change the numbers of training, which needs a numerics version in the
+//! job specs first).
 
 /// One head's shapes: `len` tokens of `dim` values, `per_step` tokens per
 /// time step (a token sees the tokens of its own and earlier steps).
