@@ -30,11 +30,6 @@ impl TaskId {
             })
     }
 
-    /// Every task of the suite, in catalogue order.
-    pub fn all() -> impl Iterator<Item = Self> {
-        (0..TASK_NAMES.len()).map(Self)
-    }
-
     pub fn as_str(self) -> &'static str {
         TASK_NAMES[self.0]
     }
@@ -73,14 +68,6 @@ pub fn join_tasks(tasks: &[TaskId], sep: &str) -> String {
 impl PartialEq<&str> for TaskId {
     fn eq(&self, name: &&str) -> bool {
         self.as_str() == *name
-    }
-}
-
-impl std::str::FromStr for TaskId {
-    type Err = UnknownTask;
-
-    fn from_str(name: &str) -> Result<Self, UnknownTask> {
-        Self::parse(name)
     }
 }
 
@@ -335,7 +322,7 @@ mod tests {
         let refused = serde_json::from_str::<TaskId>("\"banana\"").unwrap_err();
         assert!(refused.to_string().contains("unknown task `banana`"));
         // Ordered by name, as the strings they replaced.
-        let mut all: Vec<TaskId> = TaskId::all().collect();
+        let mut all: Vec<TaskId> = TASK_NAMES.map(|t| TaskId::parse(t).unwrap()).to_vec();
         all.sort();
         let mut names = TASK_NAMES.to_vec();
         names.sort_unstable();
