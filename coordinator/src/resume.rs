@@ -3,10 +3,12 @@
 //! segment cut short by the crash is read up to the cut: every whole message
 //! before it, so every acknowledged result).
 
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 use anyhow::Context;
 use ata_common::ids::{JobId, RunId};
+use ata_common::protocol::jobs::Numerics;
 use ata_common::runlog::{JobPlanned, JobResult};
 
 use crate::experiment::Experiment;
@@ -26,13 +28,15 @@ pub struct StoppedRun {
 impl StoppedRun {
     pub fn read(run_dir: &Path) -> anyhow::Result<Self> {
         let logged = crate::runlog::read_segments(&crate::runlog::segments(run_dir)?)?;
-        let experiment =
+        let mut experiment =
             Experiment::parse(&logged.manifest.experiment_toml).with_context(|| {
                 format!(
                     "the experiment logged in {} no longer parses",
                     run_dir.display()
                 )
             })?;
+        experiment.numerics = logged_numerics(&logged.planned)
+            .with_context(|| format!("the run in {}", run_dir.display()))?;
         let run =
             RunId::new(logged.manifest.run.as_str()).context("the logged run id is not valid")?;
         Ok(Self {
@@ -53,15 +57,35 @@ impl StoppedRun {
     }
 }
 
+/// The arithmetic of the log's training and affinity jobs, which a resume
+/// plans them with again (this build's newest where it planned none).
+/// Refused where the log planned two, or one this build does not compute.
+pub fn logged_numerics(planned: &BTreeMap<JobId, JobPlanned>) -> anyhow::Result<Numerics> {
+    let mut seen = planned.values().filter_map(|p| p.spec.numerics());
+    let Some(first) = seen.next() else {
+        return Ok(Numerics::CURRENT);
+    };
+    if let Some(other) = seen.find(|n| *n != first) {
+        anyhow::bail!("its log plans jobs of numerics {first} and of {other}, which no run mixes");
+    }
+    anyhow::ensure!(
+        first.is_known(),
+        "its log plans jobs of numerics {first}, and this build computes {} to {}: resume it with a newer build",
+        Numerics::FIRST,
+        Numerics::CURRENT
+    );
+    Ok(first)
+}
+
 /// What a resumed coordinator starts from: the old segments' results and
 /// last lease numbers, and the number of its own new segment.
 #[derive(Debug, Clone, Default)]
 pub struct Resume {
     pub segment: u32,
     pub results: Vec<JobResult>,
-    pub last_leases: std::collections::BTreeMap<JobId, u32>,
+    pub last_leases: BTreeMap<JobId, u32>,
     /// Every job as the run's log planned it.
-    pub planned: std::collections::BTreeMap<JobId, JobPlanned>,
+    pub planned: BTreeMap<JobId, JobPlanned>,
     /// The build that wrote the first segment, to name in errors.
     pub started_by: String,
 }
@@ -112,7 +136,7 @@ pub fn restore(
 /// old computation as results of the new one.
 pub fn plan_changes(
     scheduler: &Scheduler,
-    logged: &std::collections::BTreeMap<JobId, JobPlanned>,
+    logged: &BTreeMap<JobId, JobPlanned>,
 ) -> Vec<(JobId, String)> {
     let mut changed = Vec::new();
     for (id, old) in logged {
@@ -176,14 +200,14 @@ mod tests {
         .unwrap()
     }
 
-    fn logged_plan(experiment: &Experiment) -> std::collections::BTreeMap<JobId, JobPlanned> {
+    fn logged_plan(experiment: &Experiment) -> BTreeMap<JobId, JobPlanned> {
         plan::plan(experiment)
             .iter()
             .map(|j| (j.id().clone(), j.logged().clone()))
             .collect()
     }
 
-    fn resume(planned: std::collections::BTreeMap<JobId, JobPlanned>) -> Resume {
+    fn resume(planned: BTreeMap<JobId, JobPlanned>) -> Resume {
         Resume {
             planned,
             started_by: "ata 0.0.0 (abc1234)".into(),
@@ -263,5 +287,50 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(err.contains("pretrain.s9, which it does not plan"), "{err}");
+    }
+
+    /// A log's training and affinity jobs are planned again with the
+    /// numerics they were logged with: a run started by a build that
+    /// planned numerics 1 resumes as it was (every committed run under
+    /// docs/ is one: `every_committed_run_is_planned_as_its_log_says`), a
+    /// new run plans this build's newest; a log of two, or of numerics this
+    /// build does not compute, is refused.
+    #[test]
+    fn a_resume_plans_the_numerics_its_log_planned() {
+        let text = "name = \"p\"\nseed = 1\n[scale]\ntasks = [\"milk\", \"butter\"]\nsource_demos = 2\ntarget_demos = 1\npretrain_epochs = 1\nfinetune_epochs = 1\nepoch_eval_trials = 0\neval_trials = 2\n[transfer_matrix]\n[affinity_matrix]\nstep_size = 1e-6\n";
+        let fresh = Experiment::parse(text).unwrap();
+        assert_eq!(fresh.numerics, Numerics::CURRENT);
+        let mut old = fresh.clone();
+        old.numerics = Numerics::FIRST;
+        let logged = logged_plan(&old);
+        assert_eq!(logged_numerics(&logged).unwrap(), Numerics::FIRST);
+        // The fresh build's plan differs from that log in every training
+        // job, so only the adopted numerics resume it.
+        assert!(!plan_changes(&scheduler(&fresh), &logged).is_empty());
+        restore(&mut scheduler(&old), &old, &resume(logged.clone())).unwrap();
+        assert_eq!(
+            logged_numerics(&logged_plan(&fresh)).unwrap(),
+            Numerics::CURRENT
+        );
+        assert_eq!(
+            logged_numerics(&logged_plan(&synthetic())).unwrap(),
+            Numerics::CURRENT,
+            "a log without training jobs resumes with the newest"
+        );
+        let mut mixed = logged.clone();
+        let newer = logged_plan(&fresh);
+        let (id, job) = newer
+            .iter()
+            .find(|(_, j)| j.spec.numerics().is_some())
+            .unwrap();
+        mixed.insert(id.clone(), job.clone());
+        let err = logged_numerics(&mixed).unwrap_err().to_string();
+        assert!(err.contains("which no run mixes"), "{err}");
+        let mut unknown = fresh.clone();
+        unknown.numerics = Numerics(Numerics::CURRENT.0 + 1);
+        let err = logged_numerics(&logged_plan(&unknown))
+            .unwrap_err()
+            .to_string();
+        assert!(err.contains("resume it with a newer build"), "{err}");
     }
 }

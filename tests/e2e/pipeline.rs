@@ -401,8 +401,8 @@ fn committed_runs_rebuild_their_committed_reports() {
 }
 
 /// The experiment of every committed run, planned by this build (`ata plan
-/// --json`), gives exactly the jobs its run logged when it started: ids,
-/// dependencies and specs. A change to the planner or to a spec's fields
+/// --json --numerics N`, N its log's), gives exactly the jobs its run
+/// logged when it started: ids, dependencies and specs. A change to the planner or to a spec's fields
 /// that would make an old experiment file run other jobs fails here.
 #[test]
 fn committed_runs_plan_today_the_jobs_they_logged() {
@@ -427,7 +427,20 @@ fn committed_runs_plan_today_the_jobs_they_logged() {
         let manifest: ata_common::runlog::RunManifest = manifest.expect("a manifest");
         let dir = tempfile::tempdir().unwrap();
         let exp = write_experiment(dir.path(), &manifest.experiment_toml);
-        let out = run(ata().arg("plan").arg("--json").arg(&exp), LIMIT);
+        // Planned with the arithmetic its log's training jobs name, as
+        // `ata resume` plans it.
+        let numerics = logged
+            .values()
+            .find_map(|p| p.spec.numerics())
+            .unwrap_or(ata_common::protocol::jobs::Numerics::CURRENT);
+        let out = run(
+            ata()
+                .arg("plan")
+                .arg("--json")
+                .arg(format!("--numerics={numerics}"))
+                .arg(&exp),
+            LIMIT,
+        );
         assert!(out.status.success(), "{}", text(&out.stderr));
         let planned: Vec<ata_common::runlog::JobPlanned> = text(&out.stdout)
             .lines()

@@ -159,6 +159,7 @@ pub fn train(args: &TrainBenchArgs) -> anyhow::Result<()> {
     use crate::policy::features::{ACTION_DIM, PROPRIO_DIM};
     use crate::policy::model::PolicyInput;
     use crate::policy::training::{init_model, train_step};
+    use ata_common::protocol::jobs::Numerics;
     use burn::optim::AdamWConfig;
     use burn::prelude::*;
 
@@ -171,7 +172,6 @@ pub fn train(args: &TrainBenchArgs) -> anyhow::Result<()> {
     let threads = rayon::current_num_threads();
     let plain = crate::policy::device::device(args.backend)?;
     let device = plain.clone().autodiff();
-    let mut model = init_model(&cfg, 0, &device);
     let mut optim = AdamWConfig::new().with_weight_decay(1e-4).init();
     let (b, t) = (args.batch_size, cfg.window);
     let mut rng = ata_common::rng::Rng::new(0);
@@ -211,14 +211,24 @@ pub fn train(args: &TrainBenchArgs) -> anyhow::Result<()> {
         )?;
         Ok(model)
     };
-    for _ in 0..10 {
-        model = step(model)?;
+    // Numerics 1 first, the reference of the newest's speed.
+    let mut rates = Vec::new();
+    let mut model = init_model(&cfg, 0, &device);
+    for numerics in [Numerics::FIRST, Numerics::CURRENT] {
+        model = model.with_numerics(numerics);
+        for _ in 0..10 {
+            model = step(model)?;
+        }
+        let start = Instant::now();
+        for _ in 0..args.steps {
+            model = step(model)?;
+        }
+        rates.push((
+            numerics,
+            (args.steps * b) as f64 / start.elapsed().as_secs_f64(),
+        ));
     }
-    let start = Instant::now();
-    for _ in 0..args.steps {
-        model = step(model)?;
-    }
-    let burn_rate = (args.steps * b) as f64 / start.elapsed().as_secs_f64();
+    let burn_rate = rates[rates.len() - 1].1;
 
     let script = concat!(env!("CARGO_MANIFEST_DIR"), "/../bench/torch_bc.py");
     let out = std::process::Command::new(&args.python)
@@ -257,10 +267,18 @@ pub fn train(args: &TrainBenchArgs) -> anyhow::Result<()> {
         crate::policy::Checkpoint::from_model(&model, &cfg)?.num_params(),
         args.steps
     );
+    for (numerics, rate) in &rates {
+        println!(
+            "burn {:<12} {rate:>10.0} samples/s  ({}, numerics {numerics})",
+            args.backend.to_string(),
+            crate::policy::device::describe(&plain)
+        );
+    }
     println!(
-        "burn {:<12} {burn_rate:>10.0} samples/s  ({})",
-        args.backend.to_string(),
-        crate::policy::device::describe(&plain)
+        "ratio numerics {}/{}: {:>6.3}",
+        Numerics::CURRENT,
+        Numerics::FIRST,
+        burn_rate / rates[0].1
     );
     println!(
         "PyTorch {:<9} {torch_rate:>10.0} samples/s  ({})",

@@ -159,6 +159,67 @@ pub enum ModelSize {
     Paper,
 }
 
+/// Which arithmetic a training job's numbers come from: the order of the
+/// floating-point operations of its forward and backward passes, which a
+/// faster implementation of the same model changes in the last bits (and so
+/// every checkpoint byte after the first step). Training and affinity specs
+/// carry it, so a run never mixes two: a resume plans what its log planned,
+/// `--reuse` takes only jobs of the same numerics, and a worker refuses a
+/// version it does not compute. Version 1 (every build before the version
+/// existed) is not written, so the specs of old runs stay what they were.
+///
+/// - 1: the transformer's linear layers as one product per window (burn's
+///   batched matmul of `[batch, len, in]` by the shared weight).
+/// - 2: those layers as one product over every row of the batch (`[batch *
+///   len, in]`), so their weight gradients are one matrix product instead of
+///   a sum over the batch of per-window ones: about 1.05x the training
+///   samples per second (docs/policy.md, "Numerics 2").
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[serde(transparent)]
+pub struct Numerics(pub u32);
+
+impl Numerics {
+    /// What specs without the field mean.
+    pub const FIRST: Self = Self(1);
+    /// What this build plans and the newest its worker computes.
+    pub const CURRENT: Self = Self(2);
+
+    pub fn is_first(&self) -> bool {
+        *self == Self::FIRST
+    }
+
+    /// Whether this build's worker computes these numbers.
+    pub fn is_known(&self) -> bool {
+        (Self::FIRST..=Self::CURRENT).contains(self)
+    }
+
+    /// A `--numerics N` argument: a version this build computes.
+    pub fn parse_known(text: &str) -> Result<Self, String> {
+        let n = Self(text.parse().map_err(|e| format!("{e}"))?);
+        if n.is_known() {
+            Ok(n)
+        } else {
+            Err(format!(
+                "this build computes numerics {} to {}",
+                Self::FIRST,
+                Self::CURRENT
+            ))
+        }
+    }
+}
+
+impl Default for Numerics {
+    fn default() -> Self {
+        Self::FIRST
+    }
+}
+
+impl std::fmt::Display for Numerics {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{}", self.0)
+    }
+}
+
 /// A job as a worker runs it.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -294,6 +355,9 @@ pub struct TrainSpec {
     pub instructions: Instructions,
     pub budget: Budget,
     pub batch_size: u32,
+    /// The arithmetic of the job's passes; 1 is not written.
+    #[serde(default, skip_serializing_if = "Numerics::is_first")]
+    pub numerics: Numerics,
     /// Peak learning rate; a cosine takes it to `lr_min` over the budget
     /// (`lr_min = lr`: constant).
     pub lr: f64,
@@ -442,6 +506,9 @@ pub struct AffinitySpec {
     pub methods: Vec<AffinityMethod>,
     /// Windows per look-ahead step.
     pub batch_size: u32,
+    /// The arithmetic of the look-aheads' passes; 1 is not written.
+    #[serde(default, skip_serializing_if = "Numerics::is_first")]
+    pub numerics: Numerics,
     pub seed: u64,
 }
 
@@ -480,6 +547,16 @@ pub struct SleepSpec {
 }
 
 impl JobSpec {
+    /// The arithmetic of a training or affinity job; none for the others,
+    /// whose numbers it does not touch.
+    pub fn numerics(&self) -> Option<Numerics> {
+        match self {
+            Self::Train(t) => Some(t.numerics),
+            Self::Affinity(a) => Some(a.numerics),
+            Self::Demos(_) | Self::Evaluate(_) | Self::Sleep(_) => None,
+        }
+    }
+
     /// Every artifact the job reads.
     pub fn inputs(&self) -> Vec<&ArtifactRef> {
         match self {

@@ -12,6 +12,7 @@ use anyhow::{Context, bail};
 use ata_common::bus::{self, BusArgs, Role};
 use ata_common::ids::RunId;
 use ata_common::protocol::coordinator_to_worker::StatusReport;
+use ata_common::protocol::jobs::Numerics;
 use ata_common::protocol::{Backend, StatusQuery, decode, encode, keys};
 use clap::{Parser, Subcommand};
 
@@ -53,7 +54,8 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         Command::Run(args) => finish(runtime.block_on(run_experiment(&args))?),
         Command::Resume(args) => finish(runtime.block_on(resume_run(&args))?),
         Command::Plan(args) => {
-            let experiment = Experiment::read(&args.experiment)?;
+            let mut experiment = Experiment::read(&args.experiment)?;
+            experiment.numerics = args.numerics.unwrap_or(experiment.numerics);
             let donor = match &args.reuse {
                 Some(dir) => Some(crate::reuse::Donor::read(dir)?),
                 None => None,
@@ -264,7 +266,8 @@ fn write_report(record: &RunRecord, out: &std::path::Path, png: bool) -> anyhow:
 }
 
 pub async fn run_experiment(args: &RunArgs) -> anyhow::Result<(Experiment, RunSummary)> {
-    let experiment = Experiment::read(&args.experiment)?;
+    let mut experiment = Experiment::read(&args.experiment)?;
+    experiment.numerics = args.numerics.unwrap_or(experiment.numerics);
     let plan = crate::plan::plan(&experiment);
     let run = match &args.run_id {
         Some(id) => RunId::new(id.as_str())

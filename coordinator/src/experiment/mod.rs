@@ -40,6 +40,7 @@ mod tests;
 use std::path::{Path, PathBuf};
 
 use ata_common::ids::RunId;
+use ata_common::protocol::jobs::Numerics;
 
 pub use checked::{Affinity, Ata, Complement, ExperimentKind, Lfs, Paper};
 pub use file::{
@@ -82,6 +83,10 @@ pub struct Experiment {
     /// `seed`, or `seeds`: never empty.
     pub seeds: Vec<u64>,
     pub text: String,
+    /// The arithmetic its training and affinity jobs are planned with: this
+    /// build's newest for a new run; a resume plans its log's, `ata run
+    /// --numerics` an older one.
+    pub numerics: Numerics,
 }
 
 impl Experiment {
@@ -108,6 +113,7 @@ impl Experiment {
             kind,
             seeds,
             text: text.to_owned(),
+            numerics: Numerics::CURRENT,
         })
     }
 

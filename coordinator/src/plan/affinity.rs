@@ -46,6 +46,7 @@ impl Replicate {
                         .collect(),
                     methods: a.methods.clone(),
                     batch_size: s.batch_size,
+                    numerics: training.numerics,
                     seed,
                 }),
                 training.needs,

@@ -22,8 +22,8 @@ use std::collections::{BTreeMap, BTreeSet};
 
 use ata_common::ids::{JobId, TaskId, join_tasks};
 use ata_common::protocol::jobs::{
-    AffinityEntry, AffinitySpec, Budget, DemosSpec, EpochEvalSpec, EvaluateSpec, SleepSpec,
-    TrainData, TrainSpec,
+    AffinityEntry, AffinitySpec, Budget, DemosSpec, EpochEvalSpec, EvaluateSpec, Numerics,
+    SleepSpec, TrainData, TrainSpec,
 };
 use ata_common::protocol::{ArtifactRef, JobOutput, JobSpec};
 use ata_common::rng::Rng;
@@ -102,6 +102,7 @@ impl Jobs {
 #[derive(Debug, Clone)]
 pub struct Replicate {
     pub seed: u64,
+    numerics: Numerics,
     /// `seed-N` when the experiment has several seeds.
     prefix: Option<String>,
 }
@@ -114,6 +115,7 @@ impl Replicate {
             .iter()
             .map(|&seed| Self {
                 seed,
+                numerics: experiment.numerics,
                 prefix: several.then(|| format!("seed-{seed}")),
             })
             .collect()
@@ -247,6 +249,7 @@ impl Replicate {
             min_std: s.min_std,
             instructions: s.instructions,
             batch_size: s.batch_size,
+            numerics: self.numerics,
             needs: Needs {
                 backend: s.backend,
                 slots: 1,

@@ -15,6 +15,7 @@ pub(super) struct Training {
     pub(super) min_std: Option<f64>,
     pub(super) instructions: ata_common::protocol::jobs::Instructions,
     pub(super) batch_size: u32,
+    pub(super) numerics: Numerics,
     pub(super) needs: Needs,
     pub(super) seed: u64,
 }
@@ -110,6 +111,7 @@ impl Training {
                 instructions: self.instructions,
                 budget: schedule.budget,
                 batch_size: self.batch_size,
+                numerics: self.numerics,
                 lr: schedule.lr,
                 lr_min: schedule.lr_min,
                 seed: derive_seed(self.seed, &parts),

@@ -469,3 +469,39 @@ fn learner_options_reach_every_job_and_their_defaults_are_not_written() {
         assert!(err.contains(field), "{bad}: {err}");
     }
 }
+
+/// Training and affinity jobs carry the experiment's numerics (this build's
+/// newest unless a resume or `--numerics` says otherwise); numerics 1 is not
+/// written, so those specs are the bytes the builds before it planned.
+#[test]
+fn training_and_affinity_jobs_carry_the_numerics() {
+    let mut e = experiment(
+        &["milk", "butter"],
+        "[transfer_matrix]\n[affinity_matrix]\nstep_size = 1e-6\n",
+    );
+    let kinds = |jobs: &[PlannedJob]| -> Vec<Option<Numerics>> {
+        jobs.iter().map(|j| j.spec().numerics()).collect()
+    };
+    let newest = plan(&e);
+    assert!(
+        newest
+            .iter()
+            .any(|j| matches!(j.spec(), JobSpec::Affinity(_)))
+    );
+    for (job, numerics) in newest.iter().zip(kinds(&newest)) {
+        match job.spec() {
+            JobSpec::Train(_) | JobSpec::Affinity(_) => {
+                assert_eq!(numerics, Some(Numerics::CURRENT), "{}", job.id());
+            }
+            _ => assert_eq!(numerics, None, "{}", job.id()),
+        }
+    }
+    e.numerics = Numerics::FIRST;
+    for job in plan(&e) {
+        let json = serde_json::to_string(job.spec()).unwrap();
+        assert!(!json.contains("numerics"), "{json}");
+        if let Some(n) = job.spec().numerics() {
+            assert_eq!(n, Numerics::FIRST);
+        }
+    }
+}

@@ -6,7 +6,7 @@ use std::time::Instant;
 
 use anyhow::{Context, bail};
 use ata_common::dataset::DemoDataset;
-use ata_common::protocol::jobs::{Instructions, default_lr_min};
+use ata_common::protocol::jobs::{Instructions, Numerics, default_lr_min};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::policy::device::{self, Backend};
@@ -93,6 +93,10 @@ pub struct TrainArgs {
     /// weights (docs/learner.md).
     #[arg(long)]
     pub ema: Option<f32>,
+    /// The arithmetic of training's passes (`ata run --numerics`): 1 to
+    /// this build's newest, the default.
+    #[arg(long, value_name = "N", value_parser = Numerics::parse_known, default_value_t = Numerics::CURRENT)]
+    pub numerics: Numerics,
     /// Compute backend.
     #[arg(long, value_enum, default_value = "cpu")]
     pub backend: Backend,
@@ -239,6 +243,7 @@ pub fn run_train(args: &TrainArgs) -> anyhow::Result<()> {
         seed: args.seed,
         eval_points: args.eval_points,
         ema: args.ema,
+        numerics: args.numerics,
         ..TrainConfig::default()
     };
     tracing::info!(device = %device::describe(&device), demos = set.demos.len(), windows = set.windows().len(), "training");

@@ -19,7 +19,8 @@
 //! effect, and a dropout mask per step would only add noise to that.
 
 use ata_common::protocol::jobs::{
-    AffinityKind, AffinityLoss, AffinityMethod, LookaheadData, LookaheadOptimizer, ParamSubset,
+    AffinityKind, AffinityLoss, AffinityMethod, LookaheadData, LookaheadOptimizer, Numerics,
+    ParamSubset,
 };
 use burn::module::{ModuleMapper, ModuleVisitor, Param, ParamId};
 use burn::optim::{AdamConfig, GradientsParams, SgdConfig};
@@ -278,20 +279,26 @@ impl ModuleMapper for Descend<'_> {
     }
 }
 
-/// theta without dropout, on the autodiff wrapper of `device`.
-fn theta(checkpoint: &Checkpoint, device: &Device) -> Result<BcTransformer, PolicyError> {
+/// theta without dropout, on the autodiff wrapper of `device`, computing
+/// with `numerics`.
+fn theta(
+    checkpoint: &Checkpoint,
+    numerics: Numerics,
+    device: &Device,
+) -> Result<BcTransformer, PolicyError> {
     let mut no_dropout = checkpoint.clone();
     no_dropout.model.dropout = 0.0;
-    Ok(no_dropout.build(&device.clone().autodiff())?)
+    Ok(no_dropout
+        .build(&device.clone().autodiff())?
+        .with_numerics(numerics))
 }
 
-/// The look-ahead copy of `checkpoint` after `steps` optimiser steps of
+/// The look-ahead copy of `theta` after `steps` optimiser steps of
 /// `step_size` on batches of `batch` windows of `pool` (in eval mode, on
 /// `device`).
-#[allow(clippy::too_many_arguments)]
 fn lookahead(
-    checkpoint: &Checkpoint,
-    pool: &TrainingSet,
+    mut model: BcTransformer,
+    (pool, window): (&TrainingSet, usize),
     (steps, step_size, optimizer): (u32, f64, LookaheadOptimizer),
     method: &AffinityMethod,
     batch: usize,
@@ -299,7 +306,6 @@ fn lookahead(
     device: &Device,
 ) -> Result<BcTransformer, PolicyError> {
     let ad = device.clone().autodiff();
-    let mut model = theta(checkpoint, device)?;
     let ids = subset_ids(&model, method.params);
     let mut windows = pool.windows();
     Rng::new(derive_seed(seed, &["windows"])).shuffle(&mut windows);
@@ -314,7 +320,6 @@ fn lookahead(
             .map(|i| windows[(next + i) % windows.len()])
             .collect();
         next = (next + batch) % windows.len().max(1);
-        let window = checkpoint.model.window;
         let grads = batch_gradient(&model, (pool, &chunk, window), method.loss, &ids, &ad);
         model = optim.step(step_size, model, grads);
     }
@@ -323,7 +328,9 @@ fn lookahead(
 
 /// One row of the affinity matrix by `method`: `source` against every
 /// target, from `checkpoint`. `batch` is the look-ahead's windows per step;
-/// `seed` draws its trajectories and batches.
+/// `seed` draws its trajectories and batches; every pass computes with
+/// `numerics`.
+#[allow(clippy::too_many_arguments)]
 pub fn affinity_row(
     checkpoint: &Checkpoint,
     source: &TrainingSet,
@@ -331,12 +338,13 @@ pub fn affinity_row(
     method: &AffinityMethod,
     batch: usize,
     seed: u64,
+    numerics: Numerics,
     device: &Device,
 ) -> Result<Vec<AffinityCell>, PolicyError> {
     let window = checkpoint.model.window;
     let loss = method.loss;
     let name = |t: &TrainingSet| t.tasks.first().cloned().unwrap_or_default();
-    let before_model = checkpoint.build(device)?;
+    let before_model = checkpoint.build(device)?.with_numerics(numerics);
     let befores = targets
         .iter()
         .map(|t| mean_loss(&before_model, window, t, loss, device))
@@ -351,8 +359,8 @@ pub fn affinity_row(
         } => {
             let pool = source_pool(source, *data, seed);
             let after_model = lookahead(
-                checkpoint,
-                &pool,
+                theta(checkpoint, numerics, device)?,
+                (&pool, window),
                 (*steps, *step_size, *optimizer),
                 method,
                 batch,
@@ -374,7 +382,7 @@ pub fn affinity_row(
         AffinityKind::Tag { data, step_size } => {
             let ad = device.clone().autodiff();
             let pool = source_pool(source, *data, seed);
-            let model = theta(checkpoint, device)?;
+            let model = theta(checkpoint, numerics, device)?;
             let ids = subset_ids(&model, method.params);
             let g = full_gradient(&model, (&pool, window), loss, &ids, &ad);
             let valid = model.valid();
@@ -397,7 +405,7 @@ pub fn affinity_row(
         AffinityKind::Cosine { data } => {
             let ad = device.clone().autodiff();
             let pool = source_pool(source, *data, seed);
-            let model = theta(checkpoint, device)?;
+            let model = theta(checkpoint, numerics, device)?;
             let ids = subset_ids(&model, method.params);
             let gs = full_gradient(&model, (&pool, window), loss, &ids, &ad);
             let ss = grad_dot(&model, &gs, &gs)?;

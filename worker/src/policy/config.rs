@@ -1,6 +1,6 @@
 //! Policy and training configuration (serde; burn's optimizer config embeds).
 
-use ata_common::protocol::jobs::Instructions;
+use ata_common::protocol::jobs::{Instructions, Numerics};
 use burn::optim::AdamWConfig;
 use serde::{Deserialize, Serialize};
 
@@ -235,6 +235,9 @@ pub struct TrainConfig {
     /// weights, is what is evaluated and kept. None: the last weights.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub ema: Option<f32>,
+    /// The arithmetic of the passes (`Numerics`); 1 is not written.
+    #[serde(default, skip_serializing_if = "Numerics::is_first")]
+    pub numerics: Numerics,
 }
 
 impl Default for TrainConfig {
@@ -254,6 +257,7 @@ impl Default for TrainConfig {
             eval_points: 0,
             snapshots: Vec::new(),
             ema: None,
+            numerics: Numerics::CURRENT,
         }
     }
 }

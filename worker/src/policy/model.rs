@@ -6,6 +6,7 @@
 //! token of steps up to its own); a Gaussian-mixture head on each step's
 //! action token.
 
+use ata_common::protocol::jobs::Numerics;
 use burn::module::Param;
 use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::{Initializer, LayerNorm, LayerNormConfig, Linear, LinearConfig, PaddingConfig2d};
@@ -83,13 +84,11 @@ impl Attention {
 
     /// x: [batch, len, embed]; bias: [1, 1, len, len], 0 where attention is
     /// allowed and -1e9 where not. Returns [batch, len, embed].
-    fn forward(&self, x: Tensor<3>, bias: Tensor<4>) -> Tensor<3> {
+    fn forward(&self, x: Tensor<3>, bias: Tensor<4>, numerics: Numerics) -> Tensor<3> {
         let [b, l, _] = x.dims();
         let (h, hd) = (self.heads, self.head_dim);
         // [3, batch, heads, len, head_dim]
-        let qkv = self
-            .qkv
-            .forward(x)
+        let qkv = linear(&self.qkv, x, numerics)
             .reshape([b, l, 3, h, hd])
             .permute([2, 0, 3, 1, 4]);
         let part = |i: usize| {
@@ -101,7 +100,7 @@ impl Attention {
         let scale = 1.0 / (hd as f64).sqrt();
         let context = attend(q, k, v, bias, scale, |w| self.dropout.forward(w));
         let context = context.swap_dims(1, 2).reshape([b, l, h * hd]);
-        self.output.forward(context)
+        linear(&self.output, context, numerics)
     }
 }
 
@@ -120,6 +119,20 @@ pub fn attend(
     // [batch, heads, len, len]
     let scores = q.matmul(k.swap_dims(2, 3)) * scale + bias;
     drop(activation::softmax(scores, 3)).matmul(v)
+}
+
+/// `layer` on each of x's [batch, len, in] rows: with numerics 1 as burn's
+/// batched product per window ([`Numerics`]), from 2 as one product over
+/// every row, whose weight gradient is one matrix product, not a sum of
+/// per-window ones.
+fn linear(layer: &Linear, x: Tensor<3>, numerics: Numerics) -> Tensor<3> {
+    if numerics.is_first() {
+        return layer.forward(x);
+    }
+    let [b, l, i] = x.dims();
+    let y = layer.forward(x.reshape([b * l, i]));
+    let o = y.dims()[1];
+    y.reshape([b, l, o])
 }
 
 /// Pre-LayerNorm transformer block.
@@ -146,14 +159,13 @@ impl Block {
     }
 
     /// x: [batch, len, embed] -> [batch, len, embed]
-    fn forward(&self, x: Tensor<3>, bias: Tensor<4>) -> Tensor<3> {
+    fn forward(&self, x: Tensor<3>, bias: Tensor<4>, numerics: Numerics) -> Tensor<3> {
         let a = self
             .attention
-            .forward(self.norm_attn.forward(x.clone()), bias);
+            .forward(self.norm_attn.forward(x.clone()), bias, numerics);
         let x = x + self.dropout.forward(a);
-        let h = self.fc2.forward(activation::gelu(
-            self.fc1.forward(self.norm_mlp.forward(x.clone())),
-        ));
+        let up = linear(&self.fc1, self.norm_mlp.forward(x.clone()), numerics);
+        let h = linear(&self.fc2, activation::gelu(up), numerics);
         x + self.dropout.forward(h)
     }
 }
@@ -178,6 +190,10 @@ pub struct BcTransformer {
     /// Dropout's generator, shared by every layer.
     #[module(skip)]
     dropout_rng: MaskRng,
+    /// The arithmetic of its passes: numerics 1 unless a training or
+    /// affinity job asks for another.
+    #[module(skip)]
+    numerics: Numerics,
 }
 
 /// One batch of windows.
@@ -267,7 +283,13 @@ impl BcTransformer {
             embed: cfg.embed,
             tokens,
             dropout_rng: rng,
+            numerics: Numerics::FIRST,
         }
+    }
+
+    /// The model computing with `numerics` (the same weights).
+    pub fn with_numerics(self, numerics: Numerics) -> Self {
+        Self { numerics, ..self }
     }
 
     /// Actions the head predicts per step (1 without chunking).
@@ -326,7 +348,7 @@ impl BcTransformer {
             .reshape([1, 1, l, l]);
         let mut x = x;
         for block in &self.blocks {
-            x = block.forward(x, bias.clone());
+            x = block.forward(x, bias.clone(), self.numerics);
         }
         let x = self.norm_out.forward(x).reshape([b, t, m, d]);
         // The action token of each step: [batch, window, embed].

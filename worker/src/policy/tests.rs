@@ -13,6 +13,7 @@ use super::gmm::GmmOutput;
 use super::model::{PolicyInput, block_causal_mask};
 use super::to_vec;
 use super::training::{batch_input, init_model, train};
+use ata_common::protocol::jobs::Numerics;
 use ata_common::rng::Rng;
 
 pub(super) fn tiny() -> ModelConfig {
@@ -432,6 +433,35 @@ fn same_seed_same_curve_and_bytes_other_seed_other_bytes() {
     assert_ne!(a.checkpoint.to_bytes(), c.checkpoint.to_bytes());
 }
 
+/// Numerics 2 computes the model of numerics 1 in another order: the same
+/// training under each gives losses equal to float rounding and other
+/// checkpoint bytes (that numerics 1 gives the bytes of the builds before
+/// numerics versions is checked against such a build: docs/policy.md).
+#[test]
+fn the_numerics_change_the_order_of_the_arithmetic_not_the_model() {
+    let run = |numerics| {
+        train_tiny(&TrainConfig {
+            numerics,
+            ..quick_config(5, super::training::Budget::Epochs(3))
+        })
+    };
+    let (first, newest) = (run(Numerics::FIRST), run(Numerics::CURRENT));
+    for (a, b) in first.curve.iter().zip(&newest.curve) {
+        assert!(
+            (a.loss - b.loss).abs() < 1e-4 * a.loss.abs().max(1.0),
+            "epoch {}: {} against {}",
+            a.epoch,
+            a.loss,
+            b.loss
+        );
+    }
+    assert_ne!(first.checkpoint.to_bytes(), newest.checkpoint.to_bytes());
+    assert_eq!(
+        first.checkpoint.to_bytes(),
+        run(Numerics::FIRST).checkpoint.to_bytes()
+    );
+}
+
 #[test]
 fn checkpoints_round_trip_and_refuse_what_does_not_fit() {
     let device = Device::flex();
@@ -625,7 +655,17 @@ fn lookahead_matches_the_hand_computed_first_order_step() {
         optimizer: LookaheadOptimizer::Sgd,
     });
     let targets = std::slice::from_ref(&target);
-    let row = affinity_row(&ckpt, &source, targets, &one_step, 10_000, 0, &device).unwrap();
+    let row = affinity_row(
+        &ckpt,
+        &source,
+        targets,
+        &one_step,
+        10_000,
+        0,
+        Numerics::CURRENT,
+        &device,
+    )
+    .unwrap();
     let cell = &row[0];
     let before = mean_nll(&ckpt.build(&device).unwrap(), cfg.window, &target, &device).unwrap();
     assert!((cell.loss_before - before).abs() < 1e-6);
@@ -644,7 +684,17 @@ fn lookahead_matches_the_hand_computed_first_order_step() {
         data: LookaheadData::Full,
         step_size: alpha,
     });
-    let t = &affinity_row(&ckpt, &source, targets, &tag, 10_000, 0, &device).unwrap()[0];
+    let t = &affinity_row(
+        &ckpt,
+        &source,
+        targets,
+        &tag,
+        10_000,
+        0,
+        Numerics::CURRENT,
+        &device,
+    )
+    .unwrap()[0];
     let by_hand = dot.total / before.abs();
     assert!(
         (t.sign_safe - by_hand).abs() < 0.1 * by_hand.abs(),
@@ -668,7 +718,17 @@ fn lookahead_matches_the_hand_computed_first_order_step() {
     let cosine = method(AffinityKind::Cosine {
         data: LookaheadData::Full,
     });
-    let c = &affinity_row(&ckpt, &source, targets, &cosine, 10_000, 0, &device).unwrap()[0];
+    let c = &affinity_row(
+        &ckpt,
+        &source,
+        targets,
+        &cosine,
+        10_000,
+        0,
+        Numerics::CURRENT,
+        &device,
+    )
+    .unwrap()[0];
     assert!(
         (c.sign_safe - cos_by_hand).abs() < 1e-4,
         "{} vs {cos_by_hand}",
@@ -677,7 +737,17 @@ fn lookahead_matches_the_hand_computed_first_order_step() {
     assert_eq!(c.loss_after, None);
 
     // Same inputs, same row; sampled trajectories follow the seed.
-    let again = affinity_row(&ckpt, &source, targets, &one_step, 10_000, 0, &device).unwrap();
+    let again = affinity_row(
+        &ckpt,
+        &source,
+        targets,
+        &one_step,
+        10_000,
+        0,
+        Numerics::CURRENT,
+        &device,
+    )
+    .unwrap();
     assert_eq!(row, again);
     let sampled = method(AffinityKind::Lookahead {
         data: LookaheadData::Sampled { trajectories: 1 },
@@ -685,8 +755,28 @@ fn lookahead_matches_the_hand_computed_first_order_step() {
         step_size: 1e-3,
         steps: 2,
     });
-    let a = affinity_row(&ckpt, &source, targets, &sampled, 10_000, 0, &device).unwrap();
-    let b = affinity_row(&ckpt, &source, targets, &sampled, 10_000, 0, &device).unwrap();
+    let a = affinity_row(
+        &ckpt,
+        &source,
+        targets,
+        &sampled,
+        10_000,
+        0,
+        Numerics::CURRENT,
+        &device,
+    )
+    .unwrap();
+    let b = affinity_row(
+        &ckpt,
+        &source,
+        targets,
+        &sampled,
+        10_000,
+        0,
+        Numerics::CURRENT,
+        &device,
+    )
+    .unwrap();
     assert_eq!(a, b);
     assert!(a[0].loss_after.is_some_and(f64::is_finite));
 }
@@ -730,6 +820,7 @@ fn the_trunk_subset_steps_only_trunk_weight_matrices() {
             &m,
             10_000,
             0,
+            Numerics::CURRENT,
             &device,
         )
         .unwrap()[0]

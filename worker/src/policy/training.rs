@@ -251,6 +251,7 @@ pub fn train(
     if let Some(ckpt) = init {
         model = ckpt.load_into(model, model_config)?;
     }
+    model = model.with_numerics(config.numerics);
     model.seed_dropout(derive_seed(config.seed, &["dropout"]));
     let mut optim = config.optimizer.init();
     let mut windows = set.windows();

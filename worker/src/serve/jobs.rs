@@ -8,8 +8,8 @@ use ata_common::dataset::DemoDataset;
 use ata_common::ids::TaskId;
 use ata_common::ids::{ArtifactHash, Attempt};
 use ata_common::protocol::jobs::{
-    AffinityEntry, AffinitySpec, CurvePoint, DemosSpec, EvaluateSpec, ModelSize, RecordedScene,
-    RolloutRecording, SleepSpec, TrainData, TrainSpec,
+    AffinityEntry, AffinitySpec, CurvePoint, DemosSpec, EvaluateSpec, ModelSize, Numerics,
+    RecordedScene, RolloutRecording, SleepSpec, TrainData, TrainSpec,
 };
 use ata_common::protocol::{ArtifactRef, Backend, JobFailure, JobOutput, JobSpec};
 use ata_common::rng::Rng;
@@ -76,6 +76,16 @@ fn chain(err: &dyn std::error::Error) -> String {
 
 /// Runs `spec` (its inputs already in the cache).
 pub fn execute(spec: &JobSpec, ctx: &JobContext<'_>) -> Result<Produced, JobFailure> {
+    if let Some(n) = spec.numerics().filter(|n| !n.is_known()) {
+        return Err(job_error(
+            format!(
+                "the job asks for numerics {n}, and this worker computes {} to {}: run it on a newer build",
+                Numerics::FIRST,
+                Numerics::CURRENT
+            ),
+            false,
+        ));
+    }
     match spec {
         JobSpec::Demos(d) => demos(d, ctx),
         JobSpec::Train(t) => train_job(t, ctx),
@@ -227,6 +237,7 @@ fn affinity_job(spec: &AffinitySpec, ctx: &JobContext<'_>) -> Result<Produced, J
                 method,
                 spec.batch_size as usize,
                 seed,
+                spec.numerics,
                 &device,
             )
             .map_err(|e| job_error(chain(&e), true))?;
@@ -324,6 +335,7 @@ fn train_job(spec: &TrainSpec, ctx: &JobContext<'_>) -> Result<Produced, JobFail
         eval_points: spec.epoch_eval.as_ref().map_or(0, |e| e.points as usize),
         snapshots: spec.snapshots.clone(),
         ema: spec.ema,
+        numerics: spec.numerics,
         ..TrainConfig::default()
     };
     let suite = SuiteModel::new().map_err(|e| job_error(chain(&e), true))?;
@@ -568,43 +580,64 @@ mod tests {
         let perturbed = dataset(0.5);
         assert_ne!(plain, perturbed);
         assert_eq!(plain, dataset(0.0), "demos are deterministic");
-        let trained = |min_std, instructions| {
-            let produced = run(
-                JobSpec::Train(TrainSpec {
-                    init: None,
-                    data: vec![TrainData {
-                        dataset: ArtifactRef::Hash(perturbed.clone()),
-                        demos: 1,
-                    }],
-                    model: ModelSize::Small,
-                    chunk: 1,
-                    relative_objects: false,
-                    pad_start: false,
-                    gripper_head: false,
-                    ema: None,
-                    min_std,
-                    instructions,
-                    budget: Budget::Steps(2),
-                    batch_size: 8,
-                    lr: 1e-4,
-                    lr_min: 1e-5,
-                    seed: 0,
-                    epoch_eval: None,
-                    snapshots: Vec::new(),
-                }),
-                &cache,
-            );
+        let train_spec = |min_std, instructions, numerics| {
+            JobSpec::Train(TrainSpec {
+                init: None,
+                data: vec![TrainData {
+                    dataset: ArtifactRef::Hash(perturbed.clone()),
+                    demos: 1,
+                }],
+                model: ModelSize::Small,
+                chunk: 1,
+                relative_objects: false,
+                pad_start: false,
+                gripper_head: false,
+                ema: None,
+                min_std,
+                instructions,
+                budget: Budget::Steps(2),
+                batch_size: 8,
+                numerics,
+                lr: 1e-4,
+                lr_min: 1e-5,
+                seed: 0,
+                epoch_eval: None,
+                snapshots: Vec::new(),
+            })
+        };
+        let trained_with = |min_std, instructions, numerics| {
+            let produced = run(train_spec(min_std, instructions, numerics), &cache);
             let JobOutput::Train { checkpoint, .. } = produced.output else {
                 panic!("{:?}", produced.output);
             };
             let bytes = cache.read(&checkpoint).unwrap().unwrap();
             (checkpoint, Checkpoint::from_bytes(&bytes).unwrap().model)
         };
+        let trained =
+            |min_std, instructions| trained_with(min_std, instructions, Numerics::CURRENT);
         let hashed = Instructions::Hashed;
         assert_eq!(trained(Some(0.05), hashed).1.min_std, 0.05);
         assert_eq!(
             trained(None, hashed).1.min_std,
             ModelConfig::small().min_std
+        );
+        // The spec's numerics reach the trainer: the same job computed
+        // otherwise gives other checkpoint bytes; numerics this worker does
+        // not know are refused, naming them, and nothing is trained.
+        let first = trained_with(None, hashed, Numerics::FIRST).0;
+        assert_ne!(first, trained(None, hashed).0);
+        assert_eq!(first, trained_with(None, hashed, Numerics::FIRST).0);
+        let ctx = JobContext {
+            cache: &cache,
+            attempt: Attempt(1),
+            backend: Backend::Cpu,
+            news: &|_| {},
+        };
+        let unknown = Numerics(Numerics::CURRENT.0 + 1);
+        let err = execute(&train_spec(None, hashed, unknown), &ctx).unwrap_err();
+        assert!(
+            err.message.contains(&format!("numerics {unknown}")),
+            "{err:?}"
         );
         // The MiniLM encoder: written into the checkpoint at its width, and
         // the evaluation of that checkpoint reads its instruction with it.
