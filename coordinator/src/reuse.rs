@@ -16,6 +16,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
 use ata_common::ids::{ArtifactHash, JobId};
+use ata_common::protocol::jobs::Numerics;
 use ata_common::runlog::{JobPlanned, JobResult};
 
 use crate::experiment::Experiment;
@@ -42,6 +43,14 @@ impl Donor {
             planned: logged.planned,
             results: logged.results,
         })
+    }
+
+    /// The arithmetic the earlier run's training and affinity jobs were
+    /// planned with, which a run reusing it plans with too unless told
+    /// otherwise: its jobs are then the same computation.
+    pub fn numerics(&self) -> anyhow::Result<Numerics> {
+        crate::resume::logged_numerics(&self.planned)
+            .with_context(|| format!("the run to reuse, {}", self.dir.display()))
     }
 
     /// The earlier results of the jobs in `plan` that are the same job
@@ -237,6 +246,38 @@ mod tests {
             .map(|r| r.job)
             .collect();
         assert!(!taken.contains(&changed) && taken.is_disjoint(&dependents));
+    }
+
+    /// A run planned with numerics 1 gives its numerics to a run that
+    /// reuses it, which then takes all its training; planned with the
+    /// newest, that run would take no training job.
+    #[test]
+    fn a_reusing_run_plans_the_numerics_of_the_run_it_reuses() {
+        let text = "name = \"p\"\nseed = 1\n[scale]\ntasks = [\"milk\", \"butter\"]\nsource_demos = 2\ntarget_demos = 1\npretrain_epochs = 1\nfinetune_epochs = 1\nepoch_eval_trials = 0\neval_trials = 2\n[transfer_matrix]\n";
+        let mut old = Experiment::parse(text).unwrap();
+        old.numerics = Numerics::FIRST;
+        let old_plan = crate::plan::plan(&old);
+        let earlier = donor(&old_plan, |_| true);
+        assert_eq!(earlier.numerics().unwrap(), Numerics::FIRST);
+        let mut new = Experiment::parse(text).unwrap();
+        let trains = |plan: &[PlannedJob]| {
+            plan.iter()
+                .filter(|j| j.spec().numerics().is_some())
+                .count()
+        };
+        let taken_trains = |e: &Experiment| {
+            let plan = crate::plan::plan(e);
+            let refs: Vec<&PlannedJob> = plan.iter().collect();
+            let taken: BTreeSet<JobId> =
+                earlier.matching(&refs).into_iter().map(|r| r.job).collect();
+            plan.iter()
+                .filter(|j| j.spec().numerics().is_some() && taken.contains(j.id()))
+                .count()
+        };
+        assert!(trains(&old_plan) > 0);
+        assert_eq!(taken_trains(&new), 0, "another arithmetic is another job");
+        new.numerics = earlier.numerics().unwrap();
+        assert_eq!(taken_trains(&new), trains(&old_plan));
     }
 
     #[test]

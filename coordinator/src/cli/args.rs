@@ -87,10 +87,11 @@ pub struct RunArgs {
     /// the taken results, so it stands alone.
     #[arg(long, value_name = "EARLIER_RUN_DIR")]
     pub reuse: Option<PathBuf>,
-    /// Plan the training and affinity jobs with an older arithmetic (1 to
-    /// this build's newest, the default): numerics 1 computes what the
-    /// builds before numerics versions computed, so a run they started
-    /// can be re-run or extended with the same numbers.
+    /// The arithmetic of the training and affinity jobs, 1 to this
+    /// build's newest (default: the `--reuse` run's, else the newest):
+    /// numerics 1 computes what the builds before numerics versions
+    /// computed, so a run they started can be re-run or extended with the
+    /// same numbers.
     #[arg(long, value_name = "N", value_parser = Numerics::parse_known)]
     pub numerics: Option<Numerics>,
 }
@@ -172,10 +173,11 @@ pub struct PlanArgs {
     /// the jobs left to run are printed).
     #[arg(long, value_name = "EARLIER_RUN_DIR")]
     pub reuse: Option<PathBuf>,
-    /// Plan the training and affinity jobs with an older arithmetic (1 to
-    /// this build's newest, the default): numerics 1 computes what the
-    /// builds before numerics versions computed, so a run they started
-    /// can be re-run or extended with the same numbers.
+    /// The arithmetic of the training and affinity jobs, 1 to this
+    /// build's newest (default: the `--reuse` run's, else the newest):
+    /// numerics 1 computes what the builds before numerics versions
+    /// computed, so a run they started can be re-run or extended with the
+    /// same numbers.
     #[arg(long, value_name = "N", value_parser = Numerics::parse_known)]
     pub numerics: Option<Numerics>,
 }

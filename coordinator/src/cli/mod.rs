@@ -55,11 +55,11 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         Command::Resume(args) => finish(runtime.block_on(resume_run(&args))?),
         Command::Plan(args) => {
             let mut experiment = Experiment::read(&args.experiment)?;
-            experiment.numerics = args.numerics.unwrap_or(experiment.numerics);
             let donor = match &args.reuse {
                 Some(dir) => Some(crate::reuse::Donor::read(dir)?),
                 None => None,
             };
+            experiment.numerics = numerics_for(args.numerics, donor.as_ref())?;
             print!("{}", plan_text(&experiment, args.json, donor.as_ref())?);
             Ok(())
         }
@@ -265,9 +265,27 @@ fn write_report(record: &RunRecord, out: &std::path::Path, png: bool) -> anyhow:
     Ok(())
 }
 
+/// The numerics a new run plans: `--numerics`, else those of the run it
+/// reuses (so that run's jobs are the same computation), else this build's
+/// newest.
+fn numerics_for(
+    asked: Option<Numerics>,
+    donor: Option<&crate::reuse::Donor>,
+) -> anyhow::Result<Numerics> {
+    match (asked, donor) {
+        (Some(n), _) => Ok(n),
+        (None, Some(donor)) => donor.numerics(),
+        (None, None) => Ok(Numerics::CURRENT),
+    }
+}
+
 pub async fn run_experiment(args: &RunArgs) -> anyhow::Result<(Experiment, RunSummary)> {
     let mut experiment = Experiment::read(&args.experiment)?;
-    experiment.numerics = args.numerics.unwrap_or(experiment.numerics);
+    let reuse = match &args.reuse {
+        Some(dir) => Some(crate::reuse::Donor::read(dir)?),
+        None => None,
+    };
+    experiment.numerics = numerics_for(args.numerics, reuse.as_ref())?;
     let plan = crate::plan::plan(&experiment);
     let run = match &args.run_id {
         Some(id) => RunId::new(id.as_str())
@@ -295,10 +313,6 @@ pub async fn run_experiment(args: &RunArgs) -> anyhow::Result<(Experiment, RunSu
         );
     }
     let local = args.workers.params()?;
-    let reuse = match &args.reuse {
-        Some(dir) => Some(crate::reuse::Donor::read(dir)?),
-        None => None,
-    };
     eprintln!(
         "run {run}: {} jobs, directory {}",
         plan.len(),
