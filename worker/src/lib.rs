@@ -3,6 +3,7 @@
 //! leased jobs ([`serve`]).
 
 pub mod bench;
+pub mod bench_matmul;
 pub mod cli;
 pub mod demos;
 pub mod policy;

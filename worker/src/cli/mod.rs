@@ -158,6 +158,9 @@ pub enum BenchCommand {
     /// One layer's attention, forward and backward: the model's
     /// decomposition against the candidate fused kernel.
     Attention(crate::bench::AttentionBenchArgs),
+    /// The matrix products of one training step, each on flex against
+    /// PyTorch (bench/torch_matmul.py) on the same shapes and layouts.
+    Matmul(crate::bench_matmul::MatmulBenchArgs),
 }
 
 /// Installs the `RUST_LOG`-filtered tracing subscriber on stderr.
@@ -217,6 +220,9 @@ fn run_command(command: Command) -> anyhow::Result<()> {
         Command::Bench {
             command: BenchCommand::Attention(args),
         } => crate::bench::attention(&args),
+        Command::Bench {
+            command: BenchCommand::Matmul(args),
+        } => crate::bench_matmul::matmul(&args),
     }
 }
 
