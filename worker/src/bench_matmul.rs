@@ -73,7 +73,8 @@ pub fn step_products(cfg: &ModelConfig, b: usize) -> Vec<Product> {
     linear("instruction", 1, steps, cfg.instruction_dim, d, false);
     linear("proprio", 1, steps, PROPRIO_DIM, d, false);
     linear("objects", 1, steps, cfg.object_dim, d, false);
-    linear("qkv", layers, tokens, d, 3 * inner, true);
+    // Numerics 2: q, k and v each their own product.
+    linear("q, k, v", 3 * layers, tokens, d, inner, true);
     linear("attention out", layers, tokens, inner, d, true);
     linear("fc1", layers, tokens, d, cfg.mlp, true);
     linear("fc2", layers, tokens, cfg.mlp, d, true);

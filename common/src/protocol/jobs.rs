@@ -172,8 +172,9 @@ pub enum ModelSize {
 ///   batched matmul of `[batch, len, in]` by the shared weight).
 /// - 2: those layers as one product over every row of the batch (`[batch *
 ///   len, in]`), so their weight gradients are one matrix product instead of
-///   a sum over the batch of per-window ones: about 1.05x the training
-///   samples per second (docs/policy.md, "Numerics 2").
+///   a sum over the batch of per-window ones, and attention's q, k and v each
+///   their own product with their third of the packed weight, not slices of
+///   one product's output (docs/policy.md, "Numerics 2").
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
 #[serde(transparent)]
 pub struct Numerics(pub u32);

@@ -85,18 +85,37 @@ impl Attention {
     /// x: [batch, len, embed]; bias: [1, 1, len, len], 0 where attention is
     /// allowed and -1e9 where not. Returns [batch, len, embed].
     fn forward(&self, x: Tensor<3>, bias: Tensor<4>, numerics: Numerics) -> Tensor<3> {
-        let [b, l, _] = x.dims();
+        let [b, l, e] = x.dims();
         let (h, hd) = (self.heads, self.head_dim);
-        // [3, batch, heads, len, head_dim]
-        let qkv = linear(&self.qkv, x, numerics)
-            .reshape([b, l, 3, h, hd])
-            .permute([2, 0, 3, 1, 4]);
-        let part = |i: usize| {
-            qkv.clone()
-                .slice([i..i + 1, 0..b, 0..h, 0..l, 0..hd])
-                .reshape([b, h, l, hd])
+        let (q, k, v) = if numerics.is_first() {
+            // [3, batch, heads, len, head_dim]
+            let qkv = linear(&self.qkv, x, numerics)
+                .reshape([b, l, 3, h, hd])
+                .permute([2, 0, 3, 1, 4]);
+            let part = |i: usize| {
+                qkv.clone()
+                    .slice([i..i + 1, 0..b, 0..h, 0..l, 0..hd])
+                    .reshape([b, h, l, hd])
+            };
+            (part(0), part(1), part(2))
+        } else {
+            // Each of q, k and v its own product with its third of the
+            // weight's columns: no slice of the packed output to copy (and
+            // to zero-fill and assign into in the backward).
+            let x = x.reshape([b * l, e]);
+            let weight = self.qkv.weight.val();
+            let bias = self.qkv.bias.as_ref().map(Param::val);
+            let inner = h * hd;
+            let part = |i: usize| {
+                let cols = i * inner..(i + 1) * inner;
+                let mut y = x.clone().matmul(weight.clone().slice([0..e, cols.clone()]));
+                if let Some(bias) = &bias {
+                    y = y + bias.clone().slice([cols]).unsqueeze_dim::<2>(0);
+                }
+                y.reshape([b, l, h, hd]).swap_dims(1, 2)
+            };
+            (part(0), part(1), part(2))
         };
-        let (q, k, v) = (part(0), part(1), part(2));
         let scale = 1.0 / (hd as f64).sqrt();
         let context = attend(q, k, v, bias, scale, |w| self.dropout.forward(w));
         let context = context.swap_dims(1, 2).reshape([b, l, h * hd]);
