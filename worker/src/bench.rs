@@ -211,10 +211,11 @@ pub fn train(args: &TrainBenchArgs) -> anyhow::Result<()> {
         )?;
         Ok(model)
     };
-    // Numerics 1 first, the reference of the newest's speed.
+    // Every numerics this build computes, numerics 1 first: the reference
+    // of the newer ones' speed.
     let mut rates = Vec::new();
     let mut model = init_model(&cfg, 0, &device);
-    for numerics in [Numerics::FIRST, Numerics::CURRENT] {
+    for numerics in (Numerics::FIRST.0..=Numerics::CURRENT.0).map(Numerics) {
         model = model.with_numerics(numerics);
         for _ in 0..10 {
             model = step(model)?;
@@ -274,12 +275,13 @@ pub fn train(args: &TrainBenchArgs) -> anyhow::Result<()> {
             crate::policy::device::describe(&plain)
         );
     }
-    println!(
-        "ratio numerics {}/{}: {:>6.3}",
-        Numerics::CURRENT,
-        Numerics::FIRST,
-        burn_rate / rates[0].1
-    );
+    for (numerics, rate) in &rates[1..] {
+        println!(
+            "ratio numerics {numerics}/{}: {:>6.3}",
+            Numerics::FIRST,
+            rate / rates[0].1
+        );
+    }
     println!(
         "PyTorch {:<9} {torch_rate:>10.0} samples/s  ({})",
         reply["torch"].as_str().unwrap_or("?"),
@@ -459,8 +461,8 @@ pub struct AttentionBenchArgs {
 }
 
 /// One layer's attention of the small model, forward and backward: the
-/// model's decomposition under autodiff on flex against the candidate
-/// fused kernel ([`crate::policy::fused_attention`]) on the same values,
+/// model's decomposition under autodiff on flex against the
+/// fused kernel of numerics 3 ([`crate::policy::fused_attention`]) on the same values,
 /// after checking that their gradients agree.
 pub fn attention(args: &AttentionBenchArgs) -> anyhow::Result<()> {
     use crate::policy::fused_attention::{Head, Heads, forward_backward, sample};

@@ -175,6 +175,12 @@ pub enum ModelSize {
 ///   a sum over the batch of per-window ones, and attention's q, k and v each
 ///   their own product with their third of the packed weight, not slices of
 ///   one product's output (docs/policy.md, "Numerics 2").
+/// - 3: numerics 2, with fused ops on the CPU (flex) for the blocks'
+///   attention (one kernel per batch and head, forward and backward, in
+///   place of products, softmax and dropout) and GELU (one vectorised
+///   pass each way, a rational erf and a polynomial exp instead of libm's
+///   scalar ones): worker/src/policy/fused.rs. Other devices compute
+///   numerics 2's ops.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
 #[serde(transparent)]
 pub struct Numerics(pub u32);
@@ -183,7 +189,7 @@ impl Numerics {
     /// What specs without the field mean.
     pub const FIRST: Self = Self(1);
     /// What this build plans and the newest its worker computes.
-    pub const CURRENT: Self = Self(2);
+    pub const CURRENT: Self = Self(3);
 
     pub fn is_first(&self) -> bool {
         *self == Self::FIRST

@@ -39,11 +39,19 @@ impl HostDropout {
     }
 
     pub fn forward<const D: usize>(&self, x: Tensor<D>) -> Tensor<D> {
-        let device = x.device();
-        if self.prob <= 0.0 || !device.is_autodiff() {
-            return x;
+        match self.mask(x.shape(), &x.device()) {
+            Some(mask) => x * mask,
+            None => x,
         }
-        let shape = x.shape();
+    }
+
+    /// The multipliers [`Self::forward`] would apply to a tensor of `shape`
+    /// (0 or 1 / (1 - prob)), drawn from the generator as it would draw
+    /// them; `None` where it is the identity (no dropout, or not training).
+    pub fn mask<const D: usize>(&self, shape: Shape, device: &Device) -> Option<Tensor<D>> {
+        if self.prob <= 0.0 || !device.is_autodiff() {
+            return None;
+        }
         let n = shape.num_elements();
         // P(drop) = prob: compare a uniform 32-bit half of a u64 with
         // prob * 2^32 (two elements per draw).
@@ -61,6 +69,6 @@ impl HostDropout {
                 }
             }
         }
-        x * Tensor::from_data(TensorData::new(mask, shape), &device)
+        Some(Tensor::from_data(TensorData::new(mask, shape), device))
     }
 }

@@ -1,12 +1,12 @@
-//! A candidate fused attention kernel on plain slices: one (batch, head)'s
+//! The fused attention kernel on plain slices: one (batch, head)'s
 //! block-causal attention with the dropout multipliers on its weights,
-//! forward and hand-written backward, in one pass each. Not yet the
-//! model's: `ata-worker bench attention` times it against the model's
-//! decomposition under autodiff and checks they agree, the go/no-go for
-//! the fused op docs/policy.md describes. Measured 1.43x on attention,
-//! which is 18% of a training step: no-go as it stands (an op would also
-//! change the numbers of training, which needs a numerics version in the
-//! job specs first).
+//! forward and hand-written backward, in one pass each; numerics 3's
+//! attention on flex ([`super::fused`] makes it an op of the model).
+//! `ata-worker bench attention` times it against the model's
+//! decomposition under autodiff and checks they agree. Its loops are
+//! written to vectorise (dot products over eight partial sums, the
+//! polynomial exp of [`super::fused::exp`]), at the CPU's SIMD width
+//! where the caller dispatches (`macerator::with_simd`).
 
 /// One head's shapes: `len` tokens of `dim` values, `per_step` tokens per
 /// time step (a token sees the tokens of its own and earlier steps).
@@ -26,9 +26,46 @@ impl Head {
     }
 }
 
+/// [`forward`] at the CPU's SIMD width.
+#[macerator::with_simd]
+// `S` picks the instruction set the body is compiled for.
+#[allow(clippy::extra_unused_type_parameters)]
+pub fn forward_simd<S: macerator::Simd>(
+    h: Head,
+    q: &[f32],
+    k: &[f32],
+    v: &[f32],
+    keep: &[f32],
+    p: &mut [f32],
+    out: &mut [f32],
+) {
+    forward(h, q, k, v, keep, p, out);
+}
+
+/// [`backward`] at the CPU's SIMD width.
+#[macerator::with_simd]
+// `S` picks the instruction set the body is compiled for.
+#[allow(clippy::extra_unused_type_parameters)]
+#[allow(clippy::too_many_arguments)]
+pub fn backward_simd<S: macerator::Simd>(
+    h: Head,
+    q: &[f32],
+    k: &[f32],
+    v: &[f32],
+    keep: &[f32],
+    p: &[f32],
+    dout: &[f32],
+    dq: &mut [f32],
+    dk: &mut [f32],
+    dv: &mut [f32],
+) {
+    backward(h, (q, k, v), keep, p, dout, dq, dk, dv);
+}
+
 /// Forward: q, k, v `[len, dim]`, keep `[len, len]` (0 or 1 / (1 - p)).
 /// Writes `p` `[len, len]`, the softmax before dropout (0 where not
 /// visible; the backward needs it), and `out` `[len, dim]`.
+#[inline(always)]
 pub fn forward(
     h: Head,
     q: &[f32],
@@ -50,7 +87,7 @@ pub fn forward(
         }
         let mut sum = 0.0;
         for s in &mut row[..seen] {
-            *s = (*s - max).exp();
+            *s = super::fused::exp(*s - max);
             sum += *s;
         }
         for s in &mut row[..seen] {
@@ -70,6 +107,7 @@ pub fn forward(
 /// scale: dV = (P M)^T dO; dP = M (dO V^T); dS = P (dP - rowsum(dP P));
 /// dQ = s dS K; dK = s dS^T Q.
 #[allow(clippy::too_many_arguments)]
+#[inline(always)]
 pub fn backward(
     h: Head,
     (q, k, v): (&[f32], &[f32], &[f32]),
@@ -174,21 +212,38 @@ pub fn forward_backward(
     {
         let (r, rp) = (bh * ld..(bh + 1) * ld, bh * ll..(bh + 1) * ll);
         let qkv = (&x.q[r.clone()], &x.k[r.clone()], &x.v[r.clone()]);
-        forward(h, qkv.0, qkv.1, qkv.2, &x.keep[rp.clone()], p, out);
-        backward(h, qkv, &x.keep[rp], p, &x.dout[r], dq, dk, dv);
+        forward_simd(h, qkv.0, qkv.1, qkv.2, &x.keep[rp.clone()], p, out);
+        let (q, k, v) = qkv;
+        backward_simd(h, q, k, v, &x.keep[rp], p, &x.dout[r], dq, dk, dv);
     }
 }
 
+/// a . b over eight partial sums (a fixed order, so vectorisable and
+/// deterministic), added pairwise at the end.
 #[inline(always)]
 fn dot(a: &[f32], b: &[f32]) -> f32 {
-    a.iter().zip(b).map(|(x, y)| x * y).sum()
+    let mut acc = [0.0f32; 8];
+    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+    let tail: f32 = ca
+        .remainder()
+        .iter()
+        .zip(cb.remainder())
+        .map(|(x, y)| x * y)
+        .sum();
+    for (x, y) in ca.zip(cb) {
+        for ((acc, x), y) in acc.iter_mut().zip(x).zip(y) {
+            *acc = x.mul_add(*y, *acc);
+        }
+    }
+    let [a0, a1, a2, a3, a4, a5, a6, a7] = acc;
+    ((a0 + a4) + (a1 + a5)) + ((a2 + a6) + (a3 + a7)) + tail
 }
 
 /// y += a x
 #[inline(always)]
 fn axpy(a: f32, x: &[f32], y: &mut [f32]) {
     for (y, x) in y.iter_mut().zip(x) {
-        *y += a * x;
+        *y = a.mul_add(*x, *y);
     }
 }
 

@@ -8,6 +8,7 @@ pub mod config;
 pub mod device;
 pub mod dropout;
 pub mod features;
+pub mod fused;
 pub mod fused_attention;
 pub mod gmm;
 pub mod language;

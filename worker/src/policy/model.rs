@@ -16,6 +16,7 @@ use burn::tensor::activation;
 use super::config::ModelConfig;
 use super::dropout::{HostDropout, MaskRng};
 use super::features::{PROPRIO_DIM, StepFeatures};
+use super::fused;
 use super::gmm::{GmmHead, GmmOutput};
 
 /// Tokens per time step without images: instruction, proprioception,
@@ -83,8 +84,15 @@ impl Attention {
     }
 
     /// x: [batch, len, embed]; bias: [1, 1, len, len], 0 where attention is
-    /// allowed and -1e9 where not. Returns [batch, len, embed].
-    fn forward(&self, x: Tensor<3>, bias: Tensor<4>, numerics: Numerics) -> Tensor<3> {
+    /// allowed and -1e9 where not: the block-causal mask of steps of
+    /// `per_step` tokens. Returns [batch, len, embed].
+    fn forward(
+        &self,
+        x: Tensor<3>,
+        bias: Tensor<4>,
+        per_step: usize,
+        numerics: Numerics,
+    ) -> Tensor<3> {
         let [b, l, e] = x.dims();
         let (h, hd) = (self.heads, self.head_dim);
         let (q, k, v) = if numerics.is_first() {
@@ -117,7 +125,13 @@ impl Attention {
             (part(0), part(1), part(2))
         };
         let scale = 1.0 / (hd as f64).sqrt();
-        let context = attend(q, k, v, bias, scale, |w| self.dropout.forward(w));
+        let context = if numerics >= Numerics(3) && fused::takes(&q) {
+            // The same multipliers the decomposition's dropout would draw.
+            let keep = self.dropout.mask(Shape::new([b, h, l, l]), &q.device());
+            fused::attention([q, k, v], keep, scale as f32, per_step)
+        } else {
+            attend(q, k, v, bias, scale, |w| self.dropout.forward(w))
+        };
         let context = context.swap_dims(1, 2).reshape([b, l, h * hd]);
         linear(&self.output, context, numerics)
     }
@@ -178,13 +192,24 @@ impl Block {
     }
 
     /// x: [batch, len, embed] -> [batch, len, embed]
-    fn forward(&self, x: Tensor<3>, bias: Tensor<4>, numerics: Numerics) -> Tensor<3> {
+    fn forward(
+        &self,
+        x: Tensor<3>,
+        bias: Tensor<4>,
+        per_step: usize,
+        numerics: Numerics,
+    ) -> Tensor<3> {
         let a = self
             .attention
-            .forward(self.norm_attn.forward(x.clone()), bias, numerics);
+            .forward(self.norm_attn.forward(x.clone()), bias, per_step, numerics);
         let x = x + self.dropout.forward(a);
         let up = linear(&self.fc1, self.norm_mlp.forward(x.clone()), numerics);
-        let h = linear(&self.fc2, activation::gelu(up), numerics);
+        let up = if numerics >= Numerics(3) {
+            fused::gelu(up)
+        } else {
+            activation::gelu(up)
+        };
+        let h = linear(&self.fc2, up, numerics);
         x + self.dropout.forward(h)
     }
 }
@@ -367,7 +392,7 @@ impl BcTransformer {
             .reshape([1, 1, l, l]);
         let mut x = x;
         for block in &self.blocks {
-            x = block.forward(x, bias.clone(), self.numerics);
+            x = block.forward(x, bias.clone(), m, self.numerics);
         }
         let x = self.norm_out.forward(x).reshape([b, t, m, d]);
         // The action token of each step: [batch, window, embed].

@@ -433,9 +433,10 @@ fn same_seed_same_curve_and_bytes_other_seed_other_bytes() {
     assert_ne!(a.checkpoint.to_bytes(), c.checkpoint.to_bytes());
 }
 
-/// Numerics 2 computes the model of numerics 1 in another order: the same
-/// training under each gives losses equal to float rounding and other
-/// checkpoint bytes (that numerics 1 gives the bytes of the builds before
+/// Every later numerics computes the model of numerics 1 in another order
+/// (and numerics 3 with another erf and exp, equal to a few units in the
+/// last place): the same training under each gives losses equal to float
+/// rounding and other checkpoint bytes (that numerics 1 gives the bytes of the builds before
 /// numerics versions is checked against such a build: docs/policy.md).
 #[test]
 fn the_numerics_change_the_order_of_the_arithmetic_not_the_model() {
@@ -445,17 +446,26 @@ fn the_numerics_change_the_order_of_the_arithmetic_not_the_model() {
             ..quick_config(5, super::training::Budget::Epochs(3))
         })
     };
-    let (first, newest) = (run(Numerics::FIRST), run(Numerics::CURRENT));
-    for (a, b) in first.curve.iter().zip(&newest.curve) {
+    let first = run(Numerics::FIRST);
+    let mut bytes = vec![first.checkpoint.to_bytes()];
+    for numerics in (2..=Numerics::CURRENT.0).map(Numerics) {
+        let later = run(numerics);
+        for (a, b) in first.curve.iter().zip(&later.curve) {
+            assert!(
+                (a.loss - b.loss).abs() < 1e-4 * a.loss.abs().max(1.0),
+                "numerics {numerics}, epoch {}: {} against {}",
+                a.epoch,
+                a.loss,
+                b.loss
+            );
+        }
+        let later = later.checkpoint.to_bytes();
         assert!(
-            (a.loss - b.loss).abs() < 1e-4 * a.loss.abs().max(1.0),
-            "epoch {}: {} against {}",
-            a.epoch,
-            a.loss,
-            b.loss
+            !bytes.contains(&later),
+            "numerics {numerics}: the bytes of an earlier one"
         );
+        bytes.push(later);
     }
-    assert_ne!(first.checkpoint.to_bytes(), newest.checkpoint.to_bytes());
     assert_eq!(
         first.checkpoint.to_bytes(),
         run(Numerics::FIRST).checkpoint.to_bytes()

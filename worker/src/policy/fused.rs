@@ -1,0 +1,581 @@
+//! Fused ops of numerics 3 on the flex backend, through burn's backend
+//! extensions: each one pass over memory forward and one backward,
+//! vectorised at the CPU's SIMD width, the heads or chunks of a tensor
+//! spread over the worker's threads.
+//!
+//! Attention: [`super::fused_attention`]'s kernel, one (batch, head) at a
+//! time, in place of the model's decomposition (two batched products, a
+//! scale, a bias, a softmax and the dropout multiply, each a pass over
+//! memory with its own backward), skipping the future steps the mask
+//! hides.
+//!
+//! GELU: burn's flex GELU is already one pass, but it calls
+//! libm's scalar `erff` per element (and `exp` in the backward): 11% of a
+//! training step of the small model at one thread (docs/policy.md,
+//! "Numerics 2"). Here the normal CDF comes from a Chebyshev fit of erfc
+//! and exp from a range reduction with a polynomial, both branch-free, so
+//! the loops vectorise; against libm they agree to a few units in the last
+//! place ([`tests`]). Other backends (wgpu) and other float types keep
+//! burn's own op: numerics name the CPU's arithmetic.
+
+use burn::backend::autodiff::checkpoint::{base::Checkpointer, strategy::CheckpointStrategy};
+use burn::backend::autodiff::grads::Gradients;
+use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
+use burn::backend::ops::FloatTensorOps;
+use burn::backend::tensor::FloatTensor;
+use burn::backend::{Autodiff, Dispatch, DispatchDevice, Flex, backend_extension};
+use burn::prelude::*;
+use burn::tensor::{DType, activation};
+use rayon::prelude::*;
+
+use super::fused_attention::{Head, backward_simd, forward_simd};
+
+/// The fused ops. Only flex (and autodiff over it) implements them; callers
+/// go through [`gelu`], which picks burn's op on every other device.
+#[backend_extension(Flex, Autodiff)]
+pub trait FusedOps: burn::backend::Backend {
+    /// GELU with the exact (erf) form, element-wise.
+    fn fused_gelu(x: FloatTensor<Self>) -> FloatTensor<Self>;
+
+    /// Block-causal attention: q, k, v `[batch, heads, len, dim]`; `keep`
+    /// `[batch, heads, len, len]`, the dropout multipliers of the weights
+    /// (1 without dropout); token i sees the tokens of its own and every
+    /// earlier step of `per_step` tokens. The context, `[batch, heads,
+    /// len, dim]`: `(softmax(scale q k^T + mask) * keep) v`.
+    fn fused_attention(
+        q: FloatTensor<Self>,
+        k: FloatTensor<Self>,
+        v: FloatTensor<Self>,
+        keep: FloatTensor<Self>,
+        scale: f32,
+        per_step: usize,
+    ) -> FloatTensor<Self>;
+}
+
+impl FusedOps for Flex {
+    fn fused_gelu(x: FloatTensor<Self>) -> FloatTensor<Self> {
+        map(x, gelu_slice)
+    }
+
+    fn fused_attention(
+        q: FloatTensor<Self>,
+        k: FloatTensor<Self>,
+        v: FloatTensor<Self>,
+        keep: FloatTensor<Self>,
+        scale: f32,
+        per_step: usize,
+    ) -> FloatTensor<Self> {
+        AttentionState::new([q, k, v, keep], scale, per_step).1
+    }
+}
+
+/// What attention's backward needs: its inputs (contiguous) and the
+/// softmax weights `p` `[batch * heads, len, len]` before dropout.
+#[derive(Debug, Clone)]
+struct AttentionState {
+    qkv_keep: [FloatTensor<Flex>; 4],
+    p: Vec<f32>,
+    head: Head,
+}
+
+impl AttentionState {
+    /// The forward pass: the state and the context.
+    fn new(
+        inputs: [FloatTensor<Flex>; 4],
+        scale: f32,
+        per_step: usize,
+    ) -> (Self, FloatTensor<Flex>) {
+        let qkv_keep = inputs.map(contiguous);
+        let shape = qkv_keep[0].layout().shape().clone();
+        let [b, h, l, d] = [shape[0], shape[1], shape[2], shape[3]];
+        let head = Head {
+            len: l,
+            dim: d,
+            per_step,
+            scale,
+        };
+        let (ld, ll) = (l * d, l * l);
+        let [q, k, v, keep] = qkv_keep.each_ref().map(values);
+        let mut p = vec![0.0f32; b * h * ll];
+        let mut out = vec![0.0f32; b * h * ld];
+        p.par_chunks_mut(ll)
+            .zip(out.par_chunks_mut(ld))
+            .enumerate()
+            .for_each(|(i, (p, out))| {
+                let r = i * ld..(i + 1) * ld;
+                let keep = &keep[i * ll..(i + 1) * ll];
+                forward_simd(head, &q[r.clone()], &k[r.clone()], &v[r], keep, p, out);
+            });
+        (Self { qkv_keep, p, head }, from_vec(out, shape))
+    }
+
+    /// The gradients of q, k and v from the context's.
+    fn backward(&self, dout: FloatTensor<Flex>) -> [FloatTensor<Flex>; 3] {
+        let dout = contiguous(dout);
+        let dout = values(&dout);
+        let shape = self.qkv_keep[0].layout().shape().clone();
+        let head = self.head;
+        let (ld, ll) = (head.len * head.dim, head.len * head.len);
+        let [q, k, v, keep] = self.qkv_keep.each_ref().map(values);
+        let n = shape.num_elements();
+        let (mut dq, mut dk, mut dv) = (vec![0.0f32; n], vec![0.0f32; n], vec![0.0f32; n]);
+        dq.par_chunks_mut(ld)
+            .zip(dk.par_chunks_mut(ld))
+            .zip(dv.par_chunks_mut(ld))
+            .enumerate()
+            .for_each(|(i, ((dq, dk), dv))| {
+                let r = i * ld..(i + 1) * ld;
+                let rp = i * ll..(i + 1) * ll;
+                backward_simd(
+                    head,
+                    &q[r.clone()],
+                    &k[r.clone()],
+                    &v[r.clone()],
+                    &keep[rp.clone()],
+                    &self.p[rp],
+                    &dout[r],
+                    dq,
+                    dk,
+                    dv,
+                );
+            });
+        [dq, dk, dv].map(|g| from_vec(g, shape.clone()))
+    }
+}
+
+impl<C: CheckpointStrategy> FusedOps for Autodiff<Flex, C> {
+    fn fused_gelu(x: FloatTensor<Self>) -> FloatTensor<Self> {
+        #[derive(Debug)]
+        struct GeluBackward;
+
+        impl Backward<Flex, 1> for GeluBackward {
+            /// The input: the backward recomputes erf from it.
+            type State = FloatTensor<Flex>;
+
+            fn backward(
+                self,
+                ops: Ops<Self::State, 1>,
+                grads: &mut Gradients,
+                _checkpointer: &mut Checkpointer,
+            ) {
+                let [parent] = ops.parents;
+                let grad = grads.consume::<Flex>(&ops.node);
+                if let Some(parent) = parent {
+                    grads.register::<Flex>(parent.id, gelu_backward(ops.state, grad));
+                }
+            }
+        }
+
+        match GeluBackward
+            .prepare::<C>([x.node()])
+            .compute_bound()
+            .stateful()
+        {
+            OpsKind::Tracked(prep) => {
+                let x = x.into_primitive();
+                let out = Flex::fused_gelu(x.clone());
+                prep.finish(x, out)
+            }
+            OpsKind::UnTracked(prep) => prep.finish(Flex::fused_gelu(x.into_primitive())),
+        }
+    }
+
+    fn fused_attention(
+        q: FloatTensor<Self>,
+        k: FloatTensor<Self>,
+        v: FloatTensor<Self>,
+        keep: FloatTensor<Self>,
+        scale: f32,
+        per_step: usize,
+    ) -> FloatTensor<Self> {
+        #[derive(Debug)]
+        struct AttentionBackward;
+
+        impl Backward<Flex, 3> for AttentionBackward {
+            type State = AttentionState;
+
+            fn backward(
+                self,
+                ops: Ops<Self::State, 3>,
+                grads: &mut Gradients,
+                _checkpointer: &mut Checkpointer,
+            ) {
+                let grad = grads.consume::<Flex>(&ops.node);
+                let tracked = ops.parents;
+                for (parent, g) in tracked.into_iter().zip(ops.state.backward(grad)) {
+                    if let Some(parent) = parent {
+                        grads.register::<Flex>(parent.id, g);
+                    }
+                }
+            }
+        }
+
+        // The multipliers are data: no gradient flows to them.
+        let keep = keep.into_primitive();
+        match AttentionBackward
+            .prepare::<C>([q.node(), k.node(), v.node()])
+            .compute_bound()
+            .stateful()
+        {
+            OpsKind::Tracked(prep) => {
+                let inputs = [q, k, v].map(|x| x.into_primitive());
+                let [q, k, v] = inputs;
+                let inputs = [q, k, v, keep];
+                let (state, out) = AttentionState::new(inputs, scale, per_step);
+                prep.finish(state, out)
+            }
+            OpsKind::UnTracked(prep) => prep.finish(Flex::fused_attention(
+                q.into_primitive(),
+                k.into_primitive(),
+                v.into_primitive(),
+                keep,
+                scale,
+                per_step,
+            )),
+        }
+    }
+}
+
+/// Block-causal attention (see [`FusedOps::fused_attention`]) with the
+/// fused kernel: for tensors the kernels take ([`takes`]).
+pub fn attention(
+    [q, k, v]: [Tensor<4>; 3],
+    keep: Option<Tensor<4>>,
+    scale: f32,
+    per_step: usize,
+) -> Tensor<4> {
+    let keep = keep.unwrap_or_else(|| {
+        let [b, h, l, _] = q.dims();
+        Tensor::ones([b, h, l, l], &q.device())
+    });
+    Tensor::from_dispatch(<Dispatch as FusedOps>::fused_attention(
+        q.into_dispatch(),
+        k.into_dispatch(),
+        v.into_dispatch(),
+        keep.into_dispatch(),
+        scale,
+        per_step,
+    ))
+}
+
+/// GELU, `x * Phi(x)`: the fused kernel on flex f32 tensors, burn's
+/// `activation::gelu` elsewhere.
+pub fn gelu<const D: usize>(x: Tensor<D>) -> Tensor<D> {
+    if !takes(&x) {
+        return activation::gelu(x);
+    }
+    Tensor::from_dispatch(<Dispatch as FusedOps>::fused_gelu(x.into_dispatch()))
+}
+
+/// Whether the fused kernels compute on `x`: f32 on flex.
+pub fn takes<const D: usize>(x: &Tensor<D>) -> bool {
+    x.dtype() == DType::F32 && is_flex(&x.device())
+}
+
+/// Whether `device` computes on flex (with or without autodiff).
+pub fn is_flex(device: &Device) -> bool {
+    matches!(
+        device.clone().inner().as_dispatch(),
+        DispatchDevice::Flex(_)
+    )
+}
+
+/// `x` with its values in row-major order in its storage.
+fn contiguous(x: FloatTensor<Flex>) -> FloatTensor<Flex> {
+    if x.is_contiguous() {
+        x
+    } else {
+        x.to_contiguous()
+    }
+}
+
+/// The values of a [`contiguous`] tensor.
+fn values(x: &FloatTensor<Flex>) -> &[f32] {
+    let start = x.layout().start_offset();
+    &x.storage::<f32>()[start..start + x.layout().num_elements()]
+}
+
+fn from_vec(values: Vec<f32>, shape: Shape) -> FloatTensor<Flex> {
+    Flex::float_from_data(TensorData::new(values, shape), &Default::default())
+}
+
+/// Elements per task of the element-wise ops on the thread pool.
+const CHUNK: usize = 1 << 14;
+
+/// `f` over the values of `x` in row-major order, chunk by chunk on the
+/// thread pool, into a new tensor of its shape.
+fn map(x: FloatTensor<Flex>, f: impl Fn(&[f32], &mut [f32]) + Sync) -> FloatTensor<Flex> {
+    let x = contiguous(x);
+    let shape = x.layout().shape().clone();
+    let x = values(&x);
+    let mut out = vec![0.0f32; x.len()];
+    out.par_chunks_mut(CHUNK)
+        .zip(x.par_chunks(CHUNK))
+        .for_each(|(out, x)| f(x, out));
+    from_vec(out, shape)
+}
+
+fn gelu_backward(x: FloatTensor<Flex>, grad: FloatTensor<Flex>) -> FloatTensor<Flex> {
+    let grad = contiguous(grad);
+    let g = values(&grad);
+    let x = contiguous(x);
+    let shape = x.layout().shape().clone();
+    let x = values(&x);
+    let mut out = vec![0.0f32; x.len()];
+    out.par_chunks_mut(CHUNK)
+        .zip(x.par_chunks(CHUNK).zip(g.par_chunks(CHUNK)))
+        .for_each(|(out, (x, g))| gelu_grad_slice(x, g, out));
+    from_vec(out, shape)
+}
+
+#[macerator::with_simd]
+// `S` picks the instruction set the body is compiled for.
+#[allow(clippy::extra_unused_type_parameters)]
+fn gelu_slice<S: macerator::Simd>(x: &[f32], out: &mut [f32]) {
+    for (o, &x) in out.iter_mut().zip(x) {
+        *o = gelu_one(x);
+    }
+}
+
+#[macerator::with_simd]
+// `S` picks the instruction set the body is compiled for.
+#[allow(clippy::extra_unused_type_parameters)]
+fn gelu_grad_slice<S: macerator::Simd>(x: &[f32], g: &[f32], out: &mut [f32]) {
+    for ((o, &x), &g) in out.iter_mut().zip(x).zip(g) {
+        *o = g * gelu_grad_one(x);
+    }
+}
+
+const FRAC_1_SQRT_2: f32 = std::f32::consts::FRAC_1_SQRT_2;
+/// 1 / sqrt(2 pi).
+const FRAC_1_SQRT_2PI: f32 = 0.398_942_3;
+
+/// GELU, `x Phi(x)`.
+#[inline(always)]
+pub fn gelu_one(x: f32) -> f32 {
+    x * phi(x)
+}
+
+/// d gelu / dx = Phi(x) + x phi'(x).
+#[inline(always)]
+pub fn gelu_grad_one(x: f32) -> f32 {
+    let pdf = FRAC_1_SQRT_2PI * exp(-0.5 * x * x);
+    phi(x) + x * pdf
+}
+
+/// The standard normal CDF, `erfc(-x / sqrt 2) / 2`, with erfc of |x| /
+/// sqrt 2 from its Chebyshev fit (Numerical Recipes' `erfcc`: relative
+/// error under 1.2e-7 everywhere) and `1 - erfc / 2` for x > 0: no
+/// branches, and no cancellation in the left tail, where burn's `(1 +
+/// erf) / 2` loses its digits (both give the same values to a few units
+/// in the last place elsewhere).
+#[inline(always)]
+pub fn phi(x: f32) -> f32 {
+    let z = x.abs() * FRAC_1_SQRT_2;
+    let t = 1.0 / (1.0 + 0.5 * z);
+    let mut p = 0.170_872_77_f32;
+    for c in [
+        -0.822_152_2,
+        1.488_515_9,
+        -1.135_204,
+        0.278_868_07,
+        -0.186_288_06,
+        0.096_784_18,
+        0.374_091_96,
+        1.000_023_7,
+        -1.265_512_2,
+    ] {
+        p = p.mul_add(t, c);
+    }
+    let half_erfc = 0.5 * t * exp(p - z * z);
+    if x < 0.0 { half_erfc } else { 1.0 - half_erfc }
+}
+
+/// e^x for x in [-87, 88] (clamped: below, about 1.6e-38 instead of a
+/// denormal or 0), as 2^n e^r with |r| <= ln(2) / 2 and e^r a degree-7
+/// Taylor polynomial (relative error under 1e-8 before rounding).
+#[inline(always)]
+pub fn exp(x: f32) -> f32 {
+    // Adding 1.5 * 2^23 rounds to an integer without a rounding
+    // instruction (SSE2 has none), and leaves that integer in the low
+    // bits of the sum: 2^n comes from integer arithmetic, no conversion.
+    const ROUND: f32 = 12_582_912.0;
+    const LN2_HI: f32 = 0.693_145_75;
+    const LN2_LO: f32 = 1.428_606_8e-6;
+    let x = if x < -87.0 { -87.0 } else { x };
+    let x = if x > 88.0 { 88.0 } else { x };
+    let shifted = x * std::f32::consts::LOG2_E + ROUND;
+    let n = shifted - ROUND;
+    let r = (x - n * LN2_HI) - n * LN2_LO;
+    let mut p: f32 = 1.0 / 5040.0;
+    for c in [
+        1.0 / 720.0,
+        1.0 / 120.0,
+        1.0 / 24.0,
+        1.0 / 6.0,
+        0.5,
+        1.0,
+        1.0,
+    ] {
+        p = p.mul_add(r, c);
+    }
+    // n is in [-126, 127]: 2^n is the float with exponent n + 127.
+    let n = shifted.to_bits().wrapping_sub(ROUND.to_bits());
+    p * f32::from_bits(n.wrapping_add(127) << 23)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every value of [-8, 8) in steps of 2^-12, and some far ones: an
+    /// even count.
+    fn grid() -> Vec<f32> {
+        let mut xs: Vec<f32> = (-32768..32768).map(|i| i as f32 / 4096.0).collect();
+        xs.extend([-1e4, -100.0, -20.0, 20.0, 100.0, 1e4]);
+        xs
+    }
+
+    #[test]
+    fn phi_and_exp_are_libms_to_a_few_units_in_the_last_place() {
+        let (mut phi_worst, mut phi_near, mut exp_worst) = (0.0f64, 0.0f64, 0.0f32);
+        for x in grid() {
+            let want = 0.5 * libm::erfc(-f64::from(x) * std::f64::consts::FRAC_1_SQRT_2);
+            // Relative where the value is a normal float, absolute below.
+            let error = (f64::from(phi(x)) - want).abs() / want.max(1e-30);
+            if want > 1e-30 {
+                phi_worst = phi_worst.max(error);
+            }
+            if x >= -4.0 {
+                phi_near = phi_near.max(error);
+            }
+            let e = (-0.5 * x * x).max(-87.0);
+            let want = e.exp();
+            exp_worst = exp_worst.max(((exp(e) - want) / want).abs());
+        }
+        // The fit is good to 1e-7 (in f64); in f32 the rounding of the
+        // exponent (about -9 at x = -4) costs 2e-6 of the tail's value
+        // (5e-11 of 5e-5), and more further out. burn's (1 + erf) / 2
+        // loses more there: libm's erf is 1 ulp of 1 (6e-8) from the
+        // true one, 1e-3 of Phi(-4).
+        assert!(
+            phi_near < 2e-6,
+            "Phi: largest relative difference above -4: {phi_near:e}"
+        );
+        assert!(
+            phi_worst < 1e-5,
+            "Phi: largest relative difference {phi_worst:e}"
+        );
+        assert!(
+            exp_worst < 4e-7,
+            "exp: largest relative difference {exp_worst:e}"
+        );
+    }
+
+    #[test]
+    fn the_fused_gelu_is_burns_forward_and_backward() {
+        let device = Device::flex().autodiff();
+        let xs = grid();
+        let n = xs.len();
+        let run = |fused: bool| {
+            let x = Tensor::<1>::from_data(TensorData::new(xs.clone(), [n]), &device)
+                .reshape([n / 2, 2])
+                .swap_dims(0, 1)
+                .require_grad();
+            // A strided input and a non-trivial upstream gradient.
+            let y = if fused {
+                gelu(x.clone())
+            } else {
+                activation::gelu(x.clone())
+            };
+            let weights = Tensor::<2>::from_data(
+                TensorData::new((0..n).map(|i| (i % 7) as f32 - 3.0).collect(), [2, n / 2]),
+                &device,
+            );
+            let grads = (y.clone() * weights).sum().backward();
+            let dx = x.grad(&grads).expect("x is tracked");
+            (
+                crate::policy::to_vec(y.inner()).expect("values"),
+                crate::policy::to_vec(dx).expect("gradient"),
+            )
+        };
+        let ((y, dy), (y_ref, dy_ref)) = (run(true), run(false));
+        let worst = |a: &[f32], b: &[f32]| {
+            a.iter()
+                .zip(b)
+                .map(|(a, b)| (a - b).abs() / b.abs().max(1.0))
+                .fold(0.0f32, f32::max)
+        };
+        assert_eq!(y.len(), y_ref.len());
+        assert!(worst(&y, &y_ref) < 1e-6, "values {:e}", worst(&y, &y_ref));
+        assert!(
+            worst(&dy, &dy_ref) < 1e-5,
+            "gradients {:e}",
+            worst(&dy, &dy_ref)
+        );
+    }
+
+    /// The attention op's context and gradients are the decomposition's
+    /// (`model::attend` with the same multipliers), from strided inputs
+    /// as the model gives them.
+    #[test]
+    fn the_fused_attention_is_the_models_forward_and_backward() {
+        use crate::policy::fused_attention::{Head, sample};
+        use crate::policy::model::{attend, block_causal_mask};
+
+        let (b, h, steps, per_step, d) = (2, 3, 4, 3, 8);
+        let l = steps * per_step;
+        let head = Head {
+            len: l,
+            dim: d,
+            per_step,
+            scale: 0.35,
+        };
+        let [q, k, v, dout, keep] = sample(5, b * h, head, 0.2);
+        let device = Device::flex().autodiff();
+        // Stored as [batch, len, heads, dim], used as [batch, heads, len, dim].
+        let t = |x: &[f32]| {
+            Tensor::<4>::from_data(TensorData::new(x.to_vec(), [b, l, h, d]), &device)
+                .require_grad()
+        };
+        let run = |fused: bool| {
+            let [tq, tk, tv] = [&q, &k, &v].map(|x| t(x));
+            let [sq, sk, sv] = [&tq, &tk, &tv].map(|x| x.clone().swap_dims(1, 2));
+            let mask = Tensor::<4>::from_data(TensorData::new(keep.clone(), [b, h, l, l]), &device);
+            let context = if fused {
+                attention([sq, sk, sv], Some(mask), head.scale, per_step)
+            } else {
+                let bias = Tensor::<2>::zeros([l, l], &device)
+                    .mask_fill(block_causal_mask(steps, per_step, &device), -1e9)
+                    .reshape([1, 1, l, l]);
+                attend(sq, sk, sv, bias, f64::from(head.scale), |w| w * mask)
+            };
+            let upstream =
+                Tensor::<4>::from_data(TensorData::new(dout.clone(), [b, h, l, d]), &device);
+            let grads = (context.clone() * upstream).sum().backward();
+            let mut out = vec![crate::policy::to_vec(context.inner()).expect("context")];
+            for x in [&tq, &tk, &tv] {
+                out.push(crate::policy::to_vec(x.grad(&grads).expect("tracked")).expect("grad"));
+            }
+            out
+        };
+        let (fused, reference) = (run(true), run(false));
+        for (name, (got, want)) in ["context", "dq", "dk", "dv"]
+            .iter()
+            .zip(fused.iter().zip(&reference))
+        {
+            let worst = got
+                .iter()
+                .zip(want)
+                .map(|(a, b)| (a - b).abs())
+                .fold(0.0f32, f32::max);
+            assert!(worst < 1e-5, "{name}: largest difference {worst:e}");
+        }
+    }
+
+    #[test]
+    fn only_flex_takes_the_fused_path() {
+        assert!(is_flex(&Device::flex()));
+        assert!(is_flex(&Device::flex().autodiff()));
+    }
+}
