@@ -141,6 +141,42 @@ fn time_flex(p: &Product, iters: u32, device: &Device) -> f64 {
     start.elapsed().as_secs_f64() / f64::from(iters)
 }
 
+/// Seconds per call of the linear layers' product `p` (batch 1) with
+/// [`crate::policy::gemm`] on the same operand layouts (a transposed right
+/// operand transposed first, inside the timing).
+fn time_ours(p: &Product, iters: u32) -> f64 {
+    let values = |n: usize| -> Vec<f32> {
+        (0..n)
+            .map(|i| ((i * 7919) % 1000) as f32 / 1000.0 - 0.5)
+            .collect()
+    };
+    let (a, b) = (values(p.m * p.k), values(p.k * p.n));
+    let mut c = vec![0.0f32; p.m * p.n];
+    let mut run = || {
+        if p.rhs_t {
+            // b holds the row-major [n, k] whose transpose is the operand.
+            let mut bt = vec![0.0f32; p.k * p.n];
+            for (r, row) in b.chunks_exact(p.k).enumerate() {
+                for (col, &x) in row.iter().enumerate() {
+                    bt[col * p.n + r] = x;
+                }
+            }
+            crate::policy::gemm::gemm(p.m, p.k, p.n, &a, p.lhs_t, &bt, &mut c);
+        } else {
+            crate::policy::gemm::gemm(p.m, p.k, p.n, &a, p.lhs_t, &b, &mut c);
+        }
+        std::hint::black_box(&c);
+    };
+    for _ in 0..3 {
+        run();
+    }
+    let start = Instant::now();
+    for _ in 0..iters {
+        run();
+    }
+    start.elapsed().as_secs_f64() / f64::from(iters)
+}
+
 /// Flex, then PyTorch, then flex again (this machine's speed drifts): per
 /// product microseconds per call and the ratio, and the step's total.
 pub fn matmul(args: &MatmulBenchArgs) -> anyhow::Result<()> {
@@ -182,6 +218,10 @@ pub fn matmul(args: &MatmulBenchArgs) -> anyhow::Result<()> {
         products.len()
     );
     let second = flex_pass();
+    let ours: Vec<Option<f64>> = products
+        .iter()
+        .map(|p| (p.batch == 1).then(|| time_ours(p, args.iters)))
+        .collect();
     println!(
         "the small model's matrix products of one training step, batch {}, {} thread(s), {} calls each",
         args.batch_size,
@@ -189,10 +229,12 @@ pub fn matmul(args: &MatmulBenchArgs) -> anyhow::Result<()> {
         args.iters
     );
     println!(
-        "{:<26} {:>5} {:>18} {:>10} {:>10} {:>7}",
-        "product", "count", "batch x m x k x n", "flex us", "torch us", "ratio"
+        "{:<26} {:>5} {:>18} {:>10} {:>10} {:>7} {:>10} {:>7}",
+        "product", "count", "batch x m x k x n", "flex us", "torch us", "ratio", "ours us", "ratio"
     );
     let (mut flex_step, mut torch_step, mut passes) = (0.0, 0.0, (0.0, 0.0));
+    // The linear layers' products alone: flex, PyTorch, ours.
+    let mut linear = (0.0, 0.0, 0.0);
     for (i, p) in products.iter().enumerate() {
         let flex = (first[i] + second[i]) / 2.0;
         let count = f64::from(p.count);
@@ -200,14 +242,25 @@ pub fn matmul(args: &MatmulBenchArgs) -> anyhow::Result<()> {
         torch_step += torch[i] * count;
         passes.0 += first[i] * count;
         passes.1 += second[i] * count;
+        let (ours_us, ours_ratio) = match ours[i] {
+            Some(t) => {
+                linear.0 += flex * count;
+                linear.1 += torch[i] * count;
+                linear.2 += t * count;
+                (format!("{:.1}", t * 1e6), format!("{:.2}", t / torch[i]))
+            }
+            None => (String::from("-"), String::from("-")),
+        };
         println!(
-            "{:<26} {:>5} {:>18} {:>10.1} {:>10.1} {:>7.2}",
+            "{:<26} {:>5} {:>18} {:>10.1} {:>10.1} {:>7.2} {:>10} {:>7}",
             p.name,
             p.count,
             format!("{}x{}x{}x{}", p.batch, p.m, p.k, p.n),
             flex * 1e6,
             torch[i] * 1e6,
-            flex / torch[i]
+            flex / torch[i],
+            ours_us,
+            ours_ratio
         );
     }
     println!(
@@ -217,6 +270,14 @@ pub fn matmul(args: &MatmulBenchArgs) -> anyhow::Result<()> {
         passes.1 * 1e3,
         torch_step * 1e3,
         flex_step / torch_step
+    );
+    println!(
+        "the linear layers' products: flex {:.2} ms, PyTorch {:.2} ms, ours (policy::gemm) {:.2} ms: ours/torch {:.2}, flex/ours {:.2}",
+        linear.0 * 1e3,
+        linear.1 * 1e3,
+        linear.2 * 1e3,
+        linear.2 / linear.1,
+        linear.0 / linear.2
     );
     Ok(())
 }
