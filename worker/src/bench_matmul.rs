@@ -104,6 +104,18 @@ pub fn step_products(cfg: &ModelConfig, b: usize) -> Vec<Product> {
     out
 }
 
+/// Seconds per call of `run` over `iters` calls, after three untimed.
+fn seconds_per_call(iters: u32, mut run: impl FnMut()) -> f64 {
+    for _ in 0..3 {
+        run();
+    }
+    let start = Instant::now();
+    for _ in 0..iters {
+        run();
+    }
+    start.elapsed().as_secs_f64() / f64::from(iters)
+}
+
 /// Seconds per call of `p` on flex, over `iters` calls.
 fn time_flex(p: &Product, iters: u32, device: &Device) -> f64 {
     let values = |rows: usize, cols: usize| -> Vec<f32> {
@@ -131,14 +143,7 @@ fn time_flex(p: &Product, iters: u32, device: &Device) -> f64 {
             std::hint::black_box(lhs.clone().matmul(rhs.clone()));
         }
     };
-    for _ in 0..3 {
-        run();
-    }
-    let start = Instant::now();
-    for _ in 0..iters {
-        run();
-    }
-    start.elapsed().as_secs_f64() / f64::from(iters)
+    seconds_per_call(iters, run)
 }
 
 /// Seconds per call of the linear layers' product `p` (batch 1) with
@@ -152,7 +157,7 @@ fn time_ours(p: &Product, iters: u32) -> f64 {
     };
     let (a, b) = (values(p.m * p.k), values(p.k * p.n));
     let mut c = vec![0.0f32; p.m * p.n];
-    let mut run = || {
+    let run = || {
         if p.rhs_t {
             // b holds the row-major [n, k] whose transpose is the operand.
             let mut bt = vec![0.0f32; p.k * p.n];
@@ -167,14 +172,7 @@ fn time_ours(p: &Product, iters: u32) -> f64 {
         }
         std::hint::black_box(&c);
     };
-    for _ in 0..3 {
-        run();
-    }
-    let start = Instant::now();
-    for _ in 0..iters {
-        run();
-    }
-    start.elapsed().as_secs_f64() / f64::from(iters)
+    seconds_per_call(iters, run)
 }
 
 /// Flex, then PyTorch, then flex again (this machine's speed drifts): per
