@@ -147,9 +147,9 @@ fn time_flex(p: &Product, iters: u32, device: &Device) -> f64 {
 }
 
 /// Seconds per call of the linear layers' product `p` (batch 1) with
-/// [`crate::policy::gemm`] on the same operand layouts (a transposed right
-/// operand transposed first, inside the timing).
+/// [`crate::policy::gemm`] on the same operand layouts.
 fn time_ours(p: &Product, iters: u32) -> f64 {
+    use crate::policy::gemm::{Dims, Operand, gemm};
     let values = |n: usize| -> Vec<f32> {
         (0..n)
             .map(|i| ((i * 7919) % 1000) as f32 / 1000.0 - 0.5)
@@ -157,19 +157,14 @@ fn time_ours(p: &Product, iters: u32) -> f64 {
     };
     let (a, b) = (values(p.m * p.k), values(p.k * p.n));
     let mut c = vec![0.0f32; p.m * p.n];
+    let dims = Dims {
+        m: p.m,
+        k: p.k,
+        n: p.n,
+    };
+    let operand = |values, transposed| Operand { values, transposed };
     let run = || {
-        if p.rhs_t {
-            // b holds the row-major [n, k] whose transpose is the operand.
-            let mut bt = vec![0.0f32; p.k * p.n];
-            for (r, row) in b.chunks_exact(p.k).enumerate() {
-                for (col, &x) in row.iter().enumerate() {
-                    bt[col * p.n + r] = x;
-                }
-            }
-            crate::policy::gemm::gemm(p.m, p.k, p.n, &a, p.lhs_t, &bt, &mut c);
-        } else {
-            crate::policy::gemm::gemm(p.m, p.k, p.n, &a, p.lhs_t, &b, &mut c);
-        }
+        gemm(dims, operand(&a, p.lhs_t), operand(&b, p.rhs_t), None, &mut c);
         std::hint::black_box(&c);
     };
     seconds_per_call(iters, run)

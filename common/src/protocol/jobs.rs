@@ -181,6 +181,12 @@ pub enum ModelSize {
 ///   pass each way, a rational erf and a polynomial exp instead of libm's
 ///   scalar ones): worker/src/policy/fused.rs. Other devices compute
 ///   numerics 2's ops.
+/// - 4: numerics 3, with every linear layer of the model (blocks, token
+///   embeddings, image projection, head) one fused op on the CPU (flex):
+///   its own blocked product (worker/src/policy/gemm.rs) forward and
+///   backward, each value the bias (or 0) then one fused multiply-add per
+///   term in order, so the same bits at any SIMD width and thread count.
+///   Other devices compute numerics 2's ops.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
 #[serde(transparent)]
 pub struct Numerics(pub u32);
@@ -189,7 +195,7 @@ impl Numerics {
     /// What specs without the field mean.
     pub const FIRST: Self = Self(1);
     /// What this build plans and the newest its worker computes.
-    pub const CURRENT: Self = Self(3);
+    pub const CURRENT: Self = Self(4);
 
     pub fn is_first(&self) -> bool {
         *self == Self::FIRST

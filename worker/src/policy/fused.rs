@@ -24,11 +24,13 @@ use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
 use burn::backend::ops::FloatTensorOps;
 use burn::backend::tensor::FloatTensor;
 use burn::backend::{Autodiff, Dispatch, DispatchDevice, Flex, backend_extension};
+use burn::nn::Linear;
 use burn::prelude::*;
 use burn::tensor::{DType, activation};
 use rayon::prelude::*;
 
 use super::fused_attention::{Head, backward_simd, forward_simd};
+use super::gemm::{self, Dims, Operand};
 
 /// The fused ops. Only flex (and autodiff over it) implements them; callers
 /// go through [`gelu`], which picks burn's op on every other device.
@@ -50,6 +52,15 @@ pub trait FusedOps: burn::backend::Backend {
         scale: f32,
         per_step: usize,
     ) -> FloatTensor<Self>;
+
+    /// A linear layer on rows: x `[m, in]`, weight `[in, out]`, bias
+    /// `[out]`; `x weight + bias`, `[m, out]`, each value the bias then one
+    /// fused multiply-add per input in order ([`super::gemm`]).
+    fn fused_linear(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+    ) -> FloatTensor<Self>;
 }
 
 impl FusedOps for Flex {
@@ -66,6 +77,73 @@ impl FusedOps for Flex {
         per_step: usize,
     ) -> FloatTensor<Self> {
         AttentionState::new([q, k, v, keep], scale, per_step).1
+    }
+
+    fn fused_linear(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+    ) -> FloatTensor<Self> {
+        LinearState::new(x, weight).forward(&contiguous(bias))
+    }
+}
+
+/// A linear layer's input and weight (contiguous): what its forward
+/// multiplies and its backward needs.
+#[derive(Debug, Clone)]
+struct LinearState {
+    x: FloatTensor<Flex>,
+    weight: FloatTensor<Flex>,
+}
+
+impl LinearState {
+    fn new(x: FloatTensor<Flex>, weight: FloatTensor<Flex>) -> Self {
+        Self {
+            x: contiguous(x),
+            weight: contiguous(weight),
+        }
+    }
+
+    /// `[m, in]`, `[in, out]`.
+    fn dims(&self) -> Dims {
+        let (x, w) = (self.x.layout().shape(), self.weight.layout().shape());
+        assert_eq!(x[1], w[0], "x is [{}, {}], the weight [{}, {}]", x[0], x[1], w[0], w[1]);
+        Dims {
+            m: x[0],
+            k: x[1],
+            n: w[1],
+        }
+    }
+
+    fn forward(&self, bias: &FloatTensor<Flex>) -> FloatTensor<Flex> {
+        let dims = self.dims();
+        let mut out = vec![0.0f32; dims.m * dims.n];
+        let (x, w) = (values(&self.x), values(&self.weight));
+        gemm::gemm(dims, Operand::rows(x), Operand::rows(w), Some(values(bias)), &mut out);
+        from_vec(out, Shape::new([dims.m, dims.n]))
+    }
+
+    /// The gradients of x (`dy weight^T`), the weight (`x^T dy`) and the
+    /// bias (dy's column sums) from dy's, each where `wanted`.
+    fn backward(&self, dy: FloatTensor<Flex>, wanted: [bool; 3]) -> [Option<FloatTensor<Flex>>; 3] {
+        let Dims { m, k, n } = self.dims();
+        let dy = contiguous(dy);
+        let g = values(&dy);
+        let (x, w) = (values(&self.x), values(&self.weight));
+        let dx = wanted[0].then(|| {
+            let mut dx = vec![0.0f32; m * k];
+            let dims = Dims { m, k: n, n: k };
+            gemm::gemm(dims, Operand::rows(g), Operand::transposed(w), None, &mut dx);
+            from_vec(dx, Shape::new([m, k]))
+        });
+        let dw = wanted[1].then(|| {
+            let mut dw = vec![0.0f32; k * n];
+            let dims = Dims { m: k, k: m, n };
+            gemm::gemm(dims, Operand::transposed(x), Operand::rows(g), None, &mut dw);
+            from_vec(dw, Shape::new([k, n]))
+        });
+        let db = wanted[2].then(|| from_vec(gemm::column_sums(m, n, g), Shape::new([n])));
+        [dx, dw, db]
     }
 }
 
@@ -234,6 +312,52 @@ impl<C: CheckpointStrategy> FusedOps for Autodiff<Flex, C> {
             )),
         }
     }
+
+    fn fused_linear(
+        x: FloatTensor<Self>,
+        weight: FloatTensor<Self>,
+        bias: FloatTensor<Self>,
+    ) -> FloatTensor<Self> {
+        #[derive(Debug)]
+        struct LinearBackward;
+
+        impl Backward<Flex, 3> for LinearBackward {
+            type State = LinearState;
+
+            fn backward(
+                self,
+                ops: Ops<Self::State, 3>,
+                grads: &mut Gradients,
+                _checkpointer: &mut Checkpointer,
+            ) {
+                let grad = grads.consume::<Flex>(&ops.node);
+                let wanted = ops.parents.each_ref().map(Option::is_some);
+                let computed = ops.state.backward(grad, wanted);
+                for (parent, g) in ops.parents.into_iter().zip(computed) {
+                    if let (Some(parent), Some(g)) = (parent, g) {
+                        grads.register::<Flex>(parent.id, g);
+                    }
+                }
+            }
+        }
+
+        match LinearBackward
+            .prepare::<C>([x.node(), weight.node(), bias.node()])
+            .compute_bound()
+            .stateful()
+        {
+            OpsKind::Tracked(prep) => {
+                let state = LinearState::new(x.into_primitive(), weight.into_primitive());
+                let out = state.forward(&contiguous(bias.into_primitive()));
+                prep.finish(state, out)
+            }
+            OpsKind::UnTracked(prep) => prep.finish(Flex::fused_linear(
+                x.into_primitive(),
+                weight.into_primitive(),
+                bias.into_primitive(),
+            )),
+        }
+    }
 }
 
 /// Block-causal attention (see [`FusedOps::fused_attention`]) with the
@@ -265,6 +389,31 @@ pub fn gelu<const D: usize>(x: Tensor<D>) -> Tensor<D> {
         return activation::gelu(x);
     }
     Tensor::from_dispatch(<Dispatch as FusedOps>::fused_gelu(x.into_dispatch()))
+}
+
+/// `layer` on the last dimension of `x`: numerics 4's product
+/// ([`FusedOps::fused_linear`]) on flex f32 tensors for a layer with a
+/// bias, burn's `Linear::forward` otherwise.
+pub fn linear<const D: usize>(layer: &Linear, x: Tensor<D>) -> Tensor<D> {
+    let Some(bias) = layer.bias.as_ref().filter(|_| takes(&x)) else {
+        return layer.forward(x);
+    };
+    let dims = x.dims();
+    let rows = dims[..D - 1].iter().product();
+    let y = affine(x.reshape([rows, dims[D - 1]]), layer.weight.val(), bias.val());
+    let mut shape = dims;
+    shape[D - 1] = y.dims()[1];
+    y.reshape(shape)
+}
+
+/// `x weight + bias` (x `[m, in]`, weight `[in, out]`) with
+/// [`FusedOps::fused_linear`]: for tensors the kernels take ([`takes`]).
+pub fn affine(x: Tensor<2>, weight: Tensor<2>, bias: Tensor<1>) -> Tensor<2> {
+    Tensor::from_dispatch(<Dispatch as FusedOps>::fused_linear(
+        x.into_dispatch(),
+        weight.into_dispatch(),
+        bias.into_dispatch(),
+    ))
 }
 
 /// Whether the fused kernels compute on `x`: f32 on flex.
@@ -568,6 +717,49 @@ mod tests {
                 .iter()
                 .zip(want)
                 .map(|(a, b)| (a - b).abs())
+                .fold(0.0f32, f32::max);
+            assert!(worst < 1e-5, "{name}: largest difference {worst:e}");
+        }
+    }
+
+    /// The fused linear layer's output and gradients (input, weight, bias)
+    /// are burn's `Linear`'s, on a strided input of three dimensions.
+    #[test]
+    fn the_fused_linear_is_burns_forward_and_backward() {
+        use burn::nn::LinearConfig;
+
+        let device = Device::flex().autodiff();
+        let (b, l, i, o) = (3, 7, 20, 37);
+        let layer = LinearConfig::new(i, o).init(&device);
+        let xs: Vec<f32> = (0..b * l * i).map(|n| ((n * 31) % 19) as f32 / 9.0 - 1.0).collect();
+        let upstream: Vec<f32> = (0..b * l * o).map(|n| ((n * 7) % 11) as f32 - 5.0).collect();
+        let run = |fused: bool| {
+            let x = Tensor::<3>::from_data(TensorData::new(xs.clone(), [l, b, i]), &device)
+                .swap_dims(0, 1)
+                .require_grad();
+            let y = if fused {
+                linear(&layer, x.clone())
+            } else {
+                layer.forward(x.clone())
+            };
+            let upstream = Tensor::<3>::from_data(TensorData::new(upstream.clone(), [b, l, o]), &device);
+            let grads = (y.clone() * upstream).sum().backward();
+            let bias = layer.bias.as_ref().expect("a bias");
+            use crate::policy::to_vec;
+            [
+                to_vec(y.inner()).expect("y"),
+                to_vec(x.grad(&grads).expect("x")).expect("dx"),
+                to_vec(layer.weight.val().grad(&grads).expect("weight")).expect("dw"),
+                to_vec(bias.val().grad(&grads).expect("bias")).expect("db"),
+            ]
+        };
+        let (fused, reference) = (run(true), run(false));
+        for (name, (got, want)) in ["y", "dx", "dw", "db"].iter().zip(fused.iter().zip(&reference)) {
+            assert_eq!(got.len(), want.len(), "{name}");
+            let worst = got
+                .iter()
+                .zip(want)
+                .map(|(a, b)| (a - b).abs() / b.abs().max(1.0))
                 .fold(0.0f32, f32::max);
             assert!(worst < 1e-5, "{name}: largest difference {worst:e}");
         }

@@ -3,6 +3,7 @@
 //! log-likelihood. Optionally the gripper apart: a logistic output whether
 //! it closes, beside a mixture of the six motion dimensions.
 
+use ata_common::protocol::jobs::Numerics;
 use ata_common::rng::Rng;
 use burn::nn::{Linear, LinearConfig};
 use burn::prelude::*;
@@ -66,25 +67,23 @@ impl GmmHead {
         self.chunk
     }
 
-    /// x: [batch, window, embed]
-    pub fn forward(&self, x: Tensor<3>) -> GmmOutput {
+    /// x: [batch, window, embed], its layers computed with `numerics`.
+    pub fn forward(&self, x: Tensor<3>, numerics: Numerics) -> GmmOutput {
         let [b, t, _] = x.dims();
-        let h = activation::relu(self.trunk1.forward(x));
-        let h = activation::relu(self.trunk2.forward(h));
+        let linear = |l: &Linear, x: Tensor<3>| super::model::layer(l, x, numerics);
+        let h = activation::relu(linear(&self.trunk1, x));
+        let h = activation::relu(linear(&self.trunk2, h));
         let rows = t * self.chunk;
         let shape = [b, rows, self.modes, self.action_dim];
         GmmOutput {
-            means: self.means.forward(h.clone()).tanh().reshape(shape),
-            stds: activation::softplus(self.scales.forward(h.clone()), 1.0).reshape(shape)
+            means: linear(&self.means, h.clone()).tanh().reshape(shape),
+            stds: activation::softplus(linear(&self.scales, h.clone()), 1.0).reshape(shape)
                 + self.min_std,
-            logits: self
-                .logits
-                .forward(h.clone())
-                .reshape([b, rows, self.modes]),
+            logits: linear(&self.logits, h.clone()).reshape([b, rows, self.modes]),
             gripper: self
                 .gripper
                 .as_ref()
-                .map(|g| g.forward(h).reshape([b, rows])),
+                .map(|g| linear(g, h).reshape([b, rows])),
         }
     }
 }

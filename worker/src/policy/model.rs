@@ -49,14 +49,14 @@ impl ImageEncoder {
     }
 
     /// images: [n, 3, height, width] in [0, 1] -> [n, embed]
-    fn forward(&self, images: Tensor<4>) -> Tensor<2> {
+    fn forward(&self, images: Tensor<4>, numerics: Numerics) -> Tensor<2> {
         let x = activation::relu(self.conv1.forward(images));
         let x = activation::relu(self.conv2.forward(x));
         let x = activation::relu(self.conv3.forward(x));
         let [n, c, h, w] = x.dims();
         // Global average pooling.
         let pooled = x.reshape([n, c, h * w]).mean_dim(2).reshape([n, c]);
-        self.project.forward(pooled)
+        layer(&self.project, pooled, numerics)
     }
 }
 
@@ -116,10 +116,16 @@ impl Attention {
             let inner = h * hd;
             let part = |i: usize| {
                 let cols = i * inner..(i + 1) * inner;
-                let mut y = x.clone().matmul(weight.clone().slice([0..e, cols.clone()]));
-                if let Some(bias) = &bias {
-                    y = y + bias.clone().slice([cols]).unsqueeze_dim::<2>(0);
-                }
+                let w = weight.clone().slice([0..e, cols.clone()]);
+                let y = match &bias {
+                    Some(bias) if numerics >= Numerics(4) && fused::takes(&x) => {
+                        fused::affine(x.clone(), w, bias.clone().slice([cols]))
+                    }
+                    Some(bias) => {
+                        x.clone().matmul(w) + bias.clone().slice([cols]).unsqueeze_dim::<2>(0)
+                    }
+                    None => x.clone().matmul(w),
+                };
                 y.reshape([b, l, h, hd]).swap_dims(1, 2)
             };
             (part(0), part(1), part(2))
@@ -157,15 +163,29 @@ pub fn attend(
 /// `layer` on each of x's [batch, len, in] rows: with numerics 1 as burn's
 /// batched product per window ([`Numerics`]), from 2 as one product over
 /// every row, whose weight gradient is one matrix product, not a sum of
-/// per-window ones.
+/// per-window ones, from 4 as the fused op's product on flex.
 fn linear(layer: &Linear, x: Tensor<3>, numerics: Numerics) -> Tensor<3> {
     if numerics.is_first() {
         return layer.forward(x);
+    }
+    if numerics >= Numerics(4) {
+        return fused::linear(layer, x);
     }
     let [b, l, i] = x.dims();
     let y = layer.forward(x.reshape([b * l, i]));
     let o = y.dims()[1];
     y.reshape([b, l, o])
+}
+
+/// A layer outside the blocks (the tokens' embeddings, the image
+/// encoder's projection, the head's): burn's forward on x as it comes
+/// before numerics 4, the fused op's product on flex from 4.
+pub fn layer<const D: usize>(layer: &Linear, x: Tensor<D>, numerics: Numerics) -> Tensor<D> {
+    if numerics >= Numerics(4) {
+        fused::linear(layer, x)
+    } else {
+        layer.forward(x)
+    }
 }
 
 /// Pre-LayerNorm transformer block.
@@ -349,7 +369,7 @@ impl BcTransformer {
     /// Mixture parameters of the next `chunk` actions at every step of every
     /// window: each tensor of the output is [batch, window * chunk, ...].
     pub fn forward(&self, input: PolicyInput) -> GmmOutput {
-        self.head.forward(self.action_tokens(input))
+        self.head.forward(self.action_tokens(input), self.numerics)
     }
 
     /// [`Self::forward`] at the last step of each window only, what a rollout
@@ -359,7 +379,8 @@ impl BcTransformer {
         let [b, t, _] = input.proprio.dims();
         let d = self.embed;
         let actions = self.action_tokens(input);
-        self.head.forward(actions.slice([0..b, t - 1..t, 0..d]))
+        self.head
+            .forward(actions.slice([0..b, t - 1..t, 0..d]), self.numerics)
     }
 
     /// The transformer's output at each step's action token: [batch,
@@ -370,13 +391,14 @@ impl BcTransformer {
         let d = self.embed;
         let m = self.tokens;
         let action = self.action_token.val().reshape([1, 1, d]).expand([b, t, d]);
+        let numerics = self.numerics;
         let mut per_step = vec![
-            self.instruction.forward(input.instruction),
-            self.proprio.forward(input.proprio),
-            self.objects.forward(input.objects),
+            layer(&self.instruction, input.instruction, numerics),
+            layer(&self.proprio, input.proprio, numerics),
+            layer(&self.objects, input.objects, numerics),
         ];
         for (encoder, images) in self.cameras.iter().zip(input.images) {
-            per_step.push(encoder.forward(images).reshape([b, t, d]));
+            per_step.push(encoder.forward(images, numerics).reshape([b, t, d]));
         }
         per_step.push(action);
         // [batch, window, tokens, embed]
