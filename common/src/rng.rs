@@ -22,6 +22,10 @@ impl Rng {
         }
     }
 
+    // Inlined into its callers' crates: the dropout masks draw one per two
+    // elements of every attention matrix (7% of a training step when it
+    // was a call into this crate's unoptimised dev build).
+    #[inline]
     pub fn next_u64(&mut self) -> u64 {
         let s = &mut self.s;
         let result = s[0].wrapping_add(s[3]).rotate_left(23).wrapping_add(s[0]);
@@ -36,6 +40,7 @@ impl Rng {
     }
 
     /// Uniform in [0, 1), with 53 bits of precision.
+    #[inline]
     pub fn unit(&mut self) -> f64 {
         (self.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
     }
