@@ -164,7 +164,13 @@ fn time_ours(p: &Product, iters: u32) -> f64 {
     };
     let operand = |values, transposed| Operand { values, transposed };
     let run = || {
-        gemm(dims, operand(&a, p.lhs_t), operand(&b, p.rhs_t), None, &mut c);
+        gemm(
+            dims,
+            operand(&a, p.lhs_t),
+            operand(&b, p.rhs_t),
+            None,
+            &mut c,
+        );
         std::hint::black_box(&c);
     };
     seconds_per_call(iters, run)

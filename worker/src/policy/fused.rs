@@ -107,7 +107,11 @@ impl LinearState {
     /// `[m, in]`, `[in, out]`.
     fn dims(&self) -> Dims {
         let (x, w) = (self.x.layout().shape(), self.weight.layout().shape());
-        assert_eq!(x[1], w[0], "x is [{}, {}], the weight [{}, {}]", x[0], x[1], w[0], w[1]);
+        assert_eq!(
+            x[1], w[0],
+            "x is [{}, {}], the weight [{}, {}]",
+            x[0], x[1], w[0], w[1]
+        );
         Dims {
             m: x[0],
             k: x[1],
@@ -119,7 +123,13 @@ impl LinearState {
         let dims = self.dims();
         let mut out = vec![0.0f32; dims.m * dims.n];
         let (x, w) = (values(&self.x), values(&self.weight));
-        gemm::gemm(dims, Operand::rows(x), Operand::rows(w), Some(values(bias)), &mut out);
+        gemm::gemm(
+            dims,
+            Operand::rows(x),
+            Operand::rows(w),
+            Some(values(bias)),
+            &mut out,
+        );
         from_vec(out, Shape::new([dims.m, dims.n]))
     }
 
@@ -133,13 +143,25 @@ impl LinearState {
         let dx = wanted[0].then(|| {
             let mut dx = vec![0.0f32; m * k];
             let dims = Dims { m, k: n, n: k };
-            gemm::gemm(dims, Operand::rows(g), Operand::transposed(w), None, &mut dx);
+            gemm::gemm(
+                dims,
+                Operand::rows(g),
+                Operand::transposed(w),
+                None,
+                &mut dx,
+            );
             from_vec(dx, Shape::new([m, k]))
         });
         let dw = wanted[1].then(|| {
             let mut dw = vec![0.0f32; k * n];
             let dims = Dims { m: k, k: m, n };
-            gemm::gemm(dims, Operand::transposed(x), Operand::rows(g), None, &mut dw);
+            gemm::gemm(
+                dims,
+                Operand::transposed(x),
+                Operand::rows(g),
+                None,
+                &mut dw,
+            );
             from_vec(dw, Shape::new([k, n]))
         });
         let db = wanted[2].then(|| from_vec(gemm::column_sums(m, n, g), Shape::new([n])));
@@ -400,7 +422,11 @@ pub fn linear<const D: usize>(layer: &Linear, x: Tensor<D>) -> Tensor<D> {
     };
     let dims = x.dims();
     let rows = dims[..D - 1].iter().product();
-    let y = affine(x.reshape([rows, dims[D - 1]]), layer.weight.val(), bias.val());
+    let y = affine(
+        x.reshape([rows, dims[D - 1]]),
+        layer.weight.val(),
+        bias.val(),
+    );
     let mut shape = dims;
     shape[D - 1] = y.dims()[1];
     y.reshape(shape)
@@ -731,8 +757,12 @@ mod tests {
         let device = Device::flex().autodiff();
         let (b, l, i, o) = (3, 7, 20, 37);
         let layer = LinearConfig::new(i, o).init(&device);
-        let xs: Vec<f32> = (0..b * l * i).map(|n| ((n * 31) % 19) as f32 / 9.0 - 1.0).collect();
-        let upstream: Vec<f32> = (0..b * l * o).map(|n| ((n * 7) % 11) as f32 - 5.0).collect();
+        let xs: Vec<f32> = (0..b * l * i)
+            .map(|n| ((n * 31) % 19) as f32 / 9.0 - 1.0)
+            .collect();
+        let upstream: Vec<f32> = (0..b * l * o)
+            .map(|n| ((n * 7) % 11) as f32 - 5.0)
+            .collect();
         let run = |fused: bool| {
             let x = Tensor::<3>::from_data(TensorData::new(xs.clone(), [l, b, i]), &device)
                 .swap_dims(0, 1)
@@ -742,7 +772,8 @@ mod tests {
             } else {
                 layer.forward(x.clone())
             };
-            let upstream = Tensor::<3>::from_data(TensorData::new(upstream.clone(), [b, l, o]), &device);
+            let upstream =
+                Tensor::<3>::from_data(TensorData::new(upstream.clone(), [b, l, o]), &device);
             let grads = (y.clone() * upstream).sum().backward();
             let bias = layer.bias.as_ref().expect("a bias");
             use crate::policy::to_vec;
@@ -754,7 +785,10 @@ mod tests {
             ]
         };
         let (fused, reference) = (run(true), run(false));
-        for (name, (got, want)) in ["y", "dx", "dw", "db"].iter().zip(fused.iter().zip(&reference)) {
+        for (name, (got, want)) in ["y", "dx", "dw", "db"]
+            .iter()
+            .zip(fused.iter().zip(&reference))
+        {
             assert_eq!(got.len(), want.len(), "{name}");
             let worst = got
                 .iter()

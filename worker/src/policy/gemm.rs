@@ -140,7 +140,10 @@ impl PackedB {
             let cols = NR.min(n - j0);
             if b.transposed {
                 // Column j of B is row j of the stored transpose.
-                for (jj, column) in b.values[j0 * k..(j0 + cols) * k].chunks_exact(k).enumerate() {
+                for (jj, column) in b.values[j0 * k..(j0 + cols) * k]
+                    .chunks_exact(k)
+                    .enumerate()
+                {
                     for (x, &y) in panel[jj..].iter_mut().step_by(NR).zip(column) {
                         *x = y;
                     }
@@ -198,7 +201,10 @@ impl Tile {
 fn block(dims: Dims, a: Operand, i0: usize, packed: &PackedB, tile: Tile, c: &mut [f32]) {
     let Dims { m, k, n } = dims;
     let rows = c.len() / n;
-    assert!(rows <= MC && i0 + rows <= m, "rows {i0}.. of {m} are not a block");
+    assert!(
+        rows <= MC && i0 + rows <= m,
+        "rows {i0}.. of {m} are not a block"
+    );
     // A's column step, in elements.
     let step = if a.transposed { m } else { 1 };
     let mut edge = [0.0f32; MR * NR];
@@ -328,9 +334,7 @@ mod avx2 {
         for _ in 0..t.kc {
             let [b0, b1] = load(b);
             // SAFETY: in bounds (the caller's promise).
-            let x = unsafe {
-                [a0, a1, a2, a3, a4, a5].map(|a| _mm256_set1_ps(a.read_unaligned()))
-            };
+            let x = unsafe { [a0, a1, a2, a3, a4, a5].map(|a| _mm256_set1_ps(a.read_unaligned())) };
             for (acc, x) in acc.iter_mut().zip(x) {
                 acc[0] = _mm256_fmadd_ps(x, b0, acc[0]);
                 acc[1] = _mm256_fmadd_ps(x, b1, acc[1]);
@@ -472,6 +476,9 @@ mod tests {
 
     #[test]
     fn column_sums_sum_each_column() {
-        assert_eq!(column_sums(2, 3, &[1.0, 2.0, 3.0, 4.0, 5.0, 6.0]), [5.0, 7.0, 9.0]);
+        assert_eq!(
+            column_sums(2, 3, &[1.0, 2.0, 3.0, 4.0, 5.0, 6.0]),
+            [5.0, 7.0, 9.0]
+        );
     }
 }
