@@ -168,7 +168,7 @@ fn linear(layer: &Linear, x: Tensor<3>, numerics: Numerics) -> Tensor<3> {
     if numerics.is_first() {
         return layer.forward(x);
     }
-    if numerics >= Numerics(4) {
+    if numerics >= Numerics(4) && fused::takes(&x) {
         return fused::linear(layer, x);
     }
     let [b, l, i] = x.dims();
