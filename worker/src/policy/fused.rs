@@ -18,6 +18,7 @@
 //! place ([`tests`]). Other backends (wgpu) and other float types keep
 //! burn's own op: numerics name the CPU's arithmetic.
 
+use burn::backend::autodiff::NodeId;
 use burn::backend::autodiff::checkpoint::{base::Checkpointer, strategy::CheckpointStrategy};
 use burn::backend::autodiff::grads::Gradients;
 use burn::backend::autodiff::ops::{Backward, Ops, OpsKind};
@@ -301,12 +302,8 @@ impl<C: CheckpointStrategy> FusedOps for Autodiff<Flex, C> {
                 _checkpointer: &mut Checkpointer,
             ) {
                 let grad = grads.consume::<Flex>(&ops.node);
-                let tracked = ops.parents;
-                for (parent, g) in tracked.into_iter().zip(ops.state.backward(grad)) {
-                    if let Some(parent) = parent {
-                        grads.register::<Flex>(parent.id, g);
-                    }
-                }
+                let computed = ops.state.backward(grad).map(Some);
+                register(grads, ops.parents.map(|p| p.map(|p| p.id)), computed);
             }
         }
 
@@ -355,11 +352,7 @@ impl<C: CheckpointStrategy> FusedOps for Autodiff<Flex, C> {
                 let grad = grads.consume::<Flex>(&ops.node);
                 let wanted = ops.parents.each_ref().map(Option::is_some);
                 let computed = ops.state.backward(grad, wanted);
-                for (parent, g) in ops.parents.into_iter().zip(computed) {
-                    if let (Some(parent), Some(g)) = (parent, g) {
-                        grads.register::<Flex>(parent.id, g);
-                    }
-                }
+                register(grads, ops.parents.map(|p| p.map(|p| p.id)), computed);
             }
         }
 
@@ -378,6 +371,19 @@ impl<C: CheckpointStrategy> FusedOps for Autodiff<Flex, C> {
                 weight.into_primitive(),
                 bias.into_primitive(),
             )),
+        }
+    }
+}
+
+/// Each tracked parent's gradient, where computed, into `grads`.
+fn register<const N: usize>(
+    grads: &mut Gradients,
+    parents: [Option<NodeId>; N],
+    computed: [Option<FloatTensor<Flex>>; N],
+) {
+    for (parent, g) in parents.into_iter().zip(computed) {
+        if let (Some(parent), Some(g)) = (parent, g) {
+            grads.register::<Flex>(parent, g);
         }
     }
 }
