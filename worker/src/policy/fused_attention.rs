@@ -65,6 +65,12 @@ pub fn backward_simd<S: macerator::Simd>(
 /// Forward: q, k, v `[len, dim]`, keep `[len, len]` (0 or 1 / (1 - p)).
 /// Writes `p` `[len, len]`, the softmax before dropout (0 where not
 /// visible; the backward needs it), and `out` `[len, dim]`.
+///
+/// Every value is computed as `reference::forward` (the kernel as first
+/// written) computes it, term by term in the same order (so the same bits), but laid out for SIMD: the
+/// scores of eight keys at once against the transposed keys (no
+/// horizontal sums), the exponentials in a pass of their own, and each
+/// output row summed in registers.
 #[inline(always)]
 pub fn forward(
     h: Head,
@@ -76,29 +82,30 @@ pub fn forward(
     out: &mut [f32],
 ) {
     let (l, d) = (h.len, h.dim);
+    let kt = Transposed::of(k, l, d);
+    let mut scores = vec![0.0f32; kt.width];
     for i in 0..l {
         let seen = h.visible(i);
         let qi = &q[i * d..(i + 1) * d];
+        kt.dots(qi, seen, &mut scores);
         let row = &mut p[i * l..(i + 1) * l];
-        let mut max = f32::NEG_INFINITY;
-        for (j, s) in row[..seen].iter_mut().enumerate() {
-            *s = dot(qi, &k[j * d..(j + 1) * d]) * h.scale;
-            max = max.max(*s);
+        for (s, &dot) in row[..seen].iter_mut().zip(&scores) {
+            *s = dot * h.scale;
         }
-        let mut sum = 0.0;
+        let max = max(&row[..seen]);
         for s in &mut row[..seen] {
             *s = super::fused::exp(*s - max);
+        }
+        let mut sum = 0.0;
+        for s in &row[..seen] {
             sum += *s;
         }
         for s in &mut row[..seen] {
             *s /= sum;
         }
         row[seen..].fill(0.0);
-        let oi = &mut out[i * d..(i + 1) * d];
-        oi.fill(0.0);
-        for (j, (&w, &m)) in row[..seen].iter().zip(&keep[i * l..]).enumerate() {
-            axpy(w * m, &v[j * d..(j + 1) * d], oi);
-        }
+        let weights = row[..seen].iter().zip(&keep[i * l..]).map(|(&w, &m)| w * m);
+        combine(&mut out[i * d..(i + 1) * d], weights.zip(v.chunks_exact(d)));
     }
 }
 
@@ -106,6 +113,12 @@ pub fn forward(
 /// dq, dk, dv `[len, dim]`. With P the softmax, M the multipliers and s the
 /// scale: dV = (P M)^T dO; dP = M (dO V^T); dS = P (dP - rowsum(dP P));
 /// dQ = s dS K; dK = s dS^T Q.
+///
+/// The same bits as `reference::backward`: dP eight keys at a time as
+/// in [`forward`], then each row of dQ, dK and dV summed in registers over
+/// the same terms in the same order (a key's gradients over the queries
+/// that see it, in increasing order, as the reference's outer loop adds
+/// them).
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 pub fn backward(
@@ -119,28 +132,167 @@ pub fn backward(
     dv: &mut [f32],
 ) {
     let (l, d) = (h.len, h.dim);
-    dk.fill(0.0);
-    dv.fill(0.0);
-    let mut dp = vec![0.0f32; l];
+    let vt = Transposed::of(v, l, d);
+    let mut dots = vec![0.0f32; vt.width];
+    // dS (scale included) and P M, row by row; 0 where not visible.
+    let mut ds = vec![0.0f32; l * l];
+    let mut pm = vec![0.0f32; l * l];
     for i in 0..l {
         let seen = h.visible(i);
-        let doi = &dout[i * d..(i + 1) * d];
-        let (pi, mi) = (&p[i * l..(i + 1) * l], &keep[i * l..(i + 1) * l]);
+        vt.dots(&dout[i * d..(i + 1) * d], seen, &mut dots);
+        let r = i * l..i * l + seen;
+        let (pi, mi) = (&p[r.clone()], &keep[r.clone()]);
         let mut rowsum = 0.0;
-        for j in 0..seen {
-            dp[j] = dot(doi, &v[j * d..(j + 1) * d]) * mi[j];
-            rowsum += dp[j] * pi[j];
-            axpy(pi[j] * mi[j], doi, &mut dv[j * d..(j + 1) * d]);
+        for ((dp, &pij), &mij) in dots[..seen].iter_mut().zip(pi).zip(mi) {
+            *dp *= mij;
+            rowsum += *dp * pij;
         }
-        let qi = &q[i * d..(i + 1) * d];
-        let dqi = &mut dq[i * d..(i + 1) * d];
-        dqi.fill(0.0);
-        for j in 0..seen {
-            let ds = pi[j] * (dp[j] - rowsum) * h.scale;
-            axpy(ds, &k[j * d..(j + 1) * d], dqi);
-            axpy(ds, qi, &mut dk[j * d..(j + 1) * d]);
+        for (((ds, pm), (&dp, &pij)), &mij) in ds[r.clone()]
+            .iter_mut()
+            .zip(&mut pm[r])
+            .zip(dots.iter().zip(pi))
+            .zip(mi)
+        {
+            *ds = pij * (dp - rowsum) * h.scale;
+            *pm = pij * mij;
         }
     }
+    for i in 0..l {
+        let seen = h.visible(i);
+        let terms = ds[i * l..i * l + seen].iter().copied();
+        combine(&mut dq[i * d..(i + 1) * d], terms.zip(k.chunks_exact(d)));
+    }
+    for j in 0..l {
+        // The queries that see key j: from the first of its step on.
+        let first = j / h.per_step * h.per_step;
+        let (dsj, pmj) = (
+            ds[first * l + j..].iter().step_by(l).copied(),
+            pm[first * l + j..].iter().step_by(l).copied(),
+        );
+        combine(
+            &mut dk[j * d..(j + 1) * d],
+            dsj.zip(q[first * d..].chunks_exact(d)),
+        );
+        combine(
+            &mut dv[j * d..(j + 1) * d],
+            pmj.zip(dout[first * d..].chunks_exact(d)),
+        );
+    }
+}
+
+/// A head's keys (or values) transposed, `[dim, width]`, the width the
+/// length rounded up to eight (zeros past it): eight keys' same component
+/// side by side, for `Transposed::dots`.
+struct Transposed {
+    values: Vec<f32>,
+    dim: usize,
+    width: usize,
+}
+
+impl Transposed {
+    fn of(x: &[f32], len: usize, dim: usize) -> Self {
+        let width = len.div_ceil(LANES) * LANES;
+        let mut values = vec![0.0f32; dim * width];
+        for (j, row) in x.chunks_exact(dim).take(len).enumerate() {
+            for (c, &x) in row.iter().enumerate() {
+                values[c * width + j] = x;
+            }
+        }
+        Self { values, dim, width }
+    }
+
+    /// `out[j] = dot(a, x_j)` for the first `n` rows x_j (`out` at least
+    /// `n` rounded up to eight long), each exactly as the reference `dot` computes it:
+    /// per key, eight partial sums over the components c, c + 8, ..., the
+    /// same pairwise total, then the remainder's products in order.
+    #[inline(always)]
+    fn dots(&self, a: &[f32], n: usize, out: &mut [f32]) {
+        let (dim, width) = (self.dim, self.width);
+        let full = dim / LANES * LANES;
+        for j0 in (0..n).step_by(LANES) {
+            let column = |c: usize| &self.values[c * width + j0..c * width + j0 + LANES];
+            // acc[c][t]: partial sum c of key j0 + t.
+            let mut acc = [[0.0f32; LANES]; LANES];
+            for chunk in (0..full).step_by(LANES) {
+                for (c, acc) in acc.iter_mut().enumerate() {
+                    let (ac, xc) = (a[chunk + c], column(chunk + c));
+                    for (acc, &x) in acc.iter_mut().zip(xc) {
+                        *acc = ac.mul_add(x, *acc);
+                    }
+                }
+            }
+            let [a0, a1, a2, a3, a4, a5, a6, a7] = acc;
+            // The remainder's sum, as the reference writes it (an empty
+            // sum is a constant, but the reference adds it).
+            let mut tail = [std::iter::empty::<f32>().sum::<f32>(); LANES];
+            if full < dim {
+                for (t, tail) in tail.iter_mut().enumerate() {
+                    *tail = (full..dim).map(|c| a[c] * column(c)[t]).sum();
+                }
+            }
+            for (t, out) in out[j0..j0 + LANES].iter_mut().enumerate() {
+                *out = ((a0[t] + a4[t]) + (a1[t] + a5[t]))
+                    + ((a2[t] + a6[t]) + (a3[t] + a7[t]))
+                    + tail[t];
+            }
+        }
+    }
+}
+
+const LANES: usize = 8;
+
+/// The largest of `x` (not empty, no NaN) over eight running maxima: the
+/// same value as one running maximum (a maximum does not depend on the
+/// order but for the sign of a zero, and `exp(s - max)` not on that).
+#[inline(always)]
+fn max(x: &[f32]) -> f32 {
+    let mut lanes = [f32::NEG_INFINITY; LANES];
+    let chunks = x.chunks_exact(LANES);
+    let rest = chunks
+        .remainder()
+        .iter()
+        .fold(f32::NEG_INFINITY, |m, &x| m.max(x));
+    for chunk in chunks {
+        for (m, &x) in lanes.iter_mut().zip(chunk) {
+            *m = m.max(x);
+        }
+    }
+    lanes.iter().fold(rest, |m, &x| m.max(x))
+}
+
+/// `out = sum over terms (a, x) of a x`, from zero, one fused multiply-add
+/// per term and component in the terms' order (what the reference's `axpy`
+/// into a zeroed row computes), sixteen components at a time in registers.
+#[inline(always)]
+fn combine<'a>(out: &mut [f32], terms: impl Iterator<Item = (f32, &'a [f32])> + Clone) {
+    let mut start = 0;
+    while out.len() - start >= 16 {
+        combine_block::<16>(&mut out[start..start + 16], start, terms.clone());
+        start += 16;
+    }
+    while out.len() - start >= LANES {
+        combine_block::<LANES>(&mut out[start..start + LANES], start, terms.clone());
+        start += LANES;
+    }
+    for c in start..out.len() {
+        combine_block::<1>(&mut out[c..=c], c, terms.clone());
+    }
+}
+
+#[inline(always)]
+fn combine_block<'a, const W: usize>(
+    out: &mut [f32],
+    start: usize,
+    terms: impl Iterator<Item = (f32, &'a [f32])>,
+) {
+    let mut acc = [0.0f32; W];
+    for (a, x) in terms {
+        let x = &x[start..start + W];
+        for (acc, &x) in acc.iter_mut().zip(x) {
+            *acc = a.mul_add(x, *acc);
+        }
+    }
+    out.copy_from_slice(&acc);
 }
 
 /// Buffers of every head of a batch: `[batch * heads, len, dim]` (`keep`:
@@ -218,32 +370,119 @@ pub fn forward_backward(
     }
 }
 
-/// a . b over eight partial sums (a fixed order, so vectorisable and
-/// deterministic), added pairwise at the end.
-#[inline(always)]
-fn dot(a: &[f32], b: &[f32]) -> f32 {
-    let mut acc = [0.0f32; 8];
-    let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
-    let tail: f32 = ca
-        .remainder()
-        .iter()
-        .zip(cb.remainder())
-        .map(|(x, y)| x * y)
-        .sum();
-    for (x, y) in ca.zip(cb) {
-        for ((acc, x), y) in acc.iter_mut().zip(x).zip(y) {
-            *acc = x.mul_add(*y, *acc);
+/// The kernel as first written (numerics 3): one query and one key at a
+/// time. [`forward`] and [`backward`] compute its values in its order;
+/// the tests hold them to its bits.
+#[cfg(test)]
+pub(crate) mod reference {
+    use super::Head;
+
+    /// Forward: q, k, v `[len, dim]`, keep `[len, len]` (0 or 1 / (1 - p)).
+    /// Writes `p` `[len, len]`, the softmax before dropout (0 where not
+    /// visible; the backward needs it), and `out` `[len, dim]`.
+    pub fn forward(
+        h: Head,
+        q: &[f32],
+        k: &[f32],
+        v: &[f32],
+        keep: &[f32],
+        p: &mut [f32],
+        out: &mut [f32],
+    ) {
+        let (l, d) = (h.len, h.dim);
+        for i in 0..l {
+            let seen = h.visible(i);
+            let qi = &q[i * d..(i + 1) * d];
+            let row = &mut p[i * l..(i + 1) * l];
+            let mut max = f32::NEG_INFINITY;
+            for (j, s) in row[..seen].iter_mut().enumerate() {
+                *s = dot(qi, &k[j * d..(j + 1) * d]) * h.scale;
+                max = max.max(*s);
+            }
+            let mut sum = 0.0;
+            for s in &mut row[..seen] {
+                *s = super::super::fused::exp(*s - max);
+                sum += *s;
+            }
+            for s in &mut row[..seen] {
+                *s /= sum;
+            }
+            row[seen..].fill(0.0);
+            let oi = &mut out[i * d..(i + 1) * d];
+            oi.fill(0.0);
+            for (j, (&w, &m)) in row[..seen].iter().zip(&keep[i * l..]).enumerate() {
+                axpy(w * m, &v[j * d..(j + 1) * d], oi);
+            }
         }
     }
-    let [a0, a1, a2, a3, a4, a5, a6, a7] = acc;
-    ((a0 + a4) + (a1 + a5)) + ((a2 + a6) + (a3 + a7)) + tail
-}
 
-/// y += a x
-#[inline(always)]
-fn axpy(a: f32, x: &[f32], y: &mut [f32]) {
-    for (y, x) in y.iter_mut().zip(x) {
-        *y = a.mul_add(*x, *y);
+    /// Backward from `dout` `[len, dim]`, with `p` from [`forward`]: writes
+    /// dq, dk, dv `[len, dim]`. With P the softmax, M the multipliers and s the
+    /// scale: dV = (P M)^T dO; dP = M (dO V^T); dS = P (dP - rowsum(dP P));
+    /// dQ = s dS K; dK = s dS^T Q.
+    #[allow(clippy::too_many_arguments)]
+    pub fn backward(
+        h: Head,
+        (q, k, v): (&[f32], &[f32], &[f32]),
+        keep: &[f32],
+        p: &[f32],
+        dout: &[f32],
+        dq: &mut [f32],
+        dk: &mut [f32],
+        dv: &mut [f32],
+    ) {
+        let (l, d) = (h.len, h.dim);
+        dk.fill(0.0);
+        dv.fill(0.0);
+        let mut dp = vec![0.0f32; l];
+        for i in 0..l {
+            let seen = h.visible(i);
+            let doi = &dout[i * d..(i + 1) * d];
+            let (pi, mi) = (&p[i * l..(i + 1) * l], &keep[i * l..(i + 1) * l]);
+            let mut rowsum = 0.0;
+            for j in 0..seen {
+                dp[j] = dot(doi, &v[j * d..(j + 1) * d]) * mi[j];
+                rowsum += dp[j] * pi[j];
+                axpy(pi[j] * mi[j], doi, &mut dv[j * d..(j + 1) * d]);
+            }
+            let qi = &q[i * d..(i + 1) * d];
+            let dqi = &mut dq[i * d..(i + 1) * d];
+            dqi.fill(0.0);
+            for j in 0..seen {
+                let ds = pi[j] * (dp[j] - rowsum) * h.scale;
+                axpy(ds, &k[j * d..(j + 1) * d], dqi);
+                axpy(ds, qi, &mut dk[j * d..(j + 1) * d]);
+            }
+        }
+    }
+
+    /// a . b over eight partial sums (a fixed order, so vectorisable and
+    /// deterministic), added pairwise at the end.
+    #[inline(always)]
+    fn dot(a: &[f32], b: &[f32]) -> f32 {
+        let mut acc = [0.0f32; 8];
+        let (ca, cb) = (a.chunks_exact(8), b.chunks_exact(8));
+        let tail: f32 = ca
+            .remainder()
+            .iter()
+            .zip(cb.remainder())
+            .map(|(x, y)| x * y)
+            .sum();
+        for (x, y) in ca.zip(cb) {
+            for ((acc, x), y) in acc.iter_mut().zip(x).zip(y) {
+                *acc = x.mul_add(*y, *acc);
+            }
+        }
+        let [a0, a1, a2, a3, a4, a5, a6, a7] = acc;
+        ((a0 + a4) + (a1 + a5)) + ((a2 + a6) + (a3 + a7)) + tail
+    }
+
+    /// y += a x
+    #[inline(always)]
+    fn axpy(a: f32, x: &[f32], y: &mut [f32]) {
+        for (y, x) in y.iter_mut().zip(x) {
+            *y = a.mul_add(*x, *y);
+        }
     }
 }
 
@@ -302,4 +541,78 @@ mod tests {
         // Future steps get nothing: the first token sees only its step.
         assert!(p[per_step..l].iter().all(|&x| x == 0.0));
     }
+
+    /// The SIMD layout computes the first kernel's values bit for bit:
+    /// lengths that are and are not multiples of eight, head widths with
+    /// and without a remainder past the partial sums, one to four tokens
+    /// per step, weights dropped and not.
+    #[test]
+    fn the_kernel_is_the_first_kernels_bits() {
+        for (len, dim, per_step, drop) in [
+            (40, 16, 4, 0.1),
+            (12, 16, 3, 0.0),
+            (7, 12, 1, 0.3),
+            (9, 64, 3, 0.1),
+            (5, 3, 5, 0.2),
+        ] {
+            let head = Head {
+                len,
+                dim,
+                per_step,
+                scale: 1.0 / (dim as f32).sqrt(),
+            };
+            let [q, k, v, dout, keep] = sample(11, 1, head, drop);
+            let run = |forward: Forward, backward: Backward| {
+                let (mut p, mut out) = (vec![1.0; len * len], vec![1.0; len * dim]);
+                let mut g = [
+                    vec![1.0; len * dim],
+                    vec![1.0; len * dim],
+                    vec![1.0; len * dim],
+                ];
+                forward(head, &q, &k, &v, &keep, &mut p, &mut out);
+                let [dq, dk, dv] = &mut g;
+                backward(head, (&q, &k, &v), &keep, &p, &dout, dq, dk, dv);
+                let bits = |x: &[f32]| x.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                [bits(&p), bits(&out), bits(dq), bits(dk), bits(dv)]
+            };
+            let want = run(reference::forward, reference::backward);
+            for got in [run(forward, backward), run(forward_simd, simd_backward)] {
+                for (name, (got, want)) in ["p", "out", "dq", "dk", "dv"]
+                    .iter()
+                    .zip(got.iter().zip(&want))
+                {
+                    assert_eq!(
+                        got, want,
+                        "{name} at len {len}, dim {dim}, {per_step} per step"
+                    );
+                }
+            }
+        }
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn simd_backward(
+        h: Head,
+        (q, k, v): (&[f32], &[f32], &[f32]),
+        keep: &[f32],
+        p: &[f32],
+        dout: &[f32],
+        dq: &mut [f32],
+        dk: &mut [f32],
+        dv: &mut [f32],
+    ) {
+        backward_simd(h, q, k, v, keep, p, dout, dq, dk, dv);
+    }
+
+    type Forward = fn(Head, &[f32], &[f32], &[f32], &[f32], &mut [f32], &mut [f32]);
+    type Backward = fn(
+        Head,
+        (&[f32], &[f32], &[f32]),
+        &[f32],
+        &[f32],
+        &[f32],
+        &mut [f32],
+        &mut [f32],
+        &mut [f32],
+    );
 }
