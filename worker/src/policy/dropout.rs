@@ -60,7 +60,41 @@ impl HostDropout {
         let mut mask = vec![keep; n];
         {
             let mut rng = self.rng.0.lock().unwrap_or_else(|e| e.into_inner());
-            for pair in mask.chunks_mut(2) {
+            // A select per element, not a branch (which a random tenth of
+            // the elements mispredicted).
+            let pick = |bits: u64| if (bits as u32) < threshold { 0.0 } else { keep };
+            let mut pairs = mask.chunks_exact_mut(2);
+            for pair in &mut pairs {
+                let r = rng.next_u64();
+                pair[0] = pick(r);
+                pair[1] = pick(r >> 32);
+            }
+            if let [last] = pairs.into_remainder() {
+                *last = pick(rng.next_u64());
+            }
+        }
+        Some(Tensor::from_data(TensorData::new(mask, shape), device))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The masks are the generator's draws as first written: two
+    /// elements per u64, the low half first, a last odd element its own
+    /// draw; about `prob` of them dropped.
+    #[test]
+    fn the_masks_are_the_generators_halves_in_order() {
+        let device = Device::flex().autodiff();
+        let dropout = HostDropout::new(0.25, MaskRng::new(9));
+        let mut rng = Rng::new(9);
+        for n in [1, 2, 7, 1000] {
+            let mask = dropout.mask::<1>(Shape::new([n]), &device);
+            let got = mask.and_then(|m| crate::policy::to_vec(m).ok());
+            let threshold = (0.25 * f64::from(u32::MAX)) as u32;
+            let mut want = vec![1.0 / 0.75; n];
+            for pair in want.chunks_mut(2) {
                 let r = rng.next_u64();
                 for (k, m) in pair.iter_mut().enumerate() {
                     if ((r >> (32 * k)) as u32) < threshold {
@@ -68,7 +102,23 @@ impl HostDropout {
                     }
                 }
             }
+            assert_eq!(got, Some(want), "{n} elements");
         }
-        Some(Tensor::from_data(TensorData::new(mask, shape), device))
+        let dropped = dropout
+            .mask::<1>(Shape::new([10_000]), &device)
+            .map(|m| crate::policy::to_vec(m).unwrap_or_default())
+            .unwrap_or_default()
+            .iter()
+            .filter(|&&x| x == 0.0)
+            .count();
+        assert!(
+            (2_300..2_700).contains(&dropped),
+            "{dropped} of 10,000 dropped"
+        );
+        assert!(
+            HostDropout::new(0.25, MaskRng::new(9))
+                .mask::<1>(Shape::new([4]), &Device::flex())
+                .is_none()
+        );
     }
 }
