@@ -122,15 +122,8 @@ impl LinearState {
 
     fn forward(&self, bias: &FloatTensor<Flex>) -> FloatTensor<Flex> {
         let dims = self.dims();
-        let mut out = vec![0.0f32; dims.m * dims.n];
         let (x, w) = (values(&self.x), values(&self.weight));
-        gemm::gemm(
-            dims,
-            Operand::rows(x),
-            Operand::rows(w),
-            Some(values(bias)),
-            &mut out,
-        );
+        let out = gemm::product(dims, Operand::rows(x), Operand::rows(w), Some(values(bias)));
         from_vec(out, Shape::new([dims.m, dims.n]))
     }
 
@@ -142,27 +135,13 @@ impl LinearState {
         let g = values(&dy);
         let (x, w) = (values(&self.x), values(&self.weight));
         let dx = wanted[0].then(|| {
-            let mut dx = vec![0.0f32; m * k];
             let dims = Dims { m, k: n, n: k };
-            gemm::gemm(
-                dims,
-                Operand::rows(g),
-                Operand::transposed(w),
-                None,
-                &mut dx,
-            );
+            let dx = gemm::product(dims, Operand::rows(g), Operand::transposed(w), None);
             from_vec(dx, Shape::new([m, k]))
         });
         let dw = wanted[1].then(|| {
-            let mut dw = vec![0.0f32; k * n];
             let dims = Dims { m: k, k: m, n };
-            gemm::gemm(
-                dims,
-                Operand::transposed(x),
-                Operand::rows(g),
-                None,
-                &mut dw,
-            );
+            let dw = gemm::product(dims, Operand::transposed(x), Operand::rows(g), None);
             from_vec(dw, Shape::new([k, n]))
         });
         let db = wanted[2].then(|| from_vec(gemm::column_sums(m, n, g), Shape::new([n])));

@@ -26,6 +26,8 @@
 //! standard library's debug checks of every `add` and every intrinsic load
 //! made the loop three times slower.
 
+use std::mem::MaybeUninit;
+
 use rayon::prelude::*;
 
 /// Rows of a register tile.
@@ -89,6 +91,30 @@ impl<'a> Operand<'a> {
 /// C (`[m, n]`, overwritten) = op(A) op(B) + bias (one value per column,
 /// added first), A `m x k`, B `k x n`.
 pub fn gemm(dims: Dims, a: Operand, b: Operand, bias: Option<&[f32]>, c: &mut [f32]) {
+    // SAFETY: `[f32]` and `[MaybeUninit<f32>]` have the same layout, and
+    // `compute` writes only initialised values.
+    #[allow(unsafe_code)]
+    let c = unsafe { &mut *(std::ptr::from_mut(c) as *mut [MaybeUninit<f32>]) };
+    compute(dims, a, b, bias, c);
+}
+
+/// [`gemm`] into a new C, `m * n` values: memory the product writes once
+/// (a zeroed C was a pass of its own, 2% of a training step).
+pub fn product(dims: Dims, a: Operand, b: Operand, bias: Option<&[f32]>) -> Vec<f32> {
+    let len = dims.m * dims.n;
+    let mut c = Vec::with_capacity(len);
+    compute(dims, a, b, bias, &mut c.spare_capacity_mut()[..len]);
+    // SAFETY: `compute` wrote every one of the first `len` values.
+    #[allow(unsafe_code)]
+    unsafe {
+        c.set_len(len)
+    };
+    c
+}
+
+/// [`gemm`] on C's memory, initialised or not: writes every value of C
+/// before any read.
+fn compute(dims: Dims, a: Operand, b: Operand, bias: Option<&[f32]>, c: &mut [MaybeUninit<f32>]) {
     let Dims { m, k, n } = dims;
     assert_eq!(a.values.len(), m * k, "A is not {m} x {k}");
     assert_eq!(b.values.len(), k * n, "B is not {k} x {n}");
@@ -101,9 +127,8 @@ pub fn gemm(dims: Dims, a: Operand, b: Operand, bias: Option<&[f32]>, c: &mut [f
     }
     if k == 0 {
         for row in c.chunks_exact_mut(n) {
-            match bias {
-                Some(bias) => row.copy_from_slice(bias),
-                None => row.fill(0.0),
+            for (j, x) in row.iter_mut().enumerate() {
+                x.write(bias.map_or(0.0, |bias| bias[j]));
             }
         }
         return;
@@ -197,8 +222,16 @@ impl Tile {
     }
 }
 
-/// The rows `i0..` of C that `c` holds (whole rows, at most [`MC`]).
-fn block(dims: Dims, a: Operand, i0: usize, packed: &PackedB, tile: Tile, c: &mut [f32]) {
+/// The rows `i0..` of C that `c` holds (whole rows, at most [`MC`]); the
+/// first pass over k writes every value, later ones read them back.
+fn block(
+    dims: Dims,
+    a: Operand,
+    i0: usize,
+    packed: &PackedB,
+    tile: Tile,
+    c: &mut [MaybeUninit<f32>],
+) {
     let Dims { m, k, n } = dims;
     let rows = c.len() / n;
     assert!(
@@ -207,7 +240,7 @@ fn block(dims: Dims, a: Operand, i0: usize, packed: &PackedB, tile: Tile, c: &mu
     );
     // A's column step, in elements.
     let step = if a.transposed { m } else { 1 };
-    let mut edge = [0.0f32; MR * NR];
+    let mut edge = [MaybeUninit::new(0.0f32); MR * NR];
     for p0 in (0..k).step_by(KC) {
         let kc = KC.min(k - p0);
         let first = p0 == 0;
@@ -245,7 +278,7 @@ fn block(dims: Dims, a: Operand, i0: usize, packed: &PackedB, tile: Tile, c: &mu
                     rows: rows_at,
                     step,
                     b: b.as_ptr(),
-                    out: out.as_mut_ptr(),
+                    out: out.as_mut_ptr().cast::<f32>(),
                     ldc,
                     start: first.then_some(bias.as_ptr()),
                 };
@@ -429,8 +462,17 @@ mod tests {
                 let want = in_order(dims, op(&a, at), op(&b, bt), bias);
                 let mut c = vec![f32::NAN; m * n];
                 gemm(dims, op(&a, at), op(&b, bt), bias, &mut c);
-                let same = c.iter().zip(&want).all(|(x, y)| x.to_bits() == y.to_bits());
-                assert!(same, "{m}x{k}x{n}, A^T {at}, B^T {bt}, bias {with_bias}");
+                let same = |c: &[f32]| c.iter().zip(&want).all(|(x, y)| x.to_bits() == y.to_bits());
+                assert!(
+                    same(&c),
+                    "{m}x{k}x{n}, A^T {at}, B^T {bt}, bias {with_bias}"
+                );
+                // Into fresh memory: every value written.
+                let fresh = product(dims, op(&a, at), op(&b, bt), bias);
+                assert!(
+                    fresh.len() == m * n && same(&fresh),
+                    "product at {m}x{k}x{n}"
+                );
             }
         }
     }
@@ -466,9 +508,13 @@ mod tests {
         let (a, b, bias) = (values(50 * 300, 6), values(300 * 37, 7), values(37, 8));
         let packed = PackedB::new(dims, Operand::rows(&b), Some(&bias));
         let run = |tile: Tile| {
-            let mut c = vec![0.0f32; 50 * 37];
+            let mut c = vec![MaybeUninit::new(0.0f32); 50 * 37];
             block(dims, Operand::transposed(&a), 0, &packed, tile, &mut c);
-            c
+            // SAFETY: every value was initialised (to 0, then by the tile).
+            #[allow(unsafe_code)]
+            c.iter()
+                .map(|x| unsafe { x.assume_init() }.to_bits())
+                .collect::<Vec<u32>>()
         };
         // A transposed: the values are A^T's, the same count.
         assert_eq!(run(Tile::for_this_cpu()), run(Tile(portable_tile)));
