@@ -474,6 +474,7 @@ pub fn attention(args: &AttentionBenchArgs) -> anyhow::Result<()> {
     let head = Head {
         len: l,
         dim: d,
+        stride: d,
         per_step: TOKENS_PER_STEP,
         scale: 1.0 / (d as f32).sqrt(),
     };

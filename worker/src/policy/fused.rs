@@ -40,11 +40,12 @@ pub trait FusedOps: burn::backend::Backend {
     /// GELU with the exact (erf) form, element-wise.
     fn fused_gelu(x: FloatTensor<Self>) -> FloatTensor<Self>;
 
-    /// Block-causal attention: q, k, v `[batch, heads, len, dim]`; `keep`
+    /// Block-causal attention: q, k, v `[batch, len, heads, dim]` (each
+    /// token's heads side by side, as a product's rows give them); `keep`
     /// `[batch, heads, len, len]`, the dropout multipliers of the weights
     /// (1 without dropout); token i sees the tokens of its own and every
-    /// earlier step of `per_step` tokens. The context, `[batch, heads,
-    /// len, dim]`: `(softmax(scale q k^T + mask) * keep) v`.
+    /// earlier step of `per_step` tokens. The context, `[batch, len,
+    /// heads, dim]`: per head `(softmax(scale q k^T + mask) * keep) v`.
     fn fused_attention(
         q: FloatTensor<Self>,
         k: FloatTensor<Self>,
@@ -156,10 +157,13 @@ struct AttentionState {
     qkv_keep: [FloatTensor<Flex>; 4],
     p: Vec<f32>,
     head: Head,
+    heads: usize,
 }
 
 impl AttentionState {
-    /// The forward pass: the state and the context.
+    /// The forward pass: the state and the context. q, k, v and the
+    /// context are `[batch, len, heads, dim]`: one task per batch element
+    /// (its heads interleave in its rows), a head at a time.
     fn new(
         inputs: [FloatTensor<Flex>; 4],
         scale: f32,
@@ -167,26 +171,37 @@ impl AttentionState {
     ) -> (Self, FloatTensor<Flex>) {
         let qkv_keep = inputs.map(contiguous);
         let shape = qkv_keep[0].layout().shape().clone();
-        let [b, h, l, d] = [shape[0], shape[1], shape[2], shape[3]];
+        let [b, l, h, d] = [shape[0], shape[1], shape[2], shape[3]];
         let head = Head {
             len: l,
             dim: d,
+            stride: h * d,
             per_step,
             scale,
         };
-        let (ld, ll) = (l * d, l * l);
+        let (per_batch, ll) = (l * h * d, l * l);
         let [q, k, v, keep] = qkv_keep.each_ref().map(values);
         let mut p = vec![0.0f32; b * h * ll];
-        let mut out = vec![0.0f32; b * h * ld];
-        p.par_chunks_mut(ll)
-            .zip(out.par_chunks_mut(ld))
+        let mut out = vec![0.0f32; b * per_batch];
+        p.par_chunks_mut(h * ll)
+            .zip(out.par_chunks_mut(per_batch))
             .enumerate()
             .for_each(|(i, (p, out))| {
-                let r = i * ld..(i + 1) * ld;
-                let keep = &keep[i * ll..(i + 1) * ll];
-                forward_simd(head, &q[r.clone()], &k[r.clone()], &v[r], keep, p, out);
+                let base = i * per_batch;
+                for (hh, p) in p.chunks_exact_mut(ll).enumerate() {
+                    let at = base + hh * d..;
+                    let keep = &keep[(i * h + hh) * ll..][..ll];
+                    let (q, k, v) = (&q[at.clone()], &k[at.clone()], &v[at]);
+                    forward_simd(head, q, k, v, keep, p, &mut out[hh * d..]);
+                }
             });
-        (Self { qkv_keep, p, head }, from_vec(out, shape))
+        let state = Self {
+            qkv_keep,
+            p,
+            head,
+            heads: h,
+        };
+        (state, from_vec(out, shape))
     }
 
     /// The gradients of q, k and v from the context's.
@@ -194,30 +209,32 @@ impl AttentionState {
         let dout = contiguous(dout);
         let dout = values(&dout);
         let shape = self.qkv_keep[0].layout().shape().clone();
-        let head = self.head;
-        let (ld, ll) = (head.len * head.dim, head.len * head.len);
+        let (head, h) = (self.head, self.heads);
+        let (per_batch, ll) = (head.len * head.stride, head.len * head.len);
         let [q, k, v, keep] = self.qkv_keep.each_ref().map(values);
         let n = shape.num_elements();
         let (mut dq, mut dk, mut dv) = (vec![0.0f32; n], vec![0.0f32; n], vec![0.0f32; n]);
-        dq.par_chunks_mut(ld)
-            .zip(dk.par_chunks_mut(ld))
-            .zip(dv.par_chunks_mut(ld))
+        dq.par_chunks_mut(per_batch)
+            .zip(dk.par_chunks_mut(per_batch))
+            .zip(dv.par_chunks_mut(per_batch))
             .enumerate()
             .for_each(|(i, ((dq, dk), dv))| {
-                let r = i * ld..(i + 1) * ld;
-                let rp = i * ll..(i + 1) * ll;
-                backward_simd(
-                    head,
-                    &q[r.clone()],
-                    &k[r.clone()],
-                    &v[r.clone()],
-                    &keep[rp.clone()],
-                    &self.p[rp],
-                    &dout[r],
-                    dq,
-                    dk,
-                    dv,
-                );
+                for hh in 0..h {
+                    let at = i * per_batch + head.dim * hh..;
+                    let (pp, c) = ((i * h + hh) * ll..(i * h + hh + 1) * ll, head.dim * hh..);
+                    backward_simd(
+                        head,
+                        &q[at.clone()],
+                        &k[at.clone()],
+                        &v[at.clone()],
+                        &keep[pp.clone()],
+                        &self.p[pp],
+                        &dout[at],
+                        &mut dq[c.clone()],
+                        &mut dk[c.clone()],
+                        &mut dv[c],
+                    );
+                }
             });
         [dq, dk, dv].map(|g| from_vec(g, shape.clone()))
     }
@@ -368,7 +385,8 @@ fn register<const N: usize>(
 }
 
 /// Block-causal attention (see [`FusedOps::fused_attention`]) with the
-/// fused kernel: for tensors the kernels take ([`takes`]).
+/// fused kernel: for tensors the kernels take ([`takes`]). q, k, v and the
+/// context are `[batch, len, heads, dim]`.
 pub fn attention(
     [q, k, v]: [Tensor<4>; 3],
     keep: Option<Tensor<4>>,
@@ -376,7 +394,7 @@ pub fn attention(
     per_step: usize,
 ) -> Tensor<4> {
     let keep = keep.unwrap_or_else(|| {
-        let [b, h, l, _] = q.dims();
+        let [b, l, h, _] = q.dims();
         Tensor::ones([b, h, l, l], &q.device())
     });
     Tensor::from_dispatch(<Dispatch as FusedOps>::fused_attention(
@@ -676,8 +694,9 @@ mod tests {
     }
 
     /// The attention op's context and gradients are the decomposition's
-    /// (`model::attend` with the same multipliers), from strided inputs
-    /// as the model gives them.
+    /// (`model::attend` with the same multipliers): the op on the
+    /// `[batch, len, heads, dim]` tensors the model's products give, the
+    /// decomposition on their `[batch, heads, len, dim]` views.
     #[test]
     fn the_fused_attention_is_the_models_forward_and_backward() {
         use crate::policy::fused_attention::{Head, sample};
@@ -688,23 +707,31 @@ mod tests {
         let head = Head {
             len: l,
             dim: d,
+            stride: d,
             per_step,
             scale: 0.35,
         };
         let [q, k, v, dout, keep] = sample(5, b * h, head, 0.2);
         let device = Device::flex().autodiff();
-        // Stored as [batch, len, heads, dim], used as [batch, heads, len, dim].
+        // Stored as [batch, len, heads, dim].
         let t = |x: &[f32]| {
             Tensor::<4>::from_data(TensorData::new(x.to_vec(), [b, l, h, d]), &device)
                 .require_grad()
         };
         let run = |fused: bool| {
             let [tq, tk, tv] = [&q, &k, &v].map(|x| t(x));
-            let [sq, sk, sv] = [&tq, &tk, &tv].map(|x| x.clone().swap_dims(1, 2));
             let mask = Tensor::<4>::from_data(TensorData::new(keep.clone(), [b, h, l, l]), &device);
+            // [batch, heads, len, dim]
             let context = if fused {
-                attention([sq, sk, sv], Some(mask), head.scale, per_step)
+                attention(
+                    [&tq, &tk, &tv].map(|x| x.clone()),
+                    Some(mask),
+                    head.scale,
+                    per_step,
+                )
+                .swap_dims(1, 2)
             } else {
+                let [sq, sk, sv] = [&tq, &tk, &tv].map(|x| x.clone().swap_dims(1, 2));
                 let bias = Tensor::<2>::zeros([l, l], &device)
                     .mask_fill(block_causal_mask(steps, per_step, &device), -1e9)
                     .reshape([1, 1, l, l]);

@@ -9,17 +9,35 @@
 //! where the caller dispatches (`macerator::with_simd`).
 
 /// One head's shapes: `len` tokens of `dim` values, `per_step` tokens per
-/// time step (a token sees the tokens of its own and earlier steps).
+/// time step (a token sees the tokens of its own and earlier steps). Its
+/// tokens' rows are `stride` values apart in q, k, v, the context and
+/// their gradients: `dim` for a head stored alone, `heads * dim` for the
+/// heads of a token side by side (`[len, heads, dim]`, as the model's
+/// products give them: no transpose to a head's own rows and back).
 #[derive(Debug, Clone, Copy)]
 pub struct Head {
     pub len: usize,
     pub dim: usize,
+    pub stride: usize,
     pub per_step: usize,
     /// Multiplies the scores (1 / sqrt(dim)).
     pub scale: f32,
 }
 
 impl Head {
+    /// Token `i`'s row of a head's q, k, v (or their gradients).
+    #[inline(always)]
+    fn row(&self, i: usize) -> std::ops::Range<usize> {
+        i * self.stride..i * self.stride + self.dim
+    }
+
+    /// The rows `from..` of `x`.
+    #[inline(always)]
+    fn rows<'a>(&self, x: &'a [f32], from: usize) -> impl Iterator<Item = &'a [f32]> + Clone {
+        let h = *self;
+        (from..h.len).map(move |j| &x[h.row(j)])
+    }
+
     /// Keys token `i` sees: `0..visible(i)`.
     fn visible(&self, i: usize) -> usize {
         ((i / self.per_step + 1) * self.per_step).min(self.len)
@@ -62,9 +80,9 @@ pub fn backward_simd<S: macerator::Simd>(
     backward(h, (q, k, v), keep, p, dout, dq, dk, dv);
 }
 
-/// Forward: q, k, v `[len, dim]`, keep `[len, len]` (0 or 1 / (1 - p)).
-/// Writes `p` `[len, len]`, the softmax before dropout (0 where not
-/// visible; the backward needs it), and `out` `[len, dim]`.
+/// Forward: q, k, v `len` rows of `dim` (`stride` apart), keep `[len,
+/// len]` (0 or 1 / (1 - p)). Writes `p` `[len, len]`, the softmax before
+/// dropout (0 where not visible; the backward needs it), and `out`'s rows.
 ///
 /// Every value is computed as `reference::forward` (the kernel as first
 /// written) computes it, term by term in the same order (so the same bits), but laid out for SIMD: the
@@ -81,13 +99,12 @@ pub fn forward(
     p: &mut [f32],
     out: &mut [f32],
 ) {
-    let (l, d) = (h.len, h.dim);
-    let kt = Transposed::of(k, l, d);
+    let l = h.len;
+    let kt = Transposed::of(h, k);
     let mut scores = vec![0.0f32; kt.width];
     for i in 0..l {
         let seen = h.visible(i);
-        let qi = &q[i * d..(i + 1) * d];
-        kt.dots(qi, seen, &mut scores);
+        kt.dots(&q[h.row(i)], seen, &mut scores);
         let row = &mut p[i * l..(i + 1) * l];
         for (s, &dot) in row[..seen].iter_mut().zip(&scores) {
             *s = dot * h.scale;
@@ -105,12 +122,12 @@ pub fn forward(
         }
         row[seen..].fill(0.0);
         let weights = row[..seen].iter().zip(&keep[i * l..]).map(|(&w, &m)| w * m);
-        combine(&mut out[i * d..(i + 1) * d], weights.zip(v.chunks_exact(d)));
+        combine(&mut out[h.row(i)], weights.zip(h.rows(v, 0)));
     }
 }
 
-/// Backward from `dout` `[len, dim]`, with `p` from [`forward`]: writes
-/// dq, dk, dv `[len, dim]`. With P the softmax, M the multipliers and s the
+/// Backward from `dout` (rows as q's), with `p` from [`forward`]: writes
+/// the rows of dq, dk, dv. With P the softmax, M the multipliers and s the
 /// scale: dV = (P M)^T dO; dP = M (dO V^T); dS = P (dP - rowsum(dP P));
 /// dQ = s dS K; dK = s dS^T Q.
 ///
@@ -131,15 +148,15 @@ pub fn backward(
     dk: &mut [f32],
     dv: &mut [f32],
 ) {
-    let (l, d) = (h.len, h.dim);
-    let vt = Transposed::of(v, l, d);
+    let l = h.len;
+    let vt = Transposed::of(h, v);
     let mut dots = vec![0.0f32; vt.width];
     // dS (scale included) and P M, row by row; 0 where not visible.
     let mut ds = vec![0.0f32; l * l];
     let mut pm = vec![0.0f32; l * l];
     for i in 0..l {
         let seen = h.visible(i);
-        vt.dots(&dout[i * d..(i + 1) * d], seen, &mut dots);
+        vt.dots(&dout[h.row(i)], seen, &mut dots);
         let r = i * l..i * l + seen;
         let (pi, mi) = (&p[r.clone()], &keep[r.clone()]);
         let mut rowsum = 0.0;
@@ -160,23 +177,15 @@ pub fn backward(
     for i in 0..l {
         let seen = h.visible(i);
         let terms = ds[i * l..i * l + seen].iter().copied();
-        combine(&mut dq[i * d..(i + 1) * d], terms.zip(k.chunks_exact(d)));
+        combine(&mut dq[h.row(i)], terms.zip(h.rows(k, 0)));
     }
     for j in 0..l {
         // The queries that see key j: from the first of its step on.
         let first = j / h.per_step * h.per_step;
-        let (dsj, pmj) = (
-            ds[first * l + j..].iter().step_by(l).copied(),
-            pm[first * l + j..].iter().step_by(l).copied(),
-        );
-        combine(
-            &mut dk[j * d..(j + 1) * d],
-            dsj.zip(q[first * d..].chunks_exact(d)),
-        );
-        combine(
-            &mut dv[j * d..(j + 1) * d],
-            pmj.zip(dout[first * d..].chunks_exact(d)),
-        );
+        let dsj = ds[first * l + j..].iter().step_by(l).copied();
+        let pmj = pm[first * l + j..].iter().step_by(l).copied();
+        combine(&mut dk[h.row(j)], dsj.zip(h.rows(q, first)));
+        combine(&mut dv[h.row(j)], pmj.zip(h.rows(dout, first)));
     }
 }
 
@@ -190,10 +199,12 @@ struct Transposed {
 }
 
 impl Transposed {
-    fn of(x: &[f32], len: usize, dim: usize) -> Self {
+    /// The head's rows of `x`.
+    fn of(h: Head, x: &[f32]) -> Self {
+        let (len, dim) = (h.len, h.dim);
         let width = len.div_ceil(LANES) * LANES;
         let mut values = vec![0.0f32; dim * width];
-        for (j, row) in x.chunks_exact(dim).take(len).enumerate() {
+        for (j, row) in h.rows(x, 0).enumerate() {
             for (c, &x) in row.iter().enumerate() {
                 values[c * width + j] = x;
             }
@@ -502,6 +513,7 @@ mod tests {
         let head = Head {
             len: l,
             dim: d,
+            stride: d,
             per_step,
             scale: 0.5,
         };
@@ -558,6 +570,7 @@ mod tests {
             let head = Head {
                 len,
                 dim,
+                stride: dim,
                 per_step,
                 scale: 1.0 / (dim as f32).sqrt(),
             };
@@ -587,6 +600,108 @@ mod tests {
                     );
                 }
             }
+        }
+    }
+
+    /// Heads side by side in each token's row (`[len, heads, dim]`, the
+    /// model's layout): each head's values and gradients are its bits
+    /// alone, and nothing outside its columns is written.
+    #[test]
+    fn heads_side_by_side_are_each_heads_bits() {
+        let (len, dim, heads, per_step) = (10, 8, 3, 2);
+        let alone = Head {
+            len,
+            dim,
+            stride: dim,
+            per_step,
+            scale: 0.3,
+        };
+        let side = Head {
+            stride: heads * dim,
+            ..alone
+        };
+        let [q, k, v, dout, keep] = sample(4, heads, alone, 0.1);
+        // Head-major [heads, len, dim] to token-major [len, heads, dim].
+        let interleave = |x: &[f32]| -> Vec<f32> {
+            (0..len * heads * dim)
+                .map(|n| {
+                    let (i, hh, c) = (n / (heads * dim), n / dim % heads, n % dim);
+                    x[(hh * len + i) * dim + c]
+                })
+                .collect()
+        };
+        let [qs, ks, vs, douts] = [&q, &k, &v, &dout].map(|x| interleave(x));
+        let n = len * heads * dim;
+        let (mut out, mut dq, mut dk, mut dv) =
+            (vec![7.0; n], vec![7.0; n], vec![7.0; n], vec![7.0; n]);
+        let mut p = vec![0.0; heads * len * len];
+        for hh in 0..heads {
+            let (c, pp) = (hh * dim.., hh * len * len..(hh + 1) * len * len);
+            let keep = &keep[pp.clone()];
+            forward_simd(
+                side,
+                &qs[c.clone()],
+                &ks[c.clone()],
+                &vs[c.clone()],
+                keep,
+                &mut p[pp.clone()],
+                &mut out[c.clone()],
+            );
+            backward_simd(
+                side,
+                &qs[c.clone()],
+                &ks[c.clone()],
+                &vs[c.clone()],
+                keep,
+                &p[pp],
+                &douts[c.clone()],
+                &mut dq[c.clone()],
+                &mut dk[c.clone()],
+                &mut dv[c],
+            );
+        }
+        let bits = |x: &[f32]| x.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        let mut want = [vec![0.0; n], vec![0.0; n], vec![0.0; n], vec![0.0; n]];
+        let mut want_p = vec![0.0; heads * len * len];
+        for hh in 0..heads {
+            let (r, pp) = (
+                hh * len * dim..(hh + 1) * len * dim,
+                hh * len * len..(hh + 1) * len * len,
+            );
+            let [o, gq, gk, gv] = &mut want;
+            reference::forward(
+                alone,
+                &q[r.clone()],
+                &k[r.clone()],
+                &v[r.clone()],
+                &keep[pp.clone()],
+                &mut want_p[pp.clone()],
+                &mut o[r.clone()],
+            );
+            let (o, gq, gk, gv) = (
+                &mut o[r.clone()],
+                &mut gq[r.clone()],
+                &mut gk[r.clone()],
+                &mut gv[r.clone()],
+            );
+            let _ = o;
+            reference::backward(
+                alone,
+                (&q[r.clone()], &k[r.clone()], &v[r.clone()]),
+                &keep[pp.clone()],
+                &want_p[pp],
+                &dout[r],
+                gq,
+                gk,
+                gv,
+            );
+        }
+        assert_eq!(bits(&p), bits(&want_p), "p");
+        for (name, (got, want)) in ["out", "dq", "dk", "dv"]
+            .iter()
+            .zip([&out, &dq, &dk, &dv].into_iter().zip(&want))
+        {
+            assert_eq!(bits(got), bits(&interleave(want)), "{name}");
         }
     }
 

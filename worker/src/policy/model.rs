@@ -126,7 +126,9 @@ impl Attention {
                     }
                     None => x.clone().matmul(w),
                 };
-                y.reshape([b, l, h, hd]).swap_dims(1, 2)
+                // [batch, len, heads, head_dim]: the fused kernel reads
+                // the heads where the product wrote them.
+                y.reshape([b, l, h, hd])
             };
             (part(0), part(1), part(2))
         };
@@ -136,9 +138,14 @@ impl Attention {
             let keep = self.dropout.mask(Shape::new([b, h, l, l]), &q.device());
             fused::attention([q, k, v], keep, scale as f32, per_step)
         } else {
-            attend(q, k, v, bias, scale, |w| self.dropout.forward(w))
+            let [q, k, v] = if numerics.is_first() {
+                [q, k, v]
+            } else {
+                [q, k, v].map(|x| x.swap_dims(1, 2))
+            };
+            attend(q, k, v, bias, scale, |w| self.dropout.forward(w)).swap_dims(1, 2)
         };
-        let context = context.swap_dims(1, 2).reshape([b, l, h * hd]);
+        let context = context.reshape([b, l, h * hd]);
         linear(&self.output, context, numerics)
     }
 }
