@@ -159,26 +159,25 @@ struct PackedB {
 impl PackedB {
     fn new(Dims { k, n, .. }: Dims, b: Operand, bias: Option<&[f32]>) -> Self {
         let count = n.div_ceil(NR);
-        let mut panels = vec![0.0f32; count * k * NR];
-        for (jp, panel) in panels.chunks_exact_mut(k * NR).enumerate() {
-            let j0 = jp * NR;
+        // Written in order, each value once (a zeroed buffer was a pass of
+        // its own over the largest operand, a weight gradient's dy).
+        let mut panels = Vec::with_capacity(count * k * NR);
+        for j0 in (0..n).step_by(NR) {
             let cols = NR.min(n - j0);
             if b.transposed {
                 // Column j of B is row j of the stored transpose.
-                for (jj, column) in b.values[j0 * k..(j0 + cols) * k]
-                    .chunks_exact(k)
-                    .enumerate()
-                {
-                    for (x, &y) in panel[jj..].iter_mut().step_by(NR).zip(column) {
-                        *x = y;
-                    }
+                for p in 0..k {
+                    panels.extend((j0..j0 + cols).map(|j| b.values[j * k + p]));
+                    panels.extend(std::iter::repeat_n(0.0, NR - cols));
                 }
             } else {
-                for (row, from) in panel.chunks_exact_mut(NR).zip(b.values.chunks_exact(n)) {
-                    row[..cols].copy_from_slice(&from[j0..j0 + cols]);
+                for from in b.values.chunks_exact(n) {
+                    panels.extend_from_slice(&from[j0..j0 + cols]);
+                    panels.extend(std::iter::repeat_n(0.0, NR - cols));
                 }
             }
         }
+        assert_eq!(panels.len(), count * k * NR);
         let mut padded = vec![0.0f32; count * NR];
         if let Some(bias) = bias {
             padded[..n].copy_from_slice(bias);
