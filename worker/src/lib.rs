@@ -2,6 +2,7 @@
 //! demonstration datasets, the policy, and the bus loop that runs them as
 //! leased jobs ([`serve`]).
 
+pub mod allocator;
 pub mod bench;
 pub mod bench_matmul;
 pub mod cli;
