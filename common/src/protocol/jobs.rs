@@ -187,6 +187,11 @@ pub enum ModelSize {
 ///   backward, each value the bias (or 0) then one fused multiply-add per
 ///   term in order, so the same bits at any SIMD width and thread count.
 ///   Other devices compute numerics 2's ops.
+/// - 5: numerics 4, with the layer norms one fused op on the CPU (flex),
+///   forward and backward (worker/src/policy/fused_norm.rs: each row's
+///   mean and variance over eight partial sums, a hand-written backward)
+///   in place of burn's decomposition under autodiff. Other devices
+///   compute burn's layer norm.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
 #[serde(transparent)]
 pub struct Numerics(pub u32);
@@ -195,7 +200,7 @@ impl Numerics {
     /// What specs without the field mean.
     pub const FIRST: Self = Self(1);
     /// What this build plans and the newest its worker computes.
-    pub const CURRENT: Self = Self(4);
+    pub const CURRENT: Self = Self(5);
 
     pub fn is_first(&self) -> bool {
         *self == Self::FIRST

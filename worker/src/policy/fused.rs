@@ -55,6 +55,16 @@ pub trait FusedOps: burn::backend::Backend {
         per_step: usize,
     ) -> FloatTensor<Self>;
 
+    /// Layer normalisation of rows: x `[m, dim]`, gamma and beta `[dim]`;
+    /// `(x - mean) / sqrt(var + eps) gamma + beta` per row, the variance
+    /// biased ([`super::fused_norm`]).
+    fn fused_layer_norm(
+        x: FloatTensor<Self>,
+        gamma: FloatTensor<Self>,
+        beta: FloatTensor<Self>,
+        eps: f32,
+    ) -> FloatTensor<Self>;
+
     /// A linear layer on rows: x `[m, in]`, weight `[in, out]`, bias
     /// `[out]`; `x weight + bias`, `[m, out]`, each value the bias then one
     /// fused multiply-add per input in order ([`super::gemm`]).
@@ -68,6 +78,15 @@ pub trait FusedOps: burn::backend::Backend {
 impl FusedOps for Flex {
     fn fused_gelu(x: FloatTensor<Self>) -> FloatTensor<Self> {
         map(x, gelu_slice)
+    }
+
+    fn fused_layer_norm(
+        x: FloatTensor<Self>,
+        gamma: FloatTensor<Self>,
+        beta: FloatTensor<Self>,
+        eps: f32,
+    ) -> FloatTensor<Self> {
+        NormState::new(x, gamma, beta, eps).1
     }
 
     fn fused_attention(
@@ -240,7 +259,100 @@ impl AttentionState {
     }
 }
 
+/// What layer normalisation's backward needs: each row's x^ and
+/// 1 / sqrt(var + eps), and gamma.
+#[derive(Debug, Clone)]
+struct NormState {
+    normalised: super::fused_norm::Normalised,
+    gamma: FloatTensor<Flex>,
+    shape: Shape,
+}
+
+impl NormState {
+    fn new(
+        x: FloatTensor<Flex>,
+        gamma: FloatTensor<Flex>,
+        beta: FloatTensor<Flex>,
+        eps: f32,
+    ) -> (Self, FloatTensor<Flex>) {
+        let [x, gamma, beta] = [x, gamma, beta].map(contiguous);
+        let shape = x.layout().shape().clone();
+        let dim = shape[shape.num_dims() - 1];
+        let (y, normalised) =
+            super::fused_norm::forward(values(&x), dim, values(&gamma), values(&beta), eps);
+        let out = from_vec(y, shape.clone());
+        (
+            Self {
+                normalised,
+                gamma,
+                shape,
+            },
+            out,
+        )
+    }
+
+    /// The gradients of x, gamma and beta.
+    fn backward(&self, dy: FloatTensor<Flex>) -> [FloatTensor<Flex>; 3] {
+        let dy = contiguous(dy);
+        let [dx, dgamma, dbeta] =
+            super::fused_norm::backward(&self.normalised, values(&self.gamma), values(&dy));
+        let dim = Shape::new([self.normalised.dim]);
+        [
+            from_vec(dx, self.shape.clone()),
+            from_vec(dgamma, dim.clone()),
+            from_vec(dbeta, dim),
+        ]
+    }
+}
+
 impl<C: CheckpointStrategy> FusedOps for Autodiff<Flex, C> {
+    fn fused_layer_norm(
+        x: FloatTensor<Self>,
+        gamma: FloatTensor<Self>,
+        beta: FloatTensor<Self>,
+        eps: f32,
+    ) -> FloatTensor<Self> {
+        #[derive(Debug)]
+        struct NormBackward;
+
+        impl Backward<Flex, 3> for NormBackward {
+            type State = NormState;
+
+            fn backward(
+                self,
+                ops: Ops<Self::State, 3>,
+                grads: &mut Gradients,
+                _checkpointer: &mut Checkpointer,
+            ) {
+                let grad = grads.consume::<Flex>(&ops.node);
+                let computed = ops.state.backward(grad).map(Some);
+                register(grads, ops.parents.map(|p| p.map(|p| p.id)), computed);
+            }
+        }
+
+        match NormBackward
+            .prepare::<C>([x.node(), gamma.node(), beta.node()])
+            .compute_bound()
+            .stateful()
+        {
+            OpsKind::Tracked(prep) => {
+                let (x, gamma, beta) = (
+                    x.into_primitive(),
+                    gamma.into_primitive(),
+                    beta.into_primitive(),
+                );
+                let (state, out) = NormState::new(x, gamma, beta, eps);
+                prep.finish(state, out)
+            }
+            OpsKind::UnTracked(prep) => prep.finish(Flex::fused_layer_norm(
+                x.into_primitive(),
+                gamma.into_primitive(),
+                beta.into_primitive(),
+                eps,
+            )),
+        }
+    }
+
     fn fused_gelu(x: FloatTensor<Self>) -> FloatTensor<Self> {
         #[derive(Debug)]
         struct GeluBackward;
@@ -404,6 +516,21 @@ pub fn attention(
         keep.into_dispatch(),
         scale,
         per_step,
+    ))
+}
+
+/// `norm` (built with epsilon `eps`: burn keeps its own private) on the
+/// last dimension of `x`: the fused op on flex f32 tensors (numerics 5),
+/// burn's `LayerNorm::forward` elsewhere or without a beta.
+pub fn layer_norm<const D: usize>(norm: &burn::nn::LayerNorm, x: Tensor<D>, eps: f64) -> Tensor<D> {
+    let Some(beta) = norm.beta.as_ref().filter(|_| takes(&x)) else {
+        return norm.forward(x);
+    };
+    Tensor::from_dispatch(<Dispatch as FusedOps>::fused_layer_norm(
+        x.into_dispatch(),
+        norm.gamma.val().into_dispatch(),
+        beta.val().into_dispatch(),
+        eps as f32,
     ))
 }
 
@@ -755,6 +882,66 @@ mod tests {
                 .iter()
                 .zip(want)
                 .map(|(a, b)| (a - b).abs())
+                .fold(0.0f32, f32::max);
+            assert!(worst < 1e-5, "{name}: largest difference {worst:e}");
+        }
+    }
+
+    /// The fused layer norm's output and gradients (input, gamma, beta)
+    /// are burn's `LayerNorm`'s, on a strided input of three dimensions
+    /// with gamma and beta away from their initial 1 and 0.
+    #[test]
+    fn the_fused_layer_norm_is_burns_forward_and_backward() {
+        use burn::module::Param;
+        use burn::nn::LayerNormConfig;
+
+        let device = Device::flex().autodiff();
+        let (b, l, d) = (3, 5, 20);
+        let mut norm = LayerNormConfig::new(d).init(&device);
+        let wave = |n: usize, k: usize| -> Vec<f32> {
+            (0..n).map(|i| ((i * k) % 13) as f32 / 6.0 - 1.0).collect()
+        };
+        norm.gamma =
+            Param::from_tensor(Tensor::from_data(TensorData::new(wave(d, 5), [d]), &device));
+        norm.beta = Some(Param::from_tensor(Tensor::from_data(
+            TensorData::new(wave(d, 3), [d]),
+            &device,
+        )));
+        let xs: Vec<f32> = (0..b * l * d)
+            .map(|n| ((n * 31) % 19) as f32 / 4.0 - 2.0)
+            .collect();
+        let upstream = wave(b * l * d, 7);
+        let eps = LayerNormConfig::new(1).epsilon;
+        let run = |fused: bool| {
+            let x = Tensor::<3>::from_data(TensorData::new(xs.clone(), [l, b, d]), &device)
+                .swap_dims(0, 1)
+                .require_grad();
+            let y = if fused {
+                layer_norm(&norm, x.clone(), eps)
+            } else {
+                norm.forward(x.clone())
+            };
+            let upstream =
+                Tensor::<3>::from_data(TensorData::new(upstream.clone(), [b, l, d]), &device);
+            let grads = (y.clone() * upstream).sum().backward();
+            let beta = norm.beta.as_ref().expect("a beta").val();
+            [y.inner(), x.grad(&grads).expect("x")]
+                .map(|t| crate::policy::to_vec(t).expect("values"))
+                .into_iter()
+                .chain([norm.gamma.val(), beta].map(|p| {
+                    crate::policy::to_vec(p.grad(&grads).expect("tracked")).expect("values")
+                }))
+                .collect::<Vec<_>>()
+        };
+        let (fused, reference) = (run(true), run(false));
+        for (name, (got, want)) in ["y", "dx", "dgamma", "dbeta"]
+            .iter()
+            .zip(fused.iter().zip(&reference))
+        {
+            let worst = got
+                .iter()
+                .zip(want)
+                .map(|(a, b)| (a - b).abs() / b.abs().max(1.0))
                 .fold(0.0f32, f32::max);
             assert!(worst < 1e-5, "{name}: largest difference {worst:e}");
         }

@@ -10,6 +10,7 @@ pub mod dropout;
 pub mod features;
 pub mod fused;
 pub mod fused_attention;
+pub mod fused_norm;
 pub mod gemm;
 pub mod gmm;
 pub mod language;

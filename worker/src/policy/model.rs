@@ -195,6 +195,16 @@ pub fn layer<const D: usize>(layer: &Linear, x: Tensor<D>, numerics: Numerics) -
     }
 }
 
+/// A layer norm of the model (built with `LayerNormConfig`'s default
+/// epsilon): burn's before numerics 5, the fused op on flex from 5.
+fn norm(layer: &LayerNorm, x: Tensor<3>, numerics: Numerics) -> Tensor<3> {
+    if numerics >= Numerics(5) {
+        fused::layer_norm(layer, x, LayerNormConfig::new(1).epsilon)
+    } else {
+        layer.forward(x)
+    }
+}
+
 /// Pre-LayerNorm transformer block.
 #[derive(Module, Debug)]
 pub struct Block {
@@ -226,11 +236,18 @@ impl Block {
         per_step: usize,
         numerics: Numerics,
     ) -> Tensor<3> {
-        let a = self
-            .attention
-            .forward(self.norm_attn.forward(x.clone()), bias, per_step, numerics);
+        let a = self.attention.forward(
+            norm(&self.norm_attn, x.clone(), numerics),
+            bias,
+            per_step,
+            numerics,
+        );
         let x = x + self.dropout.forward(a);
-        let up = linear(&self.fc1, self.norm_mlp.forward(x.clone()), numerics);
+        let up = linear(
+            &self.fc1,
+            norm(&self.norm_mlp, x.clone(), numerics),
+            numerics,
+        );
         let up = if numerics >= Numerics(3) {
             fused::gelu(up)
         } else {
@@ -423,7 +440,7 @@ impl BcTransformer {
         for block in &self.blocks {
             x = block.forward(x, bias.clone(), m, self.numerics);
         }
-        let x = self.norm_out.forward(x).reshape([b, t, m, d]);
+        let x = norm(&self.norm_out, x, self.numerics).reshape([b, t, m, d]);
         // The action token of each step: [batch, window, embed].
         x.slice([0..b, 0..t, m - 1..m, 0..d]).reshape([b, t, d])
     }
