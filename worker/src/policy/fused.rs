@@ -305,6 +305,50 @@ impl NormState {
     }
 }
 
+/// An op's state that gives the gradients of its three tracked inputs
+/// from its output's.
+trait ThreeInputs: Clone + Send + std::fmt::Debug + 'static {
+    fn gradients(&self, grad: FloatTensor<Flex>) -> [FloatTensor<Flex>; 3];
+}
+
+impl ThreeInputs for NormState {
+    fn gradients(&self, grad: FloatTensor<Flex>) -> [FloatTensor<Flex>; 3] {
+        self.backward(grad)
+    }
+}
+
+impl ThreeInputs for AttentionState {
+    fn gradients(&self, grad: FloatTensor<Flex>) -> [FloatTensor<Flex>; 3] {
+        self.backward(grad)
+    }
+}
+
+/// The backward of an op whose state is an `S`: each tracked parent gets
+/// its gradient.
+#[derive(Debug)]
+struct ThreeGradients<S>(std::marker::PhantomData<S>);
+
+impl<S> Default for ThreeGradients<S> {
+    fn default() -> Self {
+        Self(std::marker::PhantomData)
+    }
+}
+
+impl<S: ThreeInputs> Backward<Flex, 3> for ThreeGradients<S> {
+    type State = S;
+
+    fn backward(
+        self,
+        ops: Ops<Self::State, 3>,
+        grads: &mut Gradients,
+        _checkpointer: &mut Checkpointer,
+    ) {
+        let grad = grads.consume::<Flex>(&ops.node);
+        let computed = ops.state.gradients(grad).map(Some);
+        register(grads, ops.parents.map(|p| p.map(|p| p.id)), computed);
+    }
+}
+
 impl<C: CheckpointStrategy> FusedOps for Autodiff<Flex, C> {
     fn fused_layer_norm(
         x: FloatTensor<Self>,
@@ -312,25 +356,7 @@ impl<C: CheckpointStrategy> FusedOps for Autodiff<Flex, C> {
         beta: FloatTensor<Self>,
         eps: f32,
     ) -> FloatTensor<Self> {
-        #[derive(Debug)]
-        struct NormBackward;
-
-        impl Backward<Flex, 3> for NormBackward {
-            type State = NormState;
-
-            fn backward(
-                self,
-                ops: Ops<Self::State, 3>,
-                grads: &mut Gradients,
-                _checkpointer: &mut Checkpointer,
-            ) {
-                let grad = grads.consume::<Flex>(&ops.node);
-                let computed = ops.state.backward(grad).map(Some);
-                register(grads, ops.parents.map(|p| p.map(|p| p.id)), computed);
-            }
-        }
-
-        match NormBackward
+        match ThreeGradients::<NormState>::default()
             .prepare::<C>([x.node(), gamma.node(), beta.node()])
             .compute_bound()
             .stateful()
@@ -397,27 +423,9 @@ impl<C: CheckpointStrategy> FusedOps for Autodiff<Flex, C> {
         scale: f32,
         per_step: usize,
     ) -> FloatTensor<Self> {
-        #[derive(Debug)]
-        struct AttentionBackward;
-
-        impl Backward<Flex, 3> for AttentionBackward {
-            type State = AttentionState;
-
-            fn backward(
-                self,
-                ops: Ops<Self::State, 3>,
-                grads: &mut Gradients,
-                _checkpointer: &mut Checkpointer,
-            ) {
-                let grad = grads.consume::<Flex>(&ops.node);
-                let computed = ops.state.backward(grad).map(Some);
-                register(grads, ops.parents.map(|p| p.map(|p| p.id)), computed);
-            }
-        }
-
         // The multipliers are data: no gradient flows to them.
         let keep = keep.into_primitive();
-        match AttentionBackward
+        match ThreeGradients::<AttentionState>::default()
             .prepare::<C>([q.node(), k.node(), v.node()])
             .compute_bound()
             .stateful()
