@@ -305,21 +305,35 @@ impl NormState {
     }
 }
 
-/// An op's state that gives the gradients of its three tracked inputs
-/// from its output's.
+/// An op's state that gives the gradients of its three inputs from its
+/// output's: those `wanted` (the tracked ones) at least.
 trait ThreeInputs: Clone + Send + std::fmt::Debug + 'static {
-    fn gradients(&self, grad: FloatTensor<Flex>) -> [FloatTensor<Flex>; 3];
+    fn gradients(
+        &self,
+        grad: FloatTensor<Flex>,
+        wanted: [bool; 3],
+    ) -> [Option<FloatTensor<Flex>>; 3];
 }
 
 impl ThreeInputs for NormState {
-    fn gradients(&self, grad: FloatTensor<Flex>) -> [FloatTensor<Flex>; 3] {
-        self.backward(grad)
+    fn gradients(&self, grad: FloatTensor<Flex>, _: [bool; 3]) -> [Option<FloatTensor<Flex>>; 3] {
+        self.backward(grad).map(Some)
     }
 }
 
 impl ThreeInputs for AttentionState {
-    fn gradients(&self, grad: FloatTensor<Flex>) -> [FloatTensor<Flex>; 3] {
-        self.backward(grad)
+    fn gradients(&self, grad: FloatTensor<Flex>, _: [bool; 3]) -> [Option<FloatTensor<Flex>>; 3] {
+        self.backward(grad).map(Some)
+    }
+}
+
+impl ThreeInputs for LinearState {
+    fn gradients(
+        &self,
+        grad: FloatTensor<Flex>,
+        wanted: [bool; 3],
+    ) -> [Option<FloatTensor<Flex>>; 3] {
+        self.backward(grad, wanted)
     }
 }
 
@@ -344,7 +358,8 @@ impl<S: ThreeInputs> Backward<Flex, 3> for ThreeGradients<S> {
         _checkpointer: &mut Checkpointer,
     ) {
         let grad = grads.consume::<Flex>(&ops.node);
-        let computed = ops.state.gradients(grad).map(Some);
+        let wanted = ops.parents.each_ref().map(Option::is_some);
+        let computed = ops.state.gradients(grad, wanted);
         register(grads, ops.parents.map(|p| p.map(|p| p.id)), computed);
     }
 }
@@ -453,26 +468,7 @@ impl<C: CheckpointStrategy> FusedOps for Autodiff<Flex, C> {
         weight: FloatTensor<Self>,
         bias: FloatTensor<Self>,
     ) -> FloatTensor<Self> {
-        #[derive(Debug)]
-        struct LinearBackward;
-
-        impl Backward<Flex, 3> for LinearBackward {
-            type State = LinearState;
-
-            fn backward(
-                self,
-                ops: Ops<Self::State, 3>,
-                grads: &mut Gradients,
-                _checkpointer: &mut Checkpointer,
-            ) {
-                let grad = grads.consume::<Flex>(&ops.node);
-                let wanted = ops.parents.each_ref().map(Option::is_some);
-                let computed = ops.state.backward(grad, wanted);
-                register(grads, ops.parents.map(|p| p.map(|p| p.id)), computed);
-            }
-        }
-
-        match LinearBackward
+        match ThreeGradients::<LinearState>::default()
             .prepare::<C>([x.node(), weight.node(), bias.node()])
             .compute_bound()
             .stateful()
