@@ -9,6 +9,9 @@
 //! memory with its own backward), skipping the future steps the mask
 //! hides.
 //!
+//! Layer norm (numerics 5): [`super::fused_norm`]'s rows, forward and
+//! backward, in place of burn's decomposition under autodiff.
+//!
 //! GELU: burn's flex GELU is already one pass, but it calls
 //! libm's scalar `erff` per element (and `exp` in the backward): 11% of a
 //! training step of the small model at one thread (docs/policy.md,
