@@ -2,6 +2,7 @@
 //! and closed-loop evaluation. One model code path for every backend; the
 //! device is chosen at run time ([`device::Backend`]).
 
+pub mod adamw;
 pub mod affinity;
 pub mod checkpoint;
 pub mod config;

@@ -253,7 +253,7 @@ pub fn train(
     }
     model = model.with_numerics(config.numerics);
     model.seed_dropout(derive_seed(config.seed, &["dropout"]));
-    let mut optim = config.optimizer.init();
+    let mut optim = super::adamw::FusedAdamW::init(&config.optimizer);
     let mut windows = set.windows();
     let batches = windows.len().div_ceil(config.batch_size);
     let total_steps = match config.budget {
