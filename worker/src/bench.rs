@@ -10,6 +10,7 @@
 use std::time::Instant;
 
 use anyhow::Context;
+use ata_common::protocol::jobs::Numerics;
 
 use crate::demos::{episode_seed, run_expert};
 use crate::sim::env::{Command, SUBSTEPS};
@@ -156,10 +157,10 @@ pub struct TrainBenchArgs {
 /// same thread count, in one run.
 pub fn train(args: &TrainBenchArgs) -> anyhow::Result<()> {
     use crate::policy::ModelConfig;
+    use crate::policy::adamw::FusedAdamW;
     use crate::policy::features::{ACTION_DIM, PROPRIO_DIM};
     use crate::policy::model::PolicyInput;
     use crate::policy::training::{init_model, train_step};
-    use ata_common::protocol::jobs::Numerics;
     use burn::optim::AdamWConfig;
     use burn::prelude::*;
 
@@ -172,7 +173,7 @@ pub fn train(args: &TrainBenchArgs) -> anyhow::Result<()> {
     let threads = rayon::current_num_threads();
     let plain = crate::policy::device::device(args.backend)?;
     let device = plain.clone().autodiff();
-    let mut optim = AdamWConfig::new().with_weight_decay(1e-4).init();
+    let mut optim = FusedAdamW::init(&AdamWConfig::new().with_weight_decay(1e-4));
     let (b, t) = (args.batch_size, cfg.window);
     let mut rng = ata_common::rng::Rng::new(0);
     let mut random = |n: usize| -> Vec<f32> { (0..n).map(|_| rng.normal() as f32).collect() };
@@ -211,11 +212,14 @@ pub fn train(args: &TrainBenchArgs) -> anyhow::Result<()> {
         )?;
         Ok(model)
     };
-    // Every numerics this build computes, numerics 1 first: the reference
-    // of the newer ones' speed.
+    // Every numerics this build trains with, numerics 1 first: the
+    // reference of the newer ones' speed.
     let mut rates = Vec::new();
     let mut model = init_model(&cfg, 0, &device);
-    for numerics in (Numerics::FIRST.0..=Numerics::CURRENT.0).map(Numerics) {
+    let trained = (Numerics::FIRST.0..=Numerics::CURRENT.0)
+        .map(Numerics)
+        .filter(Numerics::changes_training);
+    for numerics in trained {
         model = model.with_numerics(numerics);
         for _ in 0..10 {
             model = step(model)?;
@@ -311,6 +315,10 @@ pub struct EvalBenchArgs {
     /// Rounds, each measuring every side once; medians are reported.
     #[arg(long, default_value_t = 5, value_parser = clap::value_parser!(u32).range(1..))]
     pub rounds: u32,
+    /// The arithmetic of the policy's forward passes: this build's newest
+    /// by default (what an evaluation job of a new run computes).
+    #[arg(long, value_name = "N", value_parser = Numerics::parse_known, default_value_t = Numerics::CURRENT)]
+    pub numerics: Numerics,
 }
 
 /// The same episodes evaluated with all environments batched into one
@@ -335,6 +343,7 @@ pub fn eval(args: &EvalBenchArgs) -> anyhow::Result<()> {
             (crate::policy::training::init_model(&cfg, 0, &device), cfg)
         }
     };
+    let model = model.with_numerics(args.numerics);
     let suite = SuiteModel::new()?;
     let suite_config = SuiteConfig {
         horizon: args.horizon,

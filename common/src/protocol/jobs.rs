@@ -192,6 +192,10 @@ pub enum ModelSize {
 ///   mean and variance over eight partial sums, a hand-written backward)
 ///   in place of burn's decomposition under autodiff. Other devices
 ///   compute burn's layer norm.
+/// - 6: numerics 5, and the evaluation jobs of a run compute with its
+///   numerics too (their specs carry it); before 6 they computed numerics
+///   1 whatever trained the policy, and still do in runs of numerics 5 and
+///   older, so those resume as they were planned.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
 #[serde(transparent)]
 pub struct Numerics(pub u32);
@@ -200,10 +204,16 @@ impl Numerics {
     /// What specs without the field mean.
     pub const FIRST: Self = Self(1);
     /// What this build plans and the newest its worker computes.
-    pub const CURRENT: Self = Self(5);
+    pub const CURRENT: Self = Self(6);
 
     pub fn is_first(&self) -> bool {
         *self == Self::FIRST
+    }
+
+    /// Whether a training job computes otherwise than with the numerics
+    /// one below (6 changed only what evaluation jobs compute).
+    pub fn changes_training(&self) -> bool {
+        self.0 != 6
     }
 
     /// Whether this build's worker computes these numbers.
@@ -419,6 +429,10 @@ pub struct EvaluateSpec {
     /// artifact, for the run log.
     #[serde(default)]
     pub record: u32,
+    /// The arithmetic of the policy's forward passes: the run's from
+    /// numerics 6, 1 (not written) before.
+    #[serde(default, skip_serializing_if = "Numerics::is_first")]
+    pub numerics: Numerics,
 }
 
 /// Recorded rollouts of an evaluation (an artifact: JSON), one
@@ -565,13 +579,16 @@ pub struct SleepSpec {
 }
 
 impl JobSpec {
-    /// The arithmetic of a training or affinity job; none for the others,
-    /// whose numbers it does not touch.
+    /// The arithmetic of a training or affinity job, and of an evaluation
+    /// planned with numerics 6 or newer; none for the others, whose numbers
+    /// it does not touch (an evaluation of numerics 1 is one of a run of
+    /// any numerics up to 5).
     pub fn numerics(&self) -> Option<Numerics> {
         match self {
             Self::Train(t) => Some(t.numerics),
             Self::Affinity(a) => Some(a.numerics),
-            Self::Demos(_) | Self::Evaluate(_) | Self::Sleep(_) => None,
+            Self::Evaluate(e) => (!e.numerics.is_first()).then_some(e.numerics),
+            Self::Demos(_) | Self::Sleep(_) => None,
         }
     }
 

@@ -29,7 +29,7 @@ use serde::de::DeserializeOwned;
 
 /// Version of the messages below. Bump it on any change a peer of the old
 /// version could misread; peers of different versions refuse each other.
-pub const PROTOCOL_VERSION: u32 = 6;
+pub const PROTOCOL_VERSION: u32 = 7;
 
 /// Artifacts larger than this travel in several queries: a zenoh query of
 /// many MiB would hold the link's queue for the whole transfer.

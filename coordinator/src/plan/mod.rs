@@ -258,6 +258,16 @@ impl Replicate {
         }
     }
 
+    /// An evaluation's arithmetic: the run's from numerics 6, numerics 1
+    /// in runs of older numerics (as they were planned, so they resume).
+    fn evaluation_numerics(&self) -> Numerics {
+        if self.numerics >= Numerics(6) {
+            self.numerics
+        } else {
+            Numerics::FIRST
+        }
+    }
+
     fn evaluate(&self, paper: &Paper, id: JobId, checkpoint: &JobId, task: TaskId) -> PlannedJob {
         PlannedJob::new(
             id,
@@ -269,6 +279,7 @@ impl Replicate {
                 seed: derive_seed(self.seed, &["eval", task.as_str()]),
                 sampling: paper.scale.sampling,
                 record: paper.scale.record_rollouts,
+                numerics: self.evaluation_numerics(),
             }),
             Needs::default(),
         )

@@ -471,10 +471,12 @@ fn learner_options_reach_every_job_and_their_defaults_are_not_written() {
 }
 
 /// Training and affinity jobs carry the experiment's numerics (this build's
-/// newest unless a resume or `--numerics` says otherwise); numerics 1 is not
-/// written, so those specs are the bytes the builds before it planned.
+/// newest unless a resume or `--numerics` says otherwise), and evaluations
+/// too from numerics 6; numerics 1 is not written, so those specs are the
+/// bytes the builds before it planned, and a run of numerics 5 plans its
+/// evaluations as the builds of numerics 5 did (numerics 1).
 #[test]
-fn training_and_affinity_jobs_carry_the_numerics() {
+fn training_affinity_and_evaluation_jobs_carry_the_numerics() {
     let mut e = experiment(
         &["milk", "butter"],
         "[transfer_matrix]\n[affinity_matrix]\nstep_size = 1e-6\n",
@@ -488,12 +490,23 @@ fn training_and_affinity_jobs_carry_the_numerics() {
             .iter()
             .any(|j| matches!(j.spec(), JobSpec::Affinity(_)))
     );
+    assert!(Numerics::CURRENT >= Numerics(6));
     for (job, numerics) in newest.iter().zip(kinds(&newest)) {
         match job.spec() {
-            JobSpec::Train(_) | JobSpec::Affinity(_) => {
+            JobSpec::Train(_) | JobSpec::Affinity(_) | JobSpec::Evaluate(_) => {
                 assert_eq!(numerics, Some(Numerics::CURRENT), "{}", job.id());
             }
             _ => assert_eq!(numerics, None, "{}", job.id()),
+        }
+    }
+    e.numerics = Numerics(5);
+    for job in plan(&e) {
+        match job.spec() {
+            JobSpec::Evaluate(spec) => assert_eq!(spec.numerics, Numerics::FIRST),
+            JobSpec::Train(_) | JobSpec::Affinity(_) => {
+                assert_eq!(job.spec().numerics(), Some(Numerics(5)));
+            }
+            _ => {}
         }
     }
     e.numerics = Numerics::FIRST;

@@ -158,6 +158,11 @@ pub struct EvalArgs {
     /// when not given): the one the policy's demos were made with.
     #[arg(long)]
     pub home_height: Option<f64>,
+    /// The arithmetic of the policy's forward passes (`ata run
+    /// --numerics`): 1 to this build's newest, the default. An evaluation
+    /// job of `ata run` computes with its run's (numerics 1 before 6).
+    #[arg(long, value_name = "N", value_parser = Numerics::parse_known, default_value_t = Numerics::CURRENT)]
+    pub numerics: Numerics,
 }
 
 /// `FILE.mcap[:N]` into the path and the optional count.
@@ -336,8 +341,8 @@ pub fn run_eval(args: &EvalArgs) -> anyhow::Result<()> {
         .with_context(|| format!("while reading {}", args.checkpoint.display()))?;
     let ckpt = Checkpoint::from_bytes(&bytes)
         .with_context(|| format!("while loading {}", args.checkpoint.display()))?;
-    tracing::info!(device = %device::describe(&device), "evaluating");
-    let model = ckpt.build(&device)?;
+    tracing::info!(device = %device::describe(&device), numerics = %args.numerics, "evaluating");
+    let model = ckpt.build(&device)?.with_numerics(args.numerics);
     let suite = SuiteModel::new()?;
     let spec = EvalSpec {
         trials: args.trials,

@@ -437,7 +437,9 @@ fn same_seed_same_curve_and_bytes_other_seed_other_bytes() {
 /// (and numerics 3 with another erf and exp, equal to a few units in the
 /// last place): the same training under each gives losses equal to float
 /// rounding and other checkpoint bytes (that numerics 1 gives the bytes of the builds before
-/// numerics versions is checked against such a build: docs/policy.md).
+/// numerics versions is checked against such a build: docs/policy.md),
+/// except where a numerics changes only what evaluations compute (6): the
+/// bytes of the one before.
 #[test]
 fn the_numerics_change_the_order_of_the_arithmetic_not_the_model() {
     let run = |numerics| {
@@ -460,10 +462,14 @@ fn the_numerics_change_the_order_of_the_arithmetic_not_the_model() {
             );
         }
         let later = later.checkpoint.to_bytes();
-        assert!(
-            !bytes.contains(&later),
-            "numerics {numerics}: the bytes of an earlier one"
-        );
+        if numerics.changes_training() {
+            assert!(
+                !bytes.contains(&later),
+                "numerics {numerics}: the bytes of an earlier one"
+            );
+        } else {
+            assert_eq!(bytes.last(), Some(&later), "numerics {numerics}");
+        }
         bytes.push(later);
     }
     assert_eq!(

@@ -433,7 +433,8 @@ fn evaluate_job(spec: &EvaluateSpec, ctx: &JobContext<'_>) -> Result<Produced, J
         .map_err(|e| job_error(chain(&e), false))?;
     let model = ckpt
         .build(&device)
-        .map_err(|e| job_error(chain(&e), false))?;
+        .map_err(|e| job_error(chain(&e), false))?
+        .with_numerics(spec.numerics);
     let suite = SuiteModel::new().map_err(|e| job_error(chain(&e), true))?;
     let eval_spec = EvalSpec {
         trials: spec.trials,
@@ -644,21 +645,35 @@ mod tests {
         let (checkpoint, model) = trained(None, Instructions::Minilm);
         assert_eq!(model.instructions, Instructions::Minilm);
         assert_eq!(model.instruction_dim, crate::policy::language::MINILM_DIM);
-        let produced = run(
+        let evaluate = |numerics| {
             JobSpec::Evaluate(EvaluateSpec {
-                checkpoint: ArtifactRef::Hash(checkpoint),
+                checkpoint: ArtifactRef::Hash(checkpoint.clone()),
                 task: TaskId::parse("milk").unwrap(),
                 trials: 1,
                 seed: 0,
                 sampling: Default::default(),
-                record: 0,
-            }),
-            &cache,
-        );
+                record: 1,
+                numerics,
+            })
+        };
+        let recorded = |numerics| match run(evaluate(numerics), &cache).output {
+            JobOutput::Evaluate {
+                trials: 1,
+                recording: Some(recording),
+                ..
+            } => recording,
+            other => panic!("{other:?}"),
+        };
+        // An evaluation's numerics reach its policy: the recorded rollout
+        // (every pose of every step) differs in its last bits, and is the
+        // same again computed the same way; unknown ones are refused.
+        let current = recorded(Numerics::CURRENT);
+        assert_ne!(current, recorded(Numerics::FIRST));
+        assert_eq!(current, recorded(Numerics::CURRENT));
+        let err = execute(&evaluate(unknown), &ctx).unwrap_err();
         assert!(
-            matches!(produced.output, JobOutput::Evaluate { trials: 1, .. }),
-            "{:?}",
-            produced.output
+            err.message.contains(&format!("numerics {unknown}")),
+            "{err:?}"
         );
     }
 }
