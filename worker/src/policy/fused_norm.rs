@@ -67,13 +67,30 @@ pub fn backward(state: &Normalised, gamma: &[f32], dy: &[f32]) -> [Vec<f32>; 3] 
             backward_rows(xhat, rstd, dim, gamma, dy, dx);
         });
     let (mut dgamma, mut dbeta) = (vec![0.0f32; dim], vec![0.0f32; dim]);
-    for (dy, xhat) in dy.chunks_exact(dim).zip(state.xhat.chunks_exact(dim)) {
-        for (((dg, db), &dy), &h) in dgamma.iter_mut().zip(&mut dbeta).zip(dy).zip(xhat) {
+    parameter_gradients(dy, &state.xhat, dim, &mut dgamma, &mut dbeta);
+    [dx, dgamma, dbeta]
+}
+
+/// gamma's and beta's gradients, summed over the rows in order, at the
+/// CPU's SIMD width: compiled for a CPU with FMA, `mul_add` is one
+/// instruction instead of a call to the software `fmaf` (2% of a training
+/// step), with the same bits (both round once).
+#[macerator::with_simd]
+// `S` picks the instruction set the body is compiled for.
+#[allow(clippy::extra_unused_type_parameters)]
+fn parameter_gradients<S: macerator::Simd>(
+    dy: &[f32],
+    xhat: &[f32],
+    dim: usize,
+    dgamma: &mut [f32],
+    dbeta: &mut [f32],
+) {
+    for (dy, xhat) in dy.chunks_exact(dim).zip(xhat.chunks_exact(dim)) {
+        for (((dg, db), &dy), &h) in dgamma.iter_mut().zip(dbeta.iter_mut()).zip(dy).zip(xhat) {
             *dg = dy.mul_add(h, *dg);
             *db += dy;
         }
     }
-    [dx, dgamma, dbeta]
 }
 
 /// [`forward`] of whole rows, at the CPU's SIMD width.
