@@ -20,6 +20,8 @@ use burn::tensor::DType;
 use rayon::prelude::*;
 use serde::Deserialize;
 
+use super::fused::{contiguous, values};
+
 /// The fields of an [`AdamWConfig`] (burn keeps them private; its serde
 /// form names them).
 #[derive(Debug, Clone, Copy, Deserialize)]
@@ -88,8 +90,7 @@ fn on_flex<const D: usize>(x: &Tensor<D>) -> bool {
 /// The primitive of a tensor [`on_flex`], in row-major order.
 fn primitive<const D: usize>(x: Tensor<D>) -> FloatTensor {
     match x.into_dispatch().kind {
-        DispatchTensorKind::Flex(BackendTensor::Float(t)) if t.is_contiguous() => t,
-        DispatchTensorKind::Flex(BackendTensor::Float(t)) => t.to_contiguous(),
+        DispatchTensorKind::Flex(BackendTensor::Float(t)) => contiguous(t),
         _ => unreachable!("checked by on_flex"),
     }
 }
@@ -101,11 +102,6 @@ fn flex_tensor<const D: usize>(values: Vec<f32>, shape: Shape) -> Tensor<D> {
         kind: DispatchTensorKind::Flex(BackendTensor::Float(t)),
         autodiff: Default::default(),
     })
-}
-
-fn values(x: &FloatTensor) -> &[f32] {
-    let start = x.layout().start_offset();
-    &x.storage::<f32>()[start..start + x.layout().num_elements()]
 }
 
 /// One step's scalars, as burn's ops round them.

@@ -593,7 +593,7 @@ pub fn is_flex(device: &Device) -> bool {
 }
 
 /// `x` with its values in row-major order in its storage.
-fn contiguous(x: FloatTensor<Flex>) -> FloatTensor<Flex> {
+pub(super) fn contiguous(x: FloatTensor<Flex>) -> FloatTensor<Flex> {
     if x.is_contiguous() {
         x
     } else {
@@ -602,7 +602,7 @@ fn contiguous(x: FloatTensor<Flex>) -> FloatTensor<Flex> {
 }
 
 /// The values of a [`contiguous`] tensor.
-fn values(x: &FloatTensor<Flex>) -> &[f32] {
+pub(super) fn values(x: &FloatTensor<Flex>) -> &[f32] {
     let start = x.layout().start_offset();
     &x.storage::<f32>()[start..start + x.layout().num_elements()]
 }
