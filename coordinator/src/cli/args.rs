@@ -87,7 +87,8 @@ pub struct RunArgs {
     /// the taken results, so it stands alone.
     #[arg(long, value_name = "EARLIER_RUN_DIR")]
     pub reuse: Option<PathBuf>,
-    /// The arithmetic of the training and affinity jobs, 1 to this
+    /// The arithmetic of the training and affinity jobs (and from
+    /// numerics 6 of the evaluations), 1 to this
     /// build's newest (default: the `--reuse` run's, else the newest):
     /// numerics 1 computes what the builds before numerics versions
     /// computed, so a run they started can be re-run or extended with the
@@ -173,7 +174,8 @@ pub struct PlanArgs {
     /// the jobs left to run are printed).
     #[arg(long, value_name = "EARLIER_RUN_DIR")]
     pub reuse: Option<PathBuf>,
-    /// The arithmetic of the training and affinity jobs, 1 to this
+    /// The arithmetic of the training and affinity jobs (and from
+    /// numerics 6 of the evaluations), 1 to this
     /// build's newest (default: the `--reuse` run's, else the newest):
     /// numerics 1 computes what the builds before numerics versions
     /// computed, so a run they started can be re-run or extended with the
