@@ -20,7 +20,7 @@ use burn::tensor::DType;
 use rayon::prelude::*;
 use serde::Deserialize;
 
-use super::fused::{contiguous, values};
+use super::fused::{contiguous, from_vec, values};
 
 /// The fields of an [`AdamWConfig`] (burn keeps them private; its serde
 /// form names them).
@@ -96,10 +96,8 @@ fn primitive<const D: usize>(x: Tensor<D>) -> FloatTensor {
 }
 
 fn flex_tensor<const D: usize>(values: Vec<f32>, shape: Shape) -> Tensor<D> {
-    use burn::backend::ops::FloatTensorOps;
-    let t = Flex::float_from_data(TensorData::new(values, shape), &Default::default());
     Tensor::from_dispatch(DispatchTensor {
-        kind: DispatchTensorKind::Flex(BackendTensor::Float(t)),
+        kind: DispatchTensorKind::Flex(BackendTensor::Float(from_vec(values, shape))),
         autodiff: Default::default(),
     })
 }

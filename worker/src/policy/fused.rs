@@ -607,7 +607,7 @@ pub(super) fn values(x: &FloatTensor<Flex>) -> &[f32] {
     &x.storage::<f32>()[start..start + x.layout().num_elements()]
 }
 
-fn from_vec(values: Vec<f32>, shape: Shape) -> FloatTensor<Flex> {
+pub(super) fn from_vec(values: Vec<f32>, shape: Shape) -> FloatTensor<Flex> {
     Flex::float_from_data(TensorData::new(values, shape), &Default::default())
 }
 
