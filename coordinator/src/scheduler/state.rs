@@ -8,6 +8,7 @@ mod events;
 mod graph;
 mod leases;
 mod liveness;
+mod work;
 
 pub use events::SchedulerEvent;
 
@@ -100,6 +101,10 @@ pub struct SchedulerConfig {
     pub heartbeat_ms: u64,
     /// A lease without progress for this long is taken back.
     pub progress_timeout_ms: u64,
+    /// The tail rule of [`Scheduler`]'s leasing (longest chain first once
+    /// the work left is within twice it per slot); off, depth first to
+    /// the end: `ata bench schedule`'s reference.
+    pub tail_rule: bool,
 }
 
 impl Default for SchedulerConfig {
@@ -110,6 +115,7 @@ impl Default for SchedulerConfig {
             grace_ms: 3000,
             heartbeat_ms: 1000,
             progress_timeout_ms: 30_000,
+            tail_rule: true,
         }
     }
 }
@@ -176,6 +182,11 @@ struct Job {
     /// Its longest path from a job without dependencies (those are 0):
     /// deeper jobs are leased first, so chains under way are finished.
     depth: usize,
+    /// Its estimated work (`work.rs`), about milliseconds of one core.
+    work: u64,
+    /// Its work and the longest chain of work after it in the plan as it
+    /// stands: the least time from its start to the end of the run.
+    chain: u64,
     state: JobState,
     /// Leases given so far (the next lease is attempt `leases + 1`).
     leases: u32,
@@ -199,6 +210,8 @@ struct Worker {
     device: Option<String>,
     host: String,
     pid: u32,
+    /// The most slots it has said it has (free and running).
+    slots: u32,
     liveness: Liveness,
 }
 

@@ -726,3 +726,91 @@ fn a_new_process_takes_over_a_lost_id_and_the_old_leases_are_requeued() {
     finish(&mut s, &a, attempt, b"a");
     s.assert_consistent();
 }
+
+/// A sleep job of `ms` milliseconds reading its dependencies' outputs.
+fn timed(name: &str, deps: &[&str], ms: u64) -> PlannedJob {
+    let mut spec = sleep(deps);
+    if let JobSpec::Sleep(s) = &mut spec {
+        s.ms = ms;
+    }
+    PlannedJob::new(id(name), spec, Needs::default())
+}
+
+/// Runs a plan of sleep jobs to its end on one-slot `workers`, each job
+/// taking its `ms` on the fake clock and each free worker asking (in the
+/// order given) as soon as it is free. Returns the makespan and when each
+/// job was leased.
+fn simulate(plan: Vec<PlannedJob>, workers: &[&str]) -> (u64, BTreeMap<JobId, u64>) {
+    let mut s = Scheduler::new(SchedulerConfig::default(), plan).unwrap();
+    let mut running: Vec<Option<(u64, JobId, Attempt)>> = vec![None; workers.len()];
+    let mut started = BTreeMap::new();
+    let mut now = 0;
+    while !s.finished() {
+        for (slot, w) in running.iter_mut().zip(workers) {
+            if slot.is_some() {
+                continue;
+            }
+            if let LeaseReply::Job(lease) = s.hello(Millis(now), &hello(w)) {
+                let JobSpec::Sleep(spec) = &lease.spec else {
+                    panic!("a sleep plan");
+                };
+                started.insert(lease.job.clone(), now);
+                *slot = Some((now + spec.ms, lease.job.clone(), lease.attempt));
+            }
+        }
+        now = running
+            .iter()
+            .flatten()
+            .map(|(end, _, _)| *end)
+            .min()
+            .expect("a job runs while the run is not finished");
+        for slot in running.iter_mut() {
+            if let Some((end, job, attempt)) = slot.take_if(|(end, _, _)| *end == now) {
+                assert_eq!(end, now);
+                finish(&mut s, &job, attempt, job.as_str().as_bytes());
+            }
+        }
+    }
+    (now, started)
+}
+
+/// A gate readies a long chain (a pre-training and its fine-tune) while
+/// another chain's short deep jobs are ready: the run's tail case.
+fn late_long_chain(shorts: usize) -> Vec<PlannedJob> {
+    let mut plan = vec![
+        timed("r", &[], 1_000),
+        timed("gate", &[], 2_000),
+        timed("a", &["r"], 1_000),
+    ];
+    for i in 0..shorts {
+        plan.push(timed(&format!("b{i}"), &["a"], 10_000));
+    }
+    plan.push(timed("long", &["gate"], 100_000));
+    plan.push(timed("long.next", &["long"], 10_000));
+    plan
+}
+
+#[test]
+fn in_the_tail_the_longest_chain_starts_before_deeper_short_jobs() {
+    // Six short jobs (depth 2) and a 110 s chain (depth 1) ready at 2 s
+    // on two workers: depth first would run the shorts first and end at
+    // about 2 + 3 x 10 + 110 s; the work left is within twice the chain
+    // per worker, so the chain starts at once and the shorts fill the
+    // other worker.
+    let (makespan, started) = simulate(late_long_chain(6), &["w1", "w2"]);
+    assert_eq!(started[&id("long")], 2_000);
+    assert_eq!(makespan, 2_000 + 110_000);
+}
+
+#[test]
+fn depth_first_holds_until_the_tail() {
+    // Sixty short jobs: 600 s of them against a 110 s chain. The deep
+    // shorts go first (chains under way stay few), the chain once the
+    // work left per worker is twice it, and the run ends within one short
+    // job of the best possible: half of all work.
+    let (makespan, started) = simulate(late_long_chain(60), &["w1", "w2"]);
+    let first_short = started[&id("b0")];
+    assert!(first_short < started[&id("long")], "{started:?}");
+    let all: u64 = 1_000 + 2_000 + 1_000 + 60 * 10_000 + 110_000;
+    assert!(makespan <= all / 2 + 10_000, "makespan {makespan}");
+}

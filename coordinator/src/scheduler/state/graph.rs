@@ -98,12 +98,15 @@ impl Scheduler {
                     )
                 })
                 .cloned();
+            let work = work::estimate(planned.spec());
             self.jobs.insert(
                 id.clone(),
                 Job {
                     planned,
                     order: position[&id],
                     depth,
+                    work,
+                    chain: 0,
                     state: JobState::Blocked,
                     leases: 0,
                     failures: Vec::new(),
@@ -129,6 +132,7 @@ impl Scheduler {
             }
             added.push(id);
         }
+        self.update_chains();
         Ok(added)
     }
 

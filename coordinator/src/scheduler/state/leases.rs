@@ -62,6 +62,15 @@ impl Scheduler {
                 reason: None,
             }));
         }
+        // Its slots: what it has free and what it runs (leases whose jobs
+        // have run are on their way out and hold none).
+        let running = hello.holding.iter().filter(|h| !h.ran).count() as u32;
+        let slots = self
+            .workers
+            .get(&hello.worker)
+            .filter(|w| w.incarnation == hello.incarnation)
+            .map_or(0, |w| w.slots)
+            .max(hello.free_slots + running);
         self.workers.insert(
             hello.worker.clone(),
             Worker {
@@ -70,6 +79,7 @@ impl Scheduler {
                 device: hello.device.clone(),
                 host: hello.host.clone(),
                 pid: hello.pid,
+                slots,
                 liveness: Liveness::Alive,
             },
         );
@@ -109,8 +119,11 @@ impl Scheduler {
                 retry_ms: self.config.heartbeat_ms,
             };
         }
-        let best = self.pick(hello);
-        if self.awaited_report_goes_deeper(hello, best.as_ref()) {
+        let (best, critical) = match self.pick(hello) {
+            Some((id, critical)) => (Some(id), critical),
+            None => (None, false),
+        };
+        if !critical && self.awaited_report_goes_deeper(hello, best.as_ref()) {
             return LeaseReply::Wait {
                 retry_ms: self.config.heartbeat_ms,
             };
@@ -158,8 +171,19 @@ impl Scheduler {
     /// there, its checkpoint gone with the old store). Counting what is
     /// missing rather than what is cached keeps a job with many inputs from
     /// going first for having many.
-    pub(super) fn pick(&self, hello: &Hello) -> Option<JobId> {
-        let mut best: Option<(usize, usize, &JobId)> = None;
+    ///
+    /// Except in the run's tail: once the work left (`work.rs`'s estimates)
+    /// per live slot is at most twice the longest chain a ready job starts,
+    /// that job goes first, whatever its depth. A list schedule can end
+    /// up to one such chain after the work's even share (Graham's bound),
+    /// and depth first does: it leaves the long pre-trainings to the end
+    /// while short deep jobs go first, and a worker idles while the last
+    /// one runs. Longest chain first from there packs the short jobs in
+    /// around the long ones; before it, chains are short beside the work
+    /// left and depth first decides. The flag says the tail rule picked.
+    pub(super) fn pick(&self, hello: &Hello) -> Option<(JobId, bool)> {
+        let mut best: Option<(usize, usize, &Job, &JobId)> = None;
+        let mut longest: Option<(u64, usize, usize, &JobId)> = None;
         for (_, id) in &self.ready {
             let Some(job) = self.jobs.get(id) else {
                 continue;
@@ -172,14 +196,31 @@ impl Scheduler {
                 .iter()
                 .filter(|h| !hello.cached.contains(h))
                 .count();
-            let better = best.is_none_or(|(depth, fewest, _)| {
+            let better = best.is_none_or(|(depth, fewest, _, _)| {
                 job.depth > depth || (job.depth == depth && missing < fewest)
             });
             if better {
-                best = Some((job.depth, missing, id));
+                best = Some((job.depth, missing, job, id));
+            }
+            // Ties as depth first breaks them, so equal chains change
+            // nothing.
+            let longer = longest.is_none_or(|(chain, depth, fewest, _)| {
+                (job.chain, job.depth, std::cmp::Reverse(missing))
+                    > (chain, depth, std::cmp::Reverse(fewest))
+            });
+            if longer {
+                longest = Some((job.chain, job.depth, missing, id));
             }
         }
-        best.map(|(_, _, id)| id.clone())
+        let (_, _, job, id) = best?;
+        if let Some((chain, _, _, critical)) = longest
+            && self.config.tail_rule
+            && chain > job.chain
+            && chain.saturating_mul(2 * self.live_slots()) >= self.work_left()
+        {
+            return Some((critical.clone(), true));
+        }
+        Some((id.clone(), false))
     }
 
     /// An input's content address: its own, or its producer's output once
