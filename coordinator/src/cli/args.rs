@@ -58,6 +58,10 @@ pub enum BenchCommand {
     /// Dispatch overhead with no-op jobs, and the makespan of a synthetic
     /// 10 x 10 pre-train/fine-tune graph against its ideal schedule.
     Dispatch(crate::bench::DispatchArgs),
+    /// A finished run's jobs replayed through the scheduler on a fake
+    /// clock, each taking its logged time, with this build's leasing and
+    /// with depth first to the end, against the even share of the work.
+    Schedule(crate::bench::ScheduleArgs),
 }
 
 #[derive(Debug, clap::Args)]

@@ -100,6 +100,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         Command::Bench {
             command: BenchCommand::Dispatch(args),
         } => runtime.block_on(crate::bench::dispatch(&args)),
+        Command::Bench {
+            command: BenchCommand::Schedule(args),
+        } => crate::bench::schedule(&args),
     }
 }
 

@@ -1,5 +1,10 @@
 //! `ata bench dispatch`: what the orchestrator costs per job, and how close
-//! a dependency graph of fixed-duration jobs comes to its ideal schedule.
+//! a dependency graph of fixed-duration jobs comes to its ideal schedule;
+//! `ata bench schedule`: a logged run's jobs replayed through the
+//! scheduler.
+
+mod schedule;
+pub use schedule::{ScheduleArgs, schedule};
 
 use std::path::PathBuf;
 use std::time::Duration;
