@@ -814,3 +814,12 @@ fn depth_first_holds_until_the_tail() {
     let all: u64 = 1_000 + 2_000 + 1_000 + 60 * 10_000 + 110_000;
     assert!(makespan <= all / 2 + 10_000, "makespan {makespan}");
 }
+
+#[test]
+fn one_slot_keeps_depth_first_in_the_tail() {
+    // One worker ends at the sum of the work whatever the order, so it
+    // finishes the chain under way (the shorts) before the long one.
+    let (makespan, started) = simulate(late_long_chain(6), &["w1"]);
+    assert!(started[&id("b5")] < started[&id("long")], "{started:?}");
+    assert_eq!(makespan, 1_000 + 2_000 + 1_000 + 60_000 + 110_000);
+}

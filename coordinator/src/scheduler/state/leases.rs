@@ -180,7 +180,9 @@ impl Scheduler {
     /// while short deep jobs go first, and a worker idles while the last
     /// one runs. Longest chain first from there packs the short jobs in
     /// around the long ones; before it, chains are short beside the work
-    /// left and depth first decides. The flag says the tail rule picked.
+    /// left and depth first decides. One slot ends at the sum of the work
+    /// in any order, so there depth first always decides. The flag says
+    /// the tail rule picked.
     pub(super) fn pick(&self, hello: &Hello) -> Option<(JobId, bool)> {
         let mut best: Option<(usize, usize, &Job, &JobId)> = None;
         let mut longest: Option<(u64, usize, usize, &JobId)> = None;
@@ -213,10 +215,12 @@ impl Scheduler {
             }
         }
         let (_, _, job, id) = best?;
+        let slots = self.live_slots();
         if let Some((chain, _, _, critical)) = longest
             && self.config.tail_rule
+            && slots > 1
             && chain > job.chain
-            && chain.saturating_mul(2 * self.live_slots()) >= self.work_left()
+            && chain.saturating_mul(2 * slots) >= self.work_left()
         {
             return Some((critical.clone(), true));
         }
