@@ -12,7 +12,7 @@
 #   "old new". A shared machine's speed drifts over half an hour (the same
 #   build's main job took 692 s and 829 s an hour apart), so one pair can
 #   be off by as much; "old new new old" cancels a drift linear in time,
-#   and the ratio printed is of each side's summed wall time.
+#   and the ratio printed is of the sides' mean wall times.
 # Example:
 #   git worktree add /tmp/old OLD_REV && (cd /tmp/old && cargo build --release)
 #   mkdir -p /tmp/old-bin && cp "$CARGO_TARGET_DIR"/release/ata{,-worker} /tmp/old-bin/
