@@ -2,9 +2,9 @@
 //!
 //! burn's `Dropout` samples a Bernoulli per element with a ChaCha generator:
 //! measured at about 16% of a training step of the small model on flex
-//! (`perf record ata-worker bench train`). This draws one u64 per element
-//! per two elements instead, from a generator the policy seeds itself, so training stays
-//! deterministic in program order.
+//! (`perf record ata-worker bench train`). This draws one u64 per two
+//! elements instead, from a generator the policy seeds itself, so
+//! training stays deterministic in program order.
 
 use std::sync::{Arc, Mutex};
 
@@ -57,22 +57,42 @@ impl HostDropout {
         // prob * 2^32 (two elements per draw).
         let threshold = (self.prob * f64::from(u32::MAX)) as u32;
         let keep = (1.0 / (1.0 - self.prob)) as f32;
-        let mut mask = vec![keep; n];
+        let mut mask = Vec::<f32>::with_capacity(n);
         {
-            let mut rng = self.rng.0.lock().unwrap_or_else(|e| e.into_inner());
-            // A select per element, not a branch (which a random tenth of
-            // the elements mispredicted).
-            let pick = |bits: u64| if (bits as u32) < threshold { 0.0 } else { keep };
-            let mut pairs = mask.chunks_exact_mut(2);
-            for pair in &mut pairs {
-                let r = rng.next_u64();
-                pair[0] = pick(r);
-                pair[1] = pick(r >> 32);
+            let mut shared = self.rng.0.lock().unwrap_or_else(|e| e.into_inner());
+            // Drawn from a copy on the stack, put back after: drawn through
+            // the lock's guard, the state went to memory and back at every
+            // draw (the mask's stores might have aliased it).
+            let mut rng = shared.clone();
+            // The draws' halves a block at a time, then the block's
+            // multipliers in one vectorised pass: a select per element in
+            // the draws' loop compiled to a branch, which a random tenth
+            // of the elements mispredicted.
+            const BLOCK: usize = 256;
+            let mut halves = [0u32; BLOCK];
+            // Each value written once (a filled buffer was a pass of its own).
+            for block in mask.spare_capacity_mut()[..n].chunks_mut(BLOCK) {
+                let halves = &mut halves[..block.len()];
+                // Only the last block can be odd: its last element takes the
+                // low half of a draw of its own.
+                for pair in halves.chunks_mut(2) {
+                    let r = rng.next_u64();
+                    pair[0] = r as u32;
+                    if let Some(high) = pair.get_mut(1) {
+                        *high = (r >> 32) as u32;
+                    }
+                }
+                for (slot, &h) in block.iter_mut().zip(halves.iter()) {
+                    slot.write(if h < threshold { 0.0 } else { keep });
+                }
             }
-            if let [last] = pairs.into_remainder() {
-                *last = pick(rng.next_u64());
-            }
+            *shared = rng;
         }
+        // SAFETY: the blocks above wrote each of the first `n` values.
+        #[allow(unsafe_code)]
+        unsafe {
+            mask.set_len(n)
+        };
         Some(Tensor::from_data(TensorData::new(mask, shape), device))
     }
 }
