@@ -109,7 +109,7 @@ mod tests {
         let device = Device::flex().autodiff();
         let dropout = HostDropout::new(0.25, MaskRng::new(9));
         let mut rng = Rng::new(9);
-        for n in [1, 2, 7, 1000] {
+        for n in [1, 2, 7, 1000, 513] {
             let mask = dropout.mask::<1>(Shape::new([n]), &device);
             let got = mask.and_then(|m| crate::policy::to_vec(m).ok());
             let threshold = (0.25 * f64::from(u32::MAX)) as u32;
