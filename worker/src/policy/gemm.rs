@@ -30,6 +30,8 @@ use std::mem::MaybeUninit;
 
 use rayon::prelude::*;
 
+use super::uninit::{as_uninit, written};
+
 /// Rows of a register tile.
 pub const MR: usize = 6;
 /// Columns of a register tile and of B's packed panels.
@@ -91,24 +93,18 @@ impl<'a> Operand<'a> {
 /// C (`[m, n]`, overwritten) = op(A) op(B) + bias (one value per column,
 /// added first), A `m x k`, B `k x n`.
 pub fn gemm(dims: Dims, a: Operand, b: Operand, bias: Option<&[f32]>, c: &mut [f32]) {
-    // SAFETY: `[f32]` and `[MaybeUninit<f32>]` have the same layout, and
-    // `compute` writes only initialised values.
+    // SAFETY: `compute` writes only initialised values.
     #[allow(unsafe_code)]
-    let c = unsafe { &mut *(std::ptr::from_mut(c) as *mut [MaybeUninit<f32>]) };
+    let c = unsafe { as_uninit(c) };
     compute(dims, a, b, bias, c);
 }
 
 /// [`gemm`] into a new C, `m * n` values: memory the product writes once
 /// (a zeroed C was a pass of its own, 2% of a training step).
 pub fn product(dims: Dims, a: Operand, b: Operand, bias: Option<&[f32]>) -> Vec<f32> {
-    let len = dims.m * dims.n;
-    let mut c = Vec::with_capacity(len);
-    compute(dims, a, b, bias, &mut c.spare_capacity_mut()[..len]);
-    // SAFETY: `compute` wrote every one of the first `len` values.
+    // SAFETY: `compute` writes every value of C.
     #[allow(unsafe_code)]
-    unsafe {
-        c.set_len(len)
-    };
+    let [c] = unsafe { written([dims.m * dims.n], |[c]| compute(dims, a, b, bias, c)) };
     c
 }
 

@@ -18,6 +18,7 @@ pub mod language;
 pub mod model;
 pub mod rollout;
 pub mod training;
+pub mod uninit;
 
 #[cfg(test)]
 mod tests;
