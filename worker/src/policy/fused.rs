@@ -21,6 +21,8 @@
 //! place ([`tests`]). Other backends (wgpu) and other float types keep
 //! burn's own op: numerics name the CPU's arithmetic.
 
+use std::mem::MaybeUninit;
+
 use burn::backend::autodiff::NodeId;
 use burn::backend::autodiff::checkpoint::{base::Checkpointer, strategy::CheckpointStrategy};
 use burn::backend::autodiff::grads::Gradients;
@@ -35,6 +37,7 @@ use rayon::prelude::*;
 
 use super::fused_attention::{Head, backward_simd, forward_simd};
 use super::gemm::{self, Dims, Operand};
+use super::uninit::written;
 
 /// The fused ops. Only flex (and autodiff over it) implements them; callers
 /// go through [`gelu`], which picks burn's op on every other device.
@@ -80,7 +83,7 @@ pub trait FusedOps: burn::backend::Backend {
 
 impl FusedOps for Flex {
     fn fused_gelu(x: FloatTensor<Self>) -> FloatTensor<Self> {
-        map(x, gelu_slice)
+        gelu_forward(x)
     }
 
     fn fused_layer_norm(
@@ -203,20 +206,25 @@ impl AttentionState {
         };
         let (per_batch, ll) = (l * h * d, l * l);
         let [q, k, v, keep] = qkv_keep.each_ref().map(values);
-        let mut p = vec![0.0f32; b * h * ll];
-        let mut out = vec![0.0f32; b * per_batch];
-        p.par_chunks_mut(h * ll)
-            .zip(out.par_chunks_mut(per_batch))
-            .enumerate()
-            .for_each(|(i, (p, out))| {
-                let base = i * per_batch;
-                for (hh, p) in p.chunks_exact_mut(ll).enumerate() {
-                    let at = base + hh * d..;
-                    let keep = &keep[(i * h + hh) * ll..][..ll];
-                    let (q, k, v) = (&q[at.clone()], &k[at.clone()], &v[at]);
-                    forward_simd(head, q, k, v, keep, p, &mut out[hh * d..]);
-                }
-            });
+        // SAFETY: each head's kernel writes every value of its p and of
+        // its columns of the context, and the heads cover them all.
+        #[allow(unsafe_code)]
+        let [p, out] = unsafe {
+            written([b * h * ll, b * per_batch], |[p, out]| {
+                p.par_chunks_mut(h * ll)
+                    .zip(out.par_chunks_mut(per_batch))
+                    .enumerate()
+                    .for_each(|(i, (p, out))| {
+                        let base = i * per_batch;
+                        for (hh, p) in p.chunks_exact_mut(ll).enumerate() {
+                            let at = base + hh * d..;
+                            let keep = &keep[(i * h + hh) * ll..][..ll];
+                            let (q, k, v) = (&q[at.clone()], &k[at.clone()], &v[at]);
+                            forward_simd(head, q, k, v, keep, p, &mut out[hh * d..]);
+                        }
+                    });
+            })
+        };
         let state = Self {
             qkv_keep,
             p,
@@ -235,30 +243,37 @@ impl AttentionState {
         let (per_batch, ll) = (head.len * head.stride, head.len * head.len);
         let [q, k, v, keep] = self.qkv_keep.each_ref().map(values);
         let n = shape.num_elements();
-        let (mut dq, mut dk, mut dv) = (vec![0.0f32; n], vec![0.0f32; n], vec![0.0f32; n]);
-        dq.par_chunks_mut(per_batch)
-            .zip(dk.par_chunks_mut(per_batch))
-            .zip(dv.par_chunks_mut(per_batch))
-            .enumerate()
-            .for_each(|(i, ((dq, dk), dv))| {
-                for hh in 0..h {
-                    let at = i * per_batch + head.dim * hh..;
-                    let (pp, c) = ((i * h + hh) * ll..(i * h + hh + 1) * ll, head.dim * hh..);
-                    backward_simd(
-                        head,
-                        &q[at.clone()],
-                        &k[at.clone()],
-                        &v[at.clone()],
-                        &keep[pp.clone()],
-                        &self.p[pp],
-                        &dout[at],
-                        &mut dq[c.clone()],
-                        &mut dk[c.clone()],
-                        &mut dv[c],
-                    );
-                }
-            });
-        [dq, dk, dv].map(|g| from_vec(g, shape.clone()))
+        // SAFETY: each head's kernel writes every value of its columns of
+        // dq, dk and dv, and the heads cover them all.
+        #[allow(unsafe_code)]
+        let grads = unsafe {
+            written([n; 3], |[dq, dk, dv]| {
+                dq.par_chunks_mut(per_batch)
+                    .zip(dk.par_chunks_mut(per_batch))
+                    .zip(dv.par_chunks_mut(per_batch))
+                    .enumerate()
+                    .for_each(|(i, ((dq, dk), dv))| {
+                        for hh in 0..h {
+                            let at = i * per_batch + head.dim * hh..;
+                            let pp = (i * h + hh) * ll..(i * h + hh + 1) * ll;
+                            let c = head.dim * hh..;
+                            backward_simd(
+                                head,
+                                &q[at.clone()],
+                                &k[at.clone()],
+                                &v[at.clone()],
+                                &keep[pp.clone()],
+                                &self.p[pp],
+                                &dout[at],
+                                &mut dq[c.clone()],
+                                &mut dk[c.clone()],
+                                &mut dv[c],
+                            );
+                        }
+                    });
+            })
+        };
+        grads.map(|g| from_vec(g, shape.clone()))
     }
 }
 
@@ -614,16 +629,22 @@ pub(super) fn from_vec(values: Vec<f32>, shape: Shape) -> FloatTensor<Flex> {
 /// Elements per task of the element-wise ops on the thread pool.
 const CHUNK: usize = 1 << 14;
 
-/// `f` over the values of `x` in row-major order, chunk by chunk on the
-/// thread pool, into a new tensor of its shape.
-fn map(x: FloatTensor<Flex>, f: impl Fn(&[f32], &mut [f32]) + Sync) -> FloatTensor<Flex> {
+/// GELU of the values of `x`, chunk by chunk on the thread pool, into a
+/// new tensor of its shape.
+fn gelu_forward(x: FloatTensor<Flex>) -> FloatTensor<Flex> {
     let x = contiguous(x);
     let shape = x.layout().shape().clone();
     let x = values(&x);
-    let mut out = vec![0.0f32; x.len()];
-    out.par_chunks_mut(CHUNK)
-        .zip(x.par_chunks(CHUNK))
-        .for_each(|(out, x)| f(x, out));
+    // SAFETY: the chunks cover the output, and `gelu_slice` writes each of
+    // its chunk's values (x's chunks are as long).
+    #[allow(unsafe_code)]
+    let [out] = unsafe {
+        written([x.len()], |[out]| {
+            out.par_chunks_mut(CHUNK)
+                .zip(x.par_chunks(CHUNK))
+                .for_each(|(out, x)| gelu_slice(x, out));
+        })
+    };
     from_vec(out, shape)
 }
 
@@ -633,28 +654,35 @@ fn gelu_backward(x: FloatTensor<Flex>, grad: FloatTensor<Flex>) -> FloatTensor<F
     let x = contiguous(x);
     let shape = x.layout().shape().clone();
     let x = values(&x);
-    let mut out = vec![0.0f32; x.len()];
-    out.par_chunks_mut(CHUNK)
-        .zip(x.par_chunks(CHUNK).zip(g.par_chunks(CHUNK)))
-        .for_each(|(out, (x, g))| gelu_grad_slice(x, g, out));
+    assert_eq!(g.len(), x.len(), "the gradient is not x's shape");
+    // SAFETY: the chunks cover the output, and `gelu_grad_slice` writes
+    // each of its chunk's values (x's and g's chunks are as long).
+    #[allow(unsafe_code)]
+    let [out] = unsafe {
+        written([x.len()], |[out]| {
+            out.par_chunks_mut(CHUNK)
+                .zip(x.par_chunks(CHUNK).zip(g.par_chunks(CHUNK)))
+                .for_each(|(out, (x, g))| gelu_grad_slice(x, g, out));
+        })
+    };
     from_vec(out, shape)
 }
 
 #[macerator::with_simd]
 // `S` picks the instruction set the body is compiled for.
 #[allow(clippy::extra_unused_type_parameters)]
-fn gelu_slice<S: macerator::Simd>(x: &[f32], out: &mut [f32]) {
+fn gelu_slice<S: macerator::Simd>(x: &[f32], out: &mut [MaybeUninit<f32>]) {
     for (o, &x) in out.iter_mut().zip(x) {
-        *o = gelu_one(x);
+        o.write(gelu_one(x));
     }
 }
 
 #[macerator::with_simd]
 // `S` picks the instruction set the body is compiled for.
 #[allow(clippy::extra_unused_type_parameters)]
-fn gelu_grad_slice<S: macerator::Simd>(x: &[f32], g: &[f32], out: &mut [f32]) {
+fn gelu_grad_slice<S: macerator::Simd>(x: &[f32], g: &[f32], out: &mut [MaybeUninit<f32>]) {
     for ((o, &x), &g) in out.iter_mut().zip(x).zip(g) {
-        *o = g * gelu_grad_one(x);
+        o.write(g * gelu_grad_one(x));
     }
 }
 

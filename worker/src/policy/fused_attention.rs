@@ -8,6 +8,10 @@
 //! polynomial exp of [`super::fused::exp`]), at the CPU's SIMD width
 //! where the caller dispatches (`macerator::with_simd`).
 
+use std::mem::MaybeUninit;
+
+use super::uninit::as_uninit;
+
 /// One head's shapes: `len` tokens of `dim` values, `per_step` tokens per
 /// time step (a token sees the tokens of its own and earlier steps). Its
 /// tokens' rows are `stride` values apart in q, k, v, the context and
@@ -54,8 +58,8 @@ pub fn forward_simd<S: macerator::Simd>(
     k: &[f32],
     v: &[f32],
     keep: &[f32],
-    p: &mut [f32],
-    out: &mut [f32],
+    p: &mut [MaybeUninit<f32>],
+    out: &mut [MaybeUninit<f32>],
 ) {
     forward(h, q, k, v, keep, p, out);
 }
@@ -73,16 +77,17 @@ pub fn backward_simd<S: macerator::Simd>(
     keep: &[f32],
     p: &[f32],
     dout: &[f32],
-    dq: &mut [f32],
-    dk: &mut [f32],
-    dv: &mut [f32],
+    dq: &mut [MaybeUninit<f32>],
+    dk: &mut [MaybeUninit<f32>],
+    dv: &mut [MaybeUninit<f32>],
 ) {
     backward(h, (q, k, v), keep, p, dout, dq, dk, dv);
 }
 
 /// Forward: q, k, v `len` rows of `dim` (`stride` apart), keep `[len,
 /// len]` (0 or 1 / (1 - p)). Writes `p` `[len, len]`, the softmax before
-/// dropout (0 where not visible; the backward needs it), and `out`'s rows.
+/// dropout (0 where not visible; the backward needs it), and `out`'s rows:
+/// each value once, before any read (their memory need not be initialised).
 ///
 /// Every value is computed as `reference::forward` (the kernel as first
 /// written) computes it, term by term in the same order (so the same bits), but laid out for SIMD: the
@@ -96,8 +101,8 @@ pub fn forward(
     k: &[f32],
     v: &[f32],
     keep: &[f32],
-    p: &mut [f32],
-    out: &mut [f32],
+    p: &mut [MaybeUninit<f32>],
+    out: &mut [MaybeUninit<f32>],
 ) {
     let l = h.len;
     let kt = Transposed::of(h, k);
@@ -107,8 +112,14 @@ pub fn forward(
         kt.dots(&q[h.row(i)], seen, &mut scores);
         let row = &mut p[i * l..(i + 1) * l];
         for (s, &dot) in row[..seen].iter_mut().zip(&scores) {
-            *s = dot * h.scale;
+            s.write(dot * h.scale);
         }
+        for s in &mut row[seen..] {
+            s.write(0.0);
+        }
+        // SAFETY: the two loops above wrote every value of the row.
+        #[allow(unsafe_code)]
+        let row = unsafe { row.assume_init_mut() };
         let max = max(&row[..seen]);
         for s in &mut row[..seen] {
             *s = super::fused::exp(*s - max);
@@ -120,14 +131,14 @@ pub fn forward(
         for s in &mut row[..seen] {
             *s /= sum;
         }
-        row[seen..].fill(0.0);
         let weights = row[..seen].iter().zip(&keep[i * l..]).map(|(&w, &m)| w * m);
         combine(&mut out[h.row(i)], weights.zip(h.rows(v, 0)));
     }
 }
 
 /// Backward from `dout` (rows as q's), with `p` from [`forward`]: writes
-/// the rows of dq, dk, dv. With P the softmax, M the multipliers and s the
+/// the rows of dq, dk, dv (each value once: their memory need not be
+/// initialised). With P the softmax, M the multipliers and s the
 /// scale: dV = (P M)^T dO; dP = M (dO V^T); dS = P (dP - rowsum(dP P));
 /// dQ = s dS K; dK = s dS^T Q.
 ///
@@ -144,9 +155,9 @@ pub fn backward(
     keep: &[f32],
     p: &[f32],
     dout: &[f32],
-    dq: &mut [f32],
-    dk: &mut [f32],
-    dv: &mut [f32],
+    dq: &mut [MaybeUninit<f32>],
+    dk: &mut [MaybeUninit<f32>],
+    dv: &mut [MaybeUninit<f32>],
 ) {
     let l = h.len;
     let vt = Transposed::of(h, v);
@@ -275,7 +286,10 @@ fn max(x: &[f32]) -> f32 {
 /// per term and component in the terms' order (what the reference's `axpy`
 /// into a zeroed row computes), sixteen components at a time in registers.
 #[inline(always)]
-fn combine<'a>(out: &mut [f32], terms: impl Iterator<Item = (f32, &'a [f32])> + Clone) {
+fn combine<'a>(
+    out: &mut [MaybeUninit<f32>],
+    terms: impl Iterator<Item = (f32, &'a [f32])> + Clone,
+) {
     let mut start = 0;
     while out.len() - start >= 16 {
         combine_block::<16>(&mut out[start..start + 16], start, terms.clone());
@@ -292,7 +306,7 @@ fn combine<'a>(out: &mut [f32], terms: impl Iterator<Item = (f32, &'a [f32])> + 
 
 #[inline(always)]
 fn combine_block<'a, const W: usize>(
-    out: &mut [f32],
+    out: &mut [MaybeUninit<f32>],
     start: usize,
     terms: impl Iterator<Item = (f32, &'a [f32])>,
 ) {
@@ -303,7 +317,7 @@ fn combine_block<'a, const W: usize>(
             *acc = a.mul_add(x, *acc);
         }
     }
-    out.copy_from_slice(&acc);
+    out.write_copy_of_slice(&acc);
 }
 
 /// Buffers of every head of a batch: `[batch * heads, len, dim]` (`keep`:
@@ -375,9 +389,23 @@ pub fn forward_backward(
     {
         let (r, rp) = (bh * ld..(bh + 1) * ld, bh * ll..(bh + 1) * ll);
         let qkv = (&x.q[r.clone()], &x.k[r.clone()], &x.v[r.clone()]);
-        forward_simd(h, qkv.0, qkv.1, qkv.2, &x.keep[rp.clone()], p, out);
+        let keep = &x.keep[rp];
+        // SAFETY: the kernels write only initialised values.
+        #[allow(unsafe_code)]
+        forward_simd(
+            h,
+            qkv.0,
+            qkv.1,
+            qkv.2,
+            keep,
+            unsafe { as_uninit(p) },
+            unsafe { as_uninit(out) },
+        );
         let (q, k, v) = qkv;
-        backward_simd(h, q, k, v, &x.keep[rp], p, &x.dout[r], dq, dk, dv);
+        // SAFETY: as above.
+        #[allow(unsafe_code)]
+        let [dq, dk, dv] = [dq, dk, dv].map(|g| unsafe { as_uninit(g) });
+        backward_simd(h, q, k, v, keep, p, &x.dout[r], dq, dk, dv);
     }
 }
 
@@ -589,7 +617,10 @@ mod tests {
                 [bits(&p), bits(&out), bits(dq), bits(dk), bits(dv)]
             };
             let want = run(reference::forward, reference::backward);
-            for got in [run(forward, backward), run(forward_simd, simd_backward)] {
+            for got in [
+                run(scalar_forward, scalar_backward),
+                run(simd_forward, simd_backward),
+            ] {
                 for (name, (got, want)) in ["p", "out", "dq", "dk", "dv"]
                     .iter()
                     .zip(got.iter().zip(&want))
@@ -638,7 +669,7 @@ mod tests {
         for hh in 0..heads {
             let (c, pp) = (hh * dim.., hh * len * len..(hh + 1) * len * len);
             let keep = &keep[pp.clone()];
-            forward_simd(
+            simd_forward(
                 side,
                 &qs[c.clone()],
                 &ks[c.clone()],
@@ -647,7 +678,7 @@ mod tests {
                 &mut p[pp.clone()],
                 &mut out[c.clone()],
             );
-            backward_simd(
+            simd_backward_flat(
                 side,
                 &qs[c.clone()],
                 &ks[c.clone()],
@@ -705,6 +736,56 @@ mod tests {
         }
     }
 
+    // The kernels on initialised outputs, as the reference takes them.
+    // SAFETY (each `as_uninit` below): the kernels write only initialised
+    // values.
+
+    fn scalar_forward(
+        h: Head,
+        q: &[f32],
+        k: &[f32],
+        v: &[f32],
+        keep: &[f32],
+        p: &mut [f32],
+        out: &mut [f32],
+    ) {
+        #[allow(unsafe_code)]
+        forward(h, q, k, v, keep, unsafe { as_uninit(p) }, unsafe {
+            as_uninit(out)
+        });
+    }
+
+    fn simd_forward(
+        h: Head,
+        q: &[f32],
+        k: &[f32],
+        v: &[f32],
+        keep: &[f32],
+        p: &mut [f32],
+        out: &mut [f32],
+    ) {
+        #[allow(unsafe_code)]
+        forward_simd(h, q, k, v, keep, unsafe { as_uninit(p) }, unsafe {
+            as_uninit(out)
+        });
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn scalar_backward(
+        h: Head,
+        qkv: (&[f32], &[f32], &[f32]),
+        keep: &[f32],
+        p: &[f32],
+        dout: &[f32],
+        dq: &mut [f32],
+        dk: &mut [f32],
+        dv: &mut [f32],
+    ) {
+        #[allow(unsafe_code)]
+        let [dq, dk, dv] = [dq, dk, dv].map(|g| unsafe { as_uninit(g) });
+        backward(h, qkv, keep, p, dout, dq, dk, dv);
+    }
+
     #[allow(clippy::too_many_arguments)]
     fn simd_backward(
         h: Head,
@@ -716,6 +797,24 @@ mod tests {
         dk: &mut [f32],
         dv: &mut [f32],
     ) {
+        simd_backward_flat(h, q, k, v, keep, p, dout, dq, dk, dv);
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn simd_backward_flat(
+        h: Head,
+        q: &[f32],
+        k: &[f32],
+        v: &[f32],
+        keep: &[f32],
+        p: &[f32],
+        dout: &[f32],
+        dq: &mut [f32],
+        dk: &mut [f32],
+        dv: &mut [f32],
+    ) {
+        #[allow(unsafe_code)]
+        let [dq, dk, dv] = [dq, dk, dv].map(|g| unsafe { as_uninit(g) });
         backward_simd(h, q, k, v, keep, p, dout, dq, dk, dv);
     }
 
