@@ -11,6 +11,8 @@
 //! not change, and it hands anything else (another backend or float type,
 //! AMSGrad, cautious weight decay) to burn's own step.
 
+use std::mem::MaybeUninit;
+
 use burn::backend::{BackendTensor, DispatchTensor, DispatchTensorKind, Flex};
 use burn::optim::{
     AdamW, AdamWConfig, AdamWState, AdaptiveMomentumState, LearningRate, ModuleOptimizer, Optimizer,
@@ -21,6 +23,7 @@ use rayon::prelude::*;
 use serde::Deserialize;
 
 use super::fused::{contiguous, from_vec, values};
+use super::uninit::written;
 
 /// The fields of an [`AdamWConfig`] (burn keeps them private; its serde
 /// form names them).
@@ -121,7 +124,7 @@ impl Step {
     /// The parameters after the step from their new moments: burn's
     /// `decayed - (m1 / c1) / (sqrt(m2 / c2) + eps) * lr`, element by
     /// element (IEEE operations, so vectorised the same bits).
-    fn apply(&self, xs: &[f32], m1: &[f32], m2: &[f32], out: &mut [f32]) {
+    fn apply(&self, xs: &[f32], m1: &[f32], m2: &[f32], out: &mut [MaybeUninit<f32>]) {
         let n = out.len();
         let (xs, m1, m2) = (&xs[..n], &m1[..n], &m2[..n]);
         for i in 0..n {
@@ -132,7 +135,7 @@ impl Step {
             } else {
                 xs[i]
             };
-            out[i] = decayed - delta * self.lr;
+            out[i].write(decayed - delta * self.lr);
         }
     }
 }
@@ -185,41 +188,49 @@ impl Optimizer for FusedAdamW {
             lr: lr as f32,
         };
         let n = shape.num_elements();
-        let mut out = vec![0f32; n];
-        let mut m1_out = vec![0f32; n];
-        let mut m2_out = vec![0f32; n];
         let xs = values(&x);
         let gs = values(&g);
         let (m1s, m2s) = match &moments {
             Some((m1, m2)) => (Some(values(m1)), Some(values(m2))),
             None => (None, None),
         };
-        out.par_chunks_mut(CHUNK)
-            .zip(m1_out.par_chunks_mut(CHUNK))
-            .zip(m2_out.par_chunks_mut(CHUNK))
-            .enumerate()
-            .for_each(|(c, ((out, m1_out), m2_out))| {
-                let range = c * CHUNK..c * CHUNK + out.len();
-                let (xs, gs) = (&xs[range.clone()], &gs[range.clone()]);
-                match (m1s, m2s) {
-                    (Some(m1), Some(m2)) => {
-                        let (m1, m2) = (&m1[range.clone()], &m2[range]);
-                        for i in 0..out.len() {
-                            // burn: moment * beta + grad * (1 - beta).
-                            m1_out[i] = m1[i] * step.beta_1 + gs[i] * step.factor_1;
-                            m2_out[i] = m2[i] * step.beta_2 + (gs[i] * gs[i]) * step.factor_2;
+        let fill = |[out, m1_out, m2_out]: [&mut [MaybeUninit<f32>]; 3]| {
+            out.par_chunks_mut(CHUNK)
+                .zip(m1_out.par_chunks_mut(CHUNK))
+                .zip(m2_out.par_chunks_mut(CHUNK))
+                .enumerate()
+                .for_each(|(c, ((out, m1_out), m2_out))| {
+                    let range = c * CHUNK..c * CHUNK + out.len();
+                    let (xs, gs) = (&xs[range.clone()], &gs[range.clone()]);
+                    match (m1s, m2s) {
+                        (Some(m1), Some(m2)) => {
+                            let (m1, m2) = (&m1[range.clone()], &m2[range]);
+                            for i in 0..out.len() {
+                                // burn: moment * beta + grad * (1 - beta).
+                                m1_out[i].write(m1[i] * step.beta_1 + gs[i] * step.factor_1);
+                                m2_out[i]
+                                    .write(m2[i] * step.beta_2 + (gs[i] * gs[i]) * step.factor_2);
+                            }
+                        }
+                        _ => {
+                            // burn's first step: the second terms alone.
+                            for i in 0..out.len() {
+                                m1_out[i].write(gs[i] * step.factor_1);
+                                m2_out[i].write((gs[i] * gs[i]) * step.factor_2);
+                            }
                         }
                     }
-                    _ => {
-                        // burn's first step: the second terms alone.
-                        for i in 0..out.len() {
-                            m1_out[i] = gs[i] * step.factor_1;
-                            m2_out[i] = (gs[i] * gs[i]) * step.factor_2;
-                        }
-                    }
-                }
-                step.apply(xs, m1_out, m2_out, out);
-            });
+                    // SAFETY: the loops above wrote every value of both.
+                    #[allow(unsafe_code)]
+                    let (m1_out, m2_out) =
+                        unsafe { (m1_out.assume_init_ref(), m2_out.assume_init_ref()) };
+                    step.apply(xs, m1_out, m2_out, out);
+                });
+        };
+        // SAFETY: the chunks cover the three outputs, and `fill` writes
+        // every value of each chunk.
+        #[allow(unsafe_code)]
+        let [out, m1_out, m2_out] = unsafe { written([n; 3], fill) };
         let from = |v: Vec<f32>| flex_tensor::<D>(v, shape.clone());
         let state = AdamWState {
             momentum: AdaptiveMomentumState::new(time, from(m1_out), from(m2_out)),
