@@ -72,10 +72,8 @@ mod tests {
         let mut c = vec![1.0f32, 2.0];
         // SAFETY: an initialised value is written.
         #[allow(unsafe_code)]
-        unsafe {
-            as_uninit(&mut c)
-        }
-        [1].write(7.0);
+        let view = unsafe { as_uninit(&mut c) };
+        view[1].write(7.0);
         assert_eq!(c, [1.0, 7.0]);
     }
 }
