@@ -192,6 +192,13 @@ pub fn train_step(
 /// A fresh model on `device` (autodiff for training), seeded so the same
 /// config and seed give the same initial weights.
 pub fn init_model(config: &ModelConfig, seed: u64, device: &Device) -> BcTransformer {
+    // The backend's generator is one per process: two models initialised
+    // at once (a worker's slots, the tests' threads) would interleave their
+    // draws, so the seed and every draw after it happen under one lock.
+    static INIT: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let _init = INIT
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
     device.seed(derive_seed(seed, &["init"]));
     let model = BcTransformer::new(config, device);
     // Parameters initialise lazily, on first access: touch them all now so
