@@ -436,6 +436,13 @@ fn soak(jobs: u32) {
     }
     assert!(coord.wait(LIMIT).success(), "{}", coord.output());
     for mut w in live {
+        // A worker started as the run ended may still be connecting to the
+        // coordinator that is gone (a worker waits for one to come up): it
+        // holds nothing, so stop it. Every worker that joined must see for
+        // itself that the run is over.
+        if !w.output().contains("joined") {
+            w.signal("TERM");
+        }
         w.wait(LIMIT);
     }
     let results = exactly_once(&read_log(&log));
