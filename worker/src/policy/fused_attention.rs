@@ -678,11 +678,9 @@ mod tests {
                 &mut p[pp.clone()],
                 &mut out[c.clone()],
             );
-            simd_backward_flat(
+            simd_backward(
                 side,
-                &qs[c.clone()],
-                &ks[c.clone()],
-                &vs[c.clone()],
+                (&qs[c.clone()], &ks[c.clone()], &vs[c.clone()]),
                 keep,
                 &p[pp],
                 &douts[c.clone()],
@@ -790,22 +788,6 @@ mod tests {
     fn simd_backward(
         h: Head,
         (q, k, v): (&[f32], &[f32], &[f32]),
-        keep: &[f32],
-        p: &[f32],
-        dout: &[f32],
-        dq: &mut [f32],
-        dk: &mut [f32],
-        dv: &mut [f32],
-    ) {
-        simd_backward_flat(h, q, k, v, keep, p, dout, dq, dk, dv);
-    }
-
-    #[allow(clippy::too_many_arguments)]
-    fn simd_backward_flat(
-        h: Head,
-        q: &[f32],
-        k: &[f32],
-        v: &[f32],
         keep: &[f32],
         p: &[f32],
         dout: &[f32],
