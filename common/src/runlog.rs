@@ -91,6 +91,12 @@ pub struct RunManifest {
     /// (`ata run --reuse`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub reused: Option<Reused>,
+    /// Finished jobs this segment runs again because an unfinished job
+    /// reads artifacts the store no longer holds (a run carried on with
+    /// its log alone): their results in this segment re-make what an
+    /// earlier segment recorded. Readers keep one result per job.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub remade: Vec<crate::ids::JobId>,
 }
 
 /// Where a run's reused results came from (`ata run --reuse`).

@@ -338,6 +338,11 @@ pub struct LoggedRun {
     pub planned: std::collections::BTreeMap<JobId, JobPlanned>,
     /// The first recorded result of every job.
     pub results: std::collections::BTreeMap<JobId, JobResult>,
+    /// Jobs with a second result: re-made in a later segment because their
+    /// artifacts were missing. The result kept is the original, the one
+    /// from a segment whose manifest does not name the job as re-made
+    /// (logs from before manifests named them: the first read).
+    pub remade: std::collections::BTreeSet<JobId>,
     /// The highest attempt number leased, per job.
     pub last_leases: std::collections::BTreeMap<JobId, u32>,
     /// Segments that end early, and why: each is read up to the cut
@@ -353,8 +358,14 @@ pub fn read_segments(paths: &[PathBuf]) -> anyhow::Result<LoggedRun> {
     let mut planned = std::collections::BTreeMap::new();
     let mut results = std::collections::BTreeMap::new();
     let mut last_leases = std::collections::BTreeMap::new();
+    let mut remade = std::collections::BTreeSet::new();
+    // Jobs whose kept result came from a re-make, and those the segment
+    // being read re-makes.
+    let mut from_remake = std::collections::BTreeSet::new();
+    let mut remaking: std::collections::BTreeSet<JobId> = std::collections::BTreeSet::new();
     let mut cuts = Vec::new();
     for path in paths {
+        remaking.clear();
         let (messages, cut) = ata_common::mcap_io::read_salvaged(path)
             .with_context(|| format!("while reading the run log {}", path.display()))?;
         if let Some(reason) = cut {
@@ -364,13 +375,26 @@ pub fn read_segments(paths: &[PathBuf]) -> anyhow::Result<LoggedRun> {
             if m.topic == MANIFEST.name {
                 let found: RunManifest = m.decode(&MANIFEST)?;
                 next_segment = next_segment.max(found.segment + 1);
+                remaking = found.remade.iter().cloned().collect();
                 manifest.get_or_insert(found);
             } else if m.topic == PLAN.name {
                 let job: JobPlanned = m.decode(&PLAN)?;
                 planned.insert(job.job.clone(), job);
             } else if m.topic == JOB_RESULT.name {
                 let r: JobResult = m.decode(&JOB_RESULT)?;
-                results.entry(r.job.clone()).or_insert(r);
+                let remake = remaking.contains(&r.job);
+                if results.contains_key(&r.job) {
+                    remade.insert(r.job.clone());
+                    // The original replaces a re-make read before it.
+                    if !remake && from_remake.remove(&r.job) {
+                        results.insert(r.job.clone(), r);
+                    }
+                } else {
+                    if remake {
+                        from_remake.insert(r.job.clone());
+                    }
+                    results.insert(r.job.clone(), r);
+                }
             } else if m.topic == JOB_EVENT.name {
                 let e: JobEvent = m.decode(&JOB_EVENT)?;
                 if e.event == JobEventKind::Leased {
@@ -389,6 +413,7 @@ pub fn read_segments(paths: &[PathBuf]) -> anyhow::Result<LoggedRun> {
         next_segment,
         planned,
         results,
+        remade,
         last_leases,
         cuts,
     })

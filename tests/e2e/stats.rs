@@ -1,13 +1,14 @@
 //! The report's statistics against scipy on the same numbers (the test
 //! venv's scipy, from scripts/test-tools.sh): Spearman, Kendall, Wilson,
 //! Student t quantiles and intervals, the permutation p-value, the
-//! double-centring fit and the within-target correlation.
+//! double-centring fit, the within-target correlation (plain and with
+//! permutations held inside strata), and the per-seed t and sign-flip tests.
 
 use std::process::Command;
 
 use ata_common::stats::{
-    double_centre, kendall, mean_t95, off_diagonal, permutation_p_value, spearman, t_quantile,
-    wilson95, within_target_spearman,
+    double_centre, kendall, mean_t95, off_diagonal, permutation_p_value, sign_flip_p, spearman,
+    t_quantile, t_test_p, wilson95, within_target_spearman, within_target_stratified,
 };
 
 use crate::harness::{run, test_tool, text};
@@ -78,6 +79,34 @@ for j in range(n):
                     for p in itertools.permutations(range(n - 1))])
 draws = np.mean([rng.choice(c, 40000) for c in per_col], axis=0)
 out["within"] = [observed, float(np.mean(np.abs(draws) >= abs(observed) - 1e-12))]
+
+# The same, with each source's transfer moved only among the sources on
+# its side of a spot split (tasks 0-1 at one spot, 2-4 at the other).
+spot = [0, 0, 1, 1, 1]
+per_col = []
+for j in range(n):
+    src = [i for i in range(n) if i != j]
+    a, b = m[src, j], t[src, j]
+    groups = [[k for k, i in enumerate(src) if (spot[i] == spot[j]) == same]
+              for same in (False, True)]
+    col = []
+    for pa in itertools.permutations(groups[0]):
+        for pb in itertools.permutations(groups[1]):
+            shuffled = b.copy()
+            for g, p in ((groups[0], pa), (groups[1], pb)):
+                shuffled[g] = b[list(p)]
+            col.append(stats.spearmanr(a, shuffled).statistic)
+    per_col.append(col)
+draws = np.mean([rng.choice(c, 40000) for c in per_col], axis=0)
+out["stratified"] = float(np.mean(np.abs(draws) >= abs(observed) - 1e-12))
+
+# Per-seed differences: Student's one-sample t test and the exact
+# sign-flip test (every one of the 2^k sign patterns).
+d = [0.25, 0.10, -0.05, 0.30, 0.15]
+out["t_p"] = stats.ttest_1samp(d, 0.0).pvalue
+flips = [abs(np.mean([s * v for s, v in zip(signs, d)]))
+         for signs in itertools.product([1, -1], repeat=len(d))]
+out["flip_p"] = float(np.mean([f >= abs(np.mean(d)) - 1e-12 for f in flips]))
 print(json.dumps(out))
 "#;
 
@@ -160,8 +189,28 @@ fn the_reports_statistics_agree_with_scipy() {
     for (k, (r, w)) in residuals.iter().zip(&want).enumerate() {
         close(*r, *w, 1e-9, &format!("double-centred cell {k}"));
     }
-    let (rho, p, targets) = within_target_spearman(&matrix(&a), &matrix(&t), 50_000, 2).unwrap();
+    let ata_common::stats::WithinTarget { rho, p, targets } =
+        within_target_spearman(&matrix(&a), &matrix(&t), 50_000, 2).unwrap();
     assert_eq!(targets, 5);
     close(rho, f(&s["within"][0]), 1e-12, "within-target rho");
     close(p, f(&s["within"][1]), 0.02, "within-target permutation p");
+    let spot = [0, 0, 1, 1, 1];
+    let same = |i: usize, j: usize| u32::from(spot[i] == spot[j]);
+    let strat = within_target_stratified(&matrix(&a), &matrix(&t), same, 50_000, 2).unwrap();
+    assert_eq!(strat.rho, rho, "strata move the test, not the statistic");
+    close(
+        strat.p,
+        f(&s["stratified"]),
+        0.02,
+        "stratified permutation p",
+    );
+
+    let d = [0.25, 0.10, -0.05, 0.30, 0.15];
+    close(t_test_p(&d).unwrap(), f(&s["t_p"]), 1e-6, "one-sample t p");
+    close(
+        sign_flip_p(&d).unwrap(),
+        f(&s["flip_p"]),
+        1e-12,
+        "sign-flip p",
+    );
 }

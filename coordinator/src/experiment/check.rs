@@ -12,7 +12,7 @@ use super::ExperimentError;
 use super::checked::{Affinity, Ata, Complement, ExperimentKind, Lfs, Paper};
 use super::file::{
     AffinityMatrix, AtaConfig, ExperimentConfig, LfsDemos, LossName, MethodConfig, MethodKind,
-    MultitaskComplement, Scale, Seeds, SyntheticConfig, TransferMatrix,
+    MultitaskComplement, Primary, Scale, Seeds, SyntheticConfig, TransferMatrix,
 };
 
 fn invalid(field: &'static str, message: impl Into<String>) -> ExperimentError {
@@ -59,6 +59,7 @@ impl ExperimentConfig {
                 .first()
                 .copied()
                 .or(self.scale.as_ref().map(|_| "scale"))
+                .or(self.analysis.as_ref().map(|_| "analysis"))
             {
                 return Err(invalid(
                     other,
@@ -107,6 +108,10 @@ impl ExperimentConfig {
         if let Some(t) = &self.transfer_matrix {
             check_transfer(t)?;
         }
+        let primary = self.analysis.as_ref().map(|a| a.primary);
+        if let Some(p) = primary {
+            check_primary(p, self)?;
+        }
         let paper = Paper {
             scale: scale.clone(),
             transfer_matrix: self.transfer_matrix.clone(),
@@ -122,8 +127,32 @@ impl ExperimentConfig {
                 .as_ref()
                 .map(|c| check_complement(c, scale))
                 .transpose()?,
+            primary,
         };
         Ok((ExperimentKind::Paper(Box::new(paper)), seeds))
+    }
+}
+
+/// The sections a primary analysis reads are in the file.
+fn check_primary(primary: Primary, file: &ExperimentConfig) -> Result<(), ExperimentError> {
+    let needs: &[(&str, bool)] = match primary {
+        Primary::AtaMinusLfs | Primary::AtaMinusMulti | Primary::AtaMinusRandom => {
+            &[("ata", file.ata.is_some())]
+        }
+        Primary::AtaMinusSameSpot | Primary::AffinityMinusLayout => &[
+            ("ata", file.ata.is_some()),
+            ("transfer_matrix", file.transfer_matrix.is_some()),
+        ],
+    };
+    match needs.iter().find(|(_, present)| !present) {
+        Some((section, _)) => Err(invalid(
+            "analysis.primary",
+            format!(
+                "{:?} reads [{section}]: add it, or name another primary analysis",
+                primary.name()
+            ),
+        )),
+        None => Ok(()),
     }
 }
 

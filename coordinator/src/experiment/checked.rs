@@ -4,7 +4,7 @@
 
 use ata_common::protocol::jobs::AffinityMethod;
 
-use super::file::{Scale, Score, SyntheticConfig, TransferMatrix};
+use super::file::{Primary, Scale, Score, SyntheticConfig, TransferMatrix};
 
 #[derive(Debug, Clone, PartialEq)]
 pub struct Paper {
@@ -14,6 +14,8 @@ pub struct Paper {
     pub ata: Option<Ata>,
     pub lfs: Option<Lfs>,
     pub complement: Option<Complement>,
+    /// `[analysis] primary`, checked against the sections it reads.
+    pub primary: Option<Primary>,
 }
 
 /// `[affinity_matrix]` checked: its methods as the workers run them.

@@ -39,6 +39,51 @@ pub struct ExperimentConfig {
     pub lfs_demos: Option<LfsDemos>,
     /// Every other task, then the target's full data (table 1).
     pub multitask_complement: Option<MultitaskComplement>,
+    /// The one analysis the run is for, named before it runs.
+    pub analysis: Option<AnalysisSection>,
+}
+
+/// `[analysis]`: the primary analysis, fixed in the file before the run so
+/// that the report cannot choose its headline after seeing the numbers.
+/// The report leads with it, tested over seeds (the unit of replication);
+/// every other number is labelled secondary.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AnalysisSection {
+    pub primary: Primary,
+}
+
+/// A primary analysis: one value per seed, tested against zero.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Primary {
+    /// ATA's top-1 source against a source drawn at random from those on
+    /// the target's spot: per seed, the mean over targets of the transfer
+    /// matrix's cell of the pick minus the mean of the same-spot sources'
+    /// cells (the rule to beat is the layout, not a random task).
+    AtaMinusSameSpot,
+    /// Table 3's paired difference ATA minus LFS at the few-shot budget.
+    AtaMinusLfs,
+    /// Table 3's paired difference ATA minus Multi.
+    AtaMinusMulti,
+    /// Table 3's paired difference ATA minus Random-k.
+    AtaMinusRandom,
+    /// Per seed, the within-target Spearman of the ranking method's
+    /// affinity with transfer minus that of the one-bit rule "the source
+    /// shares the target's spot".
+    AffinityMinusLayout,
+}
+
+impl Primary {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::AtaMinusSameSpot => "ata_minus_same_spot",
+            Self::AtaMinusLfs => "ata_minus_lfs",
+            Self::AtaMinusMulti => "ata_minus_multi",
+            Self::AtaMinusRandom => "ata_minus_random",
+            Self::AffinityMinusLayout => "affinity_minus_layout",
+        }
+    }
 }
 
 /// The experiment's seeds, as `seed = N` or as `seeds = [..]`: one key
@@ -185,6 +230,14 @@ pub struct Scale {
     pub lr: f64,
     /// Run training and look-aheads only on workers of this backend.
     pub backend: Option<Backend>,
+    /// Evaluate every pre-training on two or more tasks (Multi, Top-k and
+    /// Random-k sets, Algorithm 1's thetas) on each of its own tasks
+    /// before any fine-tuning: the sources' competence gate for the
+    /// policies the other arms and the affinity rest on. `false` by
+    /// default only so that runs logged before it plan as they ran; every
+    /// shipped experiment sets it.
+    #[serde(default)]
+    pub multitask_gate: bool,
 }
 
 impl Scale {

@@ -24,6 +24,8 @@
 //! [lfs_demos]               # learning from scratch with several demo counts
 //! demos = [5, 10, 25, 50]
 //! [multitask_complement]    # every other task, then the target's full data
+//! [analysis]                # named before the run: the report's headline
+//! primary = "ata_minus_same_spot"
 //! ```
 //!
 //! Three files below this one, each one step of that path: [`file`] is the
@@ -44,8 +46,9 @@ use ata_common::protocol::jobs::Numerics;
 
 pub use checked::{Affinity, Ata, Complement, ExperimentKind, Lfs, Paper};
 pub use file::{
-    AffinityMatrix, AtaConfig, ExperimentConfig, LfsDemos, LossName, MethodConfig, MethodKind,
-    MultitaskComplement, Scale, SchedulerSection, Score, Seeds, SyntheticConfig, TransferMatrix,
+    AffinityMatrix, AnalysisSection, AtaConfig, ExperimentConfig, LfsDemos, LossName, MethodConfig,
+    MethodKind, MultitaskComplement, Primary, Scale, SchedulerSection, Score, Seeds,
+    SyntheticConfig, TransferMatrix,
 };
 
 use crate::scheduler::SchedulerConfig;

@@ -146,6 +146,20 @@ fn bad_input_names_the_field() {
             "name = \"x\"\nseed = 1\n".to_owned(),
             "[synthetic], or [scale]",
         ),
+        // The primary analysis: a known name, and the sections it reads.
+        (
+            format!("{ALL}[analysis]\nprimary = \"ata_beats_everything\"\n"),
+            "ata_minus_same_spot",
+        ),
+        (
+            ALL.replace("[transfer_matrix]\n", "")
+                + "[analysis]\nprimary = \"ata_minus_same_spot\"\n",
+            "analysis.primary: \"ata_minus_same_spot\" reads [transfer_matrix]",
+        ),
+        (
+            format!("{ALL}[analysis]\nprimary = \"ata_minus_lfs\"\nalso = 1\n"),
+            "also",
+        ),
         (
             ALL.replace(
                 "[scale]",
@@ -163,6 +177,34 @@ fn bad_input_names_the_field() {
         unknown.contains("buter") && unknown.contains("ketchup"),
         "{unknown}"
     );
+}
+
+#[test]
+fn the_primary_analysis_is_named_or_absent() {
+    assert_eq!(
+        Experiment::parse(ALL).unwrap().paper().unwrap().primary,
+        None
+    );
+    for (name, primary) in [
+        ("ata_minus_same_spot", Primary::AtaMinusSameSpot),
+        ("ata_minus_lfs", Primary::AtaMinusLfs),
+        ("ata_minus_multi", Primary::AtaMinusMulti),
+        ("ata_minus_random", Primary::AtaMinusRandom),
+        ("affinity_minus_layout", Primary::AffinityMinusLayout),
+    ] {
+        let e = Experiment::parse(&format!("{ALL}[analysis]\nprimary = \"{name}\"\n")).unwrap();
+        assert_eq!(e.paper().unwrap().primary, Some(primary));
+        assert_eq!(primary.name(), name);
+    }
+    // The unknown name's error lists the known ones.
+    let msg = error_of(&format!("{ALL}[analysis]\nprimary = \"best\"\n"));
+    for known in [
+        "ata_minus_same_spot",
+        "ata_minus_random",
+        "affinity_minus_layout",
+    ] {
+        assert!(msg.contains(known), "{known} not in {msg}");
+    }
 }
 
 #[test]

@@ -78,6 +78,12 @@ impl Replicate {
                     })
                     .collect();
                 jobs.push(theta_job(&theta, &data));
+                self.gate(
+                    paper,
+                    (&format!("fewshot-{target}"), &theta),
+                    &s.tasks,
+                    jobs,
+                );
                 for &source in &s.tasks {
                     jobs.push(lookahead(
                         self.affinity_job(paper, source, target),
@@ -97,6 +103,7 @@ impl Replicate {
             // Shared with a Multi of every task when there is one: the same
             // job, so its snapshots must be asked for by both or neither.
             jobs.push(theta_job(&theta, &data));
+            self.gate(paper, (&set_label(paper, &s.tasks), &theta), &s.tasks, jobs);
             for &source in &s.tasks {
                 jobs.push(lookahead(
                     self.affinity_job(paper, source, source),

@@ -151,7 +151,25 @@ impl Replicate {
     /// A source's own-task success before any fine-tuning: the competence
     /// gate of the transfer matrix.
     pub fn competence_eval(&self, source: TaskId) -> JobId {
-        self.id(&["eval", &format!("pre-{source}"), source.as_str()])
+        self.gate_eval(source.as_str(), source)
+    }
+
+    /// The pre-training named `label` (a source set's, or `fewshot-T` for
+    /// Algorithm 1's theta of target T) evaluated on one of its own tasks
+    /// before any fine-tuning: `eval.pre-LABEL.TASK`.
+    pub fn gate_eval(&self, label: &str, task: TaskId) -> JobId {
+        self.id(&["eval", &format!("pre-{label}"), task.as_str()])
+    }
+
+    /// The gate's evaluations of a multi-task pre-training `pre` named
+    /// `label` on each of `tasks`, where the experiment asks for them.
+    fn gate(&self, paper: &Paper, (label, pre): (&str, &JobId), tasks: &[TaskId], jobs: &mut Jobs) {
+        if !paper.scale.multitask_gate || tasks.len() < 2 {
+            return;
+        }
+        for &task in tasks {
+            jobs.push(self.evaluate(paper, self.gate_eval(label, task), pre, task));
+        }
     }
 
     /// The final evaluation of the complement arm (full target data).
@@ -361,6 +379,7 @@ impl Replicate {
             None,
             &[],
         ));
+        self.gate(paper, (&set_label(paper, sources), &pre), sources, jobs);
         pre
     }
 

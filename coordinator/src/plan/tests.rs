@@ -103,6 +103,10 @@ fn affinity_plans_algorithm_one_or_a_shared_theta() {
         )]
     );
     assert_eq!(a.targets.len(), 1);
+    // The look-ahead measures the target's loss on its few demos too: no
+    // input of butter's affinity sees more of butter than its budget.
+    assert_eq!(a.targets[0].demos, 2);
+    assert_eq!(a.source.demos, 5);
     assert_eq!(a.methods.len(), 1);
     assert!(matches!(
         a.methods[0].kind,
@@ -517,4 +521,75 @@ fn training_affinity_and_evaluation_jobs_carry_the_numerics() {
             assert_eq!(n, Numerics::FIRST);
         }
     }
+}
+
+/// `multitask_gate`: every pre-training on two or more tasks, and every
+/// theta, is evaluated on each of its own tasks before fine-tuning; single
+/// sources keep the transfer matrix's gate alone; without the key the plan
+/// is what it always was.
+#[test]
+fn the_multitask_gate_evaluates_every_set_on_its_tasks() {
+    let tasks = ["milk", "butter", "ketchup"];
+    let parts =
+        "[transfer_matrix]\n[affinity_matrix]\nstep_size = 0.01\n[ata]\ntop = [1, 2]\nrandom = 2\n";
+    let without = plan(&experiment(&tasks, parts));
+    let e = parse(&experiment(&tasks, parts).text.replace(
+        "eval_trials = 4\n",
+        "eval_trials = 4\nmultitask_gate = true\n",
+    ));
+    let with = plan(&e);
+    // Three thetas on all three tasks, three Multi sets (each the other
+    // two, and with two of two the Random-2 sets are the same sets) on
+    // their two tasks: 9 + 6 gate evaluations.
+    assert_eq!(with.len(), without.len() + 15);
+    assert_eq!(count(&with, "eval.pre-fewshot-"), 9);
+    assert_eq!(
+        deps_of(&with, "eval.pre-fewshot-butter.milk"),
+        ["pretrain.fewshot-butter"]
+    );
+    assert_eq!(
+        deps_of(&with, "eval.pre-milk-ketchup.ketchup"),
+        ["pretrain.milk-ketchup"]
+    );
+    let gate = with
+        .iter()
+        .find(|j| j.id().as_str() == "eval.pre-milk-ketchup.milk")
+        .unwrap();
+    let JobSpec::Evaluate(spec) = gate.spec() else {
+        panic!()
+    };
+    assert_eq!((spec.task, spec.trials), (task("milk"), 4));
+    for job in &without {
+        assert!(with.contains(job), "{} changed", job.id());
+    }
+    // Top-2 of three tasks is Multi's set: its gate is planned once.
+    let rep = &Replicate::all(&e)[0];
+    let paper = e.paper().unwrap();
+    let mut outputs = BTreeMap::new();
+    for s in tasks.map(task) {
+        for t in tasks.map(task) {
+            let entry = AffinityEntry {
+                method: "lookahead".into(),
+                target: t,
+                loss_before: 1.0,
+                loss_after: Some(0.5),
+                paper: 0.5,
+                sign_safe: 0.5,
+                linearity: None,
+            };
+            outputs.insert(
+                rep.affinity_job(paper, s, t),
+                JobOutput::Affinity {
+                    source: s,
+                    row: vec![entry],
+                },
+            );
+        }
+    }
+    let more = follow_up(&e, &outputs);
+    assert!(
+        more.iter()
+            .all(|j| !j.id().as_str().starts_with("eval.pre-") || with.contains(j)),
+        "the follow-ups' gates are the planned sets'"
+    );
 }

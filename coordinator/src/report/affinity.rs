@@ -6,7 +6,10 @@
 use std::fmt::Write;
 
 use ata_common::protocol::jobs::AffinityLoss;
-use ata_common::stats::{kendall, permutation_p_value, spearman};
+use ata_common::stats::{
+    kendall, off_diagonal, permutation_p_value, spearman, within_target_spearman,
+    within_target_stratified,
+};
 
 use super::analysis::{self, Matrix};
 use super::context::Ctx;
@@ -26,8 +29,7 @@ pub(super) fn affinity_reliability(ctx: &Ctx<'_>, scores: &[Scored], md: &mut St
     );
     let _ = writeln!(
         md,
-        "| method | test-retest rho | projected ({} seeds) | top-1 agreement | self rank per column, per seed | self highest | top-1 on the target's spot | top-1 of its family |",
-        ctx.reps.len()
+        "| method | test-retest rho | projected (to seeds) | top-1 agreement | self rank per column, per seed | self highest | top-1 on the target's spot | top-1 of its family |"
     );
     let _ = writeln!(md, "| --- | --- | --- | --- | --- | --- | --- | --- |");
     for sc in scores {
@@ -71,7 +73,8 @@ pub(super) fn affinity_reliability(ctx: &Ctx<'_>, scores: &[Scored], md: &mut St
             "| {} | {} | {} | {} | {} | {} | {} | {} |",
             sc.key,
             fmt_opt(r.rho, 3),
-            fmt_opt(r.projected, 3),
+            r.projected
+                .map_or("-".into(), |p| format!("{p:.3} ({})", r.replicates)),
             fmt_opt(r.top1, 2),
             ranks.join(" / "),
             fmt_opt(highest, 2),
@@ -105,9 +108,9 @@ pub(super) fn affinity_reliability(ctx: &Ctx<'_>, scores: &[Scored], md: &mut St
     let _ = writeln!(md);
 }
 
-/// Does the affinity predict transfer within targets? Per method and
-/// formula, on the means over seeds, with the ceiling the two matrices'
-/// reliabilities put on any correlation.
+/// Does the affinity predict transfer within targets, and beyond the
+/// layout? Per method and formula, on the means over seeds, beside the
+/// one-bit layout rules (same spot, same family) measured the same way.
 pub(super) fn prediction_section(
     ctx: &Ctx<'_>,
     rates: &Matrix,
@@ -115,51 +118,86 @@ pub(super) fn prediction_section(
     scores: &[Scored],
     md: &mut String,
 ) {
+    let layout: Vec<_> = ctx.tasks().iter().map(|t| t.layout()).collect();
+    let spot_rule = analysis::layout_rule(ctx.tasks(), analysis::same_spot);
+    let family_rule = analysis::layout_rule(ctx.tasks(), analysis::same_family);
+    let stratum = |i: usize, j: usize| u32::from(analysis::same_spot(layout[i], layout[j]));
     let _ = writeln!(md, "## Does affinity predict transfer, within targets?\n");
     let _ = writeln!(
         md,
-        "Within targets: the mean over targets of Spearman's rho between a target's sources' affinity and their transfer success (the diagonal left out), with a two-sided p-value from {PERMUTATIONS} seeded permutations of the sources within each target; double-centred: Spearman's rho between both matrices with every row and column main effect removed. Both on the means over seeds. Ceiling: the largest correlation the two matrices' measured reliabilities allow, sqrt(R_affinity x R_transfer), with each R the Spearman-Brown projection for this run's seeds.\n"
+        "Within targets: the mean over targets of Spearman's rho between a target's sources' affinity and their transfer success (the diagonal left out), with a two-sided p-value from {PERMUTATIONS} seeded permutations of the sources within each target; within spot: the same test with each source's transfer moved only among the sources on the same side of the spot split (sharing the target's spot or not), so it asks what the affinity tells beyond the spot. Double-centred: Spearman's rho between both matrices with every row and column main effect removed, beside its ceiling, sqrt(R_affinity x R_transfer), each R the Spearman-Brown projection for this run's seeds (1 for a rule). All on the means over seeds. The layout rules are the one-bit predictors \"the source shares the target's spot\" and \"... its shape family\": a method predicts transfer here only where its within-target rho beats the same-spot rule's and its within-spot p is below 0.05.\n"
     );
     let _ = writeln!(
         md,
-        "| method | targets | within-target rho | p | double-centred rho | ceiling |"
+        "| predictor | targets | within-target rho | p | p within spot | double-centred rho | its ceiling | beats the same-spot rule |"
     );
-    let _ = writeln!(md, "| --- | --- | --- | --- | --- | --- |");
-    for sc in scores {
-        let seed = ata_common::seed::derive_seed(0, &["report", "within", &sc.key]);
-        let within =
-            ata_common::stats::within_target_spearman(&sc.values, rates, PERMUTATIONS, seed);
+    let _ = writeln!(md, "| --- | --- | --- | --- | --- | --- | --- | --- |");
+    let centred_rates = ata_common::stats::double_centre(rates).and_then(|d| off_diagonal(&d));
+    let row = |key: &str, values: &Matrix, reliability: Option<f64>| {
+        let seed = ata_common::seed::derive_seed(0, &["report", "within", key]);
+        let within = within_target_spearman(values, rates, PERMUTATIONS, seed);
+        let seed = ata_common::seed::derive_seed(0, &["report", "within-spot", key]);
+        let stratified = within_target_stratified(values, rates, stratum, PERMUTATIONS, seed);
         let dc = match (
-            ata_common::stats::double_centre(&sc.values)
-                .and_then(|d| ata_common::stats::off_diagonal(&d)),
-            ata_common::stats::double_centre(rates)
-                .and_then(|d| ata_common::stats::off_diagonal(&d)),
+            ata_common::stats::double_centre(values).and_then(|d| off_diagonal(&d)),
+            &centred_rates,
         ) {
-            (Some(a), Some(b)) => spearman(&a, &b),
+            (Some(a), Some(b)) => spearman(&a, b),
             _ => None,
         };
+        let ceiling = match (reliability, transfer_r) {
+            (Some(a), Some(t)) if a > 0.0 && t > 0.0 => Some((a * t).sqrt()),
+            _ => None,
+        };
+        (within, stratified.map(|w| w.p), dc, ceiling)
+    };
+    let spot = row("layout_same_spot", &spot_rule, Some(1.0));
+    let family = row("layout_same_family", &family_rule, Some(1.0));
+    let line = |md: &mut String, key: &str, r: &Row, verdict: &str| {
+        let (within, stratified, dc, ceiling) = r;
+        let _ = writeln!(
+            md,
+            "| {key} | {} | {} | {} | {} | {} | {} | {verdict} |",
+            within.map_or("-".into(), |w| w.targets.to_string()),
+            fmt_opt(within.map(|w| w.rho), 3),
+            fmt_opt(within.map(|w| w.p), 3),
+            fmt_opt(*stratified, 3),
+            fmt_opt(*dc, 3),
+            fmt_opt(*ceiling, 3)
+        );
+    };
+    for sc in scores {
         let aff_reps: Vec<Matrix> = ctx
             .reps
             .iter()
             .map(|r| ctx.affinity_of(r, &sc.method, sc.score))
             .collect();
-        let ceiling = match (analysis::retest(&aff_reps).projected, transfer_r) {
-            (Some(a), Some(t)) if a > 0.0 && t > 0.0 => Some((a * t).sqrt()),
-            _ => None,
+        let r = row(&sc.key, &sc.values, analysis::retest(&aff_reps).projected);
+        let verdict = match (r.0, r.1, spot.0) {
+            (Some(w), Some(p), Some(s)) => {
+                if w.rho > s.rho && p < 0.05 {
+                    "yes"
+                } else {
+                    "no"
+                }
+            }
+            _ => "-",
         };
-        let _ = writeln!(
-            md,
-            "| {} | {} | {} | {} | {} | {} |",
-            sc.key,
-            within.map_or("-".into(), |w| w.2.to_string()),
-            fmt_opt(within.map(|w| w.0), 3),
-            fmt_opt(within.map(|w| w.1), 3),
-            fmt_opt(dc, 3),
-            fmt_opt(ceiling, 3)
-        );
+        line(md, &sc.key, &r, verdict);
     }
+    line(md, "layout: same spot", &spot, "-");
+    line(md, "layout: same family", &family, "-");
     let _ = writeln!(md);
 }
+
+/// A predictor's row of the prediction table: within-target test, the
+/// within-spot p, double-centred rho and its ceiling.
+type Row = (
+    Option<ata_common::stats::WithinTarget>,
+    Option<f64>,
+    Option<f64>,
+    Option<f64>,
+);
 
 /// One line on what an affinity method does.
 pub(super) fn describe_method(m: &ata_common::protocol::jobs::AffinityMethod) -> String {

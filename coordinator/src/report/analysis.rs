@@ -22,6 +22,9 @@ pub struct Retest {
     pub rho: Option<f64>,
     /// Its Spearman-Brown projection to the mean of every replicate.
     pub projected: Option<f64>,
+    /// Replicates with a complete matrix: the `k` of the projection (a
+    /// run whose last seed is unfinished projects to fewer than it has).
+    pub replicates: usize,
     /// Share of (pair, target) where both replicates' top source agrees.
     pub top1: Option<f64>,
 }
@@ -56,6 +59,7 @@ pub fn retest(matrices: &[Matrix]) -> Retest {
         pairs: complete,
         rho,
         projected: rho.map(|r| spearman_brown(r, replicates)),
+        replicates,
         top1: (compared > 0).then(|| agree as f64 / compared as f64),
     }
 }
@@ -132,6 +136,34 @@ impl Layout {
     pub fn family_effect(&self) -> Option<f64> {
         Some(self.same_family? - self.other_family?)
     }
+}
+
+/// A one-bit layout rule as a predictor matrix: 1 where `same` holds for
+/// the source's and the target's layouts, 0 elsewhere, the diagonal left
+/// out. `same_spot` and `same_family` are the rules the report tests every
+/// affinity against.
+pub fn layout_rule(tasks: &[TaskId], same: impl Fn(Place, Place) -> bool) -> Matrix {
+    let layout: Vec<Place> = tasks.iter().map(|t| t.layout()).collect();
+    (0..layout.len())
+        .map(|i| {
+            (0..layout.len())
+                .map(|j| (i != j).then(|| f64::from(u8::from(same(layout[i], layout[j])))))
+                .collect()
+        })
+        .collect()
+}
+
+/// A task's layout: its shape family and its spot.
+pub type Place = (ata_common::ids::Family, ata_common::ids::Spot);
+
+/// The source shares the target's spot.
+pub fn same_spot(a: Place, b: Place) -> bool {
+    a.1 == b.1
+}
+
+/// The source is of the target's shape family.
+pub fn same_family(a: Place, b: Place) -> bool {
+    a.0 == b.0
 }
 
 /// Whether the task set lets spot and family be told apart: both factors

@@ -51,7 +51,15 @@ impl Estimate {
             .iter()
             .map(|(k, t)| f64::from(*k) / f64::from(*t))
             .collect();
-        let mean = rates.iter().sum::<f64>() / n as f64;
+        // With equal trials per seed the mean is the pooled rate, taken as
+        // one division so that equal counts give bit-equal means however
+        // the seeds are ordered.
+        let equal = per_seed.iter().all(|(_, t)| *t == per_seed[0].1);
+        let mean = if equal {
+            f64::from(successes) / f64::from(trials)
+        } else {
+            rates.iter().sum::<f64>() / n as f64
+        };
         let var = rates.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / (n - 1) as f64;
         let t = ata_common::stats::t_quantile(0.975, (n - 1) as f64);
         let half = t * (var / n as f64).sqrt();

@@ -13,9 +13,11 @@ mod affinity;
 pub mod analysis;
 mod context;
 mod curves;
+mod gates;
 pub mod html;
 mod paper;
 pub mod png;
+mod primary;
 pub mod svg;
 mod tables;
 #[cfg(test)]
@@ -50,6 +52,9 @@ pub struct RunRecord {
     pub outputs: BTreeMap<JobId, JobOutput>,
     /// Results taken from an earlier run (`ata run --reuse`).
     pub reused: Option<ata_common::runlog::Reused>,
+    /// Jobs the log holds a second result of (re-made in a later segment
+    /// because their artifacts were missing); each counts once.
+    pub remade: usize,
 }
 
 impl RunRecord {
@@ -66,6 +71,7 @@ impl RunRecord {
             experiment,
             planned: logged.planned.len(),
             reused: logged.manifest.reused.clone(),
+            remade: logged.remade.len(),
             outputs: logged
                 .results
                 .into_iter()
@@ -174,9 +180,15 @@ pub fn build(run: &RunRecord) -> Option<Report> {
             )
         })
         .unwrap_or_default();
+    let remade = match run.remade {
+        0 => String::new(),
+        n => format!(
+            " {n} of them were made again in a later segment, their artifacts missing from a fresh store: each counts once, by its first result."
+        ),
+    };
     let _ = writeln!(
         md,
-        "Jobs with a result: {finished} of {} planned.{reused}\n",
+        "Jobs with a result: {finished} of {} planned.{reused}{remade}\n",
         run.planned
     );
     let _ = writeln!(
@@ -184,7 +196,9 @@ pub fn build(run: &RunRecord) -> Option<Report> {
         "Success rates pool every target's evaluation rollouts: with one seed the interval is Wilson's 95% interval of the pooled counts, with several it is Student's t interval of the per-seed rates. Paper numbers are LIBERO-Object with 10 tasks and 50 rollouts per target; a row without one has no counterpart in the paper.\n"
     );
 
+    primary::primary_section(&ctx, &mut md);
     tables::paper_tables(&ctx, &mut md, &mut figures);
+    gates::multitask_gate_section(&ctx, &mut md);
 
     // Labels of the rendered matrices.
     let tasks: Vec<String> = ctx.tasks().iter().map(|t| t.to_string()).collect();

@@ -4,12 +4,13 @@
 
 use std::fmt::Write;
 
-use ata_common::ids::{TaskId, join_tasks};
+use ata_common::ids::{JobId, TaskId, join_tasks};
 
 use super::analysis::over_seeds;
 use super::context::{Arm, Ctx, Estimate};
-use super::{paper, svg};
+use super::{fmt_opt, paper, svg};
 use crate::plan::{Replicate, others};
+use ata_common::stats::{sign_flip_p, t_test_p};
 
 /// One table: pooled, per target, and its figure.
 fn table(
@@ -125,53 +126,8 @@ pub(super) fn paper_tables(ctx: &Ctx<'_>, md: &mut String, figures: &mut Vec<(St
             &arms,
         );
     }
-    if let Some(ata) = &paper.ata {
-        let outputs = ctx.outputs;
-        let tasks: &[TaskId] = &paper.scale.tasks;
-        let top_k = |k: u32| {
-            move |rep: &Replicate, t: TaskId| {
-                let ranked = rep.ranked_sources(paper, &ata.method, ata.score, outputs)?;
-                let j = tasks.iter().position(|&x| x == t)?;
-                let chosen = &ranked[j][..(k as usize).min(ranked[j].len())];
-                Some(rep.few_shot_eval(paper, chosen, t))
-            }
-        };
-        let random = |rep: &Replicate, t: TaskId| {
-            Some(rep.few_shot_eval(paper, &rep.random_sources(paper, ata.random, t), t))
-        };
+    if let (Some(ata), Some(arms)) = (&paper.ata, few_shot_arms(ctx)) {
         let few = s.target_demos;
-        let multi = if s.pretrain_steps.is_some() {
-            "Multi (equal steps)"
-        } else {
-            "Multi"
-        };
-        let mut arms = vec![
-            ctx.arm(
-                format!("LFS ({few} demos)"),
-                (few == 10).then_some(paper::FEW_SHOT_LFS),
-                |rep, t| Some(rep.lfs_eval(few, t)),
-            ),
-            ctx.arm(multi, Some(paper::MULTI), |rep, t| {
-                Some(rep.few_shot_eval(paper, &others(paper, t), t))
-            }),
-            ctx.arm(
-                format!("Random-{}", ata.random),
-                paper::random(ata.random),
-                random,
-            ),
-            ctx.arm(
-                format!("ATA (top {}, {}, {})", ata.k, ata.method, ata.score.name()),
-                (ata.k == 1).then_some(paper::ATA),
-                top_k(ata.k),
-            ),
-        ];
-        if ata.multi_equal_epochs {
-            arms.push(
-                ctx.arm("Multi (equal epochs)", Some(paper::MULTI), |rep, t| {
-                    Some(rep.equal_epochs_eval(paper, &others(paper, t), t))
-                }),
-            );
-        }
         table(
             ctx,
             md,
@@ -183,11 +139,14 @@ pub(super) fn paper_tables(ctx: &Ctx<'_>, md: &mut String, figures: &mut Vec<(St
         // Seeds are the replicates: each difference is taken within a seed.
         let _ = writeln!(
             md,
-            "Paired differences, ATA minus each baseline: per seed the difference of the two arms' success pooled over targets, then the mean over seeds with its Student t 95% interval (none with one seed).\n"
+            "Paired differences, ATA minus each baseline: per seed the difference of the two arms' success pooled over targets, then the mean over seeds with its Student t 95% interval (none with one seed), the exact two-sided sign-flip p over the seeds and the one-sample t p.\n"
         );
-        let _ = writeln!(md, "| difference | per seed | mean [95% interval] |");
-        let _ = writeln!(md, "| --- | --- | --- |");
-        let ata_arm = &arms[3];
+        let _ = writeln!(
+            md,
+            "| difference | per seed | mean [95% interval] | sign-flip p | t p |"
+        );
+        let _ = writeln!(md, "| --- | --- | --- | --- | --- |");
+        let ata_arm = &arms[ATA];
         for other in arms.iter().filter(|a| a.name != ata_arm.name) {
             let diffs: Vec<f64> = ctx
                 .per_seed(ata_arm)
@@ -198,26 +157,46 @@ pub(super) fn paper_tables(ctx: &Ctx<'_>, md: &mut String, figures: &mut Vec<(St
             let cells: Vec<String> = diffs.iter().map(|d| format!("{d:+.3}")).collect();
             let _ = writeln!(
                 md,
-                "| ATA - {} | {} | {} |",
+                "| ATA - {} | {} | {} | {} | {} |",
                 other.name,
                 if cells.is_empty() {
                     "-".into()
                 } else {
                     cells.join(", ")
                 },
-                over_seeds(&diffs)
+                over_seeds(&diffs),
+                fmt_opt(sign_flip_p(&diffs), 3),
+                fmt_opt(t_test_p(&diffs), 3)
+            );
+        }
+        // The layout rule as a baseline: the transfer matrix's cell of
+        // ATA's pick against the mean cell of the target's same-spot
+        // sources (what a random same-spot pick gets on average).
+        let layout: Vec<f64> = super::primary::ata_minus_same_spot(ctx)
+            .into_iter()
+            .flatten()
+            .collect();
+        if !layout.is_empty() {
+            let cells: Vec<String> = layout.iter().map(|d| format!("{d:+.3}")).collect();
+            let _ = writeln!(
+                md,
+                "| ATA's pick - a random same-spot source (transfer cells, mean over targets) | {} | {} | {} | {} |",
+                cells.join(", "),
+                over_seeds(&layout),
+                fmt_opt(sign_flip_p(&layout), 3),
+                fmt_opt(t_test_p(&layout), 3)
             );
         }
         let _ = writeln!(md);
         let mut arms: Vec<Arm> = ata
             .top
             .iter()
-            .map(|&k| ctx.arm(format!("Top {k}"), paper::top(k), top_k(k)))
+            .map(|&k| ctx.arm(format!("Top {k}"), paper::top(k), top_k(ctx, k)))
             .collect();
         arms.push(ctx.arm(
             format!("Random {}", ata.random),
             paper::random(ata.random),
-            random,
+            random(ctx),
         ));
         table(
             ctx,
@@ -247,5 +226,75 @@ pub(super) fn paper_tables(ctx: &Ctx<'_>, md: &mut String, figures: &mut Vec<(St
             }
         }
         let _ = writeln!(md);
+    }
+}
+
+/// Table 3's arms, in this order: LFS at the few-shot budget ([`LFS`]),
+/// Multi ([`MULTI`]), Random-k ([`RANDOM`]), ATA ([`ATA`]), then Multi at
+/// equal epochs where the file asks for it. `None` without `[ata]`.
+pub(super) fn few_shot_arms(ctx: &Ctx<'_>) -> Option<Vec<Arm>> {
+    let paper = ctx.paper;
+    let ata = paper.ata.as_ref()?;
+    let few = paper.scale.target_demos;
+    let multi = if paper.scale.pretrain_steps.is_some() {
+        "Multi (equal steps)"
+    } else {
+        "Multi"
+    };
+    let mut arms = vec![
+        ctx.arm(
+            format!("LFS ({few} demos)"),
+            (few == 10).then_some(paper::FEW_SHOT_LFS),
+            |rep, t| Some(rep.lfs_eval(few, t)),
+        ),
+        ctx.arm(multi, Some(paper::MULTI), |rep, t| {
+            Some(rep.few_shot_eval(paper, &others(paper, t), t))
+        }),
+        ctx.arm(
+            format!("Random-{}", ata.random),
+            paper::random(ata.random),
+            random(ctx),
+        ),
+        ctx.arm(
+            format!("ATA (top {}, {}, {})", ata.k, ata.method, ata.score.name()),
+            (ata.k == 1).then_some(paper::ATA),
+            top_k(ctx, ata.k),
+        ),
+    ];
+    if ata.multi_equal_epochs {
+        arms.push(
+            ctx.arm("Multi (equal epochs)", Some(paper::MULTI), |rep, t| {
+                Some(rep.equal_epochs_eval(paper, &others(paper, t), t))
+            }),
+        );
+    }
+    Some(arms)
+}
+
+/// Positions in [`few_shot_arms`].
+pub(super) const LFS: usize = 0;
+pub(super) const MULTI: usize = 1;
+pub(super) const RANDOM: usize = 2;
+pub(super) const ATA: usize = 3;
+
+/// The Top-k arm's evaluation: pre-trained on the target's `k` most
+/// similar sources by `[ata]`'s method and formula.
+fn top_k<'a>(ctx: &'a Ctx<'a>, k: u32) -> impl Fn(&Replicate, TaskId) -> Option<JobId> + 'a {
+    move |rep: &Replicate, t: TaskId| {
+        let paper = ctx.paper;
+        let ata = paper.ata.as_ref()?;
+        let ranked = rep.ranked_sources(paper, &ata.method, ata.score, ctx.outputs)?;
+        let j = paper.scale.tasks.iter().position(|&x| x == t)?;
+        let chosen = &ranked[j][..(k as usize).min(ranked[j].len())];
+        Some(rep.few_shot_eval(paper, chosen, t))
+    }
+}
+
+/// The Random-k arm's evaluation: `[ata] random` sources drawn by the seed.
+fn random<'a>(ctx: &'a Ctx<'a>) -> impl Fn(&Replicate, TaskId) -> Option<JobId> + 'a {
+    move |rep: &Replicate, t: TaskId| {
+        let paper = ctx.paper;
+        let k = paper.ata.as_ref()?.random;
+        Some(rep.few_shot_eval(paper, &rep.random_sources(paper, k, t), t))
     }
 }

@@ -82,6 +82,7 @@ fn finished_run(e: &Experiment, other: u32) -> RunRecord {
         planned,
         outputs,
         reused: None,
+        remade: 0,
     }
 }
 
@@ -242,7 +243,7 @@ fn several_seeds_give_a_t_interval() {
         .unwrap_or_else(|| panic!("{md}"));
     assert_eq!(retest, "| 1.000 | 1.000 | 1.00 |");
     assert!(
-        row(&md, "| lookahead_sign_safe | 1.000 | 1.000 | 1.00 |")
+        row(&md, "| lookahead_sign_safe | 1.000 | 1.000 (3) | 1.00 |")
             .contains("1,1,1,1 / 1,1,1,1 / 1,1,1,1 | 1.00 |"),
         "{md}"
     );
@@ -296,6 +297,7 @@ fn the_report_from_a_written_log_equals_the_one_from_memory() {
         jobs: 0,
         insecure_listen: Vec::new(),
         reused: None,
+        remade: Vec::new(),
     })
     .unwrap();
     let mut jobs = plan(&e);
@@ -323,7 +325,56 @@ fn the_report_from_a_written_log_equals_the_one_from_memory() {
     let read = RunRecord::from_logs(&crate::runlog::segments(dir.path()).unwrap()).unwrap();
     assert_eq!(read.planned, run.planned);
     assert_eq!(read.outputs, run.outputs);
+    assert_eq!(read.remade, 0);
     assert_eq!(build(&read), build(&run));
+
+    // A later segment re-makes one job (its artifact gone from a fresh
+    // store) and its manifest says so: the log then holds two results for
+    // it, the reader keeps the original whatever order it reads the
+    // segments in, counts the job once, and the report says so.
+    let (job, original) = run.outputs.iter().next().unwrap();
+    let mut log = RunLog::create(dir.path(), 1).unwrap();
+    log.manifest(&RunManifest {
+        run: "r".into(),
+        segment: 1,
+        experiment: "r".into(),
+        experiment_toml: e.text.clone(),
+        seed: 1,
+        ata_version: "test".into(),
+        protocol: 0,
+        git_revision: None,
+        host: "here".into(),
+        started_unix_ms: 0,
+        jobs: 0,
+        insecure_listen: Vec::new(),
+        reused: None,
+        remade: vec![job.clone()],
+    })
+    .unwrap();
+    let remake = eval(10);
+    assert_ne!(&remake, original);
+    log.result(&JobResult {
+        job: job.clone(),
+        attempt: Attempt(2),
+        worker: WorkerId::new("w").unwrap(),
+        elapsed_ms: 1,
+        output: remake,
+    })
+    .unwrap();
+    log.finish().unwrap();
+    let mut segments = crate::runlog::segments(dir.path()).unwrap();
+    assert_eq!(segments.len(), 2);
+    for _ in 0..2 {
+        let read = RunRecord::from_logs(&segments).unwrap();
+        assert_eq!(read.outputs, run.outputs, "the original result kept");
+        assert_eq!(read.remade, 1);
+        let md = build(&read).unwrap().markdown;
+        assert!(
+            md.contains("1 of them were made again in a later segment"),
+            "{md}"
+        );
+        segments.reverse();
+    }
 }
 
 /// The header says every learner and expert option a run sets: the
@@ -342,4 +393,85 @@ fn the_header_names_the_recipe() {
         assert!(words.contains(phrase), "{phrase}: {words}");
     }
     assert_eq!(recipe(&experiment("seed = 0").paper().unwrap().scale), "");
+}
+
+fn with(e: &Experiment, extra: &str) -> Experiment {
+    Experiment::parse(&format!("{}{extra}", e.text)).unwrap()
+}
+
+/// The primary analysis leads the report, per seed and over seeds; the
+/// rest is labelled secondary. ATA's pick (transfer = affinity here)
+/// against the same-spot sources' mean, by hand: milk (spot A) picks
+/// ketchup 6 against butter and ketchup's 5, butter picks ketchup 7
+/// against 4.5, ketchup picks cream_cheese 8 against 4; cream_cheese is
+/// alone on spot B and left out. (0.1 + 0.25 + 0.4) / 3 = 0.25 per seed.
+#[test]
+fn the_primary_analysis_comes_first() {
+    let e = with(
+        &experiment("seeds = [1, 2, 3]"),
+        "[analysis]\nprimary = \"ata_minus_same_spot\"\n",
+    );
+    let md = build(&finished_run(&e, 4)).unwrap().markdown;
+    let primary = md
+        .find("## Primary analysis: `ata_minus_same_spot`")
+        .unwrap();
+    assert!(primary < md.find("## Table 1").unwrap(), "{md}");
+    for seed in 1..=3 {
+        row(&md, &format!("| {seed} | +0.2500 |"));
+    }
+    row(
+        &md,
+        "| mean [Student t 95% interval] | +0.2500 [+0.2500, +0.2500] |",
+    );
+    // All three seeds positive: 2 of 8 sign patterns reach the sum.
+    row(
+        &md,
+        "| exact sign-flip p (two-sided, all 2^3 sign patterns) | 0.2500 |",
+    );
+    row(&md, "| one-sample t p (two-sided) | - |");
+    assert!(md.contains("cannot reach 0.05 whatever the values"), "{md}");
+    assert!(md.contains("Everything below is secondary"), "{md}");
+    assert!(!md.contains("No primary analysis was named"));
+
+    // Without [analysis] the report says so; with a shared theta it warns.
+    let e = with(&experiment("seed = 1"), "");
+    let md = build(&finished_run(&e, 4)).unwrap().markdown;
+    assert!(md.contains("No primary analysis was named"), "{md}");
+    assert!(!md.contains("**Warning: the affinity saw more"));
+    let shared = Experiment::parse(&experiment("seed = 1").text.replace(
+        "step_size = 0.01",
+        "step_size = 0.01\nfew_shot_target = false",
+    ))
+    .unwrap();
+    let md = build(&finished_run(&shared, 4)).unwrap().markdown;
+    assert!(md.contains("**Warning: the affinity saw more"), "{md}");
+}
+
+/// The per-seed difference of the affinity's within-target rho and the
+/// same-spot rule's: 1 (the affinity is the transfer) minus the rule's
+/// mean over milk, butter and ketchup of 0.866, 0 and -0.866 (cream_cheese
+/// has no same-spot source: the rule is constant there).
+#[test]
+fn the_affinity_is_tested_against_the_layout_rule() {
+    let e = with(
+        &experiment("seeds = [1, 2]"),
+        "[analysis]\nprimary = \"affinity_minus_layout\"\n",
+    );
+    let md = build(&finished_run(&e, 4)).unwrap().markdown;
+    row(&md, "| 1 | +1.0000 |");
+    row(&md, "| 2 | +1.0000 |");
+    // The prediction table: the rules beside the methods, and the verdict.
+    assert!(
+        row(&md, "| layout: same spot | 3 |").starts_with("| layout: same spot | 3 | 0.000 |"),
+        "{md}"
+    );
+    row(&md, "| layout: same family | "); // panics without the row
+    assert!(
+        row(&md, "| lookahead_sign_safe | 4 | 1.000 |").ends_with("| yes |"),
+        "{md}"
+    );
+    assert!(
+        row(&md, "| lookahead_paper | 4 | -1.000 |").ends_with("| no |"),
+        "{md}"
+    );
 }

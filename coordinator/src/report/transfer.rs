@@ -111,13 +111,12 @@ pub(super) fn transfer_sections(
     let _ = writeln!(
         md,
         "Test-retest between seeds: Spearman's rho between two seeds' double-centred off-diagonal matrices (row and column main effects removed, so only which source suits which target counts), the mean over {} seed pair(s); projected to the mean of {} seeds by Spearman-Brown; and how often two seeds agree on a target's best source.\n",
-        r.pairs,
-        ctx.reps.len()
+        r.pairs, r.replicates
     );
     let _ = writeln!(
         md,
         "| test-retest rho | projected ({} seeds) | top-1 agreement |",
-        ctx.reps.len()
+        r.replicates
     );
     let _ = writeln!(md, "| --- | --- | --- |");
     let _ = writeln!(

@@ -107,6 +107,7 @@ pub(super) fn prepare(setup: Setup<'_>) -> anyhow::Result<Prepared> {
             run: d.run.clone(),
             jobs: reused.len() as u32,
         }),
+        remade: rerun,
     })?;
     for job in &plan {
         log.planned(job.logged())?;

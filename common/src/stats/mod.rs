@@ -1,8 +1,16 @@
-//! Statistics every report needs.
-//!
-//! Past 500 lines with its unit tests (about 365 without), which check
-//! each formula on a case worked by hand; tests/e2e/stats.rs checks them
-//! against scipy on the same numbers.
+//! Statistics every report needs: intervals, rank correlations and
+//! permutation tests here; source-by-target matrices in [`matrix`]; tests
+//! over seeds in [`seeds`]. Unit tests check each formula on a case worked
+//! by hand; tests/e2e/stats.rs checks them against scipy on the same
+//! numbers.
+
+mod matrix;
+mod seeds;
+
+pub use matrix::{
+    WithinTarget, double_centre, off_diagonal, within_target_spearman, within_target_stratified,
+};
+pub use seeds::{MAX_EXACT_SEEDS, sign_flip_p, t_test_p};
 
 /// Wilson score 95% interval of `successes` out of `trials`: (low, high).
 /// Unlike the normal approximation it stays inside [0, 1] and is honest at
@@ -250,123 +258,6 @@ pub fn spearman_brown(r: f64, k: usize) -> f64 {
     k * r / (1.0 + (k - 1.0) * r)
 }
 
-/// A square `matrix[source][target]` with its diagonal left out and its
-/// row and column main effects removed: the residuals of the additive fit
-/// `x_ij = grand + row_i + col_j` to the off-diagonal cells (least squares,
-/// by alternately removing row and column means until they vanish; with
-/// the diagonal missing one pass is not enough). `None` if any
-/// off-diagonal cell is missing or the matrix is smaller than 3 x 3.
-pub fn double_centre(matrix: &[Vec<Option<f64>>]) -> Option<Vec<Vec<Option<f64>>>> {
-    let n = matrix.len();
-    if n < 3 {
-        return None;
-    }
-    let mut x = vec![vec![0.0; n]; n];
-    for i in 0..n {
-        for j in 0..n {
-            if i != j {
-                x[i][j] = matrix[i][j]?;
-            }
-        }
-    }
-    let k = (n - 1) as f64;
-    for _ in 0..1000 {
-        let mut moved = 0.0f64;
-        for (i, row) in x.iter_mut().enumerate() {
-            let mean = (0..n).filter(|&j| j != i).map(|j| row[j]).sum::<f64>() / k;
-            for (j, v) in row.iter_mut().enumerate() {
-                if j != i {
-                    *v -= mean;
-                }
-            }
-            moved = moved.max(mean.abs());
-        }
-        for j in 0..n {
-            let mean = (0..n).filter(|&i| i != j).map(|i| x[i][j]).sum::<f64>() / k;
-            for (i, row) in x.iter_mut().enumerate() {
-                if i != j {
-                    row[j] -= mean;
-                }
-            }
-            moved = moved.max(mean.abs());
-        }
-        if moved < 1e-13 {
-            break;
-        }
-    }
-    Some(
-        x.into_iter()
-            .enumerate()
-            .map(|(i, row)| {
-                row.into_iter()
-                    .enumerate()
-                    .map(|(j, v)| (i != j).then_some(v))
-                    .collect()
-            })
-            .collect(),
-    )
-}
-
-/// The off-diagonal cells in row-major order; `None` if one is missing.
-pub fn off_diagonal(matrix: &[Vec<Option<f64>>]) -> Option<Vec<f64>> {
-    let mut out = Vec::new();
-    for (i, row) in matrix.iter().enumerate() {
-        for (j, v) in row.iter().enumerate() {
-            if i != j {
-                out.push((*v)?);
-            }
-        }
-    }
-    Some(out)
-}
-
-/// The mean over targets (columns) of Spearman's rho between two
-/// matrices' off-diagonal entries of that column, with a two-sided
-/// permutation p-value that shuffles the sources within each target (so
-/// each target's own scale never counts): `(rho, p, targets)`.
-pub fn within_target_spearman(
-    x: &[Vec<Option<f64>>],
-    y: &[Vec<Option<f64>>],
-    permutations: u32,
-    seed: u64,
-) -> Option<(f64, f64, usize)> {
-    let n = x.len();
-    let columns: Vec<(Vec<f64>, Vec<f64>)> = (0..n)
-        .filter_map(|j| {
-            let (mut a, mut b) = (Vec::new(), Vec::new());
-            for i in (0..n).filter(|&i| i != j) {
-                a.push(x[i][j]?);
-                b.push(y[i][j]?);
-            }
-            spearman(&a, &b).map(|_| (a, b))
-        })
-        .collect();
-    if columns.is_empty() {
-        return None;
-    }
-    let stat = |cols: &[(Vec<f64>, Vec<f64>)]| {
-        cols.iter().filter_map(|(a, b)| spearman(a, b)).sum::<f64>() / cols.len() as f64
-    };
-    let observed = stat(&columns);
-    let mut rng = crate::rng::Rng::new(seed);
-    let mut shuffled = columns.clone();
-    let mut hits = 0u32;
-    for _ in 0..permutations {
-        for (col, orig) in shuffled.iter_mut().zip(&columns) {
-            col.1.clone_from(&orig.1);
-            rng.shuffle(&mut col.1);
-        }
-        if stat(&shuffled).abs() >= observed.abs() - 1e-12 {
-            hits += 1;
-        }
-    }
-    Some((
-        observed,
-        f64::from(hits + 1) / f64::from(permutations + 1),
-        columns.len(),
-    ))
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -438,71 +329,5 @@ mod tests {
         assert!((m.hi - m.mean - 4.303 * 0.2 / 3f64.sqrt()).abs() < 1e-3);
         assert_eq!(mean_t95(&[0.5]), None);
         assert!((spearman_brown(0.5, 3) - 0.75).abs() < 1e-12);
-    }
-
-    #[test]
-    fn double_centring_removes_row_and_column_effects() {
-        // Row effects + column effects + an interaction on (0, 1) and (1, 0).
-        let n = 4;
-        let m: Vec<Vec<Option<f64>>> = (0..n)
-            .map(|i| {
-                (0..n)
-                    .map(|j| {
-                        let x = 10.0 * i as f64 + 3.0 * j as f64;
-                        Some(if (i, j) == (0, 1) || (i, j) == (1, 0) {
-                            x + 1.0
-                        } else {
-                            x
-                        })
-                    })
-                    .collect()
-            })
-            .collect();
-        let dc = double_centre(&m).unwrap();
-        assert_eq!(dc[2][2], None);
-        let cells = off_diagonal(&dc).unwrap();
-        // Only the interaction is left: (0, 1) is the largest cell.
-        let max = cells.iter().copied().fold(f64::MIN, f64::max);
-        assert!((dc[0][1].unwrap() - max).abs() < 1e-12);
-        let additive: Vec<Vec<Option<f64>>> = (0..n)
-            .map(|i| {
-                (0..n)
-                    .map(|j| Some(10.0 * i as f64 + 3.0 * j as f64))
-                    .collect()
-            })
-            .collect();
-        assert!(
-            off_diagonal(&double_centre(&additive).unwrap())
-                .unwrap()
-                .iter()
-                .all(|v| v.abs() < 1e-9)
-        );
-        let mut missing = additive.clone();
-        missing[0][1] = None;
-        assert_eq!(double_centre(&missing), None);
-    }
-
-    #[test]
-    fn within_target_correlation_ignores_each_targets_scale() {
-        // y = each column's own offset + the same order as x.
-        let n = 5;
-        let x: Vec<Vec<Option<f64>>> = (0..n)
-            .map(|i| {
-                (0..n)
-                    .map(|j| Some((i * 7 + j * 3) as f64 % 11.0))
-                    .collect()
-            })
-            .collect();
-        let y: Vec<Vec<Option<f64>>> = (0..n)
-            .map(|i| {
-                (0..n)
-                    .map(|j| x[i][j].map(|v| v * 0.1 + 100.0 * j as f64))
-                    .collect()
-            })
-            .collect();
-        let (rho, p, targets) = within_target_spearman(&x, &y, 2000, 3).unwrap();
-        assert_eq!(targets, n);
-        assert!((rho - 1.0).abs() < 1e-12, "{rho}");
-        assert!(p < 0.01, "{p}");
     }
 }
