@@ -25,7 +25,7 @@ pub(super) fn affinity_reliability(ctx: &Ctx<'_>, scores: &[Scored], md: &mut St
     let _ = writeln!(md, "### Reliability of each affinity method\n");
     let _ = writeln!(
         md,
-        "Test-retest: Spearman's rho between two seeds' double-centred off-diagonal matrices (each target's and each source's main effect removed), mean over seed pairs, and its Spearman-Brown projection to the mean of every seed; top-1: how often two seeds pick the same best source for a target. Self rank: the rank of each task's score with itself in its own column, per seed (1 = the task is most similar to itself). Spot / family: the share of top-1 picks on the target's spot or of its family.\n"
+        "Test-retest: Spearman's rho between two seeds' double-centred off-diagonal matrices (each target's and each source's main effect removed), mean over seed pairs, and its Spearman-Brown projection to the mean of every seed (where the rho is positive), with that number of seeds; top-1: how often two seeds pick the same best source for a target. Self rank: the rank of each task's score with itself in its own column, per seed (1 = the task is most similar to itself). Spot / family: the share of top-1 picks on the target's spot or of its family.\n"
     );
     let _ = writeln!(
         md,

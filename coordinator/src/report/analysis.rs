@@ -20,7 +20,8 @@ pub struct Retest {
     /// double-centred off-diagonal entries: the reliability of one
     /// replicate.
     pub rho: Option<f64>,
-    /// Its Spearman-Brown projection to the mean of every replicate.
+    /// Its Spearman-Brown projection to the mean of every replicate; none
+    /// where `rho` is not positive.
     pub projected: Option<f64>,
     /// Replicates with a complete matrix: the `k` of the projection (a
     /// run whose last seed is unfinished projects to fewer than it has).
@@ -58,7 +59,11 @@ pub fn retest(matrices: &[Matrix]) -> Retest {
     Retest {
         pairs: complete,
         rho,
-        projected: rho.map(|r| spearman_brown(r, replicates)),
+        // Spearman-Brown projects a positive reliability; at or below zero
+        // there is nothing to project (rho = -1 would give -inf).
+        projected: rho
+            .filter(|&r| r > 0.0)
+            .map(|r| spearman_brown(r, replicates)),
         replicates,
         top1: (compared > 0).then(|| agree as f64 / compared as f64),
     }
@@ -216,6 +221,8 @@ mod tests {
             .collect();
         let opposite = retest(&[a.clone(), negated]);
         assert!((opposite.rho.unwrap() + 1.0).abs() < 1e-12);
+        // Spearman-Brown of -1 at two seeds is -2 / 0: nothing projected.
+        assert_eq!(opposite.projected, None);
         // Three replicates: three pairs; one incomplete leaves one pair.
         assert_eq!(retest(&[a.clone(), a.clone(), a.clone()]).pairs, 3);
         let mut hole = a.clone();

@@ -110,7 +110,7 @@ pub(super) fn transfer_sections(
     let _ = writeln!(md, "### Reliability of the transfer matrix\n");
     let _ = writeln!(
         md,
-        "Test-retest between seeds: Spearman's rho between two seeds' double-centred off-diagonal matrices (row and column main effects removed, so only which source suits which target counts), the mean over {} seed pair(s); projected to the mean of {} seeds by Spearman-Brown; and how often two seeds agree on a target's best source.\n",
+        "Test-retest between seeds: Spearman's rho between two seeds' double-centred off-diagonal matrices (row and column main effects removed, so only which source suits which target counts), the mean over {} seed pair(s); projected to the mean of {} seeds by Spearman-Brown (where the rho is positive); and how often two seeds agree on a target's best source.\n",
         r.pairs, r.replicates
     );
     let _ = writeln!(
