@@ -240,10 +240,24 @@ fn a_run_moved_with_its_log_alone_makes_again_what_the_rest_reads_and_reports_th
         results.len() - expected.len()
     );
     run_locally(dir.path(), &exp, "u", &["32/32 jobs done"]);
-    assert_eq!(
-        files_of(&moved.join("report")),
-        files_of(&dir.path().join("runs/u/report")),
+    // The same report as a run never moved, but for the sentence that
+    // counts the re-makes (in report.md and report.html alike).
+    let remade = format!(
+        " {} of them were made again in a later segment, their artifacts missing from a fresh store: each counts once, by its first result.",
+        expected.len()
     );
+    let moved_files: Vec<(String, Vec<u8>)> = files_of(&moved.join("report"))
+        .into_iter()
+        .map(|(name, bytes)| {
+            if !name.starts_with("report.") {
+                return (name, bytes);
+            }
+            let text = String::from_utf8(bytes).unwrap();
+            assert!(text.contains(&remade), "{name} does not count the re-makes");
+            (name, text.replace(&remade, "").into_bytes())
+        })
+        .collect();
+    assert_eq!(moved_files, files_of(&dir.path().join("runs/u/report")));
 }
 
 #[test]

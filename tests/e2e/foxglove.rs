@@ -177,7 +177,8 @@ fn a_replay_reaches_a_foxglove_client_whole_and_valid() {
             (schema.to_owned(), message.clone())
         })
         .collect();
-    assert_eq!(pairs.len(), 7, "every logged topic but /run/usage");
+    // The committed log's eight topics, its usage summary among them.
+    assert_eq!(pairs.len(), 8, "every logged topic");
     validate(dir.path(), &pairs);
 }
 

@@ -157,10 +157,9 @@ mod tests {
 
     /// The main job's committed log (docs/quick) replayed on two to five
     /// workers: within 3% of the even share of the work, and on two workers
-    /// within 1% (the tail rule's case: depth first left the long
-    /// pre-trainings to the end, 9% over). A rule of thumb is not better
-    /// everywhere: on four workers depth first happens to end 1.5 s sooner,
-    /// so against it the bound is 1%.
+    /// within 1%; never more than 1% behind depth first (a rule of thumb
+    /// need not be better everywhere), and well ahead of it where depth
+    /// first leaves the long pre-trainings to the end.
     #[test]
     fn the_main_jobs_log_replays_near_its_even_share() {
         let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/quick");
@@ -181,8 +180,16 @@ mod tests {
                 "{w} workers: {ours} ms against an even share of {share}"
             );
         }
-        // Two workers, as `--local 2` runs it: depth first is well over.
-        let depth = replay(&stopped.experiment, &logged, 2, false).unwrap();
-        assert!(depth as f64 > (work / 2) as f64 * 1.05, "{depth}");
+        // Where the rule matters on this log: at four and five workers
+        // depth first ends 8% and 10% over the even share (407.1 and
+        // 330.6 s against 374.1 and 299.3 s, `ata bench schedule docs/quick
+        // --workers 2,3,4,5`). The one-seed log it replaced showed it at two
+        // workers; with two seeds there is enough work for depth first to
+        // fill two slots too (749.1 against 748.2 s).
+        for w in [4, 5] {
+            let depth = replay(&stopped.experiment, &logged, w, false).unwrap();
+            let share = (work / u64::from(w)) as f64;
+            assert!(depth as f64 > share * 1.05, "{w} workers: {depth}");
+        }
     }
 }
