@@ -9,7 +9,7 @@ use std::sync::OnceLock;
 
 use anyhow::{Context, Result, anyhow, ensure};
 use ata_libero::bddl::{self, Formula, ObjectName, Predicate, PredicateKind, Problem};
-use ata_libero::osc::{self, Mat3, Osc, Panda, SUBSTEPS, TorqueLimits, orientation_error};
+use ata_libero::osc::{self, Mat3, Osc, SUBSTEPS, TorqueLimits, orientation_error};
 use ata_libero::predicates::{Atom, Goal, SimState};
 use ata_libero::scene::{self, ARM_INIT_QPOS, FINGER_JOINTS, Scene, TIMESTEP};
 use ata_libero::{LiberoRoot, StateLayout, Suite, init_states};
@@ -117,7 +117,7 @@ fn a_zero_action_holds_the_end_effector_within_a_millimetre_for_a_second() -> Re
     // holds the same way, to about 5e-12 m over these 20 actions
     // (libero/bench/robosuite_osc.py, with the `mujoco` 3.17.0 wheel).
     let start = arm.state(&data)?;
-    let mut panda = Panda::new(&start, arm.limits, arm.finger_ctrlrange);
+    let mut panda = arm.panda_here(&data)?;
     let mut worst = (0.0_f64, 0.0_f64);
     for _ in 0..20 {
         arm.act(&mut data, &mut panda, &HOLD)?;
@@ -142,8 +142,7 @@ fn a_goal_set_once_is_reached_within_two_millimetres_and_a_hundredth_of_a_radian
     let mut data = initial(t);
     let mut arm = Arm::new(&t.model)?;
     // Made where the arm is (see the zero-action test).
-    let here = arm.state(&data)?;
-    let mut panda = Panda::new(&here, arm.limits, arm.finger_ctrlrange);
+    let mut panda = arm.panda_here(&data)?;
     // Let the objects settle first (0.5 s of zero actions).
     for _ in 0..10 {
         arm.act(&mut data, &mut panda, &HOLD)?;
@@ -217,8 +216,7 @@ fn a_constant_action_moves_five_centimetres_a_step_at_most_along_its_axis() -> R
     let mut data = initial(t);
     let mut arm = Arm::new(&t.model)?;
     // Made where the arm is (see the zero-action test).
-    let here = arm.state(&data)?;
-    let mut panda = Panda::new(&here, arm.limits, arm.finger_ctrlrange);
+    let mut panda = arm.panda_here(&data)?;
     for _ in 0..10 {
         arm.act(&mut data, &mut panda, &HOLD)?;
     }

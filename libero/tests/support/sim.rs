@@ -93,6 +93,14 @@ impl Arm {
         Ok(Panda::new(&s, self.limits, self.finger_ctrlrange))
     }
 
+    /// The controller made where the arm is now, as robosuite makes it on
+    /// a reset that leaves the arm where it stands: the controller tests'
+    /// start, so a zero action holds.
+    pub fn panda_here(&mut self, data: &MjData<&MjModel>) -> Result<Panda> {
+        let s = self.state(data)?;
+        Ok(Panda::new(&s, self.limits, self.finger_ctrlrange))
+    }
+
     /// One physics step under the controller: `mj_step1`, read, control,
     /// `mj_step2` (the state robosuite's `sim.forward()` gives before each
     /// `sim.step()`, computed once).
