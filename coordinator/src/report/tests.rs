@@ -283,7 +283,7 @@ fn the_report_from_a_written_log_equals_the_one_from_memory() {
     let run = finished_run(&e, 3);
     let dir = tempfile::tempdir().unwrap();
     let mut log = RunLog::create(dir.path(), 0).unwrap();
-    log.manifest(&RunManifest {
+    let manifest = RunManifest {
         run: "r".into(),
         segment: 0,
         experiment: "r".into(),
@@ -298,8 +298,8 @@ fn the_report_from_a_written_log_equals_the_one_from_memory() {
         insecure_listen: Vec::new(),
         reused: None,
         remade: Vec::new(),
-    })
-    .unwrap();
+    };
+    log.manifest(&manifest).unwrap();
     let mut jobs = plan(&e);
     jobs.extend(follow_up(&e, &run.outputs));
     for job in &jobs {
@@ -335,20 +335,9 @@ fn the_report_from_a_written_log_equals_the_one_from_memory() {
     let (job, original) = run.outputs.iter().next().unwrap();
     let mut log = RunLog::create(dir.path(), 1).unwrap();
     log.manifest(&RunManifest {
-        run: "r".into(),
         segment: 1,
-        experiment: "r".into(),
-        experiment_toml: e.text.clone(),
-        seed: 1,
-        ata_version: "test".into(),
-        protocol: 0,
-        git_revision: None,
-        host: "here".into(),
-        started_unix_ms: 0,
-        jobs: 0,
-        insecure_listen: Vec::new(),
-        reused: None,
         remade: vec![job.clone()],
+        ..manifest.clone()
     })
     .unwrap();
     let remake = eval(10);
