@@ -106,6 +106,38 @@ pub const TASK_NAMES: [&str; 10] = [
     "salad_dressing",
 ];
 
+/// The task suite a run's episodes are simulated in. Both hold the same ten
+/// pick-and-place tasks ([`TASK_NAMES`], LIBERO-Object's objects); a
+/// message or file without the field means the look-alike, which is what
+/// every log before LIBERO ran on.
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, Eq, Hash, Serialize, Deserialize, clap::ValueEnum,
+)]
+#[serde(rename_all = "snake_case")]
+pub enum SuiteName {
+    /// The authored look-alike of LIBERO-Object: primitive shapes and a
+    /// floating gripper, seeded layouts (fast; the tests' suite).
+    #[default]
+    Lookalike,
+    /// LIBERO-Object itself: LIBERO's task files, objects and initial
+    /// states, robosuite's Panda under OSC_POSE.
+    LiberoObject,
+}
+
+impl SuiteName {
+    /// For `skip_serializing_if`: the look-alike is written as nothing.
+    pub fn is_lookalike(&self) -> bool {
+        *self == Self::Lookalike
+    }
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Lookalike => "lookalike",
+            Self::LiberoObject => "libero_object",
+        }
+    }
+}
+
 /// Shape family of a task's object: decides its collision geometry and how
 /// the expert grasps it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]

@@ -205,6 +205,7 @@ mod tests {
             grasp: Default::default(),
             switches: Default::default(),
             perturb: 0.0,
+            suite: Default::default(),
         });
         pace.record(&demos, 1000);
         assert_eq!(eta(&s, &pace, Millis(0)), Some(2.0));

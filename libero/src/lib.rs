@@ -41,10 +41,13 @@
 
 pub mod assets;
 pub mod bddl;
+pub mod env;
+pub mod expert;
 pub mod init_states;
 pub mod osc;
 pub mod predicates;
 pub mod scene;
+pub mod sim;
 
 use std::ops::Range;
 use std::path::{Path, PathBuf};
@@ -67,6 +70,21 @@ impl Suite {
         Self::Libero10,
         Self::Libero90,
     ];
+
+    /// Actions an evaluation episode may take: the limits OpenVLA's LIBERO
+    /// evaluation (`experiments/robot/libero/run_libero_eval.py`) uses and
+    /// later LIBERO papers copy, each a little above the suite's longest
+    /// human demonstration (254 actions in LIBERO-Object). LIBERO's own
+    /// evaluation config leaves it to the caller.
+    pub fn horizon(self) -> u32 {
+        match self {
+            Self::LiberoSpatial => 220,
+            Self::LiberoObject => 280,
+            Self::LiberoGoal => 300,
+            Self::Libero10 => 520,
+            Self::Libero90 => 400,
+        }
+    }
 
     /// The folder name LIBERO uses, e.g. `libero_object`.
     pub fn dir(self) -> &'static str {

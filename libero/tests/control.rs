@@ -2,9 +2,6 @@
 //! a composed LIBERO-Object scene in real MuJoCo 3.17.0, from LIBERO's first
 //! initial state of the alphabet soup task.
 
-#[path = "support/sim.rs"]
-mod sim;
-
 use std::sync::OnceLock;
 
 use anyhow::{Context, Result, anyhow, ensure};
@@ -12,9 +9,9 @@ use ata_libero::bddl::{self, Formula, ObjectName, Predicate, PredicateKind, Prob
 use ata_libero::osc::{self, Mat3, Osc, SUBSTEPS, TorqueLimits, orientation_error};
 use ata_libero::predicates::{Atom, Goal, SimState};
 use ata_libero::scene::{self, ARM_INIT_QPOS, FINGER_JOINTS, Scene, TIMESTEP};
+use ata_libero::sim::{Arm, Names, Sim, contact_geoms, id};
 use ata_libero::{LiberoRoot, StateLayout, Suite, init_states};
 use mujoco_rs::prelude::*;
-use sim::{Arm, Names, Sim, contact_geoms, id};
 
 const TASK: &str = "pick_up_the_alphabet_soup_and_place_it_in_the_basket";
 
@@ -90,7 +87,7 @@ fn the_model_gives_robosuites_torque_limits_and_the_rates_give_25_substeps() -> 
     // LIBERO's states do not start the arm at init_qpos, where robosuite
     // builds the controller (up to 0.03 rad off: they were recorded with
     // robosuite's default 0.02 rad noise), so the controller must be built
-    // at init_qpos before the state is loaded (sim::Arm::panda_at_reset).
+    // at init_qpos before the state is loaded (`Arm::panda_at_reset`).
     let layout = StateLayout::free_objects(t.problem.objects.len());
     let q = &t.state[layout.arm_qpos()];
     let off = q
@@ -120,7 +117,7 @@ fn a_zero_action_holds_the_end_effector_within_a_millimetre_for_a_second() -> Re
     let mut panda = arm.panda_here(&data)?;
     let mut worst = (0.0_f64, 0.0_f64);
     for _ in 0..20 {
-        arm.act(&mut data, &mut panda, &HOLD)?;
+        arm.act(&mut data, &mut panda, &HOLD, |_| {})?;
         data.forward();
         let s = arm.state(&data)?;
         worst.0 = worst.0.max(dist(s.ee_pos, start.ee_pos));
@@ -145,7 +142,7 @@ fn a_goal_set_once_is_reached_within_two_millimetres_and_a_hundredth_of_a_radian
     let mut panda = arm.panda_here(&data)?;
     // Let the objects settle first (0.5 s of zero actions).
     for _ in 0..10 {
-        arm.act(&mut data, &mut panda, &HOLD)?;
+        arm.act(&mut data, &mut panda, &HOLD, |_| {})?;
     }
     for (delta, what) in [
         ([1.0, 0.0, 0.0, 0.0, 0.0, 0.0], "+5 cm in x"),
@@ -178,7 +175,7 @@ fn a_goal_set_once_is_reached_within_two_millimetres_and_a_hundredth_of_a_radian
         // w = sqrt(150), is 1.6 % of 5 cm (0.8 mm) at 0.5 s.
         let mut trace = Vec::new();
         for k in 0..20 * SUBSTEPS {
-            arm.substep(&mut data, &mut panda)?;
+            arm.substep(&mut data, &mut panda, None)?;
             if k % SUBSTEPS == SUBSTEPS - 1 {
                 data.forward();
                 let s = arm.state(&data)?;
@@ -218,13 +215,18 @@ fn a_constant_action_moves_five_centimetres_a_step_at_most_along_its_axis() -> R
     // Made where the arm is (see the zero-action test).
     let mut panda = arm.panda_here(&data)?;
     for _ in 0..10 {
-        arm.act(&mut data, &mut panda, &HOLD)?;
+        arm.act(&mut data, &mut panda, &HOLD, |_| {})?;
     }
     data.forward();
     let start = arm.state(&data)?;
     let mut xs = Vec::new();
     for _ in 0..6 {
-        arm.act(&mut data, &mut panda, &[1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0])?;
+        arm.act(
+            &mut data,
+            &mut panda,
+            &[1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+            |_| {},
+        )?;
         data.forward();
         xs.push(arm.state(&data)?.ee_pos);
     }
@@ -286,7 +288,12 @@ fn the_gripper_closes_on_plus_one_and_opens_on_minus_one() -> Result<()> {
         (1.0, 12, 0.0, "closed again"),
     ] {
         for _ in 0..actions {
-            arm.act(&mut data, &mut panda, &[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, grip])?;
+            arm.act(
+                &mut data,
+                &mut panda,
+                &[0.0, 0.0, 0.0, 0.0, 0.0, 0.0, grip],
+                |_| {},
+            )?;
         }
         let f = fingers(&data)?;
         eprintln!("{what}: fingers {f:?}");
@@ -316,7 +323,7 @@ fn in_the_basket_is_false_on_the_floor_and_true_once_dropped_into_it() -> Result
     let mut arm = Arm::new(&t.model)?;
     let mut panda = arm.panda_at_reset(&mut data)?;
     for _ in 0..10 {
-        arm.act(&mut data, &mut panda, &HOLD)?;
+        arm.act(&mut data, &mut panda, &HOLD, |_| {})?;
     }
     data.forward();
     ensure!(
@@ -359,7 +366,7 @@ fn in_the_basket_is_false_on_the_floor_and_true_once_dropped_into_it() -> Result
     data.qpos_mut()[qa..qa + 3].copy_from_slice(&[site[0], site[1], site[2] + 0.05]);
     data.qvel_mut()[va..va + 6].fill(0.0);
     for _ in 0..10 {
-        arm.act(&mut data, &mut panda, &HOLD)?;
+        arm.act(&mut data, &mut panda, &HOLD, |_| {})?;
     }
     data.forward();
     let sim = Sim {

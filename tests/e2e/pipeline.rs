@@ -218,6 +218,45 @@ fn the_pipeline_reports_the_same_live_replayed_and_rerun() {
 }
 
 #[test]
+fn a_libero_object_run_completes_with_its_report() {
+    use ata_common::ids::SuiteName;
+    use ata_common::protocol::JobSpec;
+    // TINY on LIBERO-Object itself: datasets from drawn placements, every
+    // evaluation from LIBERO's initial states (no Foxglove recording yet).
+    let tiny = TINY
+        .replace("[scale]\n", "[scale]\nsuite = \"libero_object\"\n")
+        .replace("record_rollouts = 1\n", "record_rollouts = 0\n");
+    let dir = tempfile::tempdir().unwrap();
+    let exp = write_experiment(dir.path(), &tiny);
+    let results = run_locally(dir.path(), &exp, "a", &["32/32 jobs done", "report: "]);
+    assert_eq!(results.len(), 32);
+    let log = read_log(&dir.path().join("runs/a/log-000.mcap"));
+    let mut suites = log.planned.iter().filter_map(|p| match &p.spec {
+        JobSpec::Demos(d) => Some(d.suite),
+        JobSpec::Evaluate(e) => Some(e.suite),
+        JobSpec::Train(t) => t.epoch_eval.as_ref().map(|e| e.suite),
+        _ => None,
+    });
+    assert!(suites.all(|s| s == SuiteName::LiberoObject));
+    let report = std::fs::read_to_string(dir.path().join("runs/a/report/report.md")).unwrap();
+    assert!(
+        report.contains("Jobs with a result: 32 of 32 planned."),
+        "{report}"
+    );
+    assert!(
+        report.contains("LIBERO-Object"),
+        "the report does not name the suite:\n{report}"
+    );
+    // The demonstrations are the Panda expert's: LIBERO's 7-D actions,
+    // episodes of about a hundred actions.
+    for (job, r) in &results {
+        if let ata_common::protocol::JobOutput::Demos { mean_steps, .. } = r.output {
+            assert!((60.0..280.0).contains(&mean_steps), "{job}: {mean_steps}");
+        }
+    }
+}
+
+#[test]
 fn replay_publishes_the_log_on_the_bus() {
     use ata_common::bus::{self, BusArgs, Role};
     let dir = tempfile::tempdir().unwrap();

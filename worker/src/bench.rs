@@ -18,7 +18,11 @@ use crate::sim::{Env, ExpertConfig, SuiteConfig, SuiteModel, Task};
 
 #[derive(Debug, clap::Args)]
 pub struct SimBenchArgs {
-    /// Expert episodes to generate and replay (spread over the ten tasks).
+    /// The suite.
+    #[arg(long, value_enum, default_value = "lookalike")]
+    pub suite: ata_common::ids::SuiteName,
+    /// Expert episodes to generate and replay (spread over the ten tasks;
+    /// on LIBERO, from each task's initial states in order).
     #[arg(long, default_value_t = 20)]
     pub episodes: u64,
     /// Alternating measurement rounds of env and raw loop; the best of each
@@ -35,6 +39,9 @@ struct Recorded {
 }
 
 pub fn sim(args: &SimBenchArgs) -> anyhow::Result<()> {
+    if args.suite == ata_common::ids::SuiteName::LiberoObject {
+        return sim_libero(args, ata_libero::Suite::LiberoObject);
+    }
     let suite = SuiteModel::new().context("while building the suite")?;
     let mut env = Env::new(suite.clone(), SuiteConfig::default())?;
     let expert = ExpertConfig::default();
@@ -104,6 +111,112 @@ pub fn sim(args: &SimBenchArgs) -> anyhow::Result<()> {
     println!("ratio env/raw:              {:>12.3}", env_rate / raw_rate);
     println!(
         "demonstrations (expert + env + records): {:.2} episodes/s, {:.0} control steps/s",
+        episodes.len() as f64 / gen_s,
+        control_steps as f64 / gen_s
+    );
+    Ok(())
+}
+
+/// One LIBERO expert episode and the controls of each of its physics steps.
+struct RecordedLibero {
+    task: usize,
+    state: usize,
+    actions: Vec<[f64; 7]>,
+    controls: Vec<ata_libero::osc::Command>,
+}
+
+/// [`sim`] on a LIBERO suite: the environment's steps (OSC_POSE and the
+/// gripper on every physics step, the goal check after each action)
+/// against a bare loop writing the same motor torques and finger targets
+/// and calling `mj_step`.
+fn sim_libero(args: &SimBenchArgs, suite: ata_libero::Suite) -> anyhow::Result<()> {
+    use ata_libero::env::{Env as LiberoEnv, TaskScene};
+    use ata_libero::expert::{Expert as LiberoExpert, ExpertConfig as LiberoExpertConfig};
+    let root = ata_libero::LiberoRoot::in_clone();
+    root.check()?;
+    let mut envs = Vec::new();
+    for name in root.tasks(suite)? {
+        let scene = TaskScene::load(&root, suite, &name)
+            .with_context(|| format!("while loading {name}"))?;
+        envs.push(LiberoEnv::new(std::sync::Arc::new(scene))?);
+    }
+    let start = Instant::now();
+    let mut episodes = Vec::new();
+    let mut successes = 0;
+    for i in 0..args.episodes as usize {
+        let (task, state) = (i % envs.len(), i / envs.len());
+        let env = &mut envs[task];
+        env.reset(state)?;
+        let mut expert = LiberoExpert::new(env, LiberoExpertConfig::default())?;
+        let mut ep = RecordedLibero {
+            task,
+            state,
+            actions: Vec::new(),
+            controls: Vec::new(),
+        };
+        for _ in 0..suite.horizon() {
+            let action = expert.act(env);
+            ep.actions.push(action);
+            let outcome = env.step_with(&action, |c| ep.controls.push(*c))?;
+            if outcome.success {
+                successes += 1;
+                break;
+            }
+        }
+        episodes.push(ep);
+    }
+    let gen_s = start.elapsed().as_secs_f64();
+    let control_steps: usize = episodes.iter().map(|e| e.actions.len()).sum();
+    let physics_steps: usize = episodes.iter().map(|e| e.controls.len()).sum();
+
+    let (mut best_env, mut best_raw) = (f64::INFINITY, f64::INFINITY);
+    for _ in 0..args.rounds {
+        let mut t_env = 0.0;
+        for ep in &episodes {
+            let env = &mut envs[ep.task];
+            env.reset(ep.state)?;
+            let t = Instant::now();
+            for a in &ep.actions {
+                std::hint::black_box(env.step(a)?);
+            }
+            t_env += t.elapsed().as_secs_f64();
+        }
+        best_env = best_env.min(t_env);
+
+        let mut t_raw = 0.0;
+        for ep in &episodes {
+            let env = &mut envs[ep.task];
+            env.reset(ep.state)?;
+            let model = env.task().model.clone();
+            let data = env.data_mut();
+            let t = Instant::now();
+            for c in &ep.controls {
+                data.ctrl_mut()[..7].copy_from_slice(&c.arm_torques);
+                data.ctrl_mut()[7..9].copy_from_slice(&c.finger_targets);
+                // SAFETY: `model` is the model `data` was made from, both
+                // alive for the call; mj_step reads the model and writes
+                // only `data`.
+                unsafe { mujoco_rs::mujoco_c::mj_step(model.ffi(), data.ffi_mut()) };
+            }
+            t_raw += t.elapsed().as_secs_f64();
+        }
+        best_raw = best_raw.min(t_raw);
+    }
+    let env_rate = physics_steps as f64 / best_env;
+    let raw_rate = physics_steps as f64 / best_raw;
+    println!(
+        "episodes: {} ({successes} successful), {control_steps} control steps, {physics_steps} physics steps",
+        episodes.len()
+    );
+    println!("raw MuJoCo loop (mj_step):  {raw_rate:>12.0} physics steps/s");
+    println!("Env::step:                  {env_rate:>12.0} physics steps/s");
+    println!("ratio env/raw:              {:>12.3}", env_rate / raw_rate);
+    println!(
+        "controller and goal check:  {:>12.1} us per physics step",
+        (best_env - best_raw) / physics_steps as f64 * 1e6
+    );
+    println!(
+        "demonstrations (expert + env): {:.2} episodes/s, {:.0} control steps/s",
         episodes.len() as f64 / gen_s,
         control_steps as f64 / gen_s
     );

@@ -15,6 +15,7 @@ use ata_common::seed::{derive_index, derive_seed};
 use base64::Engine as _;
 use base64::prelude::BASE64_STANDARD;
 
+use crate::sim::libero::{LiberoError, LiberoWorld, Start};
 use crate::sim::scene::IMAGE_SIZE;
 use crate::sim::{Env, Expert, ExpertConfig, Images, OBJECTS, SimError, Task};
 use crate::viz::{SceneRecorder, encode_png};
@@ -81,6 +82,62 @@ pub fn run_expert(
     })
 }
 
+/// The scripted Panda expert for one LIBERO episode from the placement
+/// drawn with `seed`.
+pub fn run_libero_expert(
+    world: &mut LiberoWorld,
+    task: Task,
+    seed: u64,
+) -> Result<Episode, LiberoError> {
+    let mut obs = world.reset(task, Start::Drawn(seed))?;
+    let mut expert = world.expert()?;
+    let mut observations = Vec::new();
+    let mut actions = Vec::new();
+    let success = loop {
+        let env = world
+            .env()
+            .ok_or_else(|| LiberoError::Load("no environment after a reset".to_owned()))?;
+        let action = expert.act(env);
+        observations.push(obs.record());
+        actions.push(action.map(|a| a as f32));
+        let outcome = world.step(&action)?;
+        obs = outcome.obs;
+        if outcome.done {
+            break outcome.success;
+        }
+    };
+    Ok(Episode {
+        seed,
+        observations,
+        actions,
+        images: Vec::new(),
+        success,
+        retries: expert.replans(),
+    })
+}
+
+/// Where a dataset's demonstrations come from.
+#[derive(Debug)]
+pub enum Demonstrator<'a> {
+    /// The look-alike's expert.
+    Lookalike(&'a mut Env),
+    /// The Panda expert on LIBERO-Object, from drawn placements.
+    Libero(&'a mut LiberoWorld),
+}
+
+impl Demonstrator<'_> {
+    /// The suite's settings as the manifest records them.
+    fn suite_json(&self) -> Result<serde_json::Value, serde_json::Error> {
+        match self {
+            Self::Lookalike(env) => serde_json::to_value(env.config()),
+            Self::Libero(world) => Ok(serde_json::json!({
+                "suite": "libero_object",
+                "horizon": world.horizon(),
+            })),
+        }
+    }
+}
+
 /// Parameters of one dataset.
 #[derive(Debug, Clone)]
 pub struct DatasetParams {
@@ -109,6 +166,8 @@ pub enum DemosError {
     #[error(transparent)]
     Sim(#[from] SimError),
     #[error(transparent)]
+    Libero(#[from] LiberoError),
+    #[error(transparent)]
     Dataset(#[from] DatasetError),
     #[error("the suite's catalogue has a task the protocol does not")]
     Task(#[from] ata_common::ids::UnknownTask),
@@ -135,7 +194,7 @@ pub enum DemosError {
 /// written beside `out` and renamed into place once complete, so `out` is
 /// either a whole dataset or untouched.
 pub fn write_dataset(
-    env: &mut Env,
+    env: Demonstrator<'_>,
     params: &DatasetParams,
     out: &Path,
     progress: impl FnMut(u32),
@@ -162,7 +221,7 @@ pub fn write_dataset(
 }
 
 fn write_dataset_to(
-    env: &mut Env,
+    mut env: Demonstrator<'_>,
     params: &DatasetParams,
     out: &Path,
     mut progress: impl FnMut(u32),
@@ -176,7 +235,7 @@ fn write_dataset_to(
         seed: params.seed,
         control_hz: 1.0 / crate::sim::scene::CONTROL_DT,
         object_slots: OBJECTS.iter().map(|o| o.name.to_owned()).collect(),
-        suite: serde_json::to_value(env.config())?,
+        suite: env.suite_json()?,
         expert: serde_json::to_value(&params.expert)?,
     };
     let mut writer = DatasetWriter::create(out, &manifest)?;
@@ -192,7 +251,12 @@ fn write_dataset_to(
         let record_scene = stats.kept < params.scene_episodes;
         let mut scene = SceneRecorder::new(record_scene);
         let start_ns = writer.clock_ns();
-        let episode = run_expert(env, task, seed, &params.expert, |env| scene.capture(env))?;
+        let episode = match &mut env {
+            Demonstrator::Lookalike(env) => {
+                run_expert(env, task, seed, &params.expert, |env| scene.capture(env))?
+            }
+            Demonstrator::Libero(world) => run_libero_expert(world, task, seed)?,
+        };
         if !episode.success {
             failures += 1;
             if failures >= params.max_failures_in_a_row {
@@ -478,7 +542,13 @@ mod tests {
             max_failures_in_a_row: 10,
         };
         let mut seen = Vec::new();
-        let stats = write_dataset(&mut env, &params, &path, |k| seen.push(k)).unwrap();
+        let stats = write_dataset(
+            crate::demos::Demonstrator::Lookalike(&mut env),
+            &params,
+            &path,
+            |k| seen.push(k),
+        )
+        .unwrap();
         assert_eq!(stats.kept, 3);
         assert_eq!(seen, vec![1, 2, 3]);
 
@@ -532,7 +602,13 @@ mod tests {
             scene_episodes: 0,
             max_failures_in_a_row: 3,
         };
-        let err = write_dataset(&mut env, &params, &dir.path().join("x.mcap"), |_| {}).unwrap_err();
+        let err = write_dataset(
+            crate::demos::Demonstrator::Lookalike(&mut env),
+            &params,
+            &dir.path().join("x.mcap"),
+            |_| {},
+        )
+        .unwrap_err();
         assert!(
             matches!(
                 err,

@@ -7,7 +7,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::ids::{ArtifactHash, JobId, TaskId};
+use crate::ids::{ArtifactHash, JobId, SuiteName, TaskId};
 
 /// Compute backend of a worker, and what a job may require.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
@@ -283,6 +283,10 @@ pub struct DemosSpec {
     /// sixth study); 0, the default, is not written.
     #[serde(default, skip_serializing_if = "is_zero")]
     pub perturb: f64,
+    /// The suite the episodes are simulated in; the look-alike, the
+    /// default, is not written.
+    #[serde(default, skip_serializing_if = "SuiteName::is_lookalike")]
+    pub suite: SuiteName,
 }
 
 /// Where the scripted expert changes from one phase to the next.
@@ -416,6 +420,10 @@ pub struct EpochEvalSpec {
     /// `points` evenly spaced fractions of training (0: every epoch).
     pub points: u32,
     pub sampling: Sampling,
+    /// The suite the episodes are simulated in; the look-alike, the
+    /// default, is not written.
+    #[serde(default, skip_serializing_if = "SuiteName::is_lookalike")]
+    pub suite: SuiteName,
 }
 
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
@@ -433,6 +441,10 @@ pub struct EvaluateSpec {
     /// numerics 6, 1 (not written) before.
     #[serde(default, skip_serializing_if = "Numerics::is_first")]
     pub numerics: Numerics,
+    /// The suite the episodes are simulated in; the look-alike, the
+    /// default, is not written.
+    #[serde(default, skip_serializing_if = "SuiteName::is_lookalike")]
+    pub suite: SuiteName,
 }
 
 /// Recorded rollouts of an evaluation (an artifact: JSON), one

@@ -59,6 +59,7 @@ fn lease_round_trip() {
             grasp: Default::default(),
             switches: Default::default(),
             perturb: 0.0,
+            suite: Default::default(),
         }),
         heartbeat_ms: 1000,
     }));

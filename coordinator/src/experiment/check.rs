@@ -3,9 +3,9 @@
 //! [`ExperimentError::Invalid`] naming the field, so a user reads which
 //! line to change, and nothing of a refused file runs.
 
-use ata_common::ids::{TaskId, is_key_chunk};
+use ata_common::ids::{SuiteName, TaskId, is_key_chunk};
 use ata_common::protocol::jobs::{
-    AffinityKind, AffinityLoss, AffinityMethod, LookaheadData, ParamSubset,
+    AffinityKind, AffinityLoss, AffinityMethod, GraspRule, LookaheadData, ParamSubset, Switches,
 };
 
 use super::ExperimentError;
@@ -429,6 +429,39 @@ fn check_tasks(field: &'static str, tasks: &[TaskId]) -> Result<(), ExperimentEr
     Ok(())
 }
 
+/// LIBERO's initial states per task: evaluation trial k starts from state k.
+pub const LIBERO_STATES: u32 = 50;
+
+/// What the LIBERO suite cannot do yet, or has no meaning for.
+fn check_libero(s: &Scale) -> Result<(), ExperimentError> {
+    for (field, trials) in [
+        ("scale.eval_trials", s.eval_trials),
+        ("scale.epoch_eval_trials", s.epoch_eval_trials),
+    ] {
+        if trials > LIBERO_STATES {
+            return Err(invalid(
+                field,
+                format!(
+                    "{trials} trials on libero_object, which has {LIBERO_STATES} initial states per task (trial k starts from state k)"
+                ),
+            ));
+        }
+    }
+    if s.record_rollouts > 0 {
+        return Err(invalid(
+            "scale.record_rollouts",
+            "libero_object's rollouts are not recorded for Foxglove yet: set record_rollouts = 0 (the default is 2)",
+        ));
+    }
+    if s.grasp != GraspRule::default() || s.switches != Switches::default() || s.perturb != 0.0 {
+        return Err(invalid(
+            "scale.grasp",
+            "grasp, switches and perturb set the look-alike's expert; libero_object's has none of them",
+        ));
+    }
+    Ok(())
+}
+
 fn check_scale(s: &Scale) -> Result<(), ExperimentError> {
     check_tasks("scale.tasks", &s.tasks)?;
     at_least_one(&[
@@ -470,6 +503,9 @@ fn check_scale(s: &Scale) -> Result<(), ExperimentError> {
             "scale.perturb",
             format!("{} is not in [0, 1]", s.perturb),
         ));
+    }
+    if s.suite == SuiteName::LiberoObject {
+        check_libero(s)?;
     }
     check_rate("scale.lr", s.lr)?;
     check_rate("scale.finetune_lr", s.finetune_lr)?;

@@ -3,7 +3,7 @@
 //! name the suite does not have ([`TaskId`] is checked as it is read);
 //! `check` refuses the rest, naming the field.
 
-use ata_common::ids::TaskId;
+use ata_common::ids::{SuiteName, TaskId};
 use ata_common::protocol::Backend;
 use ata_common::protocol::jobs::{
     AffinityEntry, Budget, GraspRule, Instructions, LookaheadOptimizer, ModelSize, ParamSubset,
@@ -238,6 +238,12 @@ pub struct Scale {
     /// shipped experiment sets it.
     #[serde(default)]
     pub multitask_gate: bool,
+    /// The suite every episode is simulated in: `lookalike` (the default,
+    /// the authored look-alike) or `libero_object` (LIBERO-Object itself:
+    /// demonstrations from drawn placements, evaluation trial k from
+    /// LIBERO's initial state k).
+    #[serde(default, skip_serializing_if = "SuiteName::is_lookalike")]
+    pub suite: SuiteName,
 }
 
 impl Scale {

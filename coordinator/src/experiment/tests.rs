@@ -285,3 +285,29 @@ fn the_documented_experiment_examples_are_valid() {
     let module = toml_block(include_str!("mod.rs"));
     Experiment::parse(&module).unwrap_or_else(|e| panic!("{e}\n{module}"));
 }
+
+#[test]
+fn libero_object_is_a_suite_and_refuses_what_it_cannot_do() {
+    use ata_common::ids::SuiteName;
+    let libero = ALL.replace(
+        "[scale]\n",
+        "[scale]\nsuite = \"libero_object\"\nrecord_rollouts = 0\n",
+    );
+    let e = Experiment::parse(&libero).unwrap();
+    assert_eq!(e.paper().unwrap().scale.suite, SuiteName::LiberoObject);
+    assert_eq!(
+        Experiment::parse(ALL).unwrap().paper().unwrap().scale.suite,
+        SuiteName::Lookalike
+    );
+    let err = error_of(&libero.replace("eval_trials = 2", "eval_trials = 51"));
+    assert!(
+        err.contains("scale.eval_trials") && err.contains("50 initial states"),
+        "{err}"
+    );
+    let err = error_of(&libero.replace("record_rollouts = 0", "record_rollouts = 1"));
+    assert!(err.contains("scale.record_rollouts"), "{err}");
+    let err = error_of(&libero.replace("eval_trials = 2", "eval_trials = 2\nperturb = 0.1"));
+    assert!(err.contains("look-alike's expert"), "{err}");
+    let err = error_of(&ALL.replace("[scale]\n", "[scale]\nsuite = \"libero_90\"\n"));
+    assert!(err.contains("libero_90"), "{err}");
+}

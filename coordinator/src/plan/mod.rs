@@ -298,6 +298,7 @@ impl Replicate {
                 sampling: paper.scale.sampling,
                 record: paper.scale.record_rollouts,
                 numerics: self.evaluation_numerics(),
+                suite: paper.scale.suite,
             }),
             Needs::default(),
         )
@@ -315,6 +316,7 @@ impl Replicate {
                     grasp: paper.scale.grasp,
                     switches: paper.scale.switches,
                     perturb: paper.scale.perturb,
+                    suite: paper.scale.suite,
                 }),
                 Needs::default(),
             ));

@@ -56,6 +56,7 @@ pub(super) struct Select {
     pub(super) trials: u32,
     pub(super) points: u32,
     pub(super) sampling: ata_common::protocol::jobs::Sampling,
+    pub(super) suite: ata_common::ids::SuiteName,
 }
 
 impl Select {
@@ -67,6 +68,7 @@ impl Select {
             trials: s.epoch_eval_trials,
             points: s.selection_points,
             sampling: s.sampling,
+            suite: s.suite,
         }
     }
 }
@@ -121,6 +123,7 @@ impl Training {
                     seed: derive_seed(self.seed, &select_labels),
                     points: s.points,
                     sampling: s.sampling,
+                    suite: s.suite,
                 }),
                 snapshots: snapshots.to_vec(),
             }),

@@ -158,6 +158,14 @@ pub fn build(run: &RunRecord) -> Option<Report> {
         ),
     };
     let policy = recipe(s);
+    // Only a LIBERO run says its suite: the look-alike's reports, every one
+    // logged before LIBERO, rebuild as they were written.
+    if s.suite == ata_common::ids::SuiteName::LiberoObject {
+        let _ = writeln!(
+            md,
+            "Suite: LIBERO-Object itself (LIBERO's task files, objects and initial states, robosuite's Panda under OSC_POSE): demonstrations from placements drawn from each object's region, evaluation rollout k of a target from LIBERO's initial state k.\n"
+        );
+    }
     let _ = writeln!(
         md,
         "Tasks: {}. Seeds: {:?}. Scale: {} source demos, {} target demos, {training} ({} selection rollouts per epoch), {} evaluation rollouts, model `{}`.{policy}\n",

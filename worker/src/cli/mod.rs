@@ -12,6 +12,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::demos::{DatasetParams, episode_seed, run_expert, write_dataset};
 use ata_common::dataset::DemoDataset;
+use ata_common::ids::SuiteName;
 
 use crate::sim::{Env, ExpertConfig, GraspRule, ImageObs, SuiteConfig, SuiteModel, Switches, Task};
 
@@ -74,15 +75,25 @@ pub enum SuiteCommand {
 
 #[derive(Debug, clap::Args)]
 pub struct CheckArgs {
-    /// Episodes per task.
+    /// The suite.
+    #[arg(long, value_enum, default_value = "lookalike")]
+    pub suite: SuiteName,
+    /// Episodes per task. On LIBERO, episode k starts from the task's
+    /// initial state k, so at most 50.
     #[arg(long, default_value_t = 100)]
     pub episodes: u64,
-    /// Only this task (default: all ten).
+    /// Only this task (default: all ten). On LIBERO, its task name or its
+    /// object (`milk`).
     #[arg(long)]
     pub task: Option<String>,
     /// Seed of the episode sequence (the same as a dataset's seed).
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// On LIBERO: start from placements drawn from each object's region
+    /// (seeded by `--seed`), as demonstrations do, instead of LIBERO's
+    /// initial states.
+    #[arg(long)]
+    pub drawn: bool,
     /// Fail (exit non-zero) if any task's success rate is below this.
     #[arg(long, default_value_t = 0.0)]
     pub min_success: f64,
@@ -234,51 +245,31 @@ fn tasks(name: Option<&str>) -> anyhow::Result<Vec<Task>> {
 }
 
 fn check(args: &CheckArgs) -> anyhow::Result<()> {
-    let tasks = tasks(args.task.as_deref())?;
-    let suite = SuiteModel::new().context("while building the suite")?;
-    let config = SuiteConfig::default().with_home_height(args.home_height);
-    let mut env = Env::new(suite, config)?;
-    let expert = ExpertConfig::default();
-    let bar = ProgressBar::new(tasks.len() as u64 * args.episodes).with_style(
-        ProgressStyle::with_template("{bar:30} {pos}/{len} episodes  {msg}  eta {eta}")
-            .unwrap_or_else(|_| ProgressStyle::default_bar()),
-    );
     let start = Instant::now();
-    let mut rows = Vec::new();
-    for task in &tasks {
-        bar.set_message(task.object().name);
-        let (mut ok, mut len, mut retries) = (0u64, 0u64, 0u64);
-        for attempt in 0..args.episodes {
-            let seed = episode_seed(*task, args.seed, attempt);
-            let ep = run_expert(&mut env, *task, seed, &expert, |_| {})?;
-            if ep.success {
-                ok += 1;
-                len += ep.actions.len() as u64;
-            }
-            retries += u64::from(ep.retries);
-            bar.inc(1);
-        }
-        rows.push((task.object().name, ok, len, retries));
-    }
-    bar.finish_and_clear();
+    let rows = match args.suite {
+        SuiteName::Lookalike => check_lookalike(args)?,
+        SuiteName::LiberoObject => check_libero(args, ata_libero::Suite::LiberoObject)?,
+    };
+    let w = rows.iter().map(|r| r.task.len()).max().unwrap_or(0).max(18);
     println!(
-        "{:<18} {:>8} {:>10} {:>8}",
+        "{:<w$} {:>8} {:>10} {:>8}",
         "task", "success", "mean len", "retries"
     );
     let mut worst = 1.0f64;
-    for (name, ok, len, retries) in &rows {
-        let rate = *ok as f64 / args.episodes as f64;
+    for row in &rows {
+        let rate = row.successes as f64 / args.episodes as f64;
         worst = worst.min(rate);
-        let mean = if *ok > 0 {
-            *len as f64 / *ok as f64
+        let mean = if row.successes > 0 {
+            row.steps as f64 / row.successes as f64
         } else {
             0.0
         };
-        println!("{name:<18} {rate:>8.2} {mean:>10.1} {retries:>8}");
+        let retries = row.retries.map_or("-".to_string(), |r| r.to_string());
+        println!("{:<w$} {rate:>8.2} {mean:>10.1} {retries:>8}", row.task);
     }
     println!(
         "{} episodes in {:.1} s",
-        tasks.len() as u64 * args.episodes,
+        rows.len() as u64 * args.episodes,
         start.elapsed().as_secs_f64()
     );
     if worst < args.min_success {
@@ -288,6 +279,130 @@ fn check(args: &CheckArgs) -> anyhow::Result<()> {
         );
     }
     Ok(())
+}
+
+/// One task's line of `suite check`.
+struct CheckRow {
+    task: String,
+    successes: u64,
+    /// Actions of the successful episodes.
+    steps: u64,
+    /// Grasps the look-alike's expert tried again.
+    retries: Option<u64>,
+}
+
+fn progress(episodes: u64) -> ProgressBar {
+    ProgressBar::new(episodes).with_style(
+        ProgressStyle::with_template("{bar:30} {pos}/{len} episodes  {msg}  eta {eta}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
+    )
+}
+
+/// The scripted Panda expert from LIBERO's initial states 0..episodes of
+/// each task, within the suite's evaluation horizon.
+fn check_libero(args: &CheckArgs, suite: ata_libero::Suite) -> anyhow::Result<Vec<CheckRow>> {
+    use ata_common::seed::{derive_index, derive_seed};
+    use ata_libero::env::{Env as LiberoEnv, TaskScene};
+    use ata_libero::expert::{Expert as LiberoExpert, ExpertConfig as LiberoExpertConfig};
+    if args.home_height.is_some() {
+        bail!("--home-height is the look-alike's; LIBERO's initial states place the arm");
+    }
+    let root = ata_libero::LiberoRoot::in_clone();
+    root.check()?;
+    let all = root.tasks(suite)?;
+    let names: Vec<String> = match args.task.as_deref() {
+        None => all,
+        Some(name) => {
+            let full = format!("pick_up_the_{name}_and_place_it_in_the_basket");
+            match all.iter().find(|t| *t == name || **t == full) {
+                Some(t) => vec![t.clone()],
+                None => bail!(
+                    "{} has no task {name:?}; its tasks: {}",
+                    suite.dir(),
+                    all.join(", ")
+                ),
+            }
+        }
+    };
+    let bar = progress(names.len() as u64 * args.episodes);
+    let mut rows = Vec::new();
+    for name in names {
+        bar.set_message(name.clone());
+        let scene = std::sync::Arc::new(
+            TaskScene::load(&root, suite, &name)
+                .with_context(|| format!("while loading {name}"))?,
+        );
+        let states = scene.init_states.rows() as u64;
+        if !args.drawn && args.episodes > states {
+            bail!(
+                "{name} has {states} initial states, and --episodes {} asks for more; episodes from sampled states are not built yet",
+                args.episodes
+            );
+        }
+        let mut env = LiberoEnv::new(scene)?;
+        let (mut successes, mut steps) = (0, 0);
+        for k in 0..args.episodes {
+            if args.drawn {
+                let seed = derive_index(derive_seed(args.seed, &["drawn", &name]), k);
+                let mut rng = ata_common::rng::Rng::new(seed);
+                env.reset_sampled(|| rng.unit())?;
+            } else {
+                env.reset(k as usize)?;
+            }
+            let mut expert = LiberoExpert::new(&env, LiberoExpertConfig::default())?;
+            for _ in 0..suite.horizon() {
+                if env.step(&expert.act(&env))?.success {
+                    successes += 1;
+                    steps += u64::from(env.steps());
+                    break;
+                }
+            }
+            bar.inc(1);
+        }
+        rows.push(CheckRow {
+            task: name,
+            successes,
+            steps,
+            retries: None,
+        });
+    }
+    bar.finish_and_clear();
+    Ok(rows)
+}
+
+fn check_lookalike(args: &CheckArgs) -> anyhow::Result<Vec<CheckRow>> {
+    if args.drawn {
+        bail!("--drawn is LIBERO's; the look-alike's episodes are all drawn from --seed");
+    }
+    let tasks = tasks(args.task.as_deref())?;
+    let suite = SuiteModel::new().context("while building the suite")?;
+    let config = SuiteConfig::default().with_home_height(args.home_height);
+    let mut env = Env::new(suite, config)?;
+    let expert = ExpertConfig::default();
+    let bar = progress(tasks.len() as u64 * args.episodes);
+    let mut rows = Vec::new();
+    for task in &tasks {
+        bar.set_message(task.object().name);
+        let (mut successes, mut steps, mut retries) = (0u64, 0u64, 0u64);
+        for attempt in 0..args.episodes {
+            let seed = episode_seed(*task, args.seed, attempt);
+            let ep = run_expert(&mut env, *task, seed, &expert, |_| {})?;
+            if ep.success {
+                successes += 1;
+                steps += ep.actions.len() as u64;
+            }
+            retries += u64::from(ep.retries);
+            bar.inc(1);
+        }
+        rows.push(CheckRow {
+            task: task.object().name.to_string(),
+            successes,
+            steps,
+            retries: Some(retries),
+        });
+    }
+    bar.finish_and_clear();
+    Ok(rows)
 }
 
 fn demos(args: &DemosArgs) -> anyhow::Result<()> {
@@ -333,9 +448,12 @@ fn demos(args: &DemosArgs) -> anyhow::Result<()> {
     );
     bar.set_message(task.object().name);
     let start = Instant::now();
-    let stats = write_dataset(&mut env, &params, &args.out, |kept| {
-        bar.set_position(u64::from(kept))
-    })
+    let stats = write_dataset(
+        crate::demos::Demonstrator::Lookalike(&mut env),
+        &params,
+        &args.out,
+        |kept| bar.set_position(u64::from(kept)),
+    )
     .with_context(|| format!("while writing {}", args.out.display()))?;
     bar.finish_and_clear();
     println!(

@@ -39,6 +39,8 @@ pub enum PolicyError {
     #[error(transparent)]
     Sim(#[from] crate::sim::SimError),
     #[error(transparent)]
+    Libero(#[from] crate::sim::libero::LiberoError),
+    #[error(transparent)]
     Checkpoint(#[from] CheckpointError),
     #[error(transparent)]
     Features(#[from] features::FeaturesError),

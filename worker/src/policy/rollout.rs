@@ -16,7 +16,8 @@ use super::features::{StepFeatures, live_features};
 use super::gmm::{ActionMixture, Sampling};
 use super::model::{BcTransformer, PolicyInput};
 use super::{PolicyError, to_vec};
-use crate::sim::{Env, SimError, StateEnv, StepOutcome, SuiteConfig, SuiteModel, Task};
+use crate::sim::libero::{LiberoSuite, LiberoWorld, Start};
+use crate::sim::{Env, StateEnv, StepOutcome, SuiteConfig, SuiteModel, Task};
 use crate::viz::SceneRecorder;
 use ata_common::foxglove::SceneUpdate;
 
@@ -96,6 +97,7 @@ struct Running {
 enum Envs {
     State(Vec<StateEnv>),
     Rendering(Vec<Env>),
+    Libero(Vec<LiberoWorld>),
 }
 
 impl Envs {
@@ -114,39 +116,57 @@ impl Envs {
                 }
             },
             Self::Rendering(envs) => envs.push(env),
+            Self::Libero(_) => unreachable!("one evaluation is of one suite"),
         }
     }
 
-    fn get(&self, i: usize) -> &Env {
+    fn push_libero(&mut self, env: LiberoWorld) {
         match self {
-            Self::State(envs) => envs[i].env(),
-            Self::Rendering(envs) => &envs[i],
+            Self::Libero(envs) => envs.push(env),
+            Self::State(envs) if envs.is_empty() => *self = Self::Libero(vec![env]),
+            _ => unreachable!("one evaluation is of one suite"),
+        }
+    }
+
+    /// The look-alike's environment `i`, for the Foxglove recorder.
+    fn get(&self, i: usize) -> Option<&Env> {
+        match self {
+            Self::State(envs) => Some(envs[i].env()),
+            Self::Rendering(envs) => Some(&envs[i]),
+            Self::Libero(_) => None,
         }
     }
 
     /// One control step of every environment, each with its action.
-    fn step(&mut self, actions: &[[f64; 7]]) -> Result<Vec<StepOutcome>, SimError> {
+    fn step(&mut self, actions: &[[f64; 7]]) -> Result<Vec<StepOutcome>, PolicyError> {
         use rayon::prelude::*;
         match self {
             Self::State(envs) => envs
                 .par_iter_mut()
                 .zip(actions)
-                .map(|(env, action)| env.env_mut().step(action))
+                .map(|(env, action)| Ok(env.env_mut().step(action)?))
                 .collect(),
+            // Rendering holds an EGL context per thread: one at a time.
             Self::Rendering(envs) => envs
                 .iter_mut()
                 .zip(actions)
-                .map(|(env, action)| env.step(action))
+                .map(|(env, action)| Ok(env.step(action)?))
+                .collect(),
+            Self::Libero(envs) => envs
+                .par_iter_mut()
+                .zip(actions)
+                .map(|(env, action)| Ok(env.step(action)?))
                 .collect(),
         }
     }
 
-    /// Keeps the environments where `keep` is true.
+    /// Keeps the environments whose flag is true.
     fn retain(&mut self, keep: &[bool]) {
         let mut flags = keep.iter();
         match self {
             Self::State(envs) => envs.retain(|_| *flags.next().unwrap_or(&false)),
             Self::Rendering(envs) => envs.retain(|_| *flags.next().unwrap_or(&false)),
+            Self::Libero(envs) => envs.retain(|_| *flags.next().unwrap_or(&false)),
         }
     }
 }
@@ -189,6 +209,37 @@ pub fn evaluate(
         .map(|(report, _)| report)
 }
 
+/// The suite an evaluation's episodes run in.
+#[derive(Debug, Clone, Copy)]
+pub enum World<'a> {
+    /// The look-alike: trial k from a layout drawn from the evaluation's
+    /// seed.
+    Lookalike {
+        suite: &'a Arc<SuiteModel>,
+        config: &'a SuiteConfig,
+    },
+    /// LIBERO-Object: trial k from LIBERO's initial state k (so at most 50
+    /// trials), no Foxglove recording yet.
+    Libero(&'a Arc<LiberoSuite>),
+}
+
+/// [`evaluate_recorded`] in either suite.
+pub fn evaluate_in(
+    model: &BcTransformer,
+    config: &ModelConfig,
+    device: &Device,
+    world: World<'_>,
+    task: Task,
+    spec: &EvalSpec,
+) -> Result<(EvalReport, Vec<RecordedRollout>), PolicyError> {
+    match world {
+        World::Lookalike { suite, config: c } => {
+            evaluate_recorded(model, config, device, suite, c, task, spec)
+        }
+        World::Libero(_) => evaluate_world(model, config, device, world, task, spec),
+    }
+}
+
 /// [`evaluate`], also returning the first `spec.record` rollouts' scenes.
 pub fn evaluate_recorded(
     model: &BcTransformer,
@@ -199,12 +250,27 @@ pub fn evaluate_recorded(
     task: Task,
     spec: &EvalSpec,
 ) -> Result<(EvalReport, Vec<RecordedRollout>), PolicyError> {
-    let mut recorded = Vec::new();
     // The environments render what the model reads.
     let env_config = SuiteConfig {
         images: config.images,
         ..suite_config.clone()
     };
+    let world = World::Lookalike {
+        suite,
+        config: &env_config,
+    };
+    evaluate_world(model, config, device, world, task, spec)
+}
+
+fn evaluate_world(
+    model: &BcTransformer,
+    config: &ModelConfig,
+    device: &Device,
+    world: World<'_>,
+    task: Task,
+    spec: &EvalSpec,
+) -> Result<(EvalReport, Vec<RecordedRollout>), PolicyError> {
+    let mut recorded = Vec::new();
     let instruction = super::language::encoder(config)?.encode(&task.instruction())?;
     let mut lengths = vec![0u32; spec.trials as usize];
     let mut successes = 0;
@@ -216,11 +282,22 @@ pub fn evaluate_recorded(
         let mut envs = Envs::new();
         for trial in next_trial..end {
             let seed = eval_episode_seed(task, spec.seed, trial as u64);
-            let mut env = Env::new(suite.clone(), env_config.clone())?;
-            let obs = env.reset(task, seed)?;
-            let mut scene = SceneRecorder::new(trial < spec.record as usize);
-            scene.capture(&env);
-            envs.push(env);
+            let (obs, scene) = match world {
+                World::Lookalike { suite, config } => {
+                    let mut env = Env::new(suite.clone(), config.clone())?;
+                    let obs = env.reset(task, seed)?;
+                    let mut scene = SceneRecorder::new(trial < spec.record as usize);
+                    scene.capture(&env);
+                    envs.push(env);
+                    (obs, scene)
+                }
+                World::Libero(suite) => {
+                    let mut env = LiberoWorld::new(suite.clone());
+                    let obs = env.reset(task, Start::State(trial))?;
+                    envs.push_libero(env);
+                    (obs, SceneRecorder::new(false))
+                }
+            };
             running.push(Running {
                 trial,
                 scene,
@@ -256,7 +333,9 @@ pub fn evaluate_recorded(
             {
                 tracing::trace!(trial = r.trial, step = r.steps, ?action, ee = ?outcome.obs.ee_pos, "rollout");
                 r.steps += 1;
-                r.scene.capture(envs.get(i));
+                if let Some(env) = envs.get(i) {
+                    r.scene.capture(env);
+                }
                 keep.push(!outcome.done);
                 if outcome.done {
                     lengths[r.trial] = r.steps;

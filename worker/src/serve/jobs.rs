@@ -4,24 +4,27 @@
 //! One file past 500 lines on purpose: one short function per job kind,
 //! sharing the context, the input readers and the failure helpers.
 
+use std::sync::Arc;
+
 use ata_common::dataset::DemoDataset;
 use ata_common::ids::TaskId;
-use ata_common::ids::{ArtifactHash, Attempt};
+use ata_common::ids::{ArtifactHash, Attempt, SuiteName};
 use ata_common::protocol::jobs::{
-    AffinityEntry, AffinitySpec, CurvePoint, DemosSpec, EvaluateSpec, ModelSize, Numerics,
-    RecordedScene, RolloutRecording, SleepSpec, TrainData, TrainSpec,
+    AffinityEntry, AffinitySpec, CurvePoint, DemosSpec, EvaluateSpec, GraspRule, ModelSize,
+    Numerics, RecordedScene, RolloutRecording, SleepSpec, Switches, TrainData, TrainSpec,
 };
 use ata_common::protocol::{ArtifactRef, Backend, JobFailure, JobOutput, JobSpec};
 use ata_common::rng::Rng;
 use ata_common::seed::derive_seed;
 
 use super::cache::ArtifactCache;
-use crate::demos::{DatasetParams, write_dataset};
+use crate::demos::{DatasetParams, Demonstrator, write_dataset};
 use crate::policy::device;
 use crate::policy::features::TrainingSet;
-use crate::policy::rollout::{EvalSpec, evaluate, evaluate_recorded};
+use crate::policy::rollout::{EvalSpec, World, evaluate_in};
 use crate::policy::training::{EpochEval, train};
 use crate::policy::{Checkpoint, ModelConfig, TrainConfig};
+use crate::sim::libero::{LiberoSuite, LiberoWorld};
 use crate::sim::{Env, ExpertConfig, SuiteConfig, SuiteModel, Task};
 
 /// What a running job tells the worker loop.
@@ -118,9 +121,29 @@ fn task_of(name: &str) -> Result<Task, JobFailure> {
 
 fn demos(spec: &DemosSpec, ctx: &JobContext<'_>) -> Result<Produced, JobFailure> {
     let task = task_of(spec.task.as_str())?;
-    let suite = SuiteModel::new().map_err(|e| job_error(chain(&e), true))?;
-    let mut env =
-        Env::new(suite, SuiteConfig::default()).map_err(|e| job_error(chain(&e), true))?;
+    let mut lookalike = None;
+    let mut libero = None;
+    let demonstrator = match spec.suite {
+        SuiteName::Lookalike => {
+            let suite = SuiteModel::new().map_err(|e| job_error(chain(&e), true))?;
+            let env =
+                Env::new(suite, SuiteConfig::default()).map_err(|e| job_error(chain(&e), true))?;
+            Demonstrator::Lookalike(lookalike.insert(env))
+        }
+        SuiteName::LiberoObject => {
+            if spec.grasp != GraspRule::default()
+                || spec.switches != Switches::default()
+                || spec.perturb != 0.0
+            {
+                return Err(job_error(
+                    "grasp, switches and perturb set the look-alike's expert; LIBERO's has none of them",
+                    false,
+                ));
+            }
+            let suite = LiberoSuite::shared().map_err(|e| job_error(chain(&e), true))?;
+            Demonstrator::Libero(libero.insert(LiberoWorld::new(suite)))
+        }
+    };
     let params = DatasetParams {
         task,
         count: spec.count,
@@ -141,7 +164,7 @@ fn demos(spec: &DemosSpec, ctx: &JobContext<'_>) -> Result<Produced, JobFailure>
         .map_err(|e| infra_error(format!("cannot make a temporary file: {e}")))?
         .into_temp_path();
     let count = f64::from(spec.count.max(1));
-    let stats = write_dataset(&mut env, &params, &tmp, |kept| {
+    let stats = write_dataset(demonstrator, &params, &tmp, |kept| {
         (ctx.news)(JobNews::Fraction(f64::from(kept) / count))
     })
     .map_err(|e| job_error(chain(&e), false))?;
@@ -161,6 +184,33 @@ fn demos(spec: &DemosSpec, ctx: &JobContext<'_>) -> Result<Produced, JobFailure>
         },
         artifacts: vec![hash],
     })
+}
+
+/// The simulated suite an evaluation steps, opened for one job.
+enum Suites {
+    Lookalike(Arc<SuiteModel>, SuiteConfig),
+    Libero(Arc<LiberoSuite>),
+}
+
+impl Suites {
+    fn open(name: SuiteName) -> Result<Self, JobFailure> {
+        Ok(match name {
+            SuiteName::Lookalike => Self::Lookalike(
+                SuiteModel::new().map_err(|e| job_error(chain(&e), true))?,
+                SuiteConfig::default(),
+            ),
+            SuiteName::LiberoObject => {
+                Self::Libero(LiberoSuite::shared().map_err(|e| job_error(chain(&e), true))?)
+            }
+        })
+    }
+
+    fn world(&self) -> World<'_> {
+        match self {
+            Self::Lookalike(suite, config) => World::Lookalike { suite, config },
+            Self::Libero(suite) => World::Libero(suite),
+        }
+    }
 }
 
 /// A dataset input, hash-checked, with at least the demos the job uses.
@@ -338,8 +388,6 @@ fn train_job(spec: &TrainSpec, ctx: &JobContext<'_>) -> Result<Produced, JobFail
         numerics: spec.numerics,
         ..TrainConfig::default()
     };
-    let suite = SuiteModel::new().map_err(|e| job_error(chain(&e), true))?;
-    let suite_config = SuiteConfig::default();
     let eval_task = spec
         .epoch_eval
         .as_ref()
@@ -351,19 +399,16 @@ fn train_job(spec: &TrainSpec, ctx: &JobContext<'_>) -> Result<Produced, JobFail
         sampling: e.sampling,
         ..EvalSpec::default()
     });
-    let (model_ref, device_ref, suite_ref, suite_config_ref) =
-        (&model, &device, &suite, &suite_config);
+    let eval_suite = spec
+        .epoch_eval
+        .as_ref()
+        .map_or(SuiteName::Lookalike, |e| e.suite);
+    let suites = Suites::open(eval_suite)?;
+    let world = suites.world();
+    let (model_ref, device_ref) = (&model, &device);
     let mut eval_fn = eval_task.zip(eval_spec.as_ref()).map(|(task, es)| {
         move |m: &crate::policy::model::BcTransformer, _epoch: usize| {
-            evaluate(
-                m,
-                model_ref,
-                device_ref,
-                suite_ref,
-                suite_config_ref,
-                task,
-                es,
-            )
+            evaluate_in(m, model_ref, device_ref, world, task, es).map(|(report, _)| report)
         }
     });
     let mut epoch_loss = 0.0;
@@ -435,7 +480,7 @@ fn evaluate_job(spec: &EvaluateSpec, ctx: &JobContext<'_>) -> Result<Produced, J
         .build(&device)
         .map_err(|e| job_error(chain(&e), false))?
         .with_numerics(spec.numerics);
-    let suite = SuiteModel::new().map_err(|e| job_error(chain(&e), true))?;
+    let suites = Suites::open(spec.suite)?;
     let eval_spec = EvalSpec {
         trials: spec.trials,
         seed: spec.seed,
@@ -443,12 +488,11 @@ fn evaluate_job(spec: &EvaluateSpec, ctx: &JobContext<'_>) -> Result<Produced, J
         record: spec.record,
         ..EvalSpec::default()
     };
-    let (report, recorded) = evaluate_recorded(
+    let (report, recorded) = evaluate_in(
         &model,
         &ckpt.model,
         &device,
-        &suite,
-        &SuiteConfig::default(),
+        suites.world(),
         task,
         &eval_spec,
     )
@@ -538,7 +582,7 @@ fn sleep(spec: &SleepSpec, ctx: &JobContext<'_>) -> Result<Produced, JobFailure>
 
 #[cfg(test)]
 mod tests {
-    use ata_common::protocol::jobs::{Budget, GraspRule, Instructions, Switches};
+    use ata_common::protocol::jobs::{Budget, Instructions};
 
     use super::*;
 
@@ -569,6 +613,7 @@ mod tests {
                     grasp: GraspRule::Wait,
                     switches: Switches::InMotion,
                     perturb,
+                    suite: Default::default(),
                 }),
                 &cache,
             );
@@ -654,6 +699,7 @@ mod tests {
                 sampling: Default::default(),
                 record: 1,
                 numerics,
+                suite: Default::default(),
             })
         };
         let recorded = |numerics| match run(evaluate(numerics), &cache).output {

@@ -1,7 +1,10 @@
-//! The simulated LIBERO-Object-like suite, on MuJoCo 3.17.0 via mujoco-rs.
+//! The simulated suites on MuJoCo 3.17.0 via mujoco-rs: the authored
+//! LIBERO-Object look-alike (most of this module) and LIBERO-Object itself
+//! ([`libero`], over the `ata-libero` crate).
 
 pub mod env;
 pub mod expert;
+pub mod libero;
 pub mod math;
 pub mod objects;
 pub mod render;

@@ -165,6 +165,7 @@ mod tests {
                 seed: 0,
                 points: 1,
                 sampling: Sampling::Mode,
+                suite: Default::default(),
             }),
             snapshots: Vec::new(),
         })
@@ -186,6 +187,7 @@ mod tests {
             sampling: Sampling::Mode,
             record: 0,
             numerics: Numerics::default(),
+            suite: Default::default(),
         }));
         let demos = estimate(&JobSpec::Demos(DemosSpec {
             task: TaskId::parse("milk").unwrap(),
@@ -194,6 +196,7 @@ mod tests {
             grasp: Default::default(),
             switches: Default::default(),
             perturb: 0.0,
+            suite: Default::default(),
         }));
         for (name, estimate, measured_s) in [
             ("pretrain", pretrain, 107.0),

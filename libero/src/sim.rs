@@ -1,19 +1,51 @@
-//! Reads the controller's and the predicates' inputs out of MuJoCo (mujoco-rs
-//! 7) for the tests and the benchmark: what the worker's environment will do.
+//! The MuJoCo side of the controller and the predicates: what [`osc`] and
+//! [`predicates`] need, read out of a compiled scene's `MjData` (mujoco-rs
+//! 7), and one physics step under the controller as robosuite runs it.
+//!
+//! [`osc`]: crate::osc
+//! [`predicates`]: crate::predicates
 
-use anyhow::{Context, Result};
-use ata_libero::osc::{ARM_DOFS, ArmState, Command, Panda, SUBSTEPS, TorqueLimits};
-use ata_libero::predicates::{BodyId, ContactGeoms, ModelNames, SimState, SiteId, SitePose};
-use ata_libero::scene::{ARM_ACTUATORS, ARM_INIT_QPOS, EEF_SITE, FINGER_ACTUATORS};
 use mujoco_rs::prelude::*;
+use mujoco_rs::wrappers::mj_model::traits::ModelType;
 
-pub fn id(model: &MjModel, kind: MjtObjBase, name: &str) -> Result<usize> {
-    model
-        .name_to_id(kind, name)
-        .with_context(|| format!("the model has no {kind:?} {name}"))
+use crate::osc::{ARM_DOFS, ArmState, Command, OscError, Panda, SUBSTEPS, TorqueLimits};
+use crate::predicates::{BodyId, ContactGeoms, ModelNames, SimState, SiteId, SitePose};
+use crate::scene::{ARM_ACTUATORS, ARM_INIT_QPOS, EEF_SITE, FINGER_ACTUATORS};
+
+/// The compiled model lacks an element the scene composer writes, or MuJoCo
+/// refused a computation.
+#[derive(Debug, thiserror::Error)]
+pub enum SimError {
+    #[error("the model has no {kind} {name}")]
+    Missing { kind: &'static str, name: String },
+    #[error("reading the mass matrix")]
+    MassMatrix(#[from] MjDataError),
+    #[error(transparent)]
+    Osc(#[from] OscError),
 }
 
-/// The model's pieces the controller needs, looked up once.
+/// The id of the element of `kind` named `name`.
+pub fn id(model: &MjModel, kind: MjtObjBase, name: &str) -> Result<usize, SimError> {
+    model
+        .name_to_id(kind, name)
+        .ok_or_else(|| SimError::Missing {
+            kind: match kind {
+                MjtObjBase::mjOBJ_BODY => "body",
+                MjtObjBase::mjOBJ_SITE => "site",
+                MjtObjBase::mjOBJ_JOINT => "joint",
+                MjtObjBase::mjOBJ_ACTUATOR => "actuator",
+                MjtObjBase::mjOBJ_GEOM => "geom",
+                _ => "element",
+            },
+            name: name.to_owned(),
+        })
+}
+
+/// The model's pieces the controller needs, looked up once. The arm's dofs
+/// are the model's first seven and its motors the first seven controls, the
+/// fingers' servos the next two (the composer's order; tests/scene.rs
+/// checks it).
+#[derive(Debug, Clone)]
 pub struct Arm {
     pub eef_site: usize,
     pub limits: TorqueLimits,
@@ -22,7 +54,7 @@ pub struct Arm {
 }
 
 impl Arm {
-    pub fn new(model: &MjModel) -> Result<Self> {
+    pub fn new(model: &MjModel) -> Result<Self, SimError> {
         let eef_site = id(model, MjtObjBase::mjOBJ_SITE, EEF_SITE)?;
         let mut limits = TorqueLimits {
             low: [0.0; 7],
@@ -46,9 +78,8 @@ impl Arm {
         })
     }
 
-    /// The arm's state after `mj_step1` (or `mj_forward`). The arm's dofs
-    /// are 0..7 (tests/scene.rs checks it).
-    pub fn state(&mut self, data: &MjData<&MjModel>) -> Result<ArmState> {
+    /// The arm's state after `mj_step1` (or `mj_forward`).
+    pub fn state<M: ModelType>(&mut self, data: &MjData<M>) -> Result<ArmState, SimError> {
         let nv = self.full_m.len().isqrt();
         data.full_m(&mut self.full_m)?;
         let (jacp, jacr) = data.jac_site(true, true, self.eef_site);
@@ -83,70 +114,90 @@ impl Arm {
     /// `ControlEnv`), then `set_init_state` moves the arm without touching
     /// it. So its nullspace target is `init_qpos` and its goal orientation
     /// the pose there, until the first action that rotates.
-    pub fn panda_at_reset(&mut self, data: &mut MjData<&MjModel>) -> Result<Panda> {
+    pub fn panda_at_reset<M: ModelType>(
+        &mut self,
+        data: &mut MjData<M>,
+    ) -> Result<Panda, SimError> {
         let saved = data.qpos()[..ARM_DOFS].to_vec();
         data.qpos_mut()[..ARM_DOFS].copy_from_slice(&ARM_INIT_QPOS);
         data.forward();
-        let s = self.state(data)?;
+        let s = self.state(data);
         data.qpos_mut()[..ARM_DOFS].copy_from_slice(&saved);
         data.forward();
-        Ok(Panda::new(&s, self.limits, self.finger_ctrlrange))
+        Ok(Panda::new(&s?, self.limits, self.finger_ctrlrange))
     }
 
     /// The controller made where the arm is now, as robosuite makes it on
-    /// a reset that leaves the arm where it stands: the controller tests'
-    /// start, so a zero action holds.
-    pub fn panda_here(&mut self, data: &MjData<&MjModel>) -> Result<Panda> {
+    /// a reset that leaves the arm where it stands, so a zero action holds.
+    pub fn panda_here<M: ModelType>(&mut self, data: &MjData<M>) -> Result<Panda, SimError> {
         let s = self.state(data)?;
         Ok(Panda::new(&s, self.limits, self.finger_ctrlrange))
     }
 
     /// One physics step under the controller: `mj_step1`, read, control,
     /// `mj_step2` (the state robosuite's `sim.forward()` gives before each
-    /// `sim.step()`, computed once).
-    pub fn substep(&mut self, data: &mut MjData<&MjModel>, panda: &mut Panda) -> Result<Command> {
+    /// `sim.step()`, computed once). With `action`, its goal is set on this
+    /// step's state first, as on the first step of a control step.
+    pub fn substep<M: ModelType>(
+        &mut self,
+        data: &mut MjData<M>,
+        panda: &mut Panda,
+        action: Option<&[f64; 7]>,
+    ) -> Result<Command, SimError> {
         data.step1();
         let s = self.state(data)?;
+        if let Some(action) = action {
+            panda.set_action(&s, action);
+        }
         let c = panda.substep(&s)?;
-        data.ctrl_mut()[..7].copy_from_slice(&c.arm_torques);
-        data.ctrl_mut()[7..9].copy_from_slice(&c.finger_targets);
+        data.ctrl_mut()[..ARM_DOFS].copy_from_slice(&c.arm_torques);
+        data.ctrl_mut()[ARM_DOFS..ARM_DOFS + 2].copy_from_slice(&c.finger_targets);
         data.step2();
         Ok(c)
     }
 
-    /// One LIBERO action: the goal on the first physics step, 25 steps.
-    pub fn act(
+    /// One LIBERO action: its goal on the first physics step, then
+    /// [`SUBSTEPS`] steps in all, each step's controls shown to `on_substep`.
+    pub fn act<M: ModelType>(
         &mut self,
-        data: &mut MjData<&MjModel>,
+        data: &mut MjData<M>,
         panda: &mut Panda,
         action: &[f64; 7],
-    ) -> Result<()> {
-        data.step1();
-        let s = self.state(data)?;
-        panda.set_action(&s, action);
-        let c = panda.substep(&s)?;
-        data.ctrl_mut()[..7].copy_from_slice(&c.arm_torques);
-        data.ctrl_mut()[7..9].copy_from_slice(&c.finger_targets);
-        data.step2();
+        mut on_substep: impl FnMut(&Command),
+    ) -> Result<(), SimError> {
+        on_substep(&self.substep(data, panda, Some(action))?);
         for _ in 1..SUBSTEPS {
-            self.substep(data, panda)?;
+            on_substep(&self.substep(data, panda, None)?);
         }
         Ok(())
     }
 }
 
 /// [`SimState`] over one model's data.
-pub struct Sim<'a> {
-    pub data: &'a MjData<&'a MjModel>,
+pub struct Sim<'a, M: ModelType> {
+    pub data: &'a MjData<M>,
     pub geoms: &'a ContactGeoms,
 }
 
+impl<M: ModelType> std::fmt::Debug for Sim<'_, M> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Sim").finish_non_exhaustive()
+    }
+}
+
+/// The contact table of a compiled model, for [`Sim`].
 pub fn contact_geoms(model: &MjModel) -> ContactGeoms {
     ContactGeoms::new(model.geom_bodyid(), model.body_rootid(), model.geom_group())
 }
 
 /// [`ModelNames`] of a compiled model.
 pub struct Names<'a>(pub &'a MjModel);
+
+impl std::fmt::Debug for Names<'_> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_tuple("Names").finish_non_exhaustive()
+    }
+}
 
 impl ModelNames for Names<'_> {
     fn body(&self, name: &str) -> Option<BodyId> {
@@ -159,7 +210,7 @@ impl ModelNames for Names<'_> {
     }
 }
 
-impl SimState for Sim<'_> {
+impl<M: ModelType> SimState for Sim<'_, M> {
     fn body_pos(&self, body: BodyId) -> [f64; 3] {
         self.data.xpos()[body.0]
     }
