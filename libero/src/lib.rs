@@ -105,7 +105,9 @@ pub struct LiberoRoot(PathBuf);
 /// The tree is absent or incomplete, or a suite folder cannot be listed.
 #[derive(Debug, thiserror::Error)]
 pub enum LiberoError {
-    #[error("{path} is not a complete LIBERO tree: run scripts/libero.sh")]
+    #[error(
+        "{path} is not a complete LIBERO tree: run scripts/libero.sh (or point ATA_LIBERO_DIR at one)"
+    )]
     Missing { path: String },
     #[error("listing {path}")]
     List {
@@ -117,6 +119,18 @@ pub enum LiberoError {
 impl LiberoRoot {
     pub fn new(path: impl Into<PathBuf>) -> Self {
         Self(path.into())
+    }
+
+    /// The environment variable that names the tree on a machine without
+    /// this clone (a worker deployed elsewhere).
+    pub const ENV: &'static str = "ATA_LIBERO_DIR";
+
+    /// `$ATA_LIBERO_DIR` when set, else the clone's (what the worker uses).
+    pub fn located() -> Self {
+        match std::env::var_os(Self::ENV) {
+            Some(dir) if !dir.is_empty() => Self(PathBuf::from(dir)),
+            _ => Self::in_clone(),
+        }
     }
 
     /// Where `scripts/libero.sh` extracts to in this clone.

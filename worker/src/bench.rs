@@ -132,7 +132,7 @@ struct RecordedLibero {
 fn sim_libero(args: &SimBenchArgs, suite: ata_libero::Suite) -> anyhow::Result<()> {
     use ata_libero::env::{Env as LiberoEnv, TaskScene};
     use ata_libero::expert::{Expert as LiberoExpert, ExpertConfig as LiberoExpertConfig};
-    let root = ata_libero::LiberoRoot::in_clone();
+    let root = ata_libero::LiberoRoot::located();
     root.check()?;
     let mut envs = Vec::new();
     for name in root.tasks(suite)? {

@@ -307,7 +307,7 @@ fn check_libero(args: &CheckArgs, suite: ata_libero::Suite) -> anyhow::Result<Ve
     if args.home_height.is_some() {
         bail!("--home-height is the look-alike's; LIBERO's initial states place the arm");
     }
-    let root = ata_libero::LiberoRoot::in_clone();
+    let root = ata_libero::LiberoRoot::located();
     root.check()?;
     let all = root.tasks(suite)?;
     let names: Vec<String> = match args.task.as_deref() {

@@ -44,9 +44,10 @@ pub struct LiberoSuite {
 }
 
 impl LiberoSuite {
-    /// LIBERO-Object from the clone's `.deps/libero-0.1.1`.
+    /// LIBERO-Object from `$ATA_LIBERO_DIR`, else the clone's
+    /// `.deps/libero-0.1.1`.
     pub fn object() -> Result<Arc<Self>, LiberoError> {
-        let root = LiberoRoot::in_clone();
+        let root = LiberoRoot::located();
         root.check().map_err(|e| LiberoError::Load(e.to_string()))?;
         Ok(Arc::new(Self {
             root,
