@@ -20,6 +20,7 @@ pub mod export;
 pub mod fetch;
 pub mod live;
 pub mod local;
+pub mod lock;
 pub mod plan;
 pub mod replay;
 pub mod report;

@@ -57,6 +57,21 @@ impl StoppedRun {
     }
 }
 
+impl StoppedRun {
+    /// Every job the run plans, when each has a result in the log (the run
+    /// is finished), else `None`.
+    pub fn finished(&self) -> anyhow::Result<Option<u32>> {
+        let mut scheduler = Scheduler::new(
+            self.experiment.scheduler_config(),
+            plan::plan(&self.experiment),
+        )
+        .context("while planning the experiment")?;
+        restore(&mut scheduler, &self.experiment, &self.resume)?;
+        let counts = scheduler.counts();
+        Ok((counts.done == counts.total).then_some(counts.total))
+    }
+}
+
 /// The arithmetic of the log's training and affinity jobs, which a resume
 /// plans them with again (this build's newest where it planned none).
 /// Refused where the log planned two, or one this build does not compute.

@@ -338,36 +338,46 @@ fn a_network_outage_shorter_than_the_grace_period_runs_nothing_twice() {
 }
 
 #[test]
-fn the_systemd_unit_passes_systemd_analyze_verify() {
+fn the_systemd_units_pass_systemd_analyze_verify() {
     let Ok(probe) = Command::new("systemd-analyze").arg("--version").output() else {
-        eprintln!("skipped: no systemd-analyze on this machine; the unit is unchecked");
+        eprintln!("skipped: no systemd-analyze on this machine; the units are unchecked");
         return;
     };
     assert!(probe.status.success());
-    // The unit as shipped, with its ExecStart pointed at the built worker
+    // Each unit as shipped, with its ExecStart pointed at the built binary
     // (verify checks that the command exists and is executable), installed
     // under its template name and verified as an instance.
-    let dir = tempfile::tempdir().unwrap();
-    let unit = std::fs::read_to_string(workspace_root().join("deploy/ata-worker.service")).unwrap();
-    assert!(unit.contains("ExecStart=/opt/ata/bin/ata-worker "));
-    let unit = unit.replace(
-        "/opt/ata/bin/ata-worker",
-        &binary("ata-worker").display().to_string(),
-    );
-    let path = dir.path().join("ata-worker@1.service");
-    std::fs::write(&path, unit).unwrap();
-    let out = run(
-        Command::new("systemd-analyze").arg("verify").arg(&path),
-        LIMIT,
-    );
-    // Unknown keys and bad values are warnings with exit status 0: any
-    // output at all fails the test.
-    assert!(
-        out.status.success() && out.stderr.is_empty() && out.stdout.is_empty(),
-        "{}{}",
-        text(&out.stdout),
-        text(&out.stderr)
-    );
+    for (file, binary_name, instance) in [
+        ("ata-worker.service", "ata-worker", "ata-worker@1.service"),
+        (
+            "ata-coordinator.service",
+            "ata",
+            "ata-coordinator@main.service",
+        ),
+    ] {
+        let dir = tempfile::tempdir().unwrap();
+        let unit = std::fs::read_to_string(workspace_root().join("deploy").join(file)).unwrap();
+        let shipped = format!("ExecStart=/opt/ata/bin/{binary_name} ");
+        assert!(unit.contains(&shipped), "{file}");
+        let unit = unit.replace(
+            &format!("/opt/ata/bin/{binary_name} "),
+            &format!("{} ", binary(binary_name).display()),
+        );
+        let path = dir.path().join(instance);
+        std::fs::write(&path, unit).unwrap();
+        let out = run(
+            Command::new("systemd-analyze").arg("verify").arg(&path),
+            LIMIT,
+        );
+        // Unknown keys and bad values are warnings with exit status 0: any
+        // output at all fails the test.
+        assert!(
+            out.status.success() && out.stderr.is_empty() && out.stdout.is_empty(),
+            "{file}: {}{}",
+            text(&out.stdout),
+            text(&out.stderr)
+        );
+    }
 }
 
 /// A single-node Slurm cluster of the test's own (scripts/slurm-cluster.sh),

@@ -1008,3 +1008,159 @@ fn a_second_worker_with_the_same_id_is_refused_naming_both() {
         "the refusal is in the run log"
     );
 }
+
+/// The run directory's files, by name, sorted.
+fn names_in(dir: &Path) -> Vec<String> {
+    let mut names: Vec<String> = std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    names.sort();
+    names
+}
+
+/// One coordinator per run directory: a resume while the first lives, and
+/// two resumes of the crashed run started together; each loser is refused
+/// at once naming the holder, and touches nothing.
+#[test]
+fn two_coordinators_never_share_a_run_directory() {
+    let dir = tempfile::tempdir().unwrap();
+    let exp = write_experiment(
+        dir.path(),
+        "name = \"one\"\nseed = 0\n[synthetic]\nsources = 4\ntargets = 1\npretrain_ms = 1500\nfinetune_ms = 300\n",
+    );
+    let (mut first, endpoint) = coordinator(dir.path(), &exp, "r");
+    let mut w = worker(dir.path(), &endpoint, "w1", &["--run", "r"]);
+    let run_dir = dir.path().join("runs/r");
+    let log0 = run_dir.join("log-000.mcap");
+    let start = Instant::now();
+    while segment(&log0).0.is_empty() {
+        assert!(start.elapsed() < LIMIT, "{}", first.output());
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    // While the first coordinator lives.
+    let before = names_in(&run_dir);
+    let out = crate::harness::run(ata().arg("resume").arg(&run_dir), LIMIT);
+    assert!(!out.status.success());
+    let said = text(&out.stderr);
+    assert!(
+        said.contains("held by another coordinator")
+            && said.contains(&format!("`ata run` pid {}", first.pid()))
+            && !said.contains("Address already in use"),
+        "{said}"
+    );
+    assert_eq!(
+        names_in(&run_dir),
+        before,
+        "the refused resume touched nothing"
+    );
+    let status = crate::harness::run(ata().arg("status").arg(&run_dir), LIMIT);
+    assert!(
+        text(&status.stdout).contains(&format!("held by `ata run` pid {}", first.pid())),
+        "{}",
+        text(&status.stdout)
+    );
+
+    // The crash, then two resumes at once.
+    first.signal("KILL");
+    first.wait(LIMIT);
+    let resumes: Vec<Proc> = ["a", "b"]
+        .iter()
+        .map(|n| {
+            Proc::spawn(
+                ata().arg("resume").arg(&run_dir),
+                dir.path().join(format!("resume-{n}.log")),
+            )
+        })
+        .collect();
+    let mut outcomes = Vec::new();
+    for mut r in resumes {
+        let ok = r.wait(LIMIT * 2).success();
+        outcomes.push((ok, r.output()));
+    }
+    let winners = outcomes.iter().filter(|(ok, _)| *ok).count();
+    assert_eq!(winners, 1, "{outcomes:?}");
+    let (_, lost) = outcomes.iter().find(|(ok, _)| !ok).unwrap();
+    assert!(
+        lost.contains("held by another coordinator") && lost.contains("`ata resume` pid"),
+        "{lost}"
+    );
+    assert!(w.wait(LIMIT).success(), "{}", w.output());
+    // One new segment, written by the winner; none by the loser.
+    let segments: Vec<String> = names_in(&run_dir)
+        .into_iter()
+        .filter(|n| n.starts_with("log-"))
+        .collect();
+    assert!(
+        segments
+            .iter()
+            .all(|n| n.starts_with("log-000") || n == "log-001.mcap")
+            && segments.contains(&"log-001.mcap".to_string()),
+        "{segments:?}"
+    );
+    let mut count: BTreeMap<String, usize> = BTreeMap::new();
+    for seg in ["log-000.mcap", "log-001.mcap"] {
+        for r in segment(&run_dir.join(seg)).0 {
+            *count.entry(r.job.to_string()).or_default() += 1;
+        }
+    }
+    let planned = read_log(&log0).planned.len();
+    assert_eq!(count.len(), planned, "{count:?}");
+    assert!(count.values().all(|&n| n == 1), "{count:?}");
+}
+
+/// Every file under `dir` with its bytes, by relative path, but the lock
+/// file (each coordinator that takes the lock writes its name there).
+fn tree_of(dir: &Path) -> Vec<(String, Vec<u8>)> {
+    let mut out = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap() {
+            let p = e.unwrap().path();
+            if p.is_dir() {
+                stack.push(p);
+            } else if !p.ends_with("coordinator.lock") {
+                let name = p.strip_prefix(dir).unwrap().display().to_string();
+                out.push((name, std::fs::read(&p).unwrap()));
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
+/// A finished run resumed again and again: it says so, exits 0, writes no
+/// segment (nothing but the lock's holder line), and rebuilds only a
+/// missing report.
+#[test]
+fn a_finished_run_resumed_three_times_writes_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let exp = write_experiment(dir.path(), TINY);
+    run_locally(dir.path(), &exp, "f", &["32/32 jobs done"]);
+    let run_dir = dir.path().join("runs/f");
+    let before = tree_of(&run_dir);
+    for _ in 0..3 {
+        let out = crate::harness::run(ata().arg("resume").arg(&run_dir), LIMIT);
+        assert!(out.status.success(), "{}", text(&out.stderr));
+        assert!(
+            text(&out.stdout).contains("is finished: all 32 jobs have a result"),
+            "{}",
+            text(&out.stdout)
+        );
+    }
+    assert!(
+        tree_of(&run_dir) == before,
+        "a resume of a finished run wrote something"
+    );
+    assert!(!run_dir.join("log-001.mcap").exists());
+    // Without its report, the resume writes the report and nothing else.
+    let report = std::fs::read(run_dir.join("report/report.md")).unwrap();
+    std::fs::remove_dir_all(run_dir.join("report")).unwrap();
+    let out = crate::harness::run(ata().arg("resume").arg(&run_dir), LIMIT);
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    assert_eq!(
+        std::fs::read(run_dir.join("report/report.md")).unwrap(),
+        report
+    );
+    assert!(!run_dir.join("log-001.mcap").exists());
+}

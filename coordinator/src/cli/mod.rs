@@ -52,7 +52,10 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         .context("while starting the async runtime")?;
     match args.command {
         Command::Run(args) => finish(runtime.block_on(run_experiment(&args))?),
-        Command::Resume(args) => finish(runtime.block_on(resume_run(&args))?),
+        Command::Resume(args) => match runtime.block_on(resume_run(&args))? {
+            Some(ran) => finish(ran),
+            None => Ok(()),
+        },
         Command::Plan(args) => {
             let mut experiment = Experiment::read(&args.experiment)?;
             let donor = match &args.reuse {
@@ -229,9 +232,13 @@ pub fn timestamp(unix_s: u64) -> String {
     )
 }
 
+/// What a coordinator's run leaves: its experiment, its summary, and the
+/// run directory's lock, held until the report is written.
+pub type Ran = (Experiment, RunSummary, crate::lock::RunLock);
+
 /// The end of `ata run` and `ata resume`: the summary, the report, and a
 /// failure exit status when a job failed for good.
-fn finish((experiment, summary): (Experiment, RunSummary)) -> anyhow::Result<()> {
+fn finish((experiment, summary, _lock): Ran) -> anyhow::Result<()> {
     print_summary(&summary);
     // From the log, as `ata report` reads it: one way to a report.
     let record = RunRecord::from_logs(&crate::runlog::segments(&summary.run_dir)?)?;
@@ -282,7 +289,7 @@ fn numerics_for(
     }
 }
 
-pub async fn run_experiment(args: &RunArgs) -> anyhow::Result<(Experiment, RunSummary)> {
+pub async fn run_experiment(args: &RunArgs) -> anyhow::Result<Ran> {
     let mut experiment = Experiment::read(&args.experiment)?;
     let reuse = match &args.reuse {
         Some(dir) => Some(crate::reuse::Donor::read(dir)?),
@@ -309,6 +316,8 @@ pub async fn run_experiment(args: &RunArgs) -> anyhow::Result<(Experiment, RunSu
         }
     };
     let run_dir = args.out.join(run.as_str());
+    // Before anything in the directory is read or written.
+    let lock = crate::lock::RunLock::acquire(&run_dir, "run")?;
     if run_dir.join("log-000.mcap").exists() {
         bail!(
             "{} already holds a run; pick another --run-id",
@@ -334,13 +343,33 @@ pub async fn run_experiment(args: &RunArgs) -> anyhow::Result<(Experiment, RunSu
         foxglove: args.foxglove.clone(),
     })
     .await?;
-    Ok((experiment, summary))
+    Ok((experiment, summary, lock))
 }
 
 /// `ata resume`: a new coordinator for a stopped run, in a new segment of
-/// its log; finished jobs are not run again.
-pub async fn resume_run(args: &ResumeArgs) -> anyhow::Result<(Experiment, RunSummary)> {
+/// its log; finished jobs are not run again. A finished run is left as it
+/// is (its report rebuilt if missing): `None`, and a supervisor may start
+/// this blindly.
+pub async fn resume_run(args: &ResumeArgs) -> anyhow::Result<Option<Ran>> {
+    if !args.run_dir.join("log-000.mcap").is_file() {
+        bail!("{} holds no run (no log-000.mcap)", args.run_dir.display());
+    }
+    // Before anything in the directory is read or written.
+    let lock = crate::lock::RunLock::acquire(&args.run_dir, "resume")?;
     let stopped = crate::resume::StoppedRun::read(&args.run_dir)?;
+    if let Some(total) = stopped.finished()? {
+        println!(
+            "run {} is finished: all {total} jobs have a result; nothing to resume, nothing written",
+            stopped.run
+        );
+        let report = args.run_dir.join("report");
+        if !report.join("report.md").is_file() {
+            let record = RunRecord::from_logs(&crate::runlog::segments(&args.run_dir)?)?;
+            write_report(&record, &report, false)?;
+        }
+        drop(lock);
+        return Ok(None);
+    }
     for (path, reason) in &stopped.cuts {
         eprintln!(
             "{} was cut short ({reason}): read every whole message before the cut",
@@ -386,7 +415,7 @@ pub async fn resume_run(args: &ResumeArgs) -> anyhow::Result<(Experiment, RunSum
         foxglove: args.foxglove.clone(),
     })
     .await?;
-    Ok((experiment, summary))
+    Ok(Some((experiment, summary, lock)))
 }
 
 fn print_summary(s: &RunSummary) {
@@ -417,6 +446,12 @@ fn print_summary(s: &RunSummary) {
 async fn status(args: &StatusArgs) -> anyhow::Result<()> {
     let as_dir = PathBuf::from(&args.run);
     let mut bus_args = args.bus.clone();
+    if as_dir.is_dir() {
+        match crate::lock::holder(&as_dir) {
+            Some(holder) => println!("held by {holder}"),
+            None => println!("no coordinator holds {}", as_dir.display()),
+        }
+    }
     let run = if as_dir.join("bus.json").exists() {
         let (run, endpoints) = crate::runlog::BusFile::read(&as_dir)?;
         if bus_args.connect.is_empty() && bus_args.zenoh_config.is_none() {
