@@ -14,7 +14,7 @@
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
-use anyhow::{Context, bail};
+use anyhow::Context;
 use ata_common::ids::{ArtifactHash, JobId};
 use ata_common::protocol::jobs::Numerics;
 use ata_common::runlog::{JobPlanned, JobResult};
@@ -91,12 +91,33 @@ impl Donor {
         self.dir.join("artifacts").join(hash.as_str()).exists()
     }
 
+    /// Whether the earlier run's store holds this artifact whole; a damaged
+    /// one is named in a warning and counts as missing (left where it is:
+    /// the earlier run's directory is not this run's to change).
+    pub fn holds_intact(&self, hash: &ArtifactHash) -> bool {
+        let path = self.dir.join("artifacts").join(hash.as_str());
+        let Ok(bytes) = std::fs::read(&path) else {
+            return false;
+        };
+        let got = ArtifactHash::of(&bytes);
+        if &got == hash {
+            return true;
+        }
+        eprintln!(
+            "warning: artifact {} in {} is damaged (its bytes hash to {}): not taken; the job that made it runs again",
+            hash.short(),
+            path.display(),
+            got.short()
+        );
+        false
+    }
+
     /// Copies the artifacts `results` name into the store at `store`,
     /// checking each against its hash; an artifact already there is kept,
     /// one the earlier run does not hold is left out (the run reopened
     /// every job whose artifacts it still needs,
-    /// [`Scheduler::reopen_missing`]). Fails, naming the artifact and its
-    /// job, when one is damaged in the earlier run.
+    /// [`Scheduler::reopen_missing`]), and so is a damaged one, which
+    /// [`Donor::holds_intact`] reported and the run reopened.
     pub fn copy_artifacts(&self, results: &[JobResult], store: &Path) -> anyhow::Result<u64> {
         let mut copied = 0;
         let mut seen = BTreeSet::new();
@@ -118,15 +139,9 @@ impl Donor {
                         from.display()
                     )
                 })?;
-                let got = ArtifactHash::of(&bytes);
-                if &got != hash {
-                    bail!(
-                        "artifact {} of job {} in {} is damaged (its bytes hash to {})",
-                        hash.short(),
-                        r.job,
-                        from.display(),
-                        got.short()
-                    );
+                if &ArtifactHash::of(&bytes) != hash {
+                    // Reported, and its job reopened, by `holds_intact`.
+                    continue;
                 }
                 let to = store.join(hash.as_str());
                 let tmp = store.join(format!(".{}.partial", hash.as_str()));
@@ -281,7 +296,7 @@ mod tests {
     }
 
     #[test]
-    fn a_missing_artifact_is_left_out_and_a_damaged_one_is_an_error() {
+    fn a_missing_or_damaged_artifact_is_left_out() {
         let dir = tempfile::tempdir().unwrap();
         let store = dir.path().join("new");
         std::fs::create_dir_all(dir.path().join("old/artifacts")).unwrap();
@@ -311,8 +326,11 @@ mod tests {
 
         let at = dir.path().join("old/artifacts").join(hash.as_str());
         std::fs::write(&at, b"another checkpoint").unwrap();
+        // Damaged: not held whole, so the run made it again, and never
+        // copied.
+        assert!(earlier.holds(&hash) && !earlier.holds_intact(&hash));
         let damaged = earlier.copy_artifacts(std::slice::from_ref(&r), &store);
-        assert!(format!("{:#}", damaged.unwrap_err()).contains("damaged"));
+        assert_eq!(damaged.unwrap(), 0);
         assert!(!store.join(hash.as_str()).exists());
 
         std::fs::write(&at, &bytes).unwrap();

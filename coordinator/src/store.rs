@@ -24,6 +24,18 @@ pub enum StoreError {
     },
 }
 
+/// What [`ArtifactStore::holds_intact`] found.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum Holding {
+    Intact,
+    Missing,
+    /// The bytes hash to `got`; the file is now at `moved_to`.
+    Damaged {
+        got: ArtifactHash,
+        moved_to: PathBuf,
+    },
+}
+
 #[derive(Debug)]
 struct Partial {
     count: u32,
@@ -60,6 +72,39 @@ impl ArtifactStore {
 
     pub fn contains(&self, hash: &ArtifactHash) -> bool {
         self.path(hash).exists()
+    }
+
+    /// Whether the store holds `hash` whole. A file whose bytes hash to
+    /// something else is moved aside into `damaged/` beside the artifacts
+    /// (kept for a post-mortem, never served) and counts as missing, so the
+    /// job that made it runs again.
+    pub fn holds_intact(&self, hash: &ArtifactHash) -> Result<Holding, StoreError> {
+        let path = self.path(hash);
+        let bytes = match std::fs::read(&path) {
+            Ok(bytes) => bytes,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Holding::Missing),
+            Err(source) => return Err(StoreError::Read { path, source }),
+        };
+        let got = ArtifactHash::of(&bytes);
+        if &got == hash {
+            return Ok(Holding::Intact);
+        }
+        let aside = self.dir.join("damaged");
+        std::fs::create_dir_all(&aside).map_err(|source| StoreError::Write {
+            path: aside.clone(),
+            source,
+        })?;
+        let mut moved_to = aside.join(hash.as_str());
+        let mut n = 1;
+        while moved_to.exists() {
+            moved_to = aside.join(format!("{}.{n}", hash.as_str()));
+            n += 1;
+        }
+        std::fs::rename(&path, &moved_to).map_err(|source| StoreError::Write {
+            path: moved_to.clone(),
+            source,
+        })?;
+        Ok(Holding::Damaged { got, moved_to })
     }
 
     /// Takes one chunk of an upload. The artifact lands in the store only

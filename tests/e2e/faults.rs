@@ -1164,3 +1164,102 @@ fn a_finished_run_resumed_three_times_writes_nothing() {
     );
     assert!(!run_dir.join("log-001.mcap").exists());
 }
+
+/// An artifact damaged in the coordinator's store is treated as a missing
+/// one: a resume and a reuse each move it aside (or leave the earlier
+/// run's be), say so, and make it again by the job that produced it.
+#[test]
+fn a_damaged_stored_artifact_is_made_again_by_resume_and_by_reuse() {
+    let dir = tempfile::tempdir().unwrap();
+    let spec = |targets: u32| {
+        format!(
+            "name = \"damaged\"\nseed = 0\n[synthetic]\nsources = 1\ntargets = {targets}\npretrain_ms = 100\nfinetune_ms = 1500\nartifact_bytes = 100000\n"
+        )
+    };
+    let exp = write_experiment(dir.path(), &spec(3));
+    let (mut coord, endpoint) = coordinator(dir.path(), &exp, "c");
+    let mut w = worker(dir.path(), &endpoint, "w", &["--run", "c"]);
+    let run_dir = dir.path().join("runs/c");
+    let log0 = run_dir.join("log-000.mcap");
+    let start = Instant::now();
+    let (producer, hash) = loop {
+        if let Some(r) = segment(&log0).0.first() {
+            break (
+                r.job.clone(),
+                r.output.artifact().expect("an artifact").clone(),
+            );
+        }
+        assert!(start.elapsed() < LIMIT, "{}", coord.output());
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    coord.signal("KILL");
+    coord.wait(LIMIT);
+    w.signal("KILL");
+    w.wait(LIMIT);
+    let stored = run_dir.join("artifacts").join(hash.as_str());
+    let good = std::fs::read(&stored).unwrap();
+    let mut bad = good.clone();
+    bad[0] ^= 0xff;
+    std::fs::write(&stored, &bad).unwrap();
+
+    let out = crate::harness::run(
+        ata().arg("resume").arg(&run_dir).args(["--local", "1"]),
+        LIMIT * 2,
+    );
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let said = text(&out.stderr);
+    assert!(
+        said.contains(&format!("artifact {} was damaged", hash.short())),
+        "{said}"
+    );
+    assert_eq!(
+        std::fs::read(run_dir.join("artifacts/damaged").join(hash.as_str())).unwrap(),
+        bad,
+        "the damaged bytes were moved aside"
+    );
+    assert_eq!(std::fs::read(&stored).unwrap(), good, "made again, whole");
+    let (again, _, _) = segment(&run_dir.join("log-001.mcap"));
+    assert!(again.iter().any(|r| r.job == producer), "its job ran again");
+    let mut jobs = BTreeSet::new();
+    for seg in ["log-000.mcap", "log-001.mcap"] {
+        jobs.extend(segment(&run_dir.join(seg)).0.into_iter().map(|r| r.job));
+    }
+    assert_eq!(
+        jobs.len(),
+        read_log(&log0).planned.len(),
+        "every job has a result"
+    );
+
+    // The finished run damaged again, then reused by a run that reads the
+    // artifact in a job of its own (a fourth target).
+    std::fs::write(&stored, &bad).unwrap();
+    std::fs::create_dir_all(dir.path().join("more")).unwrap();
+    let more = write_experiment(&dir.path().join("more"), &spec(4));
+    let out = crate::harness::run(
+        ata()
+            .arg("run")
+            .arg(&more)
+            .arg("--reuse")
+            .arg(&run_dir)
+            .args(["--local", "1", "--run-id", "d", "--out"])
+            .arg(dir.path().join("runs")),
+        LIMIT * 2,
+    );
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let said = text(&out.stderr);
+    assert!(
+        said.contains(&format!("artifact {}", hash.short())) && said.contains("is damaged"),
+        "{said}"
+    );
+    assert_eq!(
+        std::fs::read(&stored).unwrap(),
+        bad,
+        "the earlier run's store is left as it is"
+    );
+    let log = read_log(&dir.path().join("runs/d/log-000.mcap"));
+    let results = exactly_once(&log);
+    assert!(
+        results.contains_key(producer.as_str()),
+        "the producer ran in the new run"
+    );
+}

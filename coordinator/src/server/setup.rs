@@ -4,7 +4,10 @@
 //! (manifest, plan, reused results); then the bus, with every key the
 //! coordinator answers or follows declared in one place.
 
+use std::collections::BTreeMap;
 use std::path::Path;
+
+use ata_common::ids::ArtifactHash;
 
 use zenoh::handlers::FifoChannelHandler;
 use zenoh::liveliness::LivelinessToken;
@@ -13,6 +16,7 @@ use zenoh::query::Queryable;
 use zenoh::sample::Sample;
 
 use super::*;
+use crate::store::Holding;
 
 /// What the loop starts from: the scheduler with everything carried in,
 /// its store, and the run log with its header written.
@@ -69,12 +73,42 @@ pub(super) fn prepare(setup: Setup<'_>) -> anyhow::Result<Prepared> {
     let store = ArtifactStore::open(&run_dir.join("artifacts"))?;
     // A run carried to a fresh machine with its log alone: what the rest of
     // the run reads and no store holds is made again.
-    let rerun =
-        scheduler.reopen_missing(|h| store.contains(h) || reuse.is_some_and(|d| d.holds(h)));
+    // A damaged artifact is treated as a missing one: moved aside, named,
+    // and made again by the job that produced it. Each is checked once.
+    let checked = std::cell::RefCell::new(BTreeMap::<ArtifactHash, bool>::new());
+    let store_error = std::cell::RefCell::new(None);
+    let rerun = scheduler.reopen_missing(|h| {
+        if let Some(&known) = checked.borrow().get(h) {
+            return known;
+        }
+        let here = match store.holds_intact(h) {
+            Ok(Holding::Intact) => true,
+            Ok(Holding::Missing) => false,
+            Ok(Holding::Damaged { got, moved_to }) => {
+                eprintln!(
+                    "warning: artifact {} was damaged (its bytes hash to {}): moved to {}; the job that made it runs again",
+                    h.short(),
+                    got.short(),
+                    moved_to.display()
+                );
+                false
+            }
+            Err(err) => {
+                store_error.borrow_mut().get_or_insert(err);
+                false
+            }
+        };
+        let has = here || reuse.is_some_and(|d| d.holds_intact(h));
+        checked.borrow_mut().insert(h.clone(), has);
+        has
+    });
+    if let Some(err) = store_error.into_inner() {
+        return Err(err.into());
+    }
     if !rerun.is_empty() {
         reused.retain(|r| !rerun.contains(&r.job));
         eprintln!(
-            "{} finished jobs run again: unfinished jobs read their artifacts, which {} does not hold",
+            "{} finished jobs run again: unfinished jobs read their artifacts, which {} does not hold whole",
             rerun.len(),
             store.dir().display()
         );

@@ -200,9 +200,11 @@ impl Scheduler {
                 .jobs
                 .iter()
                 .filter(|(_, j)| match &j.state {
+                    // Dependents first: only artifacts something still
+                    // reads are looked at (and hashed).
                     JobState::Done(d) => {
-                        d.output.artifacts().into_iter().any(|h| !has(h))
-                            && j.dependents.iter().any(|x| !done(self, x))
+                        j.dependents.iter().any(|x| !done(self, x))
+                            && d.output.artifacts().into_iter().any(|h| !has(h))
                     }
                     _ => false,
                 })
