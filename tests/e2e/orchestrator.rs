@@ -583,7 +583,7 @@ fn a_bare_worker_says_where_it_connects_and_how_to_get_help() {
         bare.output()
     );
     assert!(
-        bare.output().contains("device=cpu (burn flex)"),
+        bare.output().contains("device=cpu (burn flex; SIMD "),
         "{}",
         bare.output()
     );

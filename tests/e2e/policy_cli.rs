@@ -49,7 +49,7 @@ fn train_then_eval_writes_a_checkpoint_a_curve_and_a_report() {
         text(&out.stdout)
     );
     assert!(
-        text(&out.stderr).contains("device=cpu (burn flex)"),
+        text(&out.stderr).contains("device=cpu (burn flex; SIMD "),
         "the worker says which device it got: {}",
         text(&out.stderr)
     );

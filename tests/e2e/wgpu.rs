@@ -68,7 +68,11 @@ step_size = 0.001
     assert_eq!(backend_of("gpu"), Some(ata_common::protocol::Backend::Wgpu));
     // And the device each opened: the adapter, for wgpu.
     let device_of = |id: &str| joined(id).device.unwrap_or_default();
-    assert_eq!(device_of("cpu"), "cpu (burn flex)");
+    assert!(
+        device_of("cpu").starts_with("cpu (burn flex; SIMD "),
+        "{}",
+        device_of("cpu")
+    );
     assert!(
         device_of("gpu").starts_with("wgpu ("),
         "{}",

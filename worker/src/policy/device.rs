@@ -111,11 +111,28 @@ pub fn describe(device: &Device) -> String {
             identity.name, identity.fingerprint
         );
     }
-    // burn names it `Device<Flex(Cpu)>`; say it as a user would.
+    // burn names it `Device<Flex(Cpu)>`; say it as a user would, with the
+    // instruction sets its kernels run on here: macerator's SIMD level (the
+    // fused kernels and burn-flex's own dispatch on it, so workers at two
+    // levels need not agree to the bit; the run log's worker events say
+    // which arithmetic made each result) and the products' tile (the same
+    // bits either way).
     let name = format!("{device:?}");
     if name.contains("Flex") {
-        "cpu (burn flex)".to_owned()
+        format!("cpu (burn flex; {})", cpu_kernels())
     } else {
         name
     }
+}
+
+/// The CPU kernels' instruction sets on this machine, e.g. `SIMD V3,
+/// products avx2+fma`.
+pub fn cpu_kernels() -> String {
+    let level = format!("{:?}", macerator::Arch::detect());
+    let products = if super::gemm::has_avx2_fma() {
+        "avx2+fma"
+    } else {
+        "portable"
+    };
+    format!("SIMD {level}, products {products}")
 }

@@ -209,11 +209,23 @@ struct Tile(unsafe fn(&TileArgs));
 impl Tile {
     fn for_this_cpu() -> Self {
         #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
-        {
+        if has_avx2_fma() {
             return Self(avx2::tile);
         }
         Self(portable_tile)
+    }
+}
+
+/// Whether the products take the AVX2/FMA tile here (the same bits as the
+/// portable one, faster).
+pub(crate) fn has_avx2_fma() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
     }
 }
 
