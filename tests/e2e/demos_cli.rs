@@ -208,3 +208,79 @@ fn suite_check_fails_below_the_success_floor() {
     assert!(ok.status.success(), "{}", text(&ok.stderr));
     assert!(text(&ok.stdout).contains("milk"), "{}", text(&ok.stdout));
 }
+
+#[test]
+fn libero_demonstrations_are_the_same_bytes_in_two_processes_and_read_back() {
+    let dir = tempfile::tempdir().unwrap();
+    let write = |name: &str, seed: &str| {
+        let path = dir.path().join(name);
+        let out = run(
+            worker()
+                .args([
+                    "demos",
+                    "--suite",
+                    "libero-object",
+                    "--task",
+                    "milk",
+                    "--count",
+                    "2",
+                    "--seed",
+                    seed,
+                    "--out",
+                ])
+                .arg(&path),
+            LIMIT,
+        );
+        assert!(out.status.success(), "{}", text(&out.stderr));
+        path
+    };
+    let (a, b, c) = (
+        write("a.mcap", "1"),
+        write("b.mcap", "1"),
+        write("c.mcap", "2"),
+    );
+    let (a_bytes, b_bytes) = (std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap());
+    assert!(
+        a_bytes == b_bytes,
+        "two processes wrote different LIBERO datasets"
+    );
+    assert!(
+        a_bytes != std::fs::read(&c).unwrap(),
+        "another seed drew the same placements"
+    );
+    let inspect = run(worker().arg("inspect").arg(&a), LIMIT);
+    assert!(inspect.status.success(), "{}", text(&inspect.stderr));
+    let said = text(&inspect.stdout);
+    assert!(
+        said.contains("demos        2 (2 successful)") && said.contains("libero_object"),
+        "{said}"
+    );
+    let check = python_check(&a, &["--expect-demos", "2"]);
+    assert!(
+        check.status.success(),
+        "{}{}",
+        text(&check.stdout),
+        text(&check.stderr)
+    );
+    // The look-alike's expert options are refused, not ignored.
+    let out = run(
+        worker()
+            .args([
+                "demos",
+                "--suite",
+                "libero-object",
+                "--task",
+                "milk",
+                "--perturb",
+                "0.2",
+                "--out",
+            ])
+            .arg(dir.path().join("x.mcap")),
+        LIMIT,
+    );
+    assert!(
+        !out.status.success() && text(&out.stderr).contains("look-alike's"),
+        "{}",
+        text(&out.stderr)
+    );
+}

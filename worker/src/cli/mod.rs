@@ -104,6 +104,10 @@ pub struct CheckArgs {
 
 #[derive(Debug, clap::Args)]
 pub struct DemosArgs {
+    /// The suite: on LIBERO-Object the Panda expert from placements drawn
+    /// from each object's region (the seed draws them).
+    #[arg(long, value_enum, default_value = "lookalike")]
+    pub suite: SuiteName,
     /// Task name (see `ata-worker suite list`).
     #[arg(long)]
     pub task: String,
@@ -416,13 +420,38 @@ fn demos(args: &DemosArgs) -> anyhow::Result<()> {
             args.perturb
         );
     }
-    let suite = SuiteModel::new().context("while building the suite")?;
-    let config = SuiteConfig {
-        images: args.images,
-        ..SuiteConfig::default()
-    }
-    .with_home_height(args.home_height);
-    let mut env = Env::new(suite, config)?;
+    let mut lookalike = None;
+    let mut libero = None;
+    let demonstrator = match args.suite {
+        SuiteName::Lookalike => {
+            let suite = SuiteModel::new().context("while building the suite")?;
+            let config = SuiteConfig {
+                images: args.images,
+                ..SuiteConfig::default()
+            }
+            .with_home_height(args.home_height);
+            crate::demos::Demonstrator::Lookalike(lookalike.insert(Env::new(suite, config)?))
+        }
+        SuiteName::LiberoObject => {
+            let lookalike_only = args.scene > 0
+                || args.images != ImageObs::Off
+                || args.grasp != GraspRule::default()
+                || args.carry_height.is_some()
+                || args.approach_tolerance.is_some()
+                || args.switches != Switches::default()
+                || args.perturb != 0.0
+                || args.home_height.is_some();
+            if lookalike_only {
+                bail!(
+                    "--scene, --images, --grasp, --carry-height, --approach-tolerance, --switches, --perturb and --home-height are the look-alike's; LIBERO-Object's demonstrations take none of them yet"
+                );
+            }
+            let suite = crate::sim::libero::LiberoSuite::shared()?;
+            crate::demos::Demonstrator::Libero(
+                libero.insert(crate::sim::libero::LiberoWorld::new(suite)),
+            )
+        }
+    };
     let params = DatasetParams {
         task,
         count: args.count,
@@ -448,12 +477,9 @@ fn demos(args: &DemosArgs) -> anyhow::Result<()> {
     );
     bar.set_message(task.object().name);
     let start = Instant::now();
-    let stats = write_dataset(
-        crate::demos::Demonstrator::Lookalike(&mut env),
-        &params,
-        &args.out,
-        |kept| bar.set_position(u64::from(kept)),
-    )
+    let stats = write_dataset(demonstrator, &params, &args.out, |kept| {
+        bar.set_position(u64::from(kept))
+    })
     .with_context(|| format!("while writing {}", args.out.display()))?;
     bar.finish_and_clear();
     println!(
@@ -476,6 +502,13 @@ fn inspect(file: &std::path::Path) -> anyhow::Result<()> {
     let steps: usize = lengths.iter().sum();
     let successes = ds.demos.iter().filter(|d| d.summary.success).count();
     println!("file         {}", file.display());
+    // LIBERO's manifests name their suite; the look-alike's hold its config.
+    let suite = m
+        .suite
+        .get("suite")
+        .and_then(|s| s.as_str())
+        .unwrap_or("lookalike");
+    println!("suite        {suite}");
     println!("task         {}", m.task);
     println!("instruction  {}", m.instruction);
     println!("seed         {}", m.seed);
