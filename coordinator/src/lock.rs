@@ -55,11 +55,32 @@ pub enum LockError {
     },
 }
 
-/// The held lock; dropping it releases the directory.
+/// The held lock; dropping it releases the directory. A directory the
+/// lock created that holds nothing else when it is dropped (a run refused
+/// before it wrote anything) is removed with it.
 #[derive(Debug)]
 pub struct RunLock {
     _file: File,
     path: PathBuf,
+    created: Option<PathBuf>,
+}
+
+impl Drop for RunLock {
+    fn drop(&mut self) {
+        let Some(dir) = &self.created else {
+            return;
+        };
+        let only_the_lock = std::fs::read_dir(dir).is_ok_and(|entries| {
+            entries
+                .filter_map(Result::ok)
+                .all(|e| e.file_name() == LOCK_FILE)
+        });
+        if only_the_lock {
+            // Best effort: a leftover empty directory is harmless.
+            let _ = std::fs::remove_file(&self.path);
+            let _ = std::fs::remove_dir(dir);
+        }
+    }
 }
 
 impl RunLock {
@@ -71,6 +92,7 @@ impl RunLock {
             path: path.clone(),
             source,
         };
+        let created = (!run_dir.exists()).then(|| run_dir.to_path_buf());
         std::fs::create_dir_all(run_dir).map_err(io)?;
         let mut file = OpenOptions::new()
             .read(true)
@@ -103,7 +125,11 @@ impl RunLock {
         file.write_all(format!("{text}\n").as_bytes())
             .and_then(|()| file.flush())
             .map_err(io)?;
-        Ok(Self { _file: file, path })
+        Ok(Self {
+            _file: file,
+            path,
+            created,
+        })
     }
 
     pub fn path(&self) -> &Path {
@@ -169,5 +195,19 @@ mod tests {
         let second = RunLock::acquire(dir.path(), "resume").unwrap();
         assert_eq!(holder(dir.path()).unwrap().command, "resume");
         drop(second);
+        // It did not create the directory: the lock file stays.
+        assert!(dir.path().join(LOCK_FILE).exists());
+    }
+
+    #[test]
+    fn a_directory_the_lock_made_goes_with_it_when_nothing_else_was_written() {
+        let dir = tempfile::tempdir().unwrap();
+        let run = dir.path().join("runs/r");
+        drop(RunLock::acquire(&run, "run").unwrap());
+        assert!(!run.exists());
+        let lock = RunLock::acquire(&run, "run").unwrap();
+        std::fs::write(run.join("log-000.mcap"), b"x").unwrap();
+        drop(lock);
+        assert!(run.join("log-000.mcap").exists() && run.join(LOCK_FILE).exists());
     }
 }
