@@ -243,7 +243,7 @@ fn a_run_moved_with_its_log_alone_makes_again_what_the_rest_reads_and_reports_th
     // The same report as a run never moved, but for the sentence that
     // counts the re-makes (in report.md and report.html alike).
     let remade = format!(
-        " {} of them were made again in a later segment, their artifacts missing from a fresh store: each counts once, by its first result.",
+        " {} of them were made again in a later segment, their artifacts missing from the store or damaged there: each counts once, by its first result.",
         expected.len()
     );
     let moved_files: Vec<(String, Vec<u8>)> = files_of(&moved.join("report"))

@@ -191,7 +191,7 @@ pub fn build(run: &RunRecord) -> Option<Report> {
     let remade = match run.remade {
         0 => String::new(),
         n => format!(
-            " {n} of them were made again in a later segment, their artifacts missing from a fresh store: each counts once, by its first result."
+            " {n} of them were made again in a later segment, their artifacts missing from the store or damaged there: each counts once, by its first result."
         ),
     };
     let _ = writeln!(
