@@ -8,7 +8,7 @@
 use std::sync::Arc;
 use std::time::Instant;
 
-use ata_libero::env::{Env, TaskScene};
+use ata_libero::env::{Env, TaskScene, uniform_from};
 use ata_libero::expert::{Expert, ExpertConfig};
 use ata_libero::{LiberoRoot, Suite};
 
@@ -31,14 +31,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         let started = Instant::now();
         for k in 0..states {
             if sampled {
-                // A small xorshift: the example needs no generator crate.
-                let mut x = splitmix(k as u64);
-                env.reset_sampled(|| {
-                    x ^= x << 13;
-                    x ^= x >> 7;
-                    x ^= x << 17;
-                    (x >> 11) as f64 / (1u64 << 53) as f64
-                })?;
+                env.reset_sampled(uniform_from(k as u64))?;
             } else {
                 env.reset(k)?;
             }
@@ -92,12 +85,4 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         );
     }
     Ok(())
-}
-
-/// SplitMix64's finaliser: nearby seeds give unrelated xorshift states.
-fn splitmix(seed: u64) -> u64 {
-    let mut z = seed.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    (z ^ (z >> 31)) | 1
 }

@@ -76,6 +76,24 @@ pub enum EnvError {
     NoPlacement { task: String, tries: u32 },
 }
 
+/// Numbers in [0, 1) from `seed`, for [`Env::reset_sampled`] where the
+/// caller has no generator of its own (the tests, the example): a xorshift
+/// whose state SplitMix64 mixes from the seed, so nearby seeds give
+/// unrelated streams (unmixed, seeds 0, 1, 2 drew nearly the same
+/// placements). The worker draws from its own seeded generator.
+pub fn uniform_from(seed: u64) -> impl FnMut() -> f64 {
+    let mut z = seed.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    let mut x = (z ^ (z >> 31)) | 1;
+    move || {
+        x ^= x << 13;
+        x ^= x >> 7;
+        x ^= x << 17;
+        (x >> 11) as f64 / (1u64 << 53) as f64
+    }
+}
+
 /// Draws a [`Env::reset_sampled`] makes before it gives up.
 pub const PLACEMENT_TRIES: u32 = 100;
 /// Overlap between two objects that a drawn placement tolerates, metres.

@@ -7,7 +7,7 @@
 use std::sync::{Arc, OnceLock};
 
 use anyhow::{Result, anyhow, ensure};
-use ata_libero::env::{Env, EnvError, TaskScene};
+use ata_libero::env::{Env, EnvError, TaskScene, uniform_from as uniform};
 use ata_libero::expert::{Expert, ExpertConfig};
 use ata_libero::{LiberoRoot, Suite};
 
@@ -123,17 +123,6 @@ fn an_episode_starts_where_liberos_state_puts_it_after_five_zero_actions_and_uns
     Ok(())
 }
 
-/// Numbers in [0, 1) from a small xorshift, for drawn placements.
-fn uniform(seed: u64) -> impl FnMut() -> f64 {
-    let mut x = splitmix(seed);
-    move || {
-        x ^= x << 13;
-        x ^= x >> 7;
-        x ^= x << 17;
-        (x >> 11) as f64 / (1u64 << 53) as f64
-    }
-}
-
 #[test]
 fn drawn_placements_put_each_object_in_its_region_apart_and_the_expert_solves_them() -> Result<()> {
     let mut solved = 0;
@@ -187,12 +176,4 @@ fn drawn_placements_put_each_object_in_its_region_apart_and_the_expert_solves_th
         "the expert solved {solved} of 30 drawn placements"
     );
     Ok(())
-}
-
-/// SplitMix64's finaliser: nearby seeds give unrelated xorshift states.
-fn splitmix(seed: u64) -> u64 {
-    let mut z = seed.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    (z ^ (z >> 31)) | 1
 }

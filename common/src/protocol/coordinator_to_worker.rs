@@ -79,6 +79,11 @@ pub struct StatusReport {
     pub experiment: String,
     /// Jobs by state name (`blocked`, `ready`, `leased`, `done`, `failed`).
     pub jobs: BTreeMap<String, u32>,
+    /// Finished jobs this coordinator runs again because an artifact they
+    /// made was missing from its store or damaged there (0 from a
+    /// coordinator that does not say).
+    #[serde(default)]
+    pub remade: u32,
     pub workers: Vec<WorkerStatus>,
     pub failures: Vec<FailureStatus>,
     pub elapsed_s: f64,

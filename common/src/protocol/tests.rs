@@ -219,6 +219,7 @@ fn the_status_report_keeps_its_wire_form() {
         run: crate::ids::RunId::new("r").unwrap(),
         experiment: "e".into(),
         jobs: [("done".to_owned(), 2)].into_iter().collect(),
+        remade: 0,
         workers: vec![coordinator_to_worker::WorkerStatus {
             worker: WorkerId::new("w").unwrap(),
             backend: Backend::Cpu,

@@ -502,6 +502,12 @@ fn print_status(r: &StatusReport) {
             .map(|e| format!(", about {} left", crate::display::fmt_secs(e)))
             .unwrap_or_default()
     );
+    if r.remade > 0 {
+        println!(
+            "  {} finished jobs made again: artifacts they made were missing or damaged",
+            r.remade
+        );
+    }
     for w in &r.workers {
         let jobs: Vec<&str> = w.jobs.iter().map(|j| j.as_str()).collect();
         println!(

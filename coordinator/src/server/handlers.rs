@@ -385,6 +385,7 @@ impl Coordinator {
             run: self.run.clone(),
             experiment: self.experiment_name.clone(),
             jobs: counts.by_name(),
+            remade: self.remade,
             workers: self
                 .scheduler
                 .workers()

@@ -96,6 +96,8 @@ struct Coordinator {
     run: RunId,
     run_dir: PathBuf,
     experiment_name: String,
+    /// Finished jobs this segment runs again (artifacts missing or damaged).
+    remade: u32,
     experiment: Experiment,
     scheduler: Scheduler,
     log: RunLog,
@@ -141,6 +143,7 @@ pub async fn run(params: RunParams) -> anyhow::Result<RunSummary> {
         store,
         log,
         pace,
+        remade,
     } = setup::prepare(Setup {
         experiment: &experiment,
         plan,
@@ -181,6 +184,7 @@ pub async fn run(params: RunParams) -> anyhow::Result<RunSummary> {
         run: run.clone(),
         run_dir: run_dir.clone(),
         experiment_name: experiment.config.name.clone(),
+        remade,
         experiment: experiment.clone(),
         scheduler,
         log,

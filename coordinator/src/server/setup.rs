@@ -26,6 +26,9 @@ pub(super) struct Prepared {
     pub log: RunLog,
     /// How long the results carried in took, for the ETA.
     pub pace: Pace,
+    /// Finished jobs run again because an artifact they made was missing
+    /// or damaged.
+    pub remade: u32,
 }
 
 /// What [`prepare`] makes a run from.
@@ -113,6 +116,7 @@ pub(super) fn prepare(setup: Setup<'_>) -> anyhow::Result<Prepared> {
             store.dir().display()
         );
     }
+    let remade = rerun.len() as u32;
     let plan: Vec<PlannedJob> = scheduler.planned().into_iter().cloned().collect();
     // The earlier run's artifacts before the log: a missing one leaves no
     // log behind, so the same command can be given again once it is found.
@@ -171,6 +175,7 @@ pub(super) fn prepare(setup: Setup<'_>) -> anyhow::Result<Prepared> {
         store,
         log,
         pace,
+        remade,
     })
 }
 
