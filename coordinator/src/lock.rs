@@ -106,7 +106,7 @@ impl RunLock {
             Err(TryLockError::WouldBlock) => {
                 return Err(LockError::Held {
                     dir: run_dir.display().to_string(),
-                    holder: read_holder(&mut file),
+                    holder: live_holder(&mut file),
                 });
             }
             Err(TryLockError::Error(source)) => return Err(io(source)),
@@ -149,6 +149,23 @@ pub fn holder(run_dir: &Path) -> Option<Holder> {
         Err(TryLockError::WouldBlock) => read_holder(&mut file),
         Err(TryLockError::Error(_)) => None,
     }
+}
+
+/// The holder the file names, once it names a live process: a coordinator
+/// that has just taken the lock writes its line a moment later, so a line
+/// naming a process of this host that has exited is read again for up to a
+/// second before it is given up as not said yet.
+fn live_holder(file: &mut File) -> Option<Holder> {
+    let host = hostname();
+    for _ in 0..20 {
+        match read_holder(file) {
+            Some(h) if h.host != host || Path::new(&format!("/proc/{}", h.pid)).exists() => {
+                return Some(h);
+            }
+            _ => std::thread::sleep(std::time::Duration::from_millis(50)),
+        }
+    }
+    None
 }
 
 fn read_holder(file: &mut File) -> Option<Holder> {
