@@ -143,6 +143,21 @@ fn check_primary(primary: Primary, file: &ExperimentConfig) -> Result<(), Experi
             ("ata", file.ata.is_some()),
             ("transfer_matrix", file.transfer_matrix.is_some()),
         ],
+        Primary::LfsMostMinusFewest => {
+            let counts = file.lfs_demos.as_ref().map_or(0, |l| {
+                let mut d = l.demos.clone();
+                d.sort_unstable();
+                d.dedup();
+                d.len()
+            });
+            if file.lfs_demos.is_some() && counts < 2 {
+                return Err(invalid(
+                    "analysis.primary",
+                    "\"lfs_most_minus_fewest\" compares two demo counts: give [lfs_demos] demos at least two different ones",
+                ));
+            }
+            &[("lfs_demos", file.lfs_demos.is_some())]
+        }
     };
     match needs.iter().find(|(_, present)| !present) {
         Some((section, _)) => Err(invalid(

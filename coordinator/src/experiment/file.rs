@@ -72,6 +72,10 @@ pub enum Primary {
     /// affinity with transfer minus that of the one-bit rule "the source
     /// shares the target's spot".
     AffinityMinusLayout,
+    /// Table 2's learning from scratch: per seed, own-task success at the
+    /// largest `[lfs_demos]` count minus at the smallest, each pooled over
+    /// tasks. For a run that measures the learner, not transfer.
+    LfsMostMinusFewest,
 }
 
 impl Primary {
@@ -82,6 +86,7 @@ impl Primary {
             Self::AtaMinusMulti => "ata_minus_multi",
             Self::AtaMinusRandom => "ata_minus_random",
             Self::AffinityMinusLayout => "affinity_minus_layout",
+            Self::LfsMostMinusFewest => "lfs_most_minus_fewest",
         }
     }
 }

@@ -157,6 +157,16 @@ fn bad_input_names_the_field() {
             "analysis.primary: \"ata_minus_same_spot\" reads [transfer_matrix]",
         ),
         (
+            ALL.replace("[lfs_demos]\ndemos = [2, 5]\n", "")
+                + "[analysis]\nprimary = \"lfs_most_minus_fewest\"\n",
+            "analysis.primary: \"lfs_most_minus_fewest\" reads [lfs_demos]",
+        ),
+        (
+            ALL.replace("demos = [2, 5]", "demos = [5, 5]")
+                + "[analysis]\nprimary = \"lfs_most_minus_fewest\"\n",
+            "at least two different",
+        ),
+        (
             format!("{ALL}[analysis]\nprimary = \"ata_minus_lfs\"\nalso = 1\n"),
             "also",
         ),
@@ -191,6 +201,7 @@ fn the_primary_analysis_is_named_or_absent() {
         ("ata_minus_multi", Primary::AtaMinusMulti),
         ("ata_minus_random", Primary::AtaMinusRandom),
         ("affinity_minus_layout", Primary::AffinityMinusLayout),
+        ("lfs_most_minus_fewest", Primary::LfsMostMinusFewest),
     ] {
         let e = Experiment::parse(&format!("{ALL}[analysis]\nprimary = \"{name}\"\n")).unwrap();
         assert_eq!(e.paper().unwrap().primary, Some(primary));

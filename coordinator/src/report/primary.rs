@@ -57,6 +57,10 @@ pub(super) fn primary_section(ctx: &Ctx<'_>, md: &mut String) {
             "Table 3's paired difference ATA minus Random-k, each seed's success pooled over targets.",
             arm_difference(ctx, tables::RANDOM),
         ),
+        Primary::LfsMostMinusFewest => (
+            "Table 2's learning from scratch: per seed, own-task success at the largest demo count minus at the smallest, each pooled over tasks. Positive: more demonstrations help the learner on this suite.",
+            lfs_most_minus_fewest(ctx),
+        ),
     };
     let _ = writeln!(
         md,
@@ -118,6 +122,27 @@ fn arm_difference(ctx: &Ctx<'_>, other: usize) -> Vec<Option<f64>> {
     ctx.per_seed(&arms[tables::ATA])
         .iter()
         .zip(ctx.per_seed(&arms[other]))
+        .map(|(a, b)| Some((*a)? - b?))
+        .collect()
+}
+
+/// Per seed: LFS at the largest `[lfs_demos]` count minus at the smallest.
+fn lfs_most_minus_fewest(ctx: &Ctx<'_>) -> Vec<Option<f64>> {
+    let counts = ctx.paper.lfs.as_ref().map(|l| &l.demos);
+    let (Some(&most), Some(&fewest)) = (
+        counts.and_then(|d| d.iter().max()),
+        counts.and_then(|d| d.iter().min()),
+    ) else {
+        return vec![None; ctx.reps.len()];
+    };
+    let lfs = |n: u32| {
+        ctx.arm(format!("LFS-{n}"), None, move |rep, t| {
+            Some(rep.lfs_eval(n, t))
+        })
+    };
+    ctx.per_seed(&lfs(most))
+        .iter()
+        .zip(ctx.per_seed(&lfs(fewest)))
         .map(|(a, b)| Some((*a)? - b?))
         .collect()
 }

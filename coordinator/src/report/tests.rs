@@ -436,6 +436,34 @@ fn the_primary_analysis_comes_first() {
     assert!(md.contains("**Warning: the affinity saw more"), "{md}");
 }
 
+/// A run that measures the learner names LFS at its most demos minus at
+/// its fewest: LFS-5 succeeds 9 times in 10 on every task, LFS-2 4 times
+/// (`finished_run`'s default), so +0.5 at each seed.
+#[test]
+fn the_learner_primary_compares_lfs_at_its_demo_counts() {
+    let e = with(
+        &experiment("seeds = [1, 2]"),
+        "[analysis]\nprimary = \"lfs_most_minus_fewest\"\n",
+    );
+    let mut run = finished_run(&e, 4);
+    for rep in Replicate::all(&e) {
+        for t in TASKS.map(task) {
+            run.outputs.insert(rep.lfs_eval(5, t), eval(9));
+        }
+    }
+    let md = build(&run).unwrap().markdown;
+    assert!(
+        md.contains("## Primary analysis: `lfs_most_minus_fewest`"),
+        "{md}"
+    );
+    row(&md, "| 1 | +0.5000 |");
+    row(&md, "| 2 | +0.5000 |");
+    row(
+        &md,
+        "| mean [Student t 95% interval] | +0.5000 [+0.5000, +0.5000] |",
+    );
+}
+
 /// The per-seed difference of the affinity's within-target rho and the
 /// same-spot rule's: 1 (the affinity is the transfer) minus the rule's
 /// mean over milk, butter and ketchup of 0.866, 0 and -0.866 (cream_cheese
