@@ -95,6 +95,13 @@ pub enum BusError {
     },
 }
 
+/// zenoh's bound on an assembled message.
+const RX_LIMIT_KEY: &str = "transport/link/rx/max_message_size";
+
+/// Twice the protocol's limit: what is between the two reaches the
+/// handlers, which name it in the log as oversized and drop it.
+pub const RX_LIMIT: usize = 2 * crate::protocol::MAX_MESSAGE_BYTES;
+
 /// The zenoh configuration for `role` from `args`.
 pub fn config(args: &BusArgs, role: Role) -> Result<zenoh::Config, BusError> {
     let mut config = match &args.zenoh_config {
@@ -119,6 +126,15 @@ pub fn config(args: &BusArgs, role: Role) -> Result<zenoh::Config, BusError> {
             tracing::warn!(endpoints = ?exposed, "--insecure: listening beyond this machine without TLS and a login; anyone who reaches these endpoints can join the run");
         }
     }
+    // No peer makes this process assemble a message much past the
+    // protocol's limit: zenoh drops it, fragment by fragment, before any
+    // handler sees it. A config file may only lower the bound.
+    let bound = config
+        .get_json(RX_LIMIT_KEY)
+        .ok()
+        .and_then(|v| v.parse::<usize>().ok())
+        .map_or(RX_LIMIT, |theirs| theirs.min(RX_LIMIT));
+    set(&mut config, RX_LIMIT_KEY, bound.to_string())?;
     if let Some(path) = &args.credentials {
         let (user, password) = read_credentials(path)?;
         set(
@@ -354,6 +370,30 @@ mod tests {
             ..BusArgs::default()
         };
         assert!(config(&bad, Role::Worker).is_err());
+    }
+
+    /// Every role bounds what zenoh assembles; a config file may lower the
+    /// bound, not raise it.
+    #[test]
+    fn assembled_messages_are_bounded_and_a_file_only_lowers_the_bound() {
+        let limit = |c: &zenoh::Config| c.get_json(RX_LIMIT_KEY).unwrap().parse::<usize>().unwrap();
+        for role in [Role::Coordinator, Role::Worker, Role::Probe, Role::Router] {
+            assert_eq!(limit(&config(&BusArgs::default(), role).unwrap()), RX_LIMIT);
+        }
+        let dir = tempfile::tempdir().unwrap();
+        for (theirs, expected) in [(1 << 30, RX_LIMIT), (1 << 20, 1 << 20)] {
+            let path = dir.path().join(format!("{theirs}.json5"));
+            std::fs::write(
+                &path,
+                format!("{{ transport: {{ link: {{ rx: {{ max_message_size: {theirs} }} }} }} }}"),
+            )
+            .unwrap();
+            let args = BusArgs {
+                zenoh_config: Some(path),
+                ..BusArgs::default()
+            };
+            assert_eq!(limit(&config(&args, Role::Worker).unwrap()), expected);
+        }
     }
 
     #[test]

@@ -188,12 +188,38 @@ pub fn is_key_chunk(name: &str) -> bool {
             .all(|b| b.is_ascii_alphanumeric() || matches!(b, b'_' | b'-' | b'.'))
 }
 
+/// Reads a string-backed id from serde only through its check, so that
+/// no message or log can carry an id its constructor would refuse (a job
+/// id with a `/`, an artifact hash that is a path).
+macro_rules! checked_on_read {
+    ($name:ident, $check:expr, $what:literal) => {
+        impl TryFrom<String> for $name {
+            type Error = String;
+            fn try_from(text: String) -> Result<Self, String> {
+                if $check(text.as_str()) {
+                    Ok(Self(text))
+                } else {
+                    Err(format!(concat!("{:?} is not ", $what), text))
+                }
+            }
+        }
+
+        impl From<$name> for String {
+            fn from(id: $name) -> String {
+                id.0
+            }
+        }
+    };
+}
+
 macro_rules! key_id {
     ($(#[$doc:meta])* $name:ident) => {
         $(#[$doc])*
         #[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
-        #[serde(transparent)]
+        #[serde(try_from = "String", into = "String")]
         pub struct $name(String);
+
+        checked_on_read!($name, is_key_chunk, "a key chunk (ASCII letters, digits, `_`, `-`, `.`)");
 
         impl $name {
             /// `None` unless `name` is one key chunk (see [`is_key_chunk`]).
@@ -228,8 +254,14 @@ key_id!(
 /// A job of a run's graph, e.g. `pretrain.milk` or `finetune.milk.butter`:
 /// `/`-free so that it is one key chunk and one file name.
 #[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
-#[serde(transparent)]
+#[serde(try_from = "String", into = "String")]
 pub struct JobId(String);
+
+checked_on_read!(
+    JobId,
+    is_key_chunk,
+    "a job id (ASCII letters, digits, `_`, `-`, `.`)"
+);
 
 impl JobId {
     /// Joins `parts` with `.`; `None` if the result is not one key chunk.
@@ -302,13 +334,24 @@ impl fmt::Display for Incarnation {
 
 /// Content address of an artifact: the lowercase hex SHA-256 of its bytes.
 #[derive(Debug, Clone, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
-#[serde(transparent)]
+#[serde(try_from = "String", into = "String")]
 pub struct ArtifactHash(String);
+
+checked_on_read!(
+    ArtifactHash,
+    |t: &str| ArtifactHash::parse(t).is_some(),
+    "an artifact hash (64 lowercase hex digits)"
+);
 
 impl ArtifactHash {
     pub fn of(bytes: &[u8]) -> Self {
         use sha2::Digest;
         Self(hex::encode(sha2::Sha256::digest(bytes)))
+    }
+
+    /// The hash of a SHA-256 digest computed elsewhere (incrementally).
+    pub fn from_digest(digest: &[u8]) -> Self {
+        Self(hex::encode(digest))
     }
 
     /// Parses a 64-digit lowercase hex string.
@@ -336,6 +379,29 @@ impl fmt::Display for ArtifactHash {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Ids read from a message or a log pass the same check as their
+    /// constructors: an artifact hash that is a path, or a job id with a
+    /// `/`, is refused as read, and good ones read back as written.
+    #[test]
+    fn ids_are_checked_as_they_are_read() {
+        let hash = ArtifactHash::of(b"a");
+        let text = serde_json::to_string(&hash).unwrap();
+        assert_eq!(serde_json::from_str::<ArtifactHash>(&text).unwrap(), hash);
+        for bad in ["\"../../etc/passwd\"", "\"ABC\"", "\"\""] {
+            assert!(serde_json::from_str::<ArtifactHash>(bad).is_err(), "{bad}");
+        }
+        let job = JobId::from_parts(&["seed-0", "pretrain", "milk"]).unwrap();
+        let text = serde_json::to_string(&job).unwrap();
+        assert_eq!(text, "\"seed-0.pretrain.milk\"");
+        assert_eq!(serde_json::from_str::<JobId>(&text).unwrap(), job);
+        for bad in ["\"a/b\"", "\"..\"", "\"\""] {
+            let err = serde_json::from_str::<JobId>(bad).unwrap_err().to_string();
+            assert!(err.contains("is not a job id"), "{bad}: {err}");
+            assert!(serde_json::from_str::<WorkerId>(bad).is_err(), "{bad}");
+            assert!(serde_json::from_str::<RunId>(bad).is_err(), "{bad}");
+        }
+    }
 
     #[test]
     fn task_ids_are_the_suites_names_and_nothing_else() {

@@ -35,11 +35,38 @@ pub const PROTOCOL_VERSION: u32 = 7;
 /// many MiB would hold the link's queue for the whole transfer.
 pub const CHUNK_BYTES: usize = 4 * 1024 * 1024;
 
+/// The largest message either side reads: a chunk with room for its
+/// header, or a report whose job log is clipped to [`MAX_JOB_LOG_BYTES`].
+/// [`decode`] refuses anything longer, and the bus drops messages of more
+/// than twice this before they are assembled ([`crate::bus`]).
+pub const MAX_MESSAGE_BYTES: usize = CHUNK_BYTES + 1024 * 1024;
+
+/// What a report carries of its job's log: the end, where the error is.
+pub const MAX_JOB_LOG_BYTES: usize = 512 * 1024;
+
+/// `log` cut to its last [`MAX_JOB_LOG_BYTES`] (at a character boundary),
+/// with a first line that says how much was cut.
+pub fn clip_job_log(log: String) -> String {
+    if log.len() <= MAX_JOB_LOG_BYTES {
+        return log;
+    }
+    let mut start = log.len() - MAX_JOB_LOG_BYTES;
+    while !log.is_char_boundary(start) {
+        start += 1;
+    }
+    format!(
+        "[the first {start} bytes of this job's log were cut: a report carries its last {MAX_JOB_LOG_BYTES}]\n{}",
+        &log[start..]
+    )
+}
+
 /// Why a message could not be read.
 #[derive(Debug, thiserror::Error)]
 pub enum ProtocolError {
     #[error("message too short ({len} bytes) for its {needed}-byte header")]
     Truncated { len: usize, needed: usize },
+    #[error("message of {len} bytes is over the protocol's limit of {limit}")]
+    Oversized { len: usize, limit: usize },
     #[error("peer speaks protocol version {theirs}, this build speaks {ours}")]
     Version { ours: u32, theirs: u32 },
     #[error("cannot decode a {what} message")]
@@ -136,6 +163,12 @@ pub fn decode_as<T: DeserializeOwned>(
 }
 
 fn envelope_json(bytes: &[u8]) -> Result<&[u8], ProtocolError> {
+    if bytes.len() > MAX_MESSAGE_BYTES {
+        return Err(ProtocolError::Oversized {
+            len: bytes.len(),
+            limit: MAX_MESSAGE_BYTES,
+        });
+    }
     let Some(len) = bytes.get(..4) else {
         return Err(ProtocolError::Truncated {
             len: bytes.len(),

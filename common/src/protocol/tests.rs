@@ -105,6 +105,47 @@ fn garbage_is_an_error_not_a_panic() {
     assert!(decode::<Hello>(&bytes).is_err());
 }
 
+/// A chunk at its full size decodes; one byte past the limit does not,
+/// whatever it holds, and the error says so.
+#[test]
+fn messages_past_the_limit_are_refused() {
+    let upload = Upload {
+        worker: WorkerId::new("w").unwrap(),
+        hash: ArtifactHash::of(b"x"),
+        index: 0,
+        count: 1,
+        total_len: CHUNK_BYTES as u64,
+    };
+    let full = encode(&upload, &vec![7; CHUNK_BYTES]);
+    assert!(full.len() <= MAX_MESSAGE_BYTES);
+    assert!(decode::<Upload>(&full).is_ok());
+    let over = encode(&upload, &vec![7; MAX_MESSAGE_BYTES]);
+    let err = decode::<Upload>(&over).unwrap_err();
+    assert!(matches!(err, ProtocolError::Oversized { .. }), "{err}");
+    assert!(
+        err.to_string().contains("over the protocol's limit"),
+        "{err}"
+    );
+}
+
+/// A job's log past the limit keeps its end and says what was cut; a short
+/// one is left as it is.
+#[test]
+fn a_long_job_log_keeps_its_end() {
+    assert_eq!(clip_job_log("short".into()), "short");
+    // Two-byte characters and an 11-byte end: the last MAX bytes start at
+    // byte 13, inside a character, so the cut moves on to 14.
+    let long = format!("{} the errors", "é".repeat(MAX_JOB_LOG_BYTES / 2 + 1));
+    let clipped = clip_job_log(long.clone());
+    assert!(clipped.ends_with("é the errors"), "{}", &clipped[..80]);
+    assert!(
+        clipped.starts_with("[the first 14 bytes"),
+        "{}",
+        &clipped[..80]
+    );
+    assert!(clipped.len() < MAX_JOB_LOG_BYTES + 200);
+}
+
 /// Random bytes and single-byte mutations of real messages: every decode
 /// returns (an error or a value), none panics; whatever does decode is a
 /// message that encodes and decodes back to itself; random bytes never

@@ -419,7 +419,7 @@ impl Agent {
         // poisoned; what it wrote before is still the job's log.
         let log = {
             let bytes = log.lock().unwrap_or_else(|poisoned| poisoned.into_inner());
-            String::from_utf8_lossy(&bytes).into_owned()
+            ata_common::protocol::clip_job_log(String::from_utf8_lossy(&bytes).into_owned())
         };
         let report = Report {
             worker: self.me.clone(),
