@@ -22,34 +22,33 @@ pub async fn spawn(
     let queryable = bus::queryable(session, &key).await?;
     let dir = Arc::new(dir);
     Ok(tokio::spawn(async move {
+        let mut dropped = crate::server::Dropped::default();
         while let Ok(query) = queryable.recv_async().await {
+            let payload = query
+                .payload()
+                .map(|p| p.to_bytes().into_owned())
+                .unwrap_or_default();
+            let fetch = match decode::<Fetch>(&payload) {
+                Ok((fetch, _)) => fetch,
+                Err(err) => {
+                    dropped.note("fetch", &err);
+                    continue;
+                }
+            };
             let dir = dir.clone();
             tokio::spawn(async move {
-                let payload = query
-                    .payload()
-                    .map(|p| p.to_bytes().into_owned())
-                    .unwrap_or_default();
-                let reply = match decode::<Fetch>(&payload) {
-                    Ok((fetch, _)) => {
-                        let read = tokio::task::spawn_blocking(move || {
-                            read_chunk(&dir, &fetch.hash, fetch.index)
-                        })
+                let read =
+                    tokio::task::spawn_blocking(move || read_chunk(&dir, &fetch.hash, fetch.index))
                         .await;
-                        match read {
-                            Ok(Ok((reply, bytes))) => encode(&reply, &bytes),
-                            Ok(Err(err)) => {
-                                tracing::error!(error = %format!("{:#}", anyhow::Error::from(err)), "artifact read failed");
-                                encode(&ata_common::protocol::FetchReply::Missing, &[])
-                            }
-                            Err(err) => {
-                                tracing::error!(error = %err, "artifact read task failed");
-                                encode(&ata_common::protocol::FetchReply::Missing, &[])
-                            }
-                        }
+                let reply = match read {
+                    Ok(Ok((reply, bytes))) => encode(&reply, &bytes),
+                    Ok(Err(err)) => {
+                        tracing::error!(error = %format!("{:#}", anyhow::Error::from(err)), "artifact read failed");
+                        encode(&ata_common::protocol::FetchReply::Missing, &[])
                     }
                     Err(err) => {
-                        tracing::warn!(error = %err, "undecodable fetch request");
-                        return;
+                        tracing::error!(error = %err, "artifact read task failed");
+                        encode(&ata_common::protocol::FetchReply::Missing, &[])
                     }
                 };
                 if let Err(err) = query.reply(query.key_expr().clone(), reply).await {

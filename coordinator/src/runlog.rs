@@ -210,6 +210,21 @@ impl RunLog {
         Ok(rel)
     }
 
+    /// [`Self::job_log`] unless the attempt's log is already there: a
+    /// repeated report never replaces what the first one left.
+    pub fn job_log_once(
+        &self,
+        job: &JobId,
+        attempt: Attempt,
+        text: &str,
+    ) -> Result<String, RunLogError> {
+        let rel = job_log_path(job, attempt);
+        if self.dir.join(&rel).exists() {
+            return Ok(rel);
+        }
+        self.job_log(job, attempt, text)
+    }
+
     /// Writes the summary. Must be called: a dropped writer loses the
     /// summary silently.
     pub fn finish(&mut self) -> Result<(), RunLogError> {

@@ -9,6 +9,7 @@ mod deploy;
 mod faults;
 mod foxglove;
 mod harness;
+mod intruder;
 mod orchestrator;
 mod pipeline;
 mod policy_cli;

@@ -12,6 +12,42 @@ pub(super) fn payload_of(query: &Query) -> Vec<u8> {
         .unwrap_or_default()
 }
 
+/// Messages dropped because they are not the protocol's (undecodable,
+/// truncated, oversized, impossible), counted by key, so that a peer
+/// flooding the bus cannot flood the log: each of the first
+/// [`NAMED_DROPS`] on a key is logged, then every thousandth.
+#[derive(Debug, Default)]
+pub(crate) struct Dropped {
+    by_key: std::collections::BTreeMap<&'static str, u64>,
+}
+
+/// Refused workers named in the run log, at most.
+const MAX_REFUSED_NAMED: usize = 1024;
+
+/// Drops named one by one in the log, per key.
+pub(crate) const NAMED_DROPS: u64 = 20;
+
+impl Dropped {
+    pub(crate) fn note(&mut self, key: &'static str, reason: &dyn std::fmt::Display) {
+        let n = self.by_key.entry(key).or_default();
+        *n += 1;
+        if *n <= NAMED_DROPS || n.is_multiple_of(1000) {
+            tracing::warn!(key, dropped = *n, %reason, "dropped a message that is not the protocol's");
+        }
+    }
+
+    /// `lease 3, report 1`, or `None` when nothing was dropped.
+    pub(crate) fn tally(&self) -> Option<String> {
+        (!self.by_key.is_empty()).then(|| {
+            self.by_key
+                .iter()
+                .map(|(key, n)| format!("{key} {n}"))
+                .collect::<Vec<_>>()
+                .join(", ")
+        })
+    }
+}
+
 pub(super) async fn reply(query: &Query, payload: Vec<u8>) {
     if let Err(err) = query.reply(query.key_expr().clone(), payload).await {
         tracing::debug!(error = %err, "reply not sent");
@@ -73,8 +109,15 @@ impl Coordinator {
         let payload = payload_of(&query);
         let hello = match decode::<Hello>(&payload) {
             Ok((hello, _)) => hello,
-            Err(err) => {
+            Err(err @ ProtocolError::Version { .. }) => {
                 self.refuse(&query, &payload, err).await?;
+                return Ok(());
+            }
+            // Garbage is no worker: dropped and counted, not logged as one.
+            Err(err) => {
+                self.dropped.note("lease", &err);
+                let reason = format!("unreadable hello: {err}");
+                reply(&query, encode(&LeaseReply::Refused { reason }, &[])).await;
                 return Ok(());
             }
         };
@@ -119,7 +162,14 @@ impl Coordinator {
             ),
             _ => format!("unreadable hello: {err}"),
         };
-        if let Some(who) = who {
+        // Once per worker in the run log: a peer asking again and again
+        // is answered each time, and logged once.
+        let first = who.as_ref().is_some_and(|w| {
+            !self.refused.contains(w)
+                && self.refused.len() < MAX_REFUSED_NAMED
+                && self.refused.insert(w.clone())
+        });
+        if let Some(who) = who.filter(|_| first) {
             tracing::warn!(worker = %who, %reason, "refused a worker");
             self.log.worker_event(&WorkerEvent {
                 worker: who,
@@ -176,7 +226,7 @@ impl Coordinator {
         let report = match decode::<Report>(&payload) {
             Ok((report, _)) => report,
             Err(err) => {
-                tracing::warn!(error = %err, "undecodable report");
+                self.dropped.note("report", &err);
                 let ack = ReportAck::Rejected {
                     reason: err.to_string(),
                 };
@@ -206,12 +256,15 @@ impl Coordinator {
             ReportDecision::Record => self.record_report(report)?,
             // A late or repeated report counts for nothing, but keep its
             // log: it may explain why a lease was lost.
+            // A repeat never overwrites the log its attempt left.
             ReportDecision::Duplicate => {
-                self.log.job_log(&report.job, report.attempt, &report.log)?;
+                self.log
+                    .job_log_once(&report.job, report.attempt, &report.log)?;
                 ReportAck::Duplicate
             }
             ReportDecision::Stale => {
-                self.log.job_log(&report.job, report.attempt, &report.log)?;
+                self.log
+                    .job_log_once(&report.job, report.attempt, &report.log)?;
                 ReportAck::Stale
             }
             ReportDecision::Unknown => ReportAck::Rejected {
@@ -238,6 +291,7 @@ impl Coordinator {
             });
         }
         self.log.job_log(&report.job, report.attempt, &report.log)?;
+        self.curve_epochs.remove(&report.job);
         if let Outcome::Finished(output) = &report.outcome {
             self.log.result(&JobResult {
                 job: report.job.clone(),
@@ -329,20 +383,31 @@ impl Coordinator {
         let payload = payload_of(&query);
         let ack = match decode::<Upload>(&payload) {
             Ok((upload, chunk)) => self.store.put_chunk(&upload, chunk)?,
-            Err(err) => UploadAck::Rejected {
-                reason: err.to_string(),
-            },
+            Err(err) => {
+                self.dropped.note("upload", &err);
+                UploadAck::Rejected {
+                    reason: err.to_string(),
+                }
+            }
         };
-        if let UploadAck::Mismatch { got } = &ack {
-            tracing::warn!(got = %got.short(), "an upload did not match its hash; dropped");
+        match &ack {
+            UploadAck::Mismatch { got } => {
+                tracing::warn!(got = %got.short(), "an upload did not match its hash; dropped");
+            }
+            UploadAck::Rejected { reason } => self.dropped.note("upload", reason),
+            _ => {}
         }
         reply(&query, encode(&ack, &[])).await;
         Ok(())
     }
 
     pub(super) fn on_progress(&mut self, bytes: &[u8]) -> anyhow::Result<()> {
-        let Ok((p, _)) = decode::<ata_common::protocol::Progress>(bytes) else {
-            return Ok(());
+        let p = match decode::<ata_common::protocol::Progress>(bytes) {
+            Ok((p, _)) => p,
+            Err(err) => {
+                self.dropped.note("progress", &err);
+                return Ok(());
+            }
         };
         self.scheduler.handle(
             self.now(),
@@ -354,9 +419,17 @@ impl Coordinator {
             },
         );
         self.record_effects()?;
+        // Each epoch of an attempt is logged once: the worker streams them
+        // in order, so one seen again is a repeat.
         if let Some(point) = p.curve
             && matches!(self.scheduler.state(&p.job), Some(JobState::Leased(l)) if l.attempt == p.attempt && l.worker == p.worker && l.incarnation == p.incarnation)
+            && self
+                .curve_epochs
+                .get(&p.job)
+                .is_none_or(|&(attempt, epoch)| attempt != p.attempt || point.epoch > epoch)
         {
+            self.curve_epochs
+                .insert(p.job.clone(), (p.attempt, point.epoch));
             self.log.curve(&CurveRecord {
                 job: p.job,
                 attempt: p.attempt,
@@ -371,7 +444,8 @@ impl Coordinator {
 
     pub(super) async fn on_status(&mut self, query: Query) {
         let payload = payload_of(&query);
-        if decode::<StatusQuery>(&payload).is_err() {
+        if let Err(err) = decode::<StatusQuery>(&payload) {
+            self.dropped.note("status", &err);
             return;
         }
         let report = self.status();
@@ -415,6 +489,10 @@ impl Coordinator {
 
     pub(super) fn finish_log(&mut self) -> anyhow::Result<()> {
         self.record_effects()?;
+        self.store.abandon_uploads();
+        if let Some(tally) = self.dropped.tally() {
+            tracing::warn!(%tally, "messages dropped over the run, by key");
+        }
         if let Some(usage) = self.core_usage() {
             self.log.usage(&usage)?;
         }

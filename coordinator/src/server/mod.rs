@@ -37,6 +37,8 @@ use crate::store::ArtifactStore;
 mod handlers;
 mod setup;
 
+pub(crate) use handlers::Dropped;
+
 use setup::{Prepared, Setup};
 
 /// A parked lease query is answered `Wait` after this long (workers wait
@@ -109,6 +111,12 @@ struct Coordinator {
     usage: UsageTally,
     /// How long finished jobs took, by their work, for the ETA.
     pace: Pace,
+    /// What was dropped as not the protocol's.
+    dropped: handlers::Dropped,
+    /// Workers refused so far (another protocol version), each logged once.
+    refused: std::collections::BTreeSet<WorkerId>,
+    /// The last curve epoch logged of each leased job, and its attempt.
+    curve_epochs: std::collections::HashMap<JobId, (ata_common::ids::Attempt, u32)>,
 }
 
 pub async fn run(params: RunParams) -> anyhow::Result<RunSummary> {
@@ -195,6 +203,9 @@ pub async fn run(params: RunParams) -> anyhow::Result<RunSummary> {
         last_result: None,
         usage: UsageTally::default(),
         pace,
+        dropped: handlers::Dropped::default(),
+        curve_epochs: std::collections::HashMap::new(),
+        refused: std::collections::BTreeSet::new(),
     };
     c.record_effects()?;
     let counts = c.scheduler.counts();
@@ -216,11 +227,13 @@ pub async fn run(params: RunParams) -> anyhow::Result<RunSummary> {
             Ok(query) = bus.upload_q.recv_async() => c.on_upload(query).await?,
             Ok(query) = bus.status_q.recv_async() => c.on_status(query).await,
             Ok(sample) = bus.tokens.recv_async() => {
-                if sample.kind() == SampleKind::Delete
-                    && let Some((worker, incarnation)) = keys::parse_worker_token(&run, sample.key_expr().as_str())
-                {
-                    c.scheduler.handle(c.now(), SchedulerEvent::WorkerLost { worker: &worker, incarnation });
-                    c.record_effects()?;
+                match keys::parse_worker_token(&run, sample.key_expr().as_str()) {
+                    Some((worker, incarnation)) if sample.kind() == SampleKind::Delete => {
+                        c.scheduler.handle(c.now(), SchedulerEvent::WorkerLost { worker: &worker, incarnation });
+                        c.record_effects()?;
+                    }
+                    Some(_) => {}
+                    None => c.dropped.note("worker token", &format!("{:?} names no worker process", sample.key_expr().as_str())),
                 }
             }
             Ok(sample) = bus.progress.recv_async() => {
