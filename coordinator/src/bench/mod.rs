@@ -1,9 +1,11 @@
 //! `ata bench dispatch`: what the orchestrator costs per job, and how close
 //! a dependency graph of fixed-duration jobs comes to its ideal schedule;
 //! `ata bench schedule`: a logged run's jobs replayed through the
-//! scheduler.
+//! scheduler; `ata bench scale`: the scheduler alone on a 100k-job graph.
 
+mod scale;
 mod schedule;
+pub use scale::{ScaleArgs, scale};
 pub use schedule::{ScheduleArgs, schedule};
 
 use std::path::PathBuf;
@@ -26,6 +28,9 @@ pub struct DispatchArgs {
     /// Worker counts of the overhead measurement.
     #[arg(long, value_delimiter = ',', default_value = "1,4")]
     pub workers: Vec<u32>,
+    /// Slots of each worker (jobs it runs at once).
+    #[arg(long, default_value_t = 1)]
+    pub slots: u32,
     /// Workers for the 10 x 10 graph.
     #[arg(long, default_value_t = 4)]
     pub graph_workers: u32,
@@ -53,6 +58,16 @@ pub fn ideal_makespan(sources: u32, targets: u32, p: f64, f: f64, w: u32) -> f64
     critical.max(total / f64::from(w.max(1)))
 }
 
+/// Peak resident memory of this process (the coordinator runs in it), KiB.
+fn peak_rss_kib() -> u64 {
+    std::fs::read_to_string("/proc/self/status")
+        .unwrap_or_default()
+        .lines()
+        .find_map(|l| l.strip_prefix("VmHWM:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+        .unwrap_or(0)
+}
+
 async fn synthetic_run(
     args: &DispatchArgs,
     dir: &std::path::Path,
@@ -78,7 +93,7 @@ async fn synthetic_run(
             binary,
             backend: Backend::Cpu,
             threads: 1,
-            slots: 1,
+            slots: args.slots,
             extra_args: Vec::new(),
         }),
         live: false,
@@ -104,8 +119,8 @@ pub async fn dispatch(args: &DispatchArgs) -> anyhow::Result<()> {
         args.jobs
     );
     println!(
-        "{:>8} {:>10} {:>10} {:>16}",
-        "workers", "seconds", "jobs/s", "overhead/job"
+        "{:>8} {:>6} {:>10} {:>10} {:>16} {:>12} {:>14}",
+        "workers", "slots", "seconds", "jobs/s", "overhead/job", "log B/job", "peak RSS MiB"
     );
     for &w in &args.workers {
         let toml = format!(
@@ -116,11 +131,21 @@ pub async fn dispatch(args: &DispatchArgs) -> anyhow::Result<()> {
         let secs = s.makespan.unwrap_or(s.wall).as_secs_f64();
         // Each worker spends this long per job: all of it is overhead,
         // the jobs do nothing.
-        let overhead = secs * f64::from(w) / f64::from(args.jobs);
+        let slots = w * args.slots;
+        let overhead = secs * f64::from(slots) / f64::from(args.jobs);
+        let log_bytes: u64 = std::fs::read_dir(&s.run_dir)
+            .with_context(|| format!("while reading {}", s.run_dir.display()))?
+            .flatten()
+            .filter(|e| e.file_name().to_string_lossy().starts_with("log-"))
+            .filter_map(|e| e.metadata().ok())
+            .map(|m| m.len())
+            .sum();
         println!(
-            "{w:>8} {secs:>10.2} {:>10.0} {:>13.3} ms",
+            "{w:>8} {slots:>6} {secs:>10.2} {:>10.0} {:>13.3} ms {:>12.0} {:>14.1}",
             f64::from(args.jobs) / secs,
-            overhead * 1e3
+            overhead * 1e3,
+            log_bytes as f64 / f64::from(args.jobs),
+            peak_rss_kib() as f64 / 1024.0
         );
     }
     let (p, f, w) = (args.pretrain_ms, args.finetune_ms, args.graph_workers);

@@ -62,6 +62,10 @@ pub enum BenchCommand {
     /// clock, each taking its logged time, with this build's leasing and
     /// with depth first to the end, against the even share of the work.
     Schedule(crate::bench::ScheduleArgs),
+    /// The scheduler alone on a transfer matrix's graph at cluster scale
+    /// (100 tasks x 5 seeds: 100,500 jobs, 1,024 workers) on a fake clock:
+    /// plan and load time, memory per job, leases per second.
+    Scale(crate::bench::ScaleArgs),
 }
 
 #[derive(Debug, clap::Args)]

@@ -106,6 +106,9 @@ pub fn run(args: Args) -> anyhow::Result<()> {
         Command::Bench {
             command: BenchCommand::Schedule(args),
         } => crate::bench::schedule(&args),
+        Command::Bench {
+            command: BenchCommand::Scale(args),
+        } => crate::bench::scale(&args),
     }
 }
 

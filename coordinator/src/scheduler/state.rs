@@ -194,6 +194,8 @@ struct Job {
     failures: Vec<(Attempt, String)>,
     infra_requeues: u32,
     dependents: Vec<JobId>,
+    /// While ready: the inputs it reads, as indexed in `ready_readers`.
+    ready_inputs: Vec<ArtifactHash>,
 }
 
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -285,6 +287,14 @@ impl StateCounts {
     }
 }
 
+/// A ready job's place in the longest-first index.
+type ReadyLong = (
+    std::cmp::Reverse<u64>,
+    std::cmp::Reverse<usize>,
+    usize,
+    JobId,
+);
+
 /// The scheduler's whole state.
 #[derive(Debug)]
 pub struct Scheduler {
@@ -292,6 +302,17 @@ pub struct Scheduler {
     jobs: BTreeMap<JobId, Job>,
     /// Ready jobs by plan order.
     ready: BTreeSet<(usize, JobId)>,
+    /// The same, deepest first, then by plan order: what leasing prefers.
+    ready_deep: BTreeSet<(std::cmp::Reverse<usize>, usize, JobId)>,
+    /// The same, longest chain first, then deepest, then by plan order:
+    /// what the tail rule prefers.
+    ready_long: BTreeSet<ReadyLong>,
+    /// Ready jobs by each input they read, in plan order.
+    ready_readers: BTreeMap<ArtifactHash, BTreeSet<(usize, JobId)>>,
+    /// Ready jobs that read nothing, in plan order.
+    ready_bare: BTreeSet<(usize, JobId)>,
+    /// [`Self::work_left`], kept as states change.
+    work_left: u64,
     /// Jobs in the `Leased` state, so that per-worker checks do not walk
     /// every job.
     leased: BTreeSet<JobId>,
@@ -412,6 +433,38 @@ impl Scheduler {
             .collect();
         let indexed: BTreeSet<JobId> = self.ready.iter().map(|(_, id)| id.clone()).collect();
         assert_eq!(ready, indexed, "ready index");
+        let deep: BTreeSet<JobId> = self
+            .ready_deep
+            .iter()
+            .map(|(_, _, id)| id.clone())
+            .collect();
+        assert_eq!(ready, deep, "deepest-first ready index");
+        let long: BTreeSet<ReadyLong> = ready.iter().map(|id| self.jobs[id].long_key(id)).collect();
+        assert_eq!(long, self.ready_long, "longest-first ready index");
+        let mut readers: BTreeMap<ArtifactHash, BTreeSet<(usize, JobId)>> = BTreeMap::new();
+        for id in &ready {
+            let job = &self.jobs[id];
+            assert_eq!(
+                job.ready_inputs,
+                self.resolved_inputs(job),
+                "{id}'s indexed inputs"
+            );
+            for hash in &job.ready_inputs {
+                readers
+                    .entry(hash.clone())
+                    .or_default()
+                    .insert((job.order, id.clone()));
+            }
+        }
+        assert_eq!(readers, self.ready_readers, "ready jobs by input");
+        let bare: BTreeSet<(usize, JobId)> = ready
+            .iter()
+            .filter(|id| self.jobs[*id].ready_inputs.is_empty())
+            .map(|id| (self.jobs[id].order, id.clone()))
+            .collect();
+        assert_eq!(bare, self.ready_bare, "ready jobs that read nothing");
+        let work: u64 = self.jobs.values().map(|j| j.work_left()).sum();
+        assert_eq!(work, self.work_left, "work left");
     }
 
     /// Outputs of the finished jobs, by job.

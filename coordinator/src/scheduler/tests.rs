@@ -239,6 +239,35 @@ fn locality_prefers_the_worker_with_the_input_cached() {
     assert_eq!(leased(&s.hello(t, &w2)).0, id("f2"));
 }
 
+/// Among equally deep jobs, one that reads nothing goes before one that
+/// must fetch its input, whatever the plan order; with the input cached,
+/// plan order decides again.
+#[test]
+fn a_job_that_reads_nothing_goes_before_one_that_must_fetch() {
+    let data = ArtifactHash::of(b"dataset");
+    let reads = PlannedJob::new(
+        id("reads"),
+        JobSpec::Sleep(SleepSpec {
+            ms: 0,
+            inputs: vec![ArtifactRef::Hash(data.clone())],
+            output_bytes: 1,
+            fail_attempts: 0,
+            seed: 0,
+        }),
+        Needs::default(),
+    );
+    let plan = vec![reads, job("bare", &[])];
+    let t = Millis(0);
+    let mut s = Scheduler::new(SchedulerConfig::default(), plan.clone()).unwrap();
+    assert_eq!(leased(&s.hello(t, &hello("w1"))).0, id("bare"));
+    let mut s = Scheduler::new(SchedulerConfig::default(), plan).unwrap();
+    let holds = Hello {
+        cached: vec![data],
+        ..hello("w1")
+    };
+    assert_eq!(leased(&s.hello(t, &holds)).0, id("reads"));
+}
+
 #[test]
 fn a_started_chain_goes_before_a_job_with_more_inputs_cached() {
     // Three datasets, a pre-training on them and its fine-tune, then

@@ -13,6 +13,11 @@ impl Scheduler {
             config,
             jobs: BTreeMap::new(),
             ready: BTreeSet::new(),
+            ready_deep: BTreeSet::new(),
+            ready_long: BTreeSet::new(),
+            ready_readers: BTreeMap::new(),
+            ready_bare: BTreeSet::new(),
+            work_left: 0,
             leased: BTreeSet::new(),
             open: 0,
             workers: BTreeMap::new(),
@@ -112,11 +117,13 @@ impl Scheduler {
                     failures: Vec::new(),
                     infra_requeues: 0,
                     dependents: Vec::new(),
+                    ready_inputs: Vec::new(),
                 },
             );
-            // The one place a job enters the open count; every change after
-            // this goes through `set_state`.
+            // The one place a job enters the open count and the work left;
+            // every change after this goes through `set_state`.
             self.open += 1;
+            self.work_left += work;
             if let Some(dep) = failed_dep {
                 self.set_state(&id, JobState::Skipped { because: dep });
                 self.effects.push(Effect::Job(JobEvent {
@@ -235,12 +242,34 @@ impl Scheduler {
     /// The one way a job changes state once planned: keeps the ready and
     /// leased indexes and the open count true to the states.
     pub(super) fn set_state(&mut self, id: &JobId, new: JobState) {
+        // A job made ready is indexed by the inputs it reads (all made by
+        // now), so a worker holding them finds it without a scan.
+        let inputs = match (&new, self.jobs.get(id)) {
+            (JobState::Ready, Some(job)) => self.resolved_inputs(job),
+            _ => Vec::new(),
+        };
         let Some(job) = self.jobs.get_mut(id) else {
             return;
         };
+        self.work_left -= job.work_left();
         match &job.state {
             JobState::Ready => {
                 self.ready.remove(&(job.order, id.clone()));
+                self.ready_deep
+                    .remove(&(std::cmp::Reverse(job.depth), job.order, id.clone()));
+                self.ready_long.remove(&job.long_key(id));
+                let key = (job.order, id.clone());
+                if job.ready_inputs.is_empty() {
+                    self.ready_bare.remove(&key);
+                }
+                for hash in std::mem::take(&mut job.ready_inputs) {
+                    if let Some(readers) = self.ready_readers.get_mut(&hash) {
+                        readers.remove(&key);
+                        if readers.is_empty() {
+                            self.ready_readers.remove(&hash);
+                        }
+                    }
+                }
             }
             JobState::Leased(_) => {
                 self.leased.remove(id);
@@ -250,6 +279,19 @@ impl Scheduler {
         match &new {
             JobState::Ready => {
                 self.ready.insert((job.order, id.clone()));
+                self.ready_deep
+                    .insert((std::cmp::Reverse(job.depth), job.order, id.clone()));
+                self.ready_long.insert(job.long_key(id));
+                if inputs.is_empty() {
+                    self.ready_bare.insert((job.order, id.clone()));
+                }
+                for hash in &inputs {
+                    self.ready_readers
+                        .entry(hash.clone())
+                        .or_default()
+                        .insert((job.order, id.clone()));
+                }
+                job.ready_inputs = inputs;
             }
             JobState::Leased(_) => {
                 self.leased.insert(id.clone());
@@ -262,6 +304,7 @@ impl Scheduler {
             _ => {}
         }
         job.state = new;
+        self.work_left += job.work_left();
     }
 
     /// Blocked, and every dependency done: it can be made ready.

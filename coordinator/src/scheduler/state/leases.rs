@@ -183,7 +183,133 @@ impl Scheduler {
     /// left and depth first decides. One slot ends at the sum of the work
     /// in any order, so there depth first always decides. The flag says
     /// the tail rule picked.
+    ///
+    ///
+    /// Both orders are kept as indexes of the ready jobs, so a hello reads
+    /// the front of each until the first job that fits with nothing to
+    /// fetch, not the whole queue (`ata bench scale`); the longest chain is
+    /// looked for only where it could meet the tail rule's bound. The
+    /// tests check every pick against reading the whole queue.
     pub(super) fn pick(&self, hello: &Hello) -> Option<(JobId, bool)> {
+        let picked = self.pick_from_the_indexes(hello);
+        #[cfg(test)]
+        assert_eq!(picked, self.pick_reading_everything(hello), "the pick");
+        picked
+    }
+
+    fn pick_from_the_indexes(&self, hello: &Hello) -> Option<(JobId, bool)> {
+        let (best, best_chain) = self.deepest(hello)?;
+        let slots = self.live_slots();
+        let bound = |chain: u64| chain.saturating_mul(2 * slots) >= self.work_left();
+        let tail_possible = self.config.tail_rule
+            && slots > 1
+            && self
+                .ready_long
+                .first()
+                .is_some_and(|(chain, _, _, _)| chain.0 > best_chain && bound(chain.0));
+        if tail_possible
+            && let Some((critical, chain)) = self.front(
+                hello,
+                self.ready_long.iter().map(|(c, d, _, id)| ((c.0, d.0), id)),
+            )
+            && chain > best_chain
+            && bound(chain)
+        {
+            return Some((critical, true));
+        }
+        Some((best, false))
+    }
+
+    /// The deepest ready job the worker can run, fewest inputs to fetch
+    /// first, then plan order, and its chain. The first job that fits
+    /// gives the depth; if it needs a fetch, the ready jobs reading what
+    /// the worker holds (and those reading nothing) are asked for one that
+    /// needs none, and only if
+    /// none does (and the first needs more than one) is the rest of that
+    /// depth read.
+    fn deepest(&self, hello: &Hello) -> Option<(JobId, u64)> {
+        let mut fitting = self
+            .ready_deep
+            .iter()
+            .filter_map(|(d, _, id)| Some((d.0, id, self.jobs.get(id)?)))
+            .filter(|(_, _, job)| fits(job, hello));
+        let (depth, first, job) = fitting.next()?;
+        let missing = self.missing_inputs(job, hello);
+        if missing == 0 {
+            return Some((first.clone(), job.chain));
+        }
+        let held = hello
+            .cached
+            .iter()
+            .filter_map(|hash| self.ready_readers.get(hash))
+            .flatten()
+            .chain(&self.ready_bare)
+            .filter_map(|(order, id)| Some((order, id, self.jobs.get(id)?)))
+            .filter(|(_, _, j)| j.depth == depth && fits(j, hello))
+            .filter(|(_, _, j)| self.missing_inputs(j, hello) == 0)
+            .min_by_key(|(order, _, _)| **order);
+        if let Some((_, id, j)) = held {
+            return Some((id.clone(), j.chain));
+        }
+        if missing == 1 {
+            return Some((first.clone(), job.chain));
+        }
+        self.front(
+            hello,
+            self.ready_deep
+                .iter()
+                .filter(|(d, _, _)| d.0 == depth)
+                .map(|(d, _, id)| (d.0, id)),
+        )
+    }
+
+    /// Among ready jobs in an index's order, grouped by `rank` (equal ranks
+    /// adjacent): the first of the first rank with a job that fits, with
+    /// the fewest inputs to fetch, and that job's chain.
+    fn front<'a, K: PartialEq>(
+        &self,
+        hello: &Hello,
+        index: impl Iterator<Item = (K, &'a JobId)>,
+    ) -> Option<(JobId, u64)> {
+        let mut best: Option<(K, usize, &JobId, u64)> = None;
+        for (rank, id) in index {
+            if best.as_ref().is_some_and(|(r, _, _, _)| *r != rank) {
+                break;
+            }
+            let Some(job) = self.jobs.get(id) else {
+                continue;
+            };
+            if !fits(job, hello) {
+                continue;
+            }
+            let missing = self.missing_inputs(job, hello);
+            if best
+                .as_ref()
+                .is_none_or(|(_, fewest, _, _)| missing < *fewest)
+            {
+                let done = missing == 0;
+                best = Some((rank, missing, id, job.chain));
+                if done {
+                    break;
+                }
+            }
+        }
+        best.map(|(_, _, id, chain)| (id.clone(), chain))
+    }
+
+    /// Inputs of `job` the worker's cache lacks.
+    fn missing_inputs(&self, job: &Job, hello: &Hello) -> usize {
+        self.resolved_inputs(job)
+            .iter()
+            .filter(|h| !hello.cached.contains(h))
+            .count()
+    }
+
+    /// [`Self::pick`] by reading every ready job: the reference the
+    /// indexes are tested against.
+    #[cfg(test)]
+    fn pick_reading_everything(&self, hello: &Hello) -> Option<(JobId, bool)> {
+        let slots = self.live_slots();
         let mut best: Option<(usize, usize, &Job, &JobId)> = None;
         let mut longest: Option<(u64, usize, usize, &JobId)> = None;
         for (_, id) in &self.ready {
@@ -193,11 +319,7 @@ impl Scheduler {
             if !fits(job, hello) {
                 continue;
             }
-            let missing = self
-                .resolved_inputs(job)
-                .iter()
-                .filter(|h| !hello.cached.contains(h))
-                .count();
+            let missing = self.missing_inputs(job, hello);
             let better = best.is_none_or(|(depth, fewest, _, _)| {
                 job.depth > depth || (job.depth == depth && missing < fewest)
             });
@@ -215,7 +337,6 @@ impl Scheduler {
             }
         }
         let (_, _, job, id) = best?;
-        let slots = self.live_slots();
         if let Some((chain, _, _, critical)) = longest
             && self.config.tail_rule
             && slots > 1

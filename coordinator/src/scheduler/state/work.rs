@@ -77,6 +77,27 @@ fn windows(data: &[TrainData]) -> u64 {
     data.iter().map(|d| u64::from(d.demos)).sum::<u64>() * WINDOWS_PER_DEMO
 }
 
+impl Job {
+    /// Its key in the longest-first ready index.
+    pub(super) fn long_key(&self, id: &JobId) -> ReadyLong {
+        (
+            std::cmp::Reverse(self.chain),
+            std::cmp::Reverse(self.depth),
+            self.order,
+            id.clone(),
+        )
+    }
+
+    /// What this job adds to the run's work left in its state.
+    pub(super) fn work_left(&self) -> u64 {
+        match self.state {
+            JobState::Blocked | JobState::Ready => self.work,
+            JobState::Leased(_) => self.work / 2,
+            _ => 0,
+        }
+    }
+}
+
 impl Scheduler {
     /// Recomputes every job's `chain`: its own work and the longest chain
     /// of its dependents'. Deeper jobs first, so a job's dependents are
@@ -104,19 +125,19 @@ impl Scheduler {
                 job.chain = chain;
             }
         }
+        // Chains of ready jobs may have grown: index them again.
+        self.ready_long = self
+            .ready
+            .iter()
+            .filter_map(|(_, id)| Some(self.jobs.get(id)?.long_key(id)))
+            .collect();
     }
 
     /// Work not yet done: every blocked and ready job's, and half of each
-    /// leased one's (it is under way; how far is not known).
+    /// leased one's (it is under way; how far is not known). Kept as job
+    /// states change ([`Job::work_left`]).
     pub(super) fn work_left(&self) -> u64 {
-        self.jobs
-            .values()
-            .map(|j| match j.state {
-                JobState::Blocked | JobState::Ready => j.work,
-                JobState::Leased(_) => j.work / 2,
-                _ => 0,
-            })
-            .sum()
+        self.work_left
     }
 
     /// Slots of the live workers (at least 1).
