@@ -17,8 +17,8 @@ use ata_common::runlog::{
 use crate::harness::{Proc, text, wait_for_file};
 use crate::pipeline::{TINY, files_of};
 use crate::runs::{
-    LIMIT, ata, coordinator, exactly_once, local_run, python, read_log, run_locally, worker,
-    write_experiment,
+    LIMIT, ata, coordinator, exactly_once, local_run, python, read_log, rss_kb, run_locally,
+    worker, write_experiment,
 };
 
 /// Results and lease events of one segment, read as `ata resume` reads it.
@@ -400,14 +400,6 @@ fn soak(jobs: u32) {
         ),
     );
     let (mut coord, endpoint) = coordinator(dir.path(), &exp, "soak");
-    let rss_kb = |pid: u32| -> u64 {
-        std::fs::read_to_string(format!("/proc/{pid}/status"))
-            .unwrap_or_default()
-            .lines()
-            .find_map(|l| l.strip_prefix("VmRSS:"))
-            .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
-            .unwrap_or(0)
-    };
     let log = dir.path().join("runs/soak/log-000.mcap");
     let mut rng = Rng::new(7);
     let mut live: Vec<Proc> = Vec::new();

@@ -24,7 +24,7 @@ use ata_common::protocol::{
 use ata_common::runlog::{CURVE, CurveRecord, JOB_RESULT, JobResult, WorkerEventKind};
 
 use crate::pipeline::TINY;
-use crate::runs::{LIMIT, coordinator, exactly_once, read_log, worker, write_experiment};
+use crate::runs::{LIMIT, coordinator, exactly_once, read_log, rss_kb, worker, write_experiment};
 
 const RUN: &str = "intruded";
 
@@ -42,15 +42,6 @@ struct Sent {
     duplicates: u64,
     /// Replies to the fetch whose hash is a path.
     traversal_replies: u64,
-}
-
-fn rss_kb(pid: u32) -> u64 {
-    std::fs::read_to_string(format!("/proc/{pid}/status"))
-        .unwrap_or_default()
-        .lines()
-        .find_map(|l| l.strip_prefix("VmRSS:"))
-        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
-        .unwrap_or(0)
 }
 
 fn hello(worker: &str) -> Hello {

@@ -65,6 +65,16 @@ pub fn worker(dir: &Path, endpoint: &str, id: &str, extra: &[&str]) -> Proc {
     )
 }
 
+/// Resident memory of process `pid` in kB (0 once it is gone).
+pub fn rss_kb(pid: u32) -> u64 {
+    std::fs::read_to_string(format!("/proc/{pid}/status"))
+        .unwrap_or_default()
+        .lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+        .unwrap_or(0)
+}
+
 /// What a run log holds, decoded.
 pub struct Log {
     pub planned: Vec<JobPlanned>,

@@ -58,14 +58,37 @@ pub fn ideal_makespan(sources: u32, targets: u32, p: f64, f: f64, w: u32) -> f64
     critical.max(total / f64::from(w.max(1)))
 }
 
-/// Peak resident memory of this process (the coordinator runs in it), KiB.
-fn peak_rss_kib() -> u64 {
+/// A field of this process's `/proc/self/status` in KiB (`VmRSS:`,
+/// `VmHWM:`); 0 off Linux.
+fn status_kib(field: &str) -> u64 {
     std::fs::read_to_string("/proc/self/status")
         .unwrap_or_default()
         .lines()
-        .find_map(|l| l.strip_prefix("VmHWM:"))
+        .find_map(|l| l.strip_prefix(field))
         .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
         .unwrap_or(0)
+}
+
+/// The hello of simulated one-slot worker `i` of `host`, with nothing
+/// cached.
+fn simulated_hello(
+    i: u32,
+    host: String,
+    cores: u32,
+) -> anyhow::Result<ata_common::protocol::Hello> {
+    Ok(ata_common::protocol::Hello {
+        worker: ata_common::ids::WorkerId::new(format!("w{i}"))
+            .context("a simulated worker's id")?,
+        incarnation: ata_common::ids::Incarnation(u64::from(i) + 1),
+        host,
+        cores,
+        pid: i,
+        backend: Backend::Cpu,
+        device: None,
+        free_slots: 1,
+        cached: Vec::new(),
+        holding: Vec::new(),
+    })
 }
 
 async fn synthetic_run(
@@ -145,7 +168,7 @@ pub async fn dispatch(args: &DispatchArgs) -> anyhow::Result<()> {
             f64::from(args.jobs) / secs,
             overhead * 1e3,
             log_bytes as f64 / f64::from(args.jobs),
-            peak_rss_kib() as f64 / 1024.0
+            status_kib("VmHWM:") as f64 / 1024.0
         );
     }
     let (p, f, w) = (args.pretrain_ms, args.finetune_ms, args.graph_workers);

@@ -9,9 +9,9 @@
 use std::time::Instant;
 
 use anyhow::Context;
-use ata_common::ids::{ArtifactHash, Attempt, Incarnation, JobId, WorkerId};
+use ata_common::ids::{ArtifactHash, Attempt, JobId};
 use ata_common::protocol::jobs::SleepSpec;
-use ata_common::protocol::{ArtifactRef, Backend, Hello, JobOutput, JobSpec, LeaseReply, Outcome};
+use ata_common::protocol::{ArtifactRef, Hello, JobOutput, JobSpec, LeaseReply, Outcome};
 
 use crate::scheduler::{Millis, Needs, PlannedJob, Scheduler, SchedulerConfig, SchedulerEvent};
 
@@ -83,15 +83,7 @@ pub fn matrix_graph(
 
 /// Resident and peak memory of this process, in KiB (Linux; 0 elsewhere).
 fn memory_kib() -> (u64, u64) {
-    let status = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
-    let field = |name: &str| {
-        status
-            .lines()
-            .find_map(|l| l.strip_prefix(name))
-            .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
-            .unwrap_or(0)
-    };
-    (field("VmRSS:"), field("VmHWM:"))
+    (super::status_kib("VmRSS:"), super::status_kib("VmHWM:"))
 }
 
 /// What one simulation measured.
@@ -141,20 +133,7 @@ pub fn simulate(args: &ScaleArgs) -> anyhow::Result<ScaleRun> {
     let mut s = Scheduler::new(SchedulerConfig::default(), plan)?;
     let load_s = t.elapsed().as_secs_f64();
     let mut hellos: Vec<Hello> = (0..args.workers)
-        .map(|i| {
-            Ok(Hello {
-                worker: WorkerId::new(format!("w{i}")).context("a bench worker id")?,
-                incarnation: Incarnation(u64::from(i) + 1),
-                host: format!("node-{}", i / 16),
-                cores: 16,
-                pid: i,
-                backend: Backend::Cpu,
-                device: None,
-                free_slots: 1,
-                cached: Vec::new(),
-                holding: Vec::new(),
-            })
-        })
+        .map(|i| super::simulated_hello(i, format!("node-{}", i / 16), 16))
         .collect::<anyhow::Result<_>>()?;
     let mut running: Vec<Option<(u64, JobId, Attempt)>> = vec![None; hellos.len()];
     let (mut now, mut calls, mut leases) = (0u64, 0u64, 0u64);

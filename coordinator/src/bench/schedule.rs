@@ -11,8 +11,8 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 
 use anyhow::Context;
-use ata_common::ids::{Incarnation, JobId, WorkerId};
-use ata_common::protocol::{Backend, Hello, JobOutput, LeaseReply, Outcome};
+use ata_common::ids::JobId;
+use ata_common::protocol::{Hello, JobOutput, LeaseReply, Outcome};
 use ata_common::runlog::JobResult;
 
 use crate::experiment::Experiment;
@@ -61,20 +61,7 @@ pub fn replay(
     };
     let mut s = Scheduler::new(config, crate::plan::plan(experiment))?;
     let hellos: Vec<Hello> = (0..workers)
-        .map(|i| {
-            Ok(Hello {
-                worker: WorkerId::new(format!("replay-{i}")).context("a replay worker's id")?,
-                incarnation: Incarnation(u64::from(i) + 1),
-                host: "replay".into(),
-                cores: workers,
-                pid: i,
-                backend: Backend::Cpu,
-                device: None,
-                free_slots: 1,
-                cached: Vec::new(),
-                holding: Vec::new(),
-            })
-        })
+        .map(|i| super::simulated_hello(i, "replay".into(), workers))
         .collect::<anyhow::Result<_>>()?;
     let mut running: Vec<Option<(u64, JobId, ata_common::ids::Attempt)>> = vec![None; hellos.len()];
     let mut now = 0;
