@@ -1194,12 +1194,26 @@ fn a_damaged_stored_artifact_is_made_again_by_resume_and_by_reuse() {
     bad[0] ^= 0xff;
     std::fs::write(&stored, &bad).unwrap();
 
-    let out = crate::harness::run(
+    let mut resume = Proc::spawn(
         ata().arg("resume").arg(&run_dir).args(["--local", "1"]),
-        LIMIT * 2,
+        dir.path().join("resume.log"),
     );
-    assert!(out.status.success(), "{}", text(&out.stderr));
-    let said = text(&out.stderr);
+    // While it runs, `ata status` counts the job it makes again.
+    resume.wait_for_output("coordinator listening", LIMIT);
+    let status = loop {
+        let out = crate::harness::run(ata().arg("status").arg(&run_dir), LIMIT);
+        let said = text(&out.stdout);
+        if said.contains("made again") || resume.exited() {
+            break said;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    assert!(
+        status.contains("1 finished jobs made again"),
+        "ata status said:\n{status}"
+    );
+    assert!(resume.wait(LIMIT * 2).success(), "{}", resume.output());
+    let said = resume.output();
     assert!(
         said.contains(&format!("artifact {} was damaged", hash.short())),
         "{said}"
