@@ -77,38 +77,25 @@ pub fn sim(args: &SimBenchArgs) -> anyhow::Result<()> {
     let control_steps: usize = episodes.iter().map(|e| e.actions.len()).sum();
     let physics_steps = (control_steps * SUBSTEPS) as f64;
 
-    let (mut best_env, mut best_raw) = (f64::INFINITY, f64::INFINITY);
-    for _ in 0..args.rounds {
-        let mut t_env = 0.0;
-        for ep in &episodes {
-            env.reset(ep.task, ep.seed)?;
-            let t = Instant::now();
-            for a in &ep.actions {
-                std::hint::black_box(env.step(a)?);
+    let (best_env, best_raw) = best_of_rounds(args.rounds, &episodes, |ep, side| {
+        env.reset(ep.task, ep.seed)?;
+        let t = Instant::now();
+        match side {
+            Side::Env => {
+                for a in &ep.actions {
+                    std::hint::black_box(env.step(a)?);
+                }
             }
-            t_env += t.elapsed().as_secs_f64();
+            Side::Raw => raw_replay(&mut env, &ep.commands),
         }
-        best_env = best_env.min(t_env);
-
-        let mut t_raw = 0.0;
-        for ep in &episodes {
-            env.reset(ep.task, ep.seed)?;
-            let t = Instant::now();
-            raw_replay(&mut env, &ep.commands);
-            t_raw += t.elapsed().as_secs_f64();
-        }
-        best_raw = best_raw.min(t_raw);
-    }
-    let env_rate = physics_steps / best_env;
-    let raw_rate = physics_steps / best_raw;
+        Ok(t.elapsed().as_secs_f64())
+    })?;
     println!(
         "episodes: {} ({} successful), {control_steps} control steps, {physics_steps} physics steps",
         episodes.len(),
         successes
     );
-    println!("raw MuJoCo loop (mj_step):  {raw_rate:>12.0} physics steps/s");
-    println!("Env::step:                  {env_rate:>12.0} physics steps/s");
-    println!("ratio env/raw:              {:>12.3}", env_rate / raw_rate);
+    print_rates(physics_steps, best_env, best_raw);
     println!(
         "demonstrations (expert + env + records): {:.2} episodes/s, {:.0} control steps/s",
         episodes.len() as f64 / gen_s,
@@ -169,48 +156,36 @@ fn sim_libero(args: &SimBenchArgs, suite: ata_libero::Suite) -> anyhow::Result<(
     let control_steps: usize = episodes.iter().map(|e| e.actions.len()).sum();
     let physics_steps: usize = episodes.iter().map(|e| e.controls.len()).sum();
 
-    let (mut best_env, mut best_raw) = (f64::INFINITY, f64::INFINITY);
-    for _ in 0..args.rounds {
-        let mut t_env = 0.0;
-        for ep in &episodes {
-            let env = &mut envs[ep.task];
-            env.reset(ep.state)?;
-            let t = Instant::now();
-            for a in &ep.actions {
-                std::hint::black_box(env.step(a)?);
+    let (best_env, best_raw) = best_of_rounds(args.rounds, &episodes, |ep, side| {
+        let env = &mut envs[ep.task];
+        env.reset(ep.state)?;
+        let model = env.task().model.clone();
+        let t = Instant::now();
+        match side {
+            Side::Env => {
+                for a in &ep.actions {
+                    std::hint::black_box(env.step(a)?);
+                }
             }
-            t_env += t.elapsed().as_secs_f64();
-        }
-        best_env = best_env.min(t_env);
-
-        let mut t_raw = 0.0;
-        for ep in &episodes {
-            let env = &mut envs[ep.task];
-            env.reset(ep.state)?;
-            let model = env.task().model.clone();
-            let data = env.data_mut();
-            let t = Instant::now();
-            for c in &ep.controls {
-                data.ctrl_mut()[..7].copy_from_slice(&c.arm_torques);
-                data.ctrl_mut()[7..9].copy_from_slice(&c.finger_targets);
-                // SAFETY: `model` is the model `data` was made from, both
-                // alive for the call; mj_step reads the model and writes
-                // only `data`.
-                unsafe { mujoco_rs::mujoco_c::mj_step(model.ffi(), data.ffi_mut()) };
+            Side::Raw => {
+                let data = env.data_mut();
+                for c in &ep.controls {
+                    data.ctrl_mut()[..7].copy_from_slice(&c.arm_torques);
+                    data.ctrl_mut()[7..9].copy_from_slice(&c.finger_targets);
+                    // SAFETY: `model` is the model `data` was made from,
+                    // both alive for the call; mj_step reads the model and
+                    // writes only `data`.
+                    unsafe { mujoco_rs::mujoco_c::mj_step(model.ffi(), data.ffi_mut()) };
+                }
             }
-            t_raw += t.elapsed().as_secs_f64();
         }
-        best_raw = best_raw.min(t_raw);
-    }
-    let env_rate = physics_steps as f64 / best_env;
-    let raw_rate = physics_steps as f64 / best_raw;
+        Ok(t.elapsed().as_secs_f64())
+    })?;
     println!(
         "episodes: {} ({successes} successful), {control_steps} control steps, {physics_steps} physics steps",
         episodes.len()
     );
-    println!("raw MuJoCo loop (mj_step):  {raw_rate:>12.0} physics steps/s");
-    println!("Env::step:                  {env_rate:>12.0} physics steps/s");
-    println!("ratio env/raw:              {:>12.3}", env_rate / raw_rate);
+    print_rates(physics_steps as f64, best_env, best_raw);
     println!(
         "controller and goal check:  {:>12.1} us per physics step",
         (best_env - best_raw) / physics_steps as f64 * 1e6
@@ -221,6 +196,44 @@ fn sim_libero(args: &SimBenchArgs, suite: ata_libero::Suite) -> anyhow::Result<(
         control_steps as f64 / gen_s
     );
     Ok(())
+}
+
+/// Which loop a timed pass runs: the environment's step, or the bare
+/// `mj_step` loop replaying the same controls.
+#[derive(Debug, Clone, Copy)]
+enum Side {
+    Env,
+    Raw,
+}
+
+/// The best total over `rounds` of each side's pass over every episode:
+/// `pass` resets the episode, runs one side and returns the seconds it
+/// timed. Both sides alternate within a round, so drift hits both.
+fn best_of_rounds<E>(
+    rounds: u32,
+    episodes: &[E],
+    mut pass: impl FnMut(&E, Side) -> anyhow::Result<f64>,
+) -> anyhow::Result<(f64, f64)> {
+    let (mut best_env, mut best_raw) = (f64::INFINITY, f64::INFINITY);
+    for _ in 0..rounds {
+        for (side, best) in [(Side::Env, &mut best_env), (Side::Raw, &mut best_raw)] {
+            let mut total = 0.0;
+            for ep in episodes {
+                total += pass(ep, side)?;
+            }
+            *best = best.min(total);
+        }
+    }
+    Ok((best_env, best_raw))
+}
+
+/// The three lines both suites print: each loop's rate and their ratio.
+fn print_rates(physics_steps: f64, best_env: f64, best_raw: f64) {
+    let env_rate = physics_steps / best_env;
+    let raw_rate = physics_steps / best_raw;
+    println!("raw MuJoCo loop (mj_step):  {raw_rate:>12.0} physics steps/s");
+    println!("Env::step:                  {env_rate:>12.0} physics steps/s");
+    println!("ratio env/raw:              {:>12.3}", env_rate / raw_rate);
 }
 
 /// The bare loop: write mocap and controls, call `mj_step` 25 times.
