@@ -383,12 +383,10 @@ impl Coordinator {
         let payload = payload_of(&query);
         let ack = match decode::<Upload>(&payload) {
             Ok((upload, chunk)) => self.store.put_chunk(&upload, chunk)?,
-            Err(err) => {
-                self.dropped.note("upload", &err);
-                UploadAck::Rejected {
-                    reason: err.to_string(),
-                }
-            }
+            // Counted below, with the chunks the store refuses.
+            Err(err) => UploadAck::Rejected {
+                reason: err.to_string(),
+            },
         };
         match &ack {
             UploadAck::Mismatch { got } => {
