@@ -181,7 +181,6 @@ impl ArtifactStore {
                     touched: self.clock,
                 },
             );
-            self.write_part(&upload.hash, &[], false)?;
         }
         let Some(partial) = self.partial.get_mut(&upload.hash) else {
             return Ok(UploadAck::Rejected {
@@ -214,7 +213,8 @@ impl ArtifactStore {
         partial.next += 1;
         partial.touched = self.clock;
         let done = partial.next == partial.count;
-        self.write_part(&upload.hash, chunk, true)?;
+        // The first chunk starts the file afresh (a restarted upload too).
+        self.write_part(&upload.hash, chunk, upload.index != 0)?;
         if !done {
             return Ok(UploadAck::Chunk);
         }
@@ -238,7 +238,8 @@ impl ArtifactStore {
         self.dir.join(format!(".{}{UPLOAD_SUFFIX}", hash.as_str()))
     }
 
-    /// Appends `chunk` to the upload's file (`append`), or creates it empty.
+    /// Appends `chunk` to the upload's file (`append`), or starts the file
+    /// with it.
     fn write_part(
         &self,
         hash: &ArtifactHash,
