@@ -110,7 +110,7 @@ impl ExperimentConfig {
         }
         let primary = self.analysis.as_ref().map(|a| a.primary);
         if let Some(p) = primary {
-            check_primary(p, self)?;
+            check_primary(p, self, scale)?;
         }
         let paper = Paper {
             scale: scale.clone(),
@@ -134,7 +134,11 @@ impl ExperimentConfig {
 }
 
 /// The sections a primary analysis reads are in the file.
-fn check_primary(primary: Primary, file: &ExperimentConfig) -> Result<(), ExperimentError> {
+fn check_primary(
+    primary: Primary,
+    file: &ExperimentConfig,
+    scale: &Scale,
+) -> Result<(), ExperimentError> {
     let needs: &[(&str, bool)] = match primary {
         Primary::AtaMinusLfs | Primary::AtaMinusMulti | Primary::AtaMinusRandom => {
             &[("ata", file.ata.is_some())]
@@ -157,6 +161,25 @@ fn check_primary(primary: Primary, file: &ExperimentConfig) -> Result<(), Experi
                 ));
             }
             &[("lfs_demos", file.lfs_demos.is_some())]
+        }
+        Primary::TransferMinusLfs => {
+            // LFS at the few-shot budget: planned by [ata], or by
+            // [lfs_demos] when its counts hold the target's.
+            let budget = scale.target_demos;
+            let lfs = file.ata.is_some()
+                || file
+                    .lfs_demos
+                    .as_ref()
+                    .is_some_and(|l| l.demos.contains(&budget));
+            if file.transfer_matrix.is_some() && !lfs {
+                return Err(invalid(
+                    "analysis.primary",
+                    format!(
+                        "\"transfer_minus_lfs\" compares with learning from scratch on the target's {budget} demos: add [ata], or {budget} to [lfs_demos] demos"
+                    ),
+                ));
+            }
+            &[("transfer_matrix", file.transfer_matrix.is_some())]
         }
     };
     match needs.iter().find(|(_, present)| !present) {

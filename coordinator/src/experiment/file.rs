@@ -76,6 +76,10 @@ pub enum Primary {
     /// largest `[lfs_demos]` count minus at the smallest, each pooled over
     /// tasks. For a run that measures the learner, not transfer.
     LfsMostMinusFewest,
+    /// Per seed, the mean over targets of the mean off-diagonal transfer
+    /// cell into the target minus learning from scratch on the target's
+    /// few-shot demos: whether pre-training on another task helps at all.
+    TransferMinusLfs,
 }
 
 impl Primary {
@@ -87,6 +91,7 @@ impl Primary {
             Self::AtaMinusRandom => "ata_minus_random",
             Self::AffinityMinusLayout => "affinity_minus_layout",
             Self::LfsMostMinusFewest => "lfs_most_minus_fewest",
+            Self::TransferMinusLfs => "transfer_minus_lfs",
         }
     }
 }

@@ -26,6 +26,23 @@ demos = [2, 5]
 [multitask_complement]
 "#;
 
+/// `ALL` without the affinity and the ATA arms.
+fn transfer_only() -> String {
+    ALL.replace(
+        "[affinity_matrix]\nstep_size = 0.01\n[ata]\ntop = [1, 2]\nrandom = 2\n",
+        "",
+    )
+}
+
+#[test]
+fn transfer_minus_lfs_reads_lfs_from_lfs_demos_without_ata() {
+    let text = transfer_only() + "[analysis]\nprimary = \"transfer_minus_lfs\"\n";
+    let e = Experiment::parse(&text).unwrap();
+    let p = e.paper().unwrap();
+    assert!(p.ata.is_none());
+    assert_eq!(p.primary, Some(Primary::TransferMinusLfs));
+}
+
 fn error_of(text: &str) -> String {
     match Experiment::parse(text) {
         Ok(_) => panic!("accepted:\n{text}"),
@@ -167,6 +184,16 @@ fn bad_input_names_the_field() {
             "at least two different",
         ),
         (
+            ALL.replace("[transfer_matrix]\n", "")
+                + "[analysis]\nprimary = \"transfer_minus_lfs\"\n",
+            "analysis.primary: \"transfer_minus_lfs\" reads [transfer_matrix]",
+        ),
+        (
+            transfer_only().replace("demos = [2, 5]", "demos = [5]")
+                + "[analysis]\nprimary = \"transfer_minus_lfs\"\n",
+            "learning from scratch on the target's 2 demos: add [ata], or 2 to [lfs_demos] demos",
+        ),
+        (
             format!("{ALL}[analysis]\nprimary = \"ata_minus_lfs\"\nalso = 1\n"),
             "also",
         ),
@@ -202,6 +229,7 @@ fn the_primary_analysis_is_named_or_absent() {
         ("ata_minus_random", Primary::AtaMinusRandom),
         ("affinity_minus_layout", Primary::AffinityMinusLayout),
         ("lfs_most_minus_fewest", Primary::LfsMostMinusFewest),
+        ("transfer_minus_lfs", Primary::TransferMinusLfs),
     ] {
         let e = Experiment::parse(&format!("{ALL}[analysis]\nprimary = \"{name}\"\n")).unwrap();
         assert_eq!(e.paper().unwrap().primary, Some(primary));

@@ -10,7 +10,7 @@ use ata_common::stats::{
 };
 
 use super::analysis;
-use super::context::Ctx;
+use super::context::{Ctx, counts};
 use super::tables::{self, few_shot_arms};
 use crate::experiment::Primary;
 
@@ -60,6 +60,10 @@ pub(super) fn primary_section(ctx: &Ctx<'_>, md: &mut String) {
         Primary::LfsMostMinusFewest => (
             "Table 2's learning from scratch: per seed, own-task success at the largest demo count minus at the smallest, each pooled over tasks. Positive: more demonstrations help the learner on this suite.",
             lfs_most_minus_fewest(ctx),
+        ),
+        Primary::TransferMinusLfs => (
+            "Pre-training on another task against none: per seed, the mean over targets of the mean off-diagonal transfer cell into the target (pre-trained on one other task, fine-tuned on the target's few-shot demos) minus learning from scratch on those demos. Positive: a source helps the few-shot target on average, whichever it is.",
+            transfer_minus_lfs(ctx),
         ),
     };
     let _ = writeln!(
@@ -144,6 +148,37 @@ fn lfs_most_minus_fewest(ctx: &Ctx<'_>) -> Vec<Option<f64>> {
         .iter()
         .zip(ctx.per_seed(&lfs(fewest)))
         .map(|(a, b)| Some((*a)? - b?))
+        .collect()
+}
+
+/// Per seed: the mean over targets of (the mean off-diagonal transfer cell
+/// into the target minus LFS on its few-shot demos); a seed counts once
+/// every one of those cells is in.
+// Columns of source-by-target matrices: indices read better than iterators.
+#[allow(clippy::needless_range_loop)]
+fn transfer_minus_lfs(ctx: &Ctx<'_>) -> Vec<Option<f64>> {
+    let tasks = ctx.tasks();
+    let n = tasks.len();
+    let budget = ctx.paper.scale.target_demos;
+    ctx.reps
+        .iter()
+        .map(|rep| {
+            let transfer = ctx.transfer_of(rep);
+            let mut gains = Vec::new();
+            for j in 0..n {
+                let cells: Vec<f64> = (0..n)
+                    .filter(|&i| i != j)
+                    .map(|i| transfer[i][j])
+                    .collect::<Option<_>>()?;
+                if cells.is_empty() {
+                    continue;
+                }
+                let (k, m) = counts(ctx.outputs, &rep.lfs_eval(budget, tasks[j]))?;
+                let lfs = f64::from(k) / f64::from(m.max(1));
+                gains.push(cells.iter().sum::<f64>() / cells.len() as f64 - lfs);
+            }
+            (!gains.is_empty()).then(|| gains.iter().sum::<f64>() / gains.len() as f64)
+        })
         .collect()
 }
 

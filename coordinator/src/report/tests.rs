@@ -464,6 +464,37 @@ fn the_learner_primary_compares_lfs_at_its_demo_counts() {
     );
 }
 
+/// Pre-training on another task against none, by hand: `TRANSFER`'s
+/// off-diagonal column means are 11/30, 14/30, 16/30 and 9/30, so 50/120
+/// over the targets; LFS-2 succeeds 4 times in 10 (`finished_run`'s
+/// default) at seed 2 and never at seed 1.
+#[test]
+fn transfer_is_tested_against_learning_from_scratch() {
+    let e = with(
+        &experiment("seeds = [1, 2]"),
+        "[analysis]\nprimary = \"transfer_minus_lfs\"\n",
+    );
+    let mut run = finished_run(&e, 4);
+    let first = &Replicate::all(&e)[0];
+    for t in TASKS.map(task) {
+        run.outputs.insert(first.lfs_eval(2, t), eval(0));
+    }
+    let md = build(&run).unwrap().markdown;
+    assert!(
+        md.contains("## Primary analysis: `transfer_minus_lfs`"),
+        "{md}"
+    );
+    row(&md, "| 1 | +0.4167 |");
+    row(&md, "| 2 | +0.0167 |");
+    // An unfinished cell leaves its seed out rather than counting a part.
+    let milk = task("milk");
+    run.outputs
+        .remove(&first.few_shot_eval(e.paper().unwrap(), &[task("butter")], milk));
+    let md = build(&run).unwrap().markdown;
+    row(&md, "| 1 | - (incomplete) |");
+    row(&md, "| 2 | +0.0167 |");
+}
+
 /// The per-seed difference of the affinity's within-target rho and the
 /// same-spot rule's: 1 (the affinity is the transfer) minus the rule's
 /// mean over milk, butter and ketchup of 0.866, 0 and -0.866 (cream_cheese
