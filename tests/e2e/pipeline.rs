@@ -7,6 +7,7 @@
 //! beside the helpers they share.
 
 use std::path::Path;
+use std::process::Command;
 use std::time::Duration;
 
 use crate::harness::{Proc, run, test_tool, text};
@@ -437,6 +438,30 @@ fn committed_runs_rebuild_their_committed_reports() {
             .all(|n| checked.iter().any(|c| c == n)),
         "{checked:?}"
     );
+}
+
+/// A reader that shares no code with the report (experiments/recompute.py,
+/// Python on the raw log messages) finds every headline number of the
+/// committed runs of issue 40's protocol where their reports print them:
+/// jobs, the primary analysis per seed and over seeds, tables 2 to 4.
+#[test]
+fn an_independent_reader_recomputes_the_committed_reports() {
+    let root = crate::harness::workspace_root();
+    let python = test_tool("venv/bin/python");
+    for name in ["main-fewshot", "libero-lfs", "quick"] {
+        let out = run(
+            Command::new(&python)
+                .arg(root.join("experiments/recompute.py"))
+                .arg(root.join("docs").join(name)),
+            LIMIT,
+        );
+        let said = text(&out.stdout);
+        assert!(
+            out.status.success() && said.contains(" numbers match") && !said.contains("MISMATCH"),
+            "docs/{name}:\n{said}\n{}",
+            text(&out.stderr)
+        );
+    }
 }
 
 /// The experiment of every committed run, planned by this build (`ata plan
