@@ -5,7 +5,8 @@
 # Foxglove's official SceneUpdate and CompressedImage JSON schemas from npm's
 # @foxglove/schemas; Mesa's EGL for rendering image observations and its
 # software Vulkan driver for the wgpu backend's tests; openssl
-# for the TLS test's certificates; Slurm and munge for the single-node
+# for the TLS test's certificates; qemu's user-mode emulator for the SIMD
+# test; Slurm and munge for the single-node
 # Slurm cluster the Slurm test starts (scripts/slurm-cluster.sh).
 # Idempotent.
 set -euo pipefail
@@ -51,6 +52,12 @@ fi
 # The PNG figures' test sets their labels in a system font.
 if [ ! -f /usr/share/fonts/truetype/dejavu/DejaVuSans.ttf ]; then
   apt_install fonts-dejavu-core
+fi
+# The SIMD test runs the worker under qemu's user-mode emulator as older
+# CPUs (a Haswell: AVX2 with FMA; a Sandy Bridge: no FMA), to compare the
+# bytes each instruction set gives.
+if ! command -v qemu-x86_64 >/dev/null; then
+  apt_install qemu-user
 fi
 # The mutual-TLS test makes its certificates with deploy/make-certs.sh.
 if ! command -v openssl >/dev/null; then

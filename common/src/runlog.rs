@@ -206,5 +206,9 @@ pub struct WorkerEvent {
     /// The device the worker's backend opened (the adapter for wgpu).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub device: Option<String>,
+    /// The class of arithmetic its CPU kernels compute in, as its hello
+    /// said ([`crate::protocol::Hello::arithmetic`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub arithmetic: Option<String>,
     pub reason: Option<String>,
 }

@@ -223,6 +223,7 @@ mod tests {
             pid: 1,
             backend: Backend::Cpu,
             device: None,
+            arithmetic: None,
             free_slots: 1,
             cached: Vec::new(),
             holding: Vec::new(),

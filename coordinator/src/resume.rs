@@ -47,6 +47,7 @@ impl StoppedRun {
                 results: logged.results.into_values().collect(),
                 last_leases: logged.last_leases,
                 planned: logged.planned,
+                arithmetic: logged.arithmetic,
                 started_by: match &logged.manifest.git_revision {
                     Some(rev) => format!("ata {} ({rev})", logged.manifest.ata_version),
                     None => format!("ata {}", logged.manifest.ata_version),
@@ -103,6 +104,8 @@ pub struct Resume {
     pub planned: BTreeMap<JobId, JobPlanned>,
     /// The build that wrote the first segment, to name in errors.
     pub started_by: String,
+    /// The class of CPU arithmetic its workers computed in, when one said.
+    pub arithmetic: Option<String>,
 }
 
 /// Marks the finished jobs of a stopped run done, adds the arms their
@@ -117,6 +120,9 @@ pub fn restore(
         .iter()
         .map(|x| (x.job.clone(), x.attempt, x.worker.clone(), x.output.clone()))
         .collect();
+    if let Some(a) = &r.arithmetic {
+        scheduler.keep_arithmetic(a.clone());
+    }
     let mut restored = scheduler.restore(&results, &r.last_leases);
     loop {
         let more = plan::follow_up(experiment, &scheduler.outputs());
@@ -260,6 +266,81 @@ mod tests {
                 && err.contains("abc1234")
                 && err.contains("--reuse"),
             "{err}"
+        );
+    }
+
+    /// A resumed run keeps the class of CPU arithmetic of its log's first
+    /// joined worker that named one, and refuses a worker of another.
+    #[test]
+    fn a_resumed_run_keeps_its_logged_arithmetic() {
+        use ata_common::ids::WorkerId;
+        use ata_common::protocol::{Backend, Hello, LeaseReply};
+        use ata_common::runlog::{RunManifest, WorkerEvent, WorkerEventKind};
+        let experiment = Experiment::parse(
+            "name = \"a\"\nseed = 0\n[synthetic]\nsources = 2\ntargets = 0\npretrain_ms = 0\nfinetune_ms = 0\n",
+        )
+        .unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let mut log = crate::runlog::RunLog::create(dir.path(), 0).unwrap();
+        log.manifest(&RunManifest {
+            run: "a".into(),
+            segment: 0,
+            experiment: "a".into(),
+            experiment_toml: experiment.text.clone(),
+            seed: 0,
+            ata_version: "test".into(),
+            protocol: 0,
+            git_revision: None,
+            host: "here".into(),
+            started_unix_ms: 0,
+            jobs: 0,
+            insecure_listen: Vec::new(),
+            reused: None,
+            remade: Vec::new(),
+        })
+        .unwrap();
+        let event = |worker: &str, event, arithmetic: Option<&str>| WorkerEvent {
+            worker: WorkerId::new(worker).unwrap(),
+            event,
+            host: None,
+            backend: Some(Backend::Cpu),
+            device: None,
+            arithmetic: arithmetic.map(str::to_owned),
+            reason: None,
+        };
+        for e in [
+            event("gpu", WorkerEventKind::Joined, None),
+            event("odd", WorkerEventKind::Refused, Some("x86-64-v2")),
+            event("w", WorkerEventKind::Joined, Some("x86-64-v3")),
+            event("v", WorkerEventKind::Joined, Some("x86-64-v4")),
+        ] {
+            log.worker_event(&e).unwrap();
+        }
+        log.finish().unwrap();
+        let stopped = StoppedRun::read(dir.path()).unwrap();
+        assert_eq!(stopped.resume.arithmetic.as_deref(), Some("x86-64-v3"));
+        let mut s = scheduler(&stopped.experiment);
+        restore(&mut s, &stopped.experiment, &stopped.resume).unwrap();
+        let hello = Hello {
+            worker: WorkerId::new("late").unwrap(),
+            incarnation: ata_common::ids::Incarnation(1),
+            host: "h".into(),
+            cores: 1,
+            pid: 1,
+            backend: Backend::Cpu,
+            device: None,
+            arithmetic: Some("x86-64-v2".into()),
+            free_slots: 1,
+            cached: Vec::new(),
+            holding: Vec::new(),
+        };
+        let reply = s.handle(
+            crate::scheduler::Millis(0),
+            crate::scheduler::SchedulerEvent::Hello(&hello),
+        );
+        assert!(
+            matches!(reply, Some(LeaseReply::Refused { .. })),
+            "{reply:?}"
         );
     }
 

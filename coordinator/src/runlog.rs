@@ -18,7 +18,7 @@ use ata_common::ids::{Attempt, JobId};
 use ata_common::mcap_io::{JsonWriter, McapIoError, WriterParams};
 use ata_common::runlog::{
     CURVE, CurveRecord, JOB_EVENT, JOB_RESULT, JobEvent, JobEventKind, JobPlanned, JobResult,
-    MANIFEST, PLAN, ROLLOUT_SCENE, RunManifest, WORKER_EVENT, WorkerEvent,
+    MANIFEST, PLAN, ROLLOUT_SCENE, RunManifest, WORKER_EVENT, WorkerEvent, WorkerEventKind,
 };
 
 use crate::scheduler::Effect;
@@ -363,6 +363,8 @@ pub struct LoggedRun {
     /// Segments that end early, and why: each is read up to the cut
     /// (every whole message before it, so every acknowledged result).
     pub cuts: Vec<(PathBuf, String)>,
+    /// The CPU arithmetic of the first worker that joined and named one.
+    pub arithmetic: Option<String>,
 }
 
 /// Reads and merges MCAP segments, in any order.
@@ -379,6 +381,7 @@ pub fn read_segments(paths: &[PathBuf]) -> anyhow::Result<LoggedRun> {
     let mut from_remake = std::collections::BTreeSet::new();
     let mut remaking: std::collections::BTreeSet<JobId> = std::collections::BTreeSet::new();
     let mut cuts = Vec::new();
+    let mut arithmetic = None;
     for path in paths {
         remaking.clear();
         let (messages, cut) = ata_common::mcap_io::read_salvaged(path)
@@ -410,6 +413,11 @@ pub fn read_segments(paths: &[PathBuf]) -> anyhow::Result<LoggedRun> {
                     }
                     results.insert(r.job.clone(), r);
                 }
+            } else if m.topic == WORKER_EVENT.name && arithmetic.is_none() {
+                let e: WorkerEvent = m.decode(&WORKER_EVENT)?;
+                if matches!(e.event, WorkerEventKind::Joined | WorkerEventKind::Returned) {
+                    arithmetic = e.arithmetic;
+                }
             } else if m.topic == JOB_EVENT.name {
                 let e: JobEvent = m.decode(&JOB_EVENT)?;
                 if e.event == JobEventKind::Leased {
@@ -431,5 +439,6 @@ pub fn read_segments(paths: &[PathBuf]) -> anyhow::Result<LoggedRun> {
         remade,
         last_leases,
         cuts,
+        arithmetic,
     })
 }

@@ -53,6 +53,7 @@ fn hello(worker: &str) -> Hello {
         pid: 1,
         backend: Backend::Cpu,
         device: None,
+        arithmetic: None,
         free_slots: 1,
         cached: Vec::new(),
         holding: Vec::new(),

@@ -14,6 +14,7 @@ mod orchestrator;
 mod pipeline;
 mod policy_cli;
 mod runs;
+mod simd;
 mod stats;
 #[cfg(feature = "wgpu")]
 mod wgpu;

@@ -13,6 +13,7 @@ fn hello() -> Hello {
         pid: 7,
         backend: Backend::Cpu,
         device: Some("cpu (burn flex)".into()),
+        arithmetic: None,
         free_slots: 1,
         cached: vec![ArtifactHash::of(b"a")],
         holding: Vec::new(),

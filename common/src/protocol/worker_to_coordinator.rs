@@ -23,6 +23,13 @@ pub struct Hello {
     /// does not say.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub device: Option<String>,
+    /// The class of arithmetic its CPU kernels compute in (`x86-64-v3`:
+    /// AVX2 with FMA, or AVX-512, which give the same bits; `x86-64-v2`:
+    /// SSE4.2 without FMA). Two classes do not give the same bytes, so a
+    /// run keeps to the class of its first worker. Absent for a GPU
+    /// backend and from a worker that does not say.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub arithmetic: Option<String>,
     /// Slots free now; a request with 0 only re-announces `holding`.
     pub free_slots: u32,
     /// Artifacts in the worker's cache, so jobs go where their inputs are.

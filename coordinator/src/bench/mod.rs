@@ -85,6 +85,7 @@ fn simulated_hello(
         pid: i,
         backend: Backend::Cpu,
         device: None,
+        arithmetic: None,
         free_slots: 1,
         cached: Vec::new(),
         holding: Vec::new(),

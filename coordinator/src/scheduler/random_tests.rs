@@ -36,6 +36,7 @@ impl SimWorker {
             pid: self.incarnation as u32,
             backend: Backend::Cpu,
             device: None,
+            arithmetic: None,
             free_slots,
             cached: Vec::new(),
             holding: self

@@ -210,6 +210,7 @@ struct Worker {
     incarnation: Incarnation,
     backend: Backend,
     device: Option<String>,
+    arithmetic: Option<String>,
     host: String,
     pid: u32,
     /// The most slots it has said it has (free and running).
@@ -322,7 +323,18 @@ pub struct Scheduler {
     effects: Vec<Effect>,
     /// Stopping: nothing more is leased; what is leased may still deliver.
     stopping: bool,
+    /// The class of CPU arithmetic the run's results are computed in: the
+    /// first worker's that says one, or the logged run's on a resume. A
+    /// worker of another class is refused, so no run mixes artifacts whose
+    /// bytes two classes would make differently.
+    arithmetic: Option<String>,
+    /// Workers refused for their arithmetic and logged so (at most
+    /// [`MAX_REFUSED_LOGGED`]; the rest are answered, not logged).
+    refused: BTreeSet<WorkerId>,
 }
+
+/// How many workers refused for their arithmetic the run log names.
+const MAX_REFUSED_LOGGED: usize = 100;
 
 #[derive(Debug, thiserror::Error)]
 pub enum PlanError {

@@ -12,7 +12,7 @@ use ata_common::protocol::worker_to_coordinator::Held;
 use ata_common::protocol::{
     ArtifactRef, Backend, Hello, JobFailure, JobOutput, JobSpec, LeaseReply, Outcome,
 };
-use ata_common::runlog::WorkerEvent;
+use ata_common::runlog::{WorkerEvent, WorkerEventKind};
 
 fn id(name: &str) -> JobId {
     JobId::from_parts(&[name]).unwrap()
@@ -50,6 +50,7 @@ fn hello(name: &str) -> Hello {
         pid: 1,
         backend: Backend::Cpu,
         device: None,
+        arithmetic: None,
         free_slots: 1,
         cached: Vec::new(),
         holding: Vec::new(),
@@ -212,6 +213,60 @@ fn leasing_by_backend_and_slots() {
         ..hello("gpu1")
     };
     assert_eq!(leased(&s.hello(t, &wgpu)).0, id("gpu"));
+}
+
+/// The first worker that names its arithmetic fixes the run's; a worker
+/// of another class is refused (and logged once), one that names none or
+/// the same is served; a resumed run keeps its log's class.
+#[test]
+fn a_run_keeps_to_one_class_of_cpu_arithmetic() {
+    let of = |name: &str, a: Option<&str>| Hello {
+        arithmetic: a.map(str::to_owned),
+        ..hello(name)
+    };
+    let jobs = || vec![job("a", &[]), job("b", &[]), job("c", &[])];
+    let mut s = Scheduler::new(SchedulerConfig::default(), jobs()).unwrap();
+    let t = Millis(0);
+    assert_eq!(s.arithmetic(), None);
+    assert!(matches!(s.hello(t, &of("old", None)), LeaseReply::Job(_)));
+    assert_eq!(
+        s.arithmetic(),
+        None,
+        "a worker that does not say fixes nothing"
+    );
+    assert!(matches!(
+        s.hello(t, &of("v3", Some("x86-64-v3"))),
+        LeaseReply::Job(_)
+    ));
+    assert_eq!(s.arithmetic(), Some("x86-64-v3"));
+    s.drain_effects();
+    for _ in 0..3 {
+        let LeaseReply::Refused { reason } = s.hello(t, &of("v2", Some("x86-64-v2"))) else {
+            panic!("a worker of another class was served")
+        };
+        assert!(
+            reason.contains("x86-64-v2") && reason.contains("x86-64-v3"),
+            "{reason}"
+        );
+    }
+    let refusals: Vec<_> = s
+        .drain_effects()
+        .into_iter()
+        .filter(|e| matches!(e, Effect::Worker(w) if w.event == WorkerEventKind::Refused))
+        .collect();
+    assert_eq!(refusals.len(), 1, "logged once: {refusals:?}");
+    assert!(matches!(
+        s.hello(t, &of("v3b", Some("x86-64-v3"))),
+        LeaseReply::Job(_)
+    ));
+
+    // Resumed: the log's class is the run's before anyone joins.
+    let mut resumed = Scheduler::new(SchedulerConfig::default(), jobs()).unwrap();
+    resumed.keep_arithmetic("x86-64-v3".into());
+    assert!(matches!(
+        resumed.hello(t, &of("v2", Some("x86-64-v2"))),
+        LeaseReply::Refused { .. }
+    ));
 }
 
 #[test]

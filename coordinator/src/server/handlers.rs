@@ -177,6 +177,7 @@ impl Coordinator {
                 host: None,
                 backend: None,
                 device: None,
+                arithmetic: None,
                 reason: Some(reason.clone()),
             })?;
         }

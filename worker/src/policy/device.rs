@@ -125,6 +125,29 @@ pub fn describe(device: &Device) -> String {
     }
 }
 
+/// The class of arithmetic the CPU kernels compute in here, for the
+/// worker's hello: CPUs of one class give the same bytes for the same job
+/// at any thread count. AVX2 with FMA (`V3`) and AVX-512 (`V4`) are one
+/// class, `x86-64-v3`: tests/e2e/simd.rs runs a demonstration dataset and
+/// a training natively and under qemu as a Haswell and compares them byte
+/// for byte. SSE4.2 without FMA (`V2`, qemu's SandyBridge) gives other
+/// bytes (burn-flex's own kernels: ours round every fused multiply-add
+/// once on any CPU), so it is a class of its own, as is every other level.
+pub fn cpu_arithmetic() -> String {
+    let level = format!("{:?}", macerator::Arch::detect());
+    match level.as_str() {
+        "V3" | "V4" | "V4FP16" => "x86-64-v3".into(),
+        "V2" => "x86-64-v2".into(),
+        other => format!("{}-{}", std::env::consts::ARCH, other.to_lowercase()),
+    }
+}
+
+/// The class of arithmetic `device` computes in, where the worker knows
+/// it: the CPU's ([`cpu_arithmetic`]); none for a GPU.
+pub fn arithmetic(device: &Device) -> Option<String> {
+    format!("{device:?}").contains("Flex").then(cpu_arithmetic)
+}
+
 /// The CPU kernels' instruction sets on this machine, e.g. `SIMD V3,
 /// products avx2+fma`.
 pub fn cpu_kernels() -> String {
@@ -134,5 +157,8 @@ pub fn cpu_kernels() -> String {
     } else {
         "portable"
     };
-    format!("SIMD {level}, products {products}")
+    format!(
+        "SIMD {level}, products {products}, arithmetic {}",
+        cpu_arithmetic()
+    )
 }

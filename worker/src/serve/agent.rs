@@ -50,6 +50,9 @@ struct Agent {
     /// The backend's device as [`crate::policy::device::describe`] names it, told to the
     /// coordinator with every hello.
     device: String,
+    /// The class of arithmetic its CPU kernels compute in (none on a GPU),
+    /// told with every hello.
+    arithmetic: Option<String>,
     args: ServeArgs,
     cache: Arc<ArtifactCache>,
     pool: Arc<rayon::ThreadPool>,
@@ -92,6 +95,7 @@ enum LeaseError {
 pub async fn run(
     args: ServeArgs,
     device: String,
+    arithmetic: Option<String>,
     cache: Arc<ArtifactCache>,
     pool: Arc<rayon::ThreadPool>,
 ) -> anyhow::Result<()> {
@@ -144,6 +148,7 @@ pub async fn run(
         incarnation,
         host,
         device,
+        arithmetic,
         args,
         cache,
         pool,
@@ -331,6 +336,7 @@ impl Agent {
             pid: std::process::id(),
             backend: self.args.backend,
             device: Some(self.device.clone()),
+            arithmetic: self.arithmetic.clone(),
             free_slots: free,
             cached: self.cache.list(),
             holding: self.held(),

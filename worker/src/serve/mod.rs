@@ -73,5 +73,6 @@ pub fn serve(args: &ServeArgs, pool: Arc<rayon::ThreadPool>) -> anyhow::Result<(
         .enable_all()
         .build()
         .context("while starting the async runtime")?;
-    runtime.block_on(agent::run(args.clone(), described, cache, pool))
+    let arithmetic = device::arithmetic(&dev);
+    runtime.block_on(agent::run(args.clone(), described, arithmetic, cache, pool))
 }

@@ -23,6 +23,8 @@ impl Scheduler {
             workers: BTreeMap::new(),
             effects: Vec::new(),
             stopping: false,
+            arithmetic: None,
+            refused: BTreeSet::new(),
         };
         scheduler.extend(plan)?;
         Ok(scheduler)

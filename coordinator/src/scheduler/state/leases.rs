@@ -5,10 +5,56 @@
 use super::*;
 
 impl Scheduler {
+    /// Why `hello`'s worker may not work on this run: its CPU arithmetic
+    /// is not the run's. The first worker that names one fixes the run's.
+    fn other_arithmetic(&mut self, hello: &Hello) -> Option<String> {
+        let theirs = hello.arithmetic.as_ref()?;
+        match &self.arithmetic {
+            None => {
+                self.arithmetic = Some(theirs.clone());
+                None
+            }
+            Some(ours) if ours == theirs => None,
+            Some(ours) => Some(format!(
+                "worker {} computes in {theirs} arithmetic and this run in {ours}: the two give different bytes for the same job, so a run keeps to one (run this worker in another run, or on a CPU of the run's class)",
+                hello.worker
+            )),
+        }
+    }
+
+    /// The run's class of CPU arithmetic, once a worker or the log has
+    /// named it.
+    pub fn arithmetic(&self) -> Option<&str> {
+        self.arithmetic.as_deref()
+    }
+
+    /// Fixes the run's class of CPU arithmetic before any worker joins (a
+    /// resumed run keeps its log's).
+    pub fn keep_arithmetic(&mut self, arithmetic: String) {
+        self.arithmetic = Some(arithmetic);
+    }
+
     /// A worker asks for work (or re-announces what it holds). An id held
     /// by another live process is refused; one whose process was lost is
     /// taken over, and the lost process's leases are re-queued.
     pub(in crate::scheduler) fn hello(&mut self, now: Millis, hello: &Hello) -> LeaseReply {
+        if let Some(reason) = self.other_arithmetic(hello) {
+            // Once in the log: a refused worker that asks again is
+            // answered the same, not logged again.
+            if self.refused.len() < MAX_REFUSED_LOGGED && self.refused.insert(hello.worker.clone())
+            {
+                self.effects.push(Effect::Worker(WorkerEvent {
+                    worker: hello.worker.clone(),
+                    event: WorkerEventKind::Refused,
+                    host: Some(hello.host.clone()),
+                    backend: Some(hello.backend),
+                    device: hello.device.clone(),
+                    arithmetic: hello.arithmetic.clone(),
+                    reason: Some(reason.clone()),
+                }));
+            }
+            return LeaseReply::Refused { reason };
+        }
         let mut event = None;
         match self.workers.get(&hello.worker) {
             None => event = Some(WorkerEventKind::Joined),
@@ -34,6 +80,7 @@ impl Scheduler {
                     host: Some(hello.host.clone()),
                     backend: Some(hello.backend),
                     device: hello.device.clone(),
+                    arithmetic: hello.arithmetic.clone(),
                     reason: Some(reason.clone()),
                 }));
                 return LeaseReply::Refused { reason };
@@ -59,6 +106,7 @@ impl Scheduler {
                 host: Some(hello.host.clone()),
                 backend: Some(hello.backend),
                 device: hello.device.clone(),
+                arithmetic: hello.arithmetic.clone(),
                 reason: None,
             }));
         }
@@ -77,6 +125,7 @@ impl Scheduler {
                 incarnation: hello.incarnation,
                 backend: hello.backend,
                 device: hello.device.clone(),
+                arithmetic: hello.arithmetic.clone(),
                 host: hello.host.clone(),
                 pid: hello.pid,
                 slots,

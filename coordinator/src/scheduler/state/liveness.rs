@@ -24,6 +24,7 @@ impl Scheduler {
                 host: Some(w.host.clone()),
                 backend: Some(w.backend),
                 device: w.device.clone(),
+                arithmetic: w.arithmetic.clone(),
                 reason: None,
             }));
         }
