@@ -667,20 +667,24 @@ def f(x, spec):
 
 
 def over_seeds_3(values):
-    """A paired difference over seeds as the report's tables print it."""
+    """A paired difference of rates over seeds as the report's tables print
+    it: its t interval cut to [-1, 1], where a difference of rates lies."""
     if not values:
         return "-"
     if len(values) == 1:
         return f"{float(values[0]):.3f} (one seed)"
     m, lo, hi = t_interval(values)
-    return f"{m:.3f} [{lo:.3f}, {hi:.3f}]"
+    return f"{m:.3f} [{max(lo, -1.0):.3f}, {min(hi, 1.0):.3f}]"
 
 
-def primary_interval(values):
+def primary_interval(values, primary_name):
     if len(values) == 1:
         return f"{float(values[0]):+.4f} (one seed: no interval)"
     ti = t_interval(values)
-    return "-" if ti is None else f"{ti[0]:+.4f} [{ti[1]:+.4f}, {ti[2]:+.4f}]"
+    # Cut to what the value can be: a difference of rates, or of two mean
+    # rhos for affinity_minus_layout.
+    bound = 2.0 if primary_name == "affinity_minus_layout" else 1.0
+    return "-" if ti is None else f"{ti[0]:+.4f} [{max(ti[1], -bound):+.4f}, {min(ti[2], bound):+.4f}]"
 
 
 def arm_cells(e):
@@ -770,7 +774,7 @@ def main():
         say(f"\n(c) {name} ({tag})")
         for seed, v in zip(ex.seeds, values):
             say(f"    seed {seed}: {f(v, '+.4f') if v is not None else '- (incomplete)'}")
-        say(f"    over {len(done)} seeds: mean [t 95%] {primary_interval(done) if done else '-'}, "
+        say(f"    over {len(done)} seeds: mean [t 95%] {primary_interval(done, name) if done else '-'}, "
             f"sign-flip p {f(sign_flip_p(done), '.4f')}, t p {f(t_test_p(done), '.4f')}")
 
     # (d) tables 3, 4 and 2.
@@ -819,7 +823,7 @@ def main():
         check("primary, seeds with a value", f"over {len(done)} seeds",
               t[1][0][0] if len(t) > 1 else None)
         interval = summary.get("mean [Student t 95% interval]")
-        mine = primary_interval(done) if done else "-"
+        mine = primary_interval(done, ex.primary) if done else "-"
         mp = re.fullmatch(r"(\S+) \[(\S+), (\S+)\]", mine)
         rp = interval and re.fullmatch(r"(\S+) \[(\S+), (\S+)\]", interval)
         if mp and rp:

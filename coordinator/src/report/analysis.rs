@@ -186,13 +186,25 @@ pub fn layout_is_crossed(tasks: &[TaskId]) -> bool {
     kinds[1] && kinds[2]
 }
 
+/// What a success rate can be.
+pub const RATE: (f64, f64) = (0.0, 1.0);
+/// What a difference of two success rates can be.
+pub const DIFFERENCE: (f64, f64) = (-1.0, 1.0);
+
 /// A per-replicate quantity as mean and t interval over replicates, or the
-/// one value when there is one.
-pub fn over_seeds(values: &[f64]) -> String {
+/// one value when there is one. The interval is cut to `range`, what the
+/// quantity can be ([`RATE`], [`DIFFERENCE`]): with few seeds a t interval
+/// can reach past it (a rate's below 0), which no value can.
+pub fn over_seeds(values: &[f64], range: (f64, f64)) -> String {
     match (values, mean_t95(values)) {
         ([], _) => "-".into(),
         ([v], _) => format!("{v:.3} (one seed)"),
-        (_, Some(m)) => format!("{:.3} [{:.3}, {:.3}]", m.mean, m.lo, m.hi),
+        (_, Some(m)) => format!(
+            "{:.3} [{:.3}, {:.3}]",
+            m.mean,
+            m.lo.clamp(range.0, range.1),
+            m.hi.clamp(range.0, range.1)
+        ),
         (_, None) => "-".into(),
     }
 }
@@ -200,6 +212,23 @@ pub fn over_seeds(values: &[f64]) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Two seeds far apart: the t interval (12.706 x 0.45 about 0.5) is cut
+    /// where the quantity ends, and is untouched inside it.
+    #[test]
+    fn intervals_are_cut_to_what_the_quantity_can_be() {
+        assert_eq!(over_seeds(&[0.05, 0.95], RATE), "0.500 [0.000, 1.000]");
+        assert_eq!(
+            over_seeds(&[0.05, 0.95], (-10.0, 10.0)),
+            "0.500 [-5.218, 6.218]"
+        );
+        assert_eq!(over_seeds(&[0.5, 0.6, 0.55], RATE), "0.550 [0.426, 0.674]");
+        assert_eq!(
+            over_seeds(&[-0.9, 0.1], DIFFERENCE),
+            "-0.400 [-1.000, 1.000]"
+        );
+        assert_eq!(over_seeds(&[0.3], RATE), "0.300 (one seed)");
+    }
 
     fn full(f: impl Fn(usize, usize) -> f64, n: usize) -> Matrix {
         (0..n)

@@ -80,7 +80,15 @@ pub(super) fn primary_section(ctx: &Ctx<'_>, md: &mut String) {
     let fmt = |v: Option<f64>| v.map_or("-".into(), |v| format!("{v:.4}"));
     let interval = match (done.as_slice(), mean_t95(&done)) {
         ([v], _) => format!("{v:+.4} (one seed: no interval)"),
-        (_, Some(m)) => format!("{:+.4} [{:+.4}, {:+.4}]", m.mean, m.lo, m.hi),
+        (_, Some(m)) => {
+            let (lo, hi) = range(primary);
+            format!(
+                "{:+.4} [{:+.4}, {:+.4}]",
+                m.mean,
+                m.lo.clamp(lo, hi),
+                m.hi.clamp(lo, hi)
+            )
+        }
         _ => "-".into(),
     };
     let _ = writeln!(md, "\n| over {} seeds | |", done.len());
@@ -116,6 +124,20 @@ pub(super) fn primary_section(ctx: &Ctx<'_>, md: &mut String) {
         md,
         "Everything below is secondary: exploratory, and not corrected for the many comparisons it makes.\n"
     );
+}
+
+/// What `primary`'s per-seed value can be, where its t interval is cut:
+/// a difference of two success rates, or of two mean Spearman rhos.
+fn range(primary: Primary) -> (f64, f64) {
+    match primary {
+        Primary::AffinityMinusLayout => (-2.0, 2.0),
+        Primary::AtaMinusSameSpot
+        | Primary::AtaMinusLfs
+        | Primary::AtaMinusMulti
+        | Primary::AtaMinusRandom
+        | Primary::LfsMostMinusFewest
+        | Primary::TransferMinusLfs => analysis::DIFFERENCE,
+    }
 }
 
 /// Per seed: ATA's arm minus the arm at `other` in [`few_shot_arms`].

@@ -6,7 +6,7 @@ use std::fmt::Write;
 
 use ata_common::ids::{JobId, TaskId, join_tasks};
 
-use super::analysis::over_seeds;
+use super::analysis::{DIFFERENCE, over_seeds};
 use super::context::{Arm, Ctx, Estimate};
 use super::{fmt_opt, paper, svg};
 use crate::plan::{Replicate, others};
@@ -164,7 +164,7 @@ pub(super) fn paper_tables(ctx: &Ctx<'_>, md: &mut String, figures: &mut Vec<(St
                 } else {
                     cells.join(", ")
                 },
-                over_seeds(&diffs),
+                over_seeds(&diffs, DIFFERENCE),
                 fmt_opt(sign_flip_p(&diffs), 3),
                 fmt_opt(t_test_p(&diffs), 3)
             );
@@ -182,7 +182,7 @@ pub(super) fn paper_tables(ctx: &Ctx<'_>, md: &mut String, figures: &mut Vec<(St
                 md,
                 "| ATA's pick - a random same-spot source (transfer cells, mean over targets) | {} | {} | {} | {} |",
                 cells.join(", "),
-                over_seeds(&layout),
+                over_seeds(&layout, DIFFERENCE),
                 fmt_opt(sign_flip_p(&layout), 3),
                 fmt_opt(t_test_p(&layout), 3)
             );

@@ -4,7 +4,7 @@
 
 use std::fmt::Write;
 
-use super::analysis::{self, Layout, Matrix, over_seeds};
+use super::analysis::{self, DIFFERENCE, Layout, Matrix, RATE, over_seeds};
 use super::context::Ctx;
 use super::fmt_opt;
 
@@ -98,13 +98,17 @@ pub(super) fn transfer_sections(
     let _ = writeln!(
         md,
         "| fine-tuning on more demos of the same task: diagonal minus own-task success before (gate: not below 0) | {} |",
-        over_seeds(&diag_gap)
+        over_seeds(&diag_gap, DIFFERENCE)
     );
-    let _ = writeln!(md, "| mean transfer diagonal | {} |", over_seeds(&diagonal));
+    let _ = writeln!(
+        md,
+        "| mean transfer diagonal | {} |",
+        over_seeds(&diagonal, RATE)
+    );
     let _ = writeln!(
         md,
         "| a fine-tune to a same-spot task learns it: mean same-spot off-diagonal success | {} |\n",
-        over_seeds(&same_spot)
+        over_seeds(&same_spot, RATE)
     );
 
     let _ = writeln!(md, "### Reliability of the transfer matrix\n");
@@ -154,13 +158,13 @@ pub(super) fn transfer_sections(
         "| spot | {} | {} | {} |",
         fmt_opt(mean_of(&|l| l.same_spot), 3),
         fmt_opt(mean_of(&|l| l.other_spot), 3),
-        over_seeds(&spot)
+        over_seeds(&spot, DIFFERENCE)
     );
     let _ = writeln!(
         md,
         "| family | {} | {} | {} |\n",
         fmt_opt(mean_of(&|l| l.same_family), 3),
         fmt_opt(mean_of(&|l| l.other_family), 3),
-        over_seeds(&family)
+        over_seeds(&family, DIFFERENCE)
     );
 }
