@@ -131,6 +131,97 @@ fn image_datasets_carry_png_frames_foxglove_accepts() {
     assert!(text(&check.stdout).contains("\"/camera/eye_in_hand\""));
 }
 
+/// LIBERO's two cameras, from its scene's meshes and textures, through the
+/// pipeline: a dataset with their frames (checked by Python as Foxglove
+/// images), a policy trained on them, and that policy evaluated from
+/// LIBERO's initial state 0, its observations rendered as it acts.
+#[test]
+fn libero_camera_images_go_from_demos_through_training_to_evaluation() {
+    let dir = tempfile::tempdir().unwrap();
+    let demos = dir.path().join("milk.mcap");
+    let slow = Duration::from_secs(600);
+    let out = run(
+        worker()
+            .args([
+                "demos",
+                "--suite",
+                "libero-object",
+                "--task",
+                "milk",
+                "--count",
+                "1",
+                "--images",
+                "rgb",
+                "--out",
+            ])
+            .arg(&demos),
+        slow,
+    );
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let check = python_check(&demos, &["--expect-demos", "1", "--expect-images"]);
+    assert!(
+        check.status.success(),
+        "python check failed:\n{}{}",
+        text(&check.stdout),
+        text(&check.stderr)
+    );
+    let ckpt = dir.path().join("milk.ckpt");
+    let out = run(
+        worker()
+            .arg("train")
+            .arg("--demos")
+            .arg(format!("{}:1", demos.display()))
+            .args(["--epochs", "1", "--images", "rgb", "--out"])
+            .arg(&ckpt),
+        slow,
+    );
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let report = dir.path().join("eval.json");
+    let out = run(
+        worker()
+            .args([
+                "eval",
+                "--suite",
+                "libero-object",
+                "--task",
+                "milk",
+                "--trials",
+                "1",
+                "--checkpoint",
+            ])
+            .arg(&ckpt)
+            .arg("--json")
+            .arg(&report),
+        slow,
+    );
+    assert!(out.status.success(), "{}", text(&out.stderr));
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&report).unwrap()).unwrap();
+    assert_eq!(report["trials"], 1);
+    assert!(report["lengths"][0].as_u64().unwrap() > 0);
+    // A LIBERO evaluation has 50 initial states to start from, no more.
+    let out = run(
+        worker()
+            .args([
+                "eval",
+                "--suite",
+                "libero-object",
+                "--task",
+                "milk",
+                "--trials",
+                "51",
+                "--checkpoint",
+            ])
+            .arg(&ckpt),
+        slow,
+    );
+    assert!(
+        !out.status.success() && text(&out.stderr).contains("50"),
+        "{}",
+        text(&out.stderr)
+    );
+}
+
 #[test]
 fn unknown_task_names_the_known_ones() {
     let dir = tempfile::tempdir().unwrap();

@@ -17,7 +17,7 @@ use base64::prelude::BASE64_STANDARD;
 
 use crate::sim::libero::{LiberoError, LiberoWorld, Start};
 use crate::sim::scene::IMAGE_SIZE;
-use crate::sim::{Env, Expert, ExpertConfig, Images, OBJECTS, SimError, Task};
+use crate::sim::{Env, Expert, ExpertConfig, ImageObs, Images, OBJECTS, SimError, Task};
 use crate::viz::{SceneRecorder, encode_png};
 
 /// One expert episode, successful or not.
@@ -93,12 +93,14 @@ pub fn run_libero_expert(
     let mut expert = world.expert()?;
     let mut observations = Vec::new();
     let mut actions = Vec::new();
+    let mut images = Vec::new();
     let success = loop {
         let env = world
             .env()
             .ok_or_else(|| LiberoError::Load("no environment after a reset".to_owned()))?;
         let action = expert.act(env);
         observations.push(obs.record());
+        images.extend(obs.images.take());
         actions.push(action.map(|a| a as f32));
         let outcome = world.step(&action)?;
         obs = outcome.obs;
@@ -110,7 +112,7 @@ pub fn run_libero_expert(
         seed,
         observations,
         actions,
-        images: Vec::new(),
+        images,
         success,
         retries: expert.replans(),
     })
@@ -130,10 +132,19 @@ impl Demonstrator<'_> {
     fn suite_json(&self) -> Result<serde_json::Value, serde_json::Error> {
         match self {
             Self::Lookalike(env) => serde_json::to_value(env.config()),
-            Self::Libero(world) => Ok(serde_json::json!({
-                "suite": "libero_object",
-                "horizon": world.horizon(),
-            })),
+            // The images field only when on: a dataset without them keeps
+            // the bytes it had before LIBERO rendered.
+            Self::Libero(world) => Ok(match world.images() {
+                ImageObs::Off => serde_json::json!({
+                    "suite": "libero_object",
+                    "horizon": world.horizon(),
+                }),
+                images => serde_json::json!({
+                    "suite": "libero_object",
+                    "horizon": world.horizon(),
+                    "images": images,
+                }),
+            }),
         }
     }
 }

@@ -434,7 +434,6 @@ fn demos(args: &DemosArgs) -> anyhow::Result<()> {
         }
         SuiteName::LiberoObject => {
             let lookalike_only = args.scene > 0
-                || args.images != ImageObs::Off
                 || args.grasp != GraspRule::default()
                 || args.carry_height.is_some()
                 || args.approach_tolerance.is_some()
@@ -443,13 +442,13 @@ fn demos(args: &DemosArgs) -> anyhow::Result<()> {
                 || args.home_height.is_some();
             if lookalike_only {
                 bail!(
-                    "--scene, --images, --grasp, --carry-height, --approach-tolerance, --switches, --perturb and --home-height are the look-alike's; LIBERO-Object's demonstrations take none of them yet"
+                    "--scene, --grasp, --carry-height, --approach-tolerance, --switches, --perturb and --home-height are the look-alike's; LIBERO-Object's demonstrations take none of them yet"
                 );
             }
             let suite = crate::sim::libero::LiberoSuite::shared()?;
-            crate::demos::Demonstrator::Libero(
-                libero.insert(crate::sim::libero::LiberoWorld::new(suite)),
-            )
+            crate::demos::Demonstrator::Libero(libero.insert(
+                crate::sim::libero::LiberoWorld::with_images(suite, args.images),
+            ))
         }
     };
     let params = DatasetParams {

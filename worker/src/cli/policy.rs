@@ -6,13 +6,14 @@ use std::time::Instant;
 
 use anyhow::{Context, bail};
 use ata_common::dataset::DemoDataset;
+use ata_common::ids::SuiteName;
 use ata_common::protocol::jobs::{Instructions, Numerics, default_lr_min};
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::policy::device::{self, Backend};
 use crate::policy::features::TrainingSet;
 use crate::policy::gmm::Sampling;
-use crate::policy::rollout::{EvalSpec, RecordedRollout, evaluate, evaluate_recorded};
+use crate::policy::rollout::{EvalSpec, RecordedRollout, World, evaluate, evaluate_in};
 use crate::policy::training::{Budget, EpochEval, EpochReport, train};
 use crate::policy::{Checkpoint, ModelConfig, TrainConfig};
 use crate::sim::{ImageObs, SuiteConfig, SuiteModel, Task};
@@ -126,6 +127,10 @@ pub struct EvalArgs {
     /// Task to roll out (see `ata-worker suite list`).
     #[arg(long)]
     pub task: String,
+    /// The suite: on LIBERO-Object rollout k starts from LIBERO's initial
+    /// state k (so at most 50), as an evaluation job of a run does.
+    #[arg(long, value_enum, default_value = "lookalike")]
+    pub suite: SuiteName,
     /// Rollouts (episodes) to run.
     #[arg(long, default_value_t = 50)]
     pub trials: u32,
@@ -352,16 +357,35 @@ pub fn run_eval(args: &EvalArgs) -> anyhow::Result<()> {
         record: args.record,
     };
     let suite_config = SuiteConfig::default().with_home_height(args.home_height);
+    let libero = match args.suite {
+        SuiteName::Lookalike => None,
+        SuiteName::LiberoObject => {
+            if args.record > 0 || args.home_height.is_some() {
+                bail!(
+                    "--record and --home-height are the look-alike's; LIBERO-Object's rollouts are not recorded for Foxglove yet"
+                );
+            }
+            let libero = crate::sim::libero::LiberoSuite::shared()?;
+            let states = libero.scene(task)?.init_states.rows();
+            if args.trials as usize > states {
+                bail!(
+                    "{} trials on libero_object, whose task {} has {states} initial states (trial k starts from state k)",
+                    args.trials,
+                    args.task
+                );
+            }
+            Some(libero)
+        }
+    };
+    let world = match &libero {
+        None => World::Lookalike {
+            suite: &suite,
+            config: &suite_config,
+        },
+        Some(l) => World::Libero(l),
+    };
     let start = Instant::now();
-    let (report, rollouts) = evaluate_recorded(
-        &model,
-        &ckpt.model,
-        &device,
-        &suite,
-        &suite_config,
-        task,
-        &spec,
-    )?;
+    let (report, rollouts) = evaluate_in(&model, &ckpt.model, &device, world, task, &spec)?;
     if let Some(path) = &args.record_out {
         write_rollouts(path, &rollouts)
             .with_context(|| format!("while writing {}", path.display()))?;

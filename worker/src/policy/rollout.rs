@@ -16,7 +16,7 @@ use super::features::{StepFeatures, live_features};
 use super::gmm::{ActionMixture, Sampling};
 use super::model::{BcTransformer, PolicyInput};
 use super::{PolicyError, to_vec};
-use crate::sim::libero::{LiberoSuite, LiberoWorld, Start};
+use crate::sim::libero::{LiberoState, LiberoSuite, LiberoWorld, Start};
 use crate::sim::{Env, StateEnv, StepOutcome, SuiteConfig, SuiteModel, Task};
 use crate::viz::SceneRecorder;
 use ata_common::foxglove::SceneUpdate;
@@ -97,7 +97,8 @@ struct Running {
 enum Envs {
     State(Vec<StateEnv>),
     Rendering(Vec<Env>),
-    Libero(Vec<LiberoWorld>),
+    Libero(Vec<LiberoState>),
+    LiberoRendering(Vec<LiberoWorld>),
 }
 
 impl Envs {
@@ -116,15 +117,26 @@ impl Envs {
                 }
             },
             Self::Rendering(envs) => envs.push(env),
-            Self::Libero(_) => unreachable!("one evaluation is of one suite"),
+            Self::Libero(_) | Self::LiberoRendering(_) => {
+                unreachable!("one evaluation is of one suite")
+            }
         }
     }
 
     fn push_libero(&mut self, env: LiberoWorld) {
-        match self {
-            Self::Libero(envs) => envs.push(env),
-            Self::State(envs) if envs.is_empty() => *self = Self::Libero(vec![env]),
-            _ => unreachable!("one evaluation is of one suite"),
+        let env = env.into_state();
+        // The first environment decides: all of them render, or none.
+        if matches!(self, Self::State(v) if v.is_empty()) {
+            *self = match env {
+                Ok(env) => Self::Libero(vec![env]),
+                Err(env) => Self::LiberoRendering(vec![*env]),
+            };
+            return;
+        }
+        match (self, env) {
+            (Self::Libero(envs), Ok(env)) => envs.push(env),
+            (Self::LiberoRendering(envs), Err(env)) => envs.push(*env),
+            _ => unreachable!("one evaluation is of one suite, and renders all or none"),
         }
     }
 
@@ -133,7 +145,7 @@ impl Envs {
         match self {
             Self::State(envs) => Some(envs[i].env()),
             Self::Rendering(envs) => Some(&envs[i]),
-            Self::Libero(_) => None,
+            Self::Libero(_) | Self::LiberoRendering(_) => None,
         }
     }
 
@@ -155,6 +167,11 @@ impl Envs {
             Self::Libero(envs) => envs
                 .par_iter_mut()
                 .zip(actions)
+                .map(|(env, action)| Ok(env.world_mut().step(action)?))
+                .collect(),
+            Self::LiberoRendering(envs) => envs
+                .iter_mut()
+                .zip(actions)
                 .map(|(env, action)| Ok(env.step(action)?))
                 .collect(),
         }
@@ -167,6 +184,7 @@ impl Envs {
             Self::State(envs) => envs.retain(|_| *flags.next().unwrap_or(&false)),
             Self::Rendering(envs) => envs.retain(|_| *flags.next().unwrap_or(&false)),
             Self::Libero(envs) => envs.retain(|_| *flags.next().unwrap_or(&false)),
+            Self::LiberoRendering(envs) => envs.retain(|_| *flags.next().unwrap_or(&false)),
         }
     }
 }
@@ -292,7 +310,7 @@ fn evaluate_world(
                     (obs, scene)
                 }
                 World::Libero(suite) => {
-                    let mut env = LiberoWorld::new(suite.clone());
+                    let mut env = LiberoWorld::with_images(suite.clone(), config.images);
                     let obs = env.reset(task, Start::State(trial))?;
                     envs.push_libero(env);
                     (obs, SceneRecorder::new(false))

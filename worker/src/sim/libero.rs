@@ -18,7 +18,8 @@ use ata_libero::{LiberoRoot, Suite};
 use super::env::{ObjectState, Observation, StepOutcome};
 use super::math::quat_from_mat;
 use super::objects::OBJECTS;
-use super::suite::Task;
+use super::render::{Cameras, RenderError};
+use super::suite::{ImageObs, Task};
 
 /// Why LIBERO could not be loaded or stepped.
 #[derive(Debug, thiserror::Error)]
@@ -31,6 +32,12 @@ pub enum LiberoError {
     },
     #[error(transparent)]
     Expert(#[from] ExpertError),
+    #[error("LIBERO task {task}'s cameras")]
+    Render {
+        task: String,
+        #[source]
+        source: RenderError,
+    },
     #[error("{0}")]
     Load(String),
 }
@@ -109,20 +116,65 @@ pub struct LiberoWorld {
     env: Option<LiberoEnv>,
     /// Per slot of [`OBJECTS`]: the scene object holding it, if any.
     slots: [Option<usize>; OBJECTS.len()],
+    /// Whether observations carry the agentview and eye-in-hand images.
+    images: ImageObs,
+    /// Their renderer, for the current task's model.
+    cameras: Option<Cameras>,
+}
+
+/// A LIBERO environment that renders nothing, so that it may move between
+/// threads: an evaluation steps many of these side by side.
+#[derive(Debug)]
+pub struct LiberoState(LiberoWorld);
+
+// SAFETY: `cameras` (an EGL context, tied to threads) is the only field of
+// `LiberoWorld` that is not `Send`; a `LiberoState` is made only from a
+// world made with `ImageObs::Off`, which never makes cameras. The rest
+// (LIBERO's environment, an `Arc` of the shared suite, plain values) is
+// `Send`.
+#[allow(unsafe_code)]
+unsafe impl Send for LiberoState {}
+
+impl LiberoState {
+    pub fn world_mut(&mut self) -> &mut LiberoWorld {
+        &mut self.0
+    }
 }
 
 impl LiberoWorld {
     pub fn new(suite: Arc<LiberoSuite>) -> Self {
+        Self::with_images(suite, ImageObs::Off)
+    }
+
+    /// An environment whose observations carry LIBERO's two camera images
+    /// (128 x 128 RGB, top row first) when `images` asks for them.
+    pub fn with_images(suite: Arc<LiberoSuite>, images: ImageObs) -> Self {
         Self {
             suite,
             task: Task { target: 0 },
             env: None,
             slots: [None; OBJECTS.len()],
+            images,
+            cameras: None,
         }
     }
 
     pub fn task(&self) -> Task {
         self.task
+    }
+
+    /// Whether its observations carry camera images.
+    pub fn images(&self) -> ImageObs {
+        self.images
+    }
+
+    /// This world as a [`LiberoState`], or itself back when it renders.
+    pub fn into_state(self) -> Result<LiberoState, Box<Self>> {
+        if self.images == ImageObs::Off {
+            Ok(LiberoState(self))
+        } else {
+            Err(Box::new(self))
+        }
     }
 
     /// Actions an episode may take.
@@ -158,6 +210,17 @@ impl LiberoWorld {
                     .iter()
                     .position(|o| o.category.0 == OBJECTS[slot].name)
             });
+            self.cameras = match self.images {
+                ImageObs::Off => None,
+                ImageObs::Rgb => Some(
+                    Cameras::named(&scene.model, ata_libero::scene::CAMERAS).map_err(|source| {
+                        LiberoError::Render {
+                            task: LiberoSuite::task_name(task),
+                            source,
+                        }
+                    })?,
+                ),
+            };
             self.env = Some(LiberoEnv::new(scene).map_err(|e| self.error(e))?);
         }
         let env = self
@@ -172,7 +235,7 @@ impl LiberoWorld {
             }
         };
         result.map_err(|e| self.error(e))?;
-        Ok(self.observe())
+        self.observe()
     }
 
     /// One action; done at success or the suite's horizon.
@@ -186,7 +249,7 @@ impl LiberoWorld {
         let steps = env.steps();
         let success = outcome.map_err(|e| self.error(e))?.success;
         Ok(StepOutcome {
-            obs: self.observe(),
+            obs: self.observe()?,
             success,
             done: success || steps >= horizon,
         })
@@ -201,23 +264,32 @@ impl LiberoWorld {
         Ok(LiberoExpert::new(env, LiberoExpertConfig::default())?)
     }
 
-    /// The observation: the grip site's pose, the two finger joints, and
-    /// each slot's object pose.
-    pub fn observe(&self) -> Observation {
+    /// The observation: the grip site's pose, the two finger joints, each
+    /// slot's object pose, and the cameras' images when configured.
+    pub fn observe(&mut self) -> Result<Observation, LiberoError> {
+        let images = match (&mut self.cameras, &mut self.env) {
+            (Some(cameras), Some(env)) => Some(cameras.render(env.data_mut()).map_err(
+                |source| LiberoError::Render {
+                    task: LiberoSuite::task_name(self.task),
+                    source,
+                },
+            )?),
+            _ => None,
+        };
         let Some(env) = &self.env else {
-            return Observation {
+            return Ok(Observation {
                 ee_pos: [0.0; 3],
                 ee_quat: [1.0, 0.0, 0.0, 0.0],
                 fingers: [0.0; 2],
                 objects: Vec::new(),
                 images: None,
-            };
+            });
         };
         let m = env.ee_mat();
         let flat = [
             m[0][0], m[0][1], m[0][2], m[1][0], m[1][1], m[1][2], m[2][0], m[2][1], m[2][2],
         ];
-        Observation {
+        Ok(Observation {
             ee_pos: env.ee_pos(),
             ee_quat: quat_from_mat(&flat),
             fingers: env.fingers(),
@@ -240,7 +312,7 @@ impl LiberoWorld {
                     },
                 })
                 .collect(),
-            images: None,
-        }
+            images,
+        })
     }
 }

@@ -94,9 +94,17 @@ impl std::fmt::Debug for Cameras {
 }
 
 impl Cameras {
+    /// The look-alike's two cameras.
     pub fn new(model: &MjModel) -> Result<Self, RenderError> {
+        Self::named(model, CAMERAS)
+    }
+
+    /// The model's cameras `names`, rendered as an observation's agentview
+    /// and eye-in-hand images, in that order (LIBERO names the second
+    /// `robot0_eye_in_hand`).
+    pub fn named(model: &MjModel, names: [&'static str; 2]) -> Result<Self, RenderError> {
         let mut ids = [0; 2];
-        for (slot, name) in CAMERAS.iter().enumerate() {
+        for (slot, name) in names.iter().enumerate() {
             ids[slot] = model
                 .name_to_id(MjtObjBase::mjOBJ_CAMERA, name)
                 .ok_or(RenderError::NoCamera(name))?;
