@@ -14,7 +14,7 @@ use ata_common::runlog::{
     JOB_EVENT, JOB_RESULT, JobEvent, JobEventKind, JobPlanned, JobResult, PLAN,
 };
 
-use crate::harness::{Proc, text, wait_for_file};
+use crate::harness::{Proc, eventually, text, wait_for_file};
 use crate::pipeline::{TINY, files_of};
 use crate::runs::{
     LIMIT, ata, coordinator, exactly_once, local_run, python, read_log, rss_kb, run_locally,
@@ -47,11 +47,11 @@ fn a_killed_coordinator_resumes_from_its_cut_log_and_reruns_nothing_finished() {
         .collect();
     let log0 = dir.path().join("runs/r/log-000.mcap");
     // Kill the coordinator once a third of the jobs are logged.
-    let start = Instant::now();
-    while segment(&log0).0.len() < 10 {
-        assert!(start.elapsed() < LIMIT, "{}", first.output());
-        std::thread::sleep(Duration::from_millis(100));
-    }
+    eventually(
+        LIMIT,
+        || first.output(),
+        || (segment(&log0).0.len() >= 10).then_some(()),
+    );
     first.signal("KILL");
     first.wait(LIMIT);
     // And lose the end of its log, as a crash in the middle of a write
@@ -155,11 +155,11 @@ fn a_run_moved_with_its_log_alone_makes_again_what_the_rest_reads_and_reports_th
     let (mut first, endpoint) = coordinator(dir.path(), &exp, "r");
     let mut w = worker(dir.path(), &endpoint, "w1", &["--run", "r"]);
     let log0 = dir.path().join("runs/r/log-000.mcap");
-    let start = Instant::now();
-    while segment(&log0).0.len() < 8 {
-        assert!(start.elapsed() < LIMIT, "{}", first.output());
-        std::thread::sleep(Duration::from_millis(100));
-    }
+    eventually(
+        LIMIT,
+        || first.output(),
+        || (segment(&log0).0.len() >= 8).then_some(()),
+    );
     first.signal("KILL");
     first.wait(LIMIT);
     w.signal("KILL");
@@ -280,21 +280,21 @@ fn a_frozen_worker_loses_its_lease_and_its_late_result_is_ignored() {
     let leased = |e: &JobEvent, who: &str| {
         e.event == JobEventKind::Leased && e.worker.as_ref().is_some_and(|w| w.as_str() == who)
     };
-    let start = Instant::now();
-    let job = loop {
-        let (_, events, _) = segment(&log);
-        let first = events
-            .iter()
-            .find(|e| leased(e, "frozen"))
-            .map(|e| e.job.clone());
-        if let Some(job) = first
-            && events.iter().any(|e| e.job == job && leased(e, "other"))
-        {
-            break job;
-        }
-        assert!(start.elapsed() < LIMIT, "{}", coord.output());
-        std::thread::sleep(Duration::from_millis(50));
-    };
+    let job = eventually(
+        LIMIT,
+        || coord.output(),
+        || {
+            let (_, events, _) = segment(&log);
+            let job = events
+                .iter()
+                .find(|e| leased(e, "frozen"))
+                .map(|e| e.job.clone())?;
+            events
+                .iter()
+                .any(|e| e.job == job && leased(e, "other"))
+                .then_some(job)
+        },
+    );
     // Thawed while the other worker runs it (or just ran it): the frozen
     // worker finishes its stale attempt and reports it; the report is
     // refused (stale, or a duplicate once the other's result is in), and
@@ -670,14 +670,14 @@ fn a_corrupted_cached_artifact_is_removed_refetched_and_the_run_completes() {
     let log = dir.path().join("runs/c/log-000.mcap");
     // Once the pre-training's artifact is in the worker's cache, flip its
     // bytes there: the next fine-tune that reads it must notice.
-    let start = Instant::now();
-    let hash = loop {
-        if let Some(r) = segment(&log).0.first() {
-            break r.output.artifact().expect("an artifact").clone();
-        }
-        assert!(start.elapsed() < LIMIT, "{}", coord.output());
-        std::thread::sleep(Duration::from_millis(20));
-    };
+    let hash = eventually(
+        LIMIT,
+        || coord.output(),
+        || {
+            let r = segment(&log).0.first()?.clone();
+            Some(r.output.artifact().expect("an artifact").clone())
+        },
+    );
     let cached = dir.path().join("cache-w").join(hash.as_str());
     let mut bytes = std::fs::read(&cached).unwrap();
     bytes[0] ^= 0xff;
@@ -781,11 +781,11 @@ fn a_resume_with_local_workers_beside_the_crashed_ones_runs_every_job_once() {
     );
     let log0 = dir.path().join("runs/r/log-000.mcap");
     wait_for_file(&log0, LIMIT);
-    let start = Instant::now();
-    while segment(&log0).0.len() < 10 {
-        assert!(start.elapsed() < LIMIT, "{}", first.output());
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    eventually(
+        LIMIT,
+        || first.output(),
+        || (segment(&log0).0.len() >= 10).then_some(()),
+    );
     first.signal("KILL");
     first.wait(LIMIT);
     let old = Orphans(local_worker_pids(&first.output()));
@@ -806,11 +806,11 @@ fn a_resume_with_local_workers_beside_the_crashed_ones_runs_every_job_once() {
     let out = second.output();
     assert!(out.contains("42/42 jobs done, 0 failed"), "{out}");
     // The old workers were told the run is over, as the new ones were.
-    let start = Instant::now();
-    while old.alive() > 0 {
-        assert!(start.elapsed() < LIMIT, "old local workers still running");
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    eventually(
+        LIMIT,
+        || "the old local workers to exit".to_owned(),
+        || (old.alive() == 0).then_some(()),
+    );
     let (results, events, cut) = segment(&dir.path().join("runs/r/log-001.mcap"));
     assert_eq!(cut, None);
     let failed: Vec<_> = events
@@ -849,14 +849,15 @@ fn run_until_both_workers_run(dir: &Path, id: &str) -> Proc {
     // The workers' own logs, not the run log: its chunks reach the disk
     // later than the 3-second jobs take.
     let logs = ["local-0", "local-1"].map(|w| dir.join(format!("runs/{id}/workers/{w}.log")));
-    let start = Instant::now();
-    while !logs
-        .iter()
-        .all(|l| std::fs::read_to_string(l).is_ok_and(|t| t.contains("leased")))
-    {
-        assert!(start.elapsed() < LIMIT, "{}", run.output());
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    eventually(
+        LIMIT,
+        || run.output(),
+        || {
+            logs.iter()
+                .all(|l| std::fs::read_to_string(l).is_ok_and(|t| t.contains("leased")))
+                .then_some(())
+        },
+    );
     run
 }
 
@@ -952,11 +953,11 @@ fn a_second_worker_with_the_same_id_is_refused_naming_both() {
     first.wait_for_output("joined", LIMIT);
     // Its first lease is out before the second says hello.
     let log0 = dir.path().join("runs/r/log-000.mcap");
-    let start = Instant::now();
-    while segment(&log0).1.is_empty() {
-        assert!(start.elapsed() < LIMIT, "{}", coord.output());
-        std::thread::sleep(Duration::from_millis(20));
-    }
+    eventually(
+        LIMIT,
+        || coord.output(),
+        || (!segment(&log0).1.is_empty()).then_some(()),
+    );
     let mut second = Proc::spawn(
         std::process::Command::new(crate::harness::binary("ata-worker"))
             .args([
@@ -1025,11 +1026,11 @@ fn two_coordinators_never_share_a_run_directory() {
     let mut w = worker(dir.path(), &endpoint, "w1", &["--run", "r"]);
     let run_dir = dir.path().join("runs/r");
     let log0 = run_dir.join("log-000.mcap");
-    let start = Instant::now();
-    while segment(&log0).0.is_empty() {
-        assert!(start.elapsed() < LIMIT, "{}", first.output());
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    eventually(
+        LIMIT,
+        || first.output(),
+        || (!segment(&log0).0.is_empty()).then_some(()),
+    );
     // While the first coordinator lives.
     let before = names_in(&run_dir);
     let out = crate::harness::run(ata().arg("resume").arg(&run_dir), LIMIT);
@@ -1173,17 +1174,17 @@ fn a_damaged_stored_artifact_is_made_again_by_resume_and_by_reuse() {
     let mut w = worker(dir.path(), &endpoint, "w", &["--run", "c"]);
     let run_dir = dir.path().join("runs/c");
     let log0 = run_dir.join("log-000.mcap");
-    let start = Instant::now();
-    let (producer, hash) = loop {
-        if let Some(r) = segment(&log0).0.first() {
-            break (
+    let (producer, hash) = eventually(
+        LIMIT,
+        || coord.output(),
+        || {
+            let r = segment(&log0).0.first()?.clone();
+            Some((
                 r.job.clone(),
                 r.output.artifact().expect("an artifact").clone(),
-            );
-        }
-        assert!(start.elapsed() < LIMIT, "{}", coord.output());
-        std::thread::sleep(Duration::from_millis(20));
-    };
+            ))
+        },
+    );
     coord.signal("KILL");
     coord.wait(LIMIT);
     w.signal("KILL");

@@ -146,40 +146,39 @@ impl Proc {
 
     /// Waits until the output contains `needle`.
     pub fn wait_for_output(&mut self, needle: &str, limit: Duration) {
-        let start = Instant::now();
-        while !self.output().contains(needle) {
-            if let Some(status) = self.child.try_wait().expect("try_wait") {
-                panic!(
-                    "{} exited ({status}) before printing {needle:?}:\n{}",
-                    self.name,
-                    self.output()
-                );
-            }
-            assert!(
-                start.elapsed() < limit,
-                "{} did not print {needle:?} within {limit:?}:\n{}",
-                self.name,
-                self.output()
-            );
-            std::thread::sleep(Duration::from_millis(20));
-        }
+        let (name, log) = (self.name.clone(), self.log.clone());
+        let child = &mut self.child;
+        eventually(
+            limit,
+            || {
+                let output = std::fs::read_to_string(&log).unwrap_or_default();
+                format!("{name} to print {needle:?}:\n{output}")
+            },
+            || {
+                let output = std::fs::read_to_string(&log).unwrap_or_default();
+                if output.contains(needle) {
+                    return Some(());
+                }
+                if let Some(status) = child.try_wait().expect("try_wait") {
+                    panic!("{name} exited ({status}) before printing {needle:?}:\n{output}");
+                }
+                None
+            },
+        );
     }
 
     /// Waits for the exit, failing the test after `limit`.
     pub fn wait(&mut self, limit: Duration) -> std::process::ExitStatus {
-        let start = Instant::now();
-        loop {
-            if let Some(status) = self.child.try_wait().expect("try_wait") {
-                return status;
-            }
-            assert!(
-                start.elapsed() < limit,
-                "{} ran past {limit:?}:\n{}",
-                self.name,
-                self.output()
-            );
-            std::thread::sleep(Duration::from_millis(20));
-        }
+        let (name, log) = (self.name.clone(), self.log.clone());
+        let child = &mut self.child;
+        eventually(
+            limit,
+            || {
+                let output = std::fs::read_to_string(&log).unwrap_or_default();
+                format!("{name} to exit:\n{output}")
+            },
+            || child.try_wait().expect("try_wait"),
+        )
     }
 
     /// `kill -SIGNAL pid`.
@@ -200,15 +199,29 @@ impl Drop for Proc {
     }
 }
 
-/// Waits for a file to appear.
-pub fn wait_for_file(path: &Path, limit: Duration) {
+/// Asks `probe` every 20 ms until it gives a value, and returns it; past
+/// `limit` the test fails with `what` (said then, so it can show the state
+/// it waited on). Every wait of the end-to-end tests is one of these.
+pub fn eventually<T>(
+    limit: Duration,
+    what: impl Fn() -> String,
+    mut probe: impl FnMut() -> Option<T>,
+) -> T {
     let start = Instant::now();
-    while !path.exists() {
-        assert!(
-            start.elapsed() < limit,
-            "{} did not appear within {limit:?}",
-            path.display()
-        );
+    loop {
+        if let Some(value) = probe() {
+            return value;
+        }
+        assert!(start.elapsed() < limit, "not within {limit:?}: {}", what());
         std::thread::sleep(Duration::from_millis(20));
     }
+}
+
+/// Waits for a file to appear.
+pub fn wait_for_file(path: &Path, limit: Duration) {
+    eventually(
+        limit,
+        || format!("{} to appear", path.display()),
+        || path.exists().then_some(()),
+    );
 }

@@ -8,7 +8,9 @@ use std::time::Duration;
 use ata_common::mcap_io::read_all;
 use ata_common::runlog::{self, JobEvent, JobPlanned, JobResult, WorkerEvent};
 
-use crate::harness::{Proc, binary, run, test_tool, text, wait_for_file, workspace_root};
+use crate::harness::{
+    Proc, binary, eventually, run, test_tool, text, wait_for_file, workspace_root,
+};
 
 pub const LIMIT: Duration = Duration::from_secs(120);
 
@@ -35,14 +37,15 @@ pub fn coordinator(dir: &Path, experiment: &Path, run_id: &str) -> (Proc, String
     let bus = dir.join("runs").join(run_id).join("bus.json");
     wait_for_file(&bus, LIMIT);
     // The file is written whole in one call; read until it parses.
-    let endpoint = loop {
-        if let Ok(v) = serde_json::from_str::<serde_json::Value>(
-            &std::fs::read_to_string(&bus).unwrap_or_default(),
-        ) {
-            break v["endpoints"][0].as_str().unwrap().to_owned();
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    };
+    let endpoint = eventually(
+        LIMIT,
+        || format!("{} to parse", bus.display()),
+        || {
+            let v: serde_json::Value =
+                serde_json::from_str(&std::fs::read_to_string(&bus).unwrap_or_default()).ok()?;
+            Some(v["endpoints"][0].as_str().unwrap().to_owned())
+        },
+    );
     proc.wait_for_output("coordinator listening", LIMIT);
     (proc, endpoint)
 }
