@@ -141,7 +141,7 @@ impl Proc {
     }
 
     pub fn output(&self) -> String {
-        std::fs::read_to_string(&self.log).unwrap_or_default()
+        read_or_empty(&self.log)
     }
 
     /// Waits until the output contains `needle`.
@@ -150,12 +150,9 @@ impl Proc {
         let child = &mut self.child;
         eventually(
             limit,
+            || format!("{name} to print {needle:?}:\n{}", read_or_empty(&log)),
             || {
-                let output = std::fs::read_to_string(&log).unwrap_or_default();
-                format!("{name} to print {needle:?}:\n{output}")
-            },
-            || {
-                let output = std::fs::read_to_string(&log).unwrap_or_default();
+                let output = read_or_empty(&log);
                 if output.contains(needle) {
                     return Some(());
                 }
@@ -173,10 +170,7 @@ impl Proc {
         let child = &mut self.child;
         eventually(
             limit,
-            || {
-                let output = std::fs::read_to_string(&log).unwrap_or_default();
-                format!("{name} to exit:\n{output}")
-            },
+            || format!("{name} to exit:\n{}", read_or_empty(&log)),
             || child.try_wait().expect("try_wait"),
         )
     }
@@ -197,6 +191,11 @@ impl Drop for Proc {
         let _ = self.child.kill();
         let _ = self.child.wait();
     }
+}
+
+/// A process's log so far (empty before it wrote one).
+fn read_or_empty(log: &Path) -> String {
+    std::fs::read_to_string(log).unwrap_or_default()
 }
 
 /// Asks `probe` every 20 ms until it gives a value, and returns it; past

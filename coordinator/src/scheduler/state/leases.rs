@@ -22,6 +22,19 @@ impl Scheduler {
         }
     }
 
+    /// An event of `hello`'s worker, as its hello describes it.
+    fn worker_event(&mut self, hello: &Hello, event: WorkerEventKind, reason: Option<String>) {
+        self.effects.push(Effect::Worker(WorkerEvent {
+            worker: hello.worker.clone(),
+            event,
+            host: Some(hello.host.clone()),
+            backend: Some(hello.backend),
+            device: hello.device.clone(),
+            arithmetic: hello.arithmetic.clone(),
+            reason,
+        }));
+    }
+
     /// The run's class of CPU arithmetic, once a worker or the log has
     /// named it.
     pub fn arithmetic(&self) -> Option<&str> {
@@ -43,15 +56,7 @@ impl Scheduler {
             // answered the same, not logged again.
             if self.refused.len() < MAX_REFUSED_LOGGED && self.refused.insert(hello.worker.clone())
             {
-                self.effects.push(Effect::Worker(WorkerEvent {
-                    worker: hello.worker.clone(),
-                    event: WorkerEventKind::Refused,
-                    host: Some(hello.host.clone()),
-                    backend: Some(hello.backend),
-                    device: hello.device.clone(),
-                    arithmetic: hello.arithmetic.clone(),
-                    reason: Some(reason.clone()),
-                }));
+                self.worker_event(hello, WorkerEventKind::Refused, Some(reason.clone()));
             }
             return LeaseReply::Refused { reason };
         }
@@ -74,15 +79,7 @@ impl Scheduler {
                     hello.pid,
                     hello.incarnation
                 );
-                self.effects.push(Effect::Worker(WorkerEvent {
-                    worker: hello.worker.clone(),
-                    event: WorkerEventKind::Refused,
-                    host: Some(hello.host.clone()),
-                    backend: Some(hello.backend),
-                    device: hello.device.clone(),
-                    arithmetic: hello.arithmetic.clone(),
-                    reason: Some(reason.clone()),
-                }));
+                self.worker_event(hello, WorkerEventKind::Refused, Some(reason.clone()));
                 return LeaseReply::Refused { reason };
             }
             Some(w) => {
@@ -100,15 +97,7 @@ impl Scheduler {
             }
         }
         if let Some(event) = event {
-            self.effects.push(Effect::Worker(WorkerEvent {
-                worker: hello.worker.clone(),
-                event,
-                host: Some(hello.host.clone()),
-                backend: Some(hello.backend),
-                device: hello.device.clone(),
-                arithmetic: hello.arithmetic.clone(),
-                reason: None,
-            }));
+            self.worker_event(hello, event, None);
         }
         // Its slots: what it has free and what it runs (leases whose jobs
         // have run are on their way out and hold none).
