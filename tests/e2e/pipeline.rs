@@ -448,7 +448,7 @@ fn committed_runs_rebuild_their_committed_reports() {
 fn an_independent_reader_recomputes_the_committed_reports() {
     let root = crate::harness::workspace_root();
     let python = test_tool("venv/bin/python");
-    for name in ["main-fewshot", "libero-lfs", "quick"] {
+    for name in ["main-fewshot", "libero-lfs", "libero-transfer", "quick"] {
         let out = run(
             Command::new(&python)
                 .arg(root.join("experiments/recompute.py"))
