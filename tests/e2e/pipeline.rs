@@ -41,6 +41,20 @@ demos = [2]
 [multitask_complement]
 "#;
 
+/// `got` holds the files of `want`, each byte for byte (`what` names `got`).
+fn same_files(got: &Path, want: &Path, what: &str) {
+    let (got, want_files) = (files_of(got), files_of(want));
+    let names = |f: &[(String, Vec<u8>)]| f.iter().map(|(n, _)| n.clone()).collect::<Vec<_>>();
+    assert_eq!(names(&got), names(&want_files), "{what}");
+    for ((file, got), (_, want_bytes)) in got.iter().zip(&want_files) {
+        assert!(
+            got == want_bytes,
+            "{what}: {file} is not {}/{file}",
+            want.display()
+        );
+    }
+}
+
 pub fn files_of(dir: &Path) -> Vec<(String, Vec<u8>)> {
     let mut files: Vec<(String, Vec<u8>)> = std::fs::read_dir(dir)
         .unwrap_or_else(|e| panic!("{}: {e}", dir.display()))
@@ -419,16 +433,11 @@ fn committed_runs_rebuild_their_committed_reports() {
         );
         assert!(made.status.success(), "{}", text(&made.stderr));
         let name = run_dir.file_name().unwrap().to_string_lossy().into_owned();
-        let want = files_of(&run_dir.join("report"));
-        let got = files_of(&out);
-        let names = |f: &[(String, Vec<u8>)]| f.iter().map(|(n, _)| n.clone()).collect::<Vec<_>>();
-        assert_eq!(names(&got), names(&want), "{name}");
-        for ((file, got), (_, want)) in got.iter().zip(&want) {
-            assert!(
-                got == want,
-                "docs/{name}/report/{file} is not what its logs give"
-            );
-        }
+        same_files(
+            &out,
+            &run_dir.join("report"),
+            &format!("what docs/{name}'s logs give"),
+        );
         checked.push(name);
     }
     // Not vacuous: the main job's run and the main run are among them.
@@ -437,6 +446,37 @@ fn committed_runs_rebuild_their_committed_reports() {
             .iter()
             .all(|n| checked.iter().any(|c| c == n)),
         "{checked:?}"
+    );
+}
+
+/// The README's main job as a newcomer meets it: a fresh run of the
+/// committed `experiments/quick.toml` (two seeds, 138 jobs, two local
+/// workers) writes the committed report, every file byte for byte, so the
+/// numbers the README quotes are what `scripts/main.sh` prints on this kind
+/// of machine. The longest test: the whole main job, about 12 minutes on
+/// two quiet cores.
+#[test]
+fn the_main_job_reproduces_its_committed_report() {
+    let root = crate::harness::workspace_root();
+    let dir = tempfile::tempdir().unwrap();
+    let out = run(
+        ata()
+            .arg("run")
+            .arg(root.join("experiments/quick.toml"))
+            .args(["--local", "2", "--run-id", "quick", "--out"])
+            .arg(dir.path()),
+        Duration::from_secs(3600),
+    );
+    assert!(
+        out.status.success(),
+        "{}{}",
+        text(&out.stdout),
+        text(&out.stderr)
+    );
+    same_files(
+        &dir.path().join("quick/report"),
+        &root.join("docs/quick/report"),
+        "a fresh main job's report",
     );
 }
 
