@@ -488,7 +488,13 @@ fn the_main_job_reproduces_its_committed_report() {
 fn an_independent_reader_recomputes_the_committed_reports() {
     let root = crate::harness::workspace_root();
     let python = test_tool("venv/bin/python");
-    for name in ["main-fewshot", "libero-lfs", "libero-transfer", "quick"] {
+    for name in [
+        "main-fewshot",
+        "libero-lfs",
+        "libero-transfer",
+        "libero-transfer-lr",
+        "quick",
+    ] {
         let out = run(
             Command::new(&python)
                 .arg(root.join("experiments/recompute.py"))
